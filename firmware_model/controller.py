@@ -1,0 +1,266 @@
+"""The controller step: signal chain and control laws for the four corners.
+
+``step(t_s, dt_s, inputs, params, state, out)`` is the one entry point the
+daemon, the emulator's tests and the offline simulator call. It runs once per
+sensor sample set, processes the four corners in one compiled call, writes the
+commanded steps and diagnostics into ``out`` and allocates nothing.
+
+Per corner (quarter car, force f > 0 in rebound pulls the body down):
+
+- signal chain at the sensor rate: the slow mean of the acceleration (sensor
+  bias) is removed and the rest low-passed -> z̈_b; a leaky integral of z̈_b
+  -> ż_b; the differentiated stroke, low-passed -> piston speed ṡ (paper §5:
+  DER + LPF);
+- OSMC: σ = h ż_b + z̈_b (6); target force f̃ = μ M_b T σ / (|σ| + δ) (14),
+  which is (14) with S C B2 = -1/(M_b T);
+- semi-active clip (18): where f̃ ṡ <= 0 the damper cannot push that way ->
+  softest step; otherwise f̃ is clamped between the softest and hardest force
+  Table 2 gives at ṡ;
+- AFFOSMC: the reference model is the nominal quarter-car body equation under
+  the clipped OSMC force u_O, z̈_bp = (-K_b x - u_O) / M_b with x the wheel-side
+  spring deflection from the stroke; e = z̈_b - z̈_bp; the following term
+  u_f = +K(e) e (16) (the paper's -K e with this project's force sign), K from
+  seven triangular fuzzy sets; u = u_O + u_f (17), clipped again and mapped
+  to a step by φ⁻¹.
+
+Forces inside are wheel-side; the damper map is piston-side: a wheel force f
+needs a piston force f / r at piston speed ṡ.
+"""
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .damper_map import N_STEPS, force_range, nearest_step, phi_all
+from .layout import (
+    IN_ACCEL_MPS2,
+    IN_STROKE_M,
+    IN_VALID,
+    LAW_ACTIVE_SKYHOOK,
+    LAW_AFFOSMC,
+    LAW_PASSIVE,
+    LAW_SH_ADD,
+    LAW_SKYHOOK,
+    N_CORNERS,
+    OUT_ACTIVE_FORCE_N,
+    OUT_ERROR_MPS2,
+    OUT_FAULT,
+    OUT_FORCE_N,
+    OUT_REF_ACCEL_MPS2,
+    OUT_SDOT_MPS,
+    OUT_SIGMA_MPS2,
+    OUT_STEP,
+    OUT_ZDOT_MPS,
+    P_ALPHA_RADPS,
+    P_C_SKY_NSPM,
+    P_DELTA_MPS2,
+    P_E_SCALE_MPS2,
+    P_FAILSAFE_STEP,
+    P_FC_ACCEL_HZ,
+    P_FC_BIAS_HZ,
+    P_FC_LEAK_HZ,
+    P_FC_STROKE_HZ,
+    P_H_PER_S,
+    P_HOLD_N,
+    P_K_MAX_KG,
+    P_K_MIN_KG,
+    P_LAW,
+    P_MASS_KG,
+    P_MU,
+    P_PASSIVE_STEP,
+    P_RATIO,
+    P_VALVE_LAG_S,
+    P_WHEEL_RATE_NPM,
+    S_ACCEL_BIAS_MPS2,
+    S_ACCEL_MPS2,
+    S_FORCES_N,
+    S_INIT,
+    S_LAST_T_S,
+    S_SDOT_MPS,
+    S_STEP,
+    S_STROKE_MEAN_M,
+    S_STROKE_PREV_M,
+    S_ZDOT_MPS,
+)
+
+TWO_PI = 2.0 * math.pi
+
+# Fuzzy sets NB, NM, NS, ZE, PS, PM, PB on e / e_scale (Fig. 7): triangles centred
+# at -1, -2/3, ... , 1 with half-width 1/3; the outer two are shoulders.
+FUZZY_CENTRES = np.array([-1.0, -2.0 / 3.0, -1.0 / 3.0, 0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0])
+# Rule "if e is X then K is |X|": output singletons as a fraction of K_max - K_min.
+FUZZY_K_LEVELS = np.array([1.0, 2.0 / 3.0, 1.0 / 3.0, 0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0])
+
+
+@njit(cache=True)
+def lowpass_gain(fc_hz: float, dt_s: float) -> float:
+    """Gain a of the one-pole low-pass y += a (x - y) with corner fc_hz at period dt_s."""
+    return 1.0 - math.exp(-TWO_PI * fc_hz * dt_s)
+
+
+@njit(cache=True)
+def fuzzy_gain(e: float, e_scale: float, k_min: float, k_max: float) -> float:
+    """K(e): seven triangular sets on e/e_scale, weighted-average defuzzification."""
+    x = e / e_scale if e_scale > 0.0 else 0.0
+    x = min(max(x, -1.0), 1.0)
+    width = 1.0 / 3.0
+    num = 0.0
+    den = 0.0
+    for i in range(FUZZY_CENTRES.size):
+        mu = 1.0 - abs(x - FUZZY_CENTRES[i]) / width
+        if mu > 0.0:
+            num += mu * FUZZY_K_LEVELS[i]
+            den += mu
+    return k_min + (k_max - k_min) * num / den
+
+
+@njit(cache=True)
+def osmc_target(zdot_mps: float, zddot_mps2: float, mass_kg: float, lag_s: float,
+                h: float, mu: float, delta: float) -> tuple[float, float]:
+    """Sliding variable σ (6) and the OSMC target wheel force f̃ (14), N."""
+    sigma = h * zdot_mps + zddot_mps2
+    return sigma, mu * mass_kg * lag_s * sigma / (abs(sigma) + delta)
+
+
+@njit(cache=True)
+def clip_semi_active(f_wheel_n: float, v_mps: float, ratio: float,
+                     forces_n: np.ndarray) -> tuple[float, int]:
+    """Eq. (18): the wheel force the damper can give nearest ``f_wheel_n`` and its step.
+
+    ``forces_n`` holds the nine piston forces at piston speed ``v_mps``. Where the
+    wanted force opposes the piston speed the damper cannot help: softest step.
+    """
+    if f_wheel_n * v_mps <= 0.0:
+        k = nearest_step(forces_n, 0.0)
+        return ratio * forces_n[k], k
+    lo, hi = force_range(forces_n)
+    f_piston = f_wheel_n / ratio
+    if abs(f_piston) < abs(lo):
+        f_piston = lo
+    elif abs(f_piston) > abs(hi):
+        f_piston = hi
+    return ratio * f_piston, nearest_step(forces_n, f_piston)
+
+
+@njit(cache=True)
+def _filters(k: int, dt_s: float, accel: float, stroke: float, p: np.ndarray, s: np.ndarray) -> None:
+    """Advance corner k's signal chain by one sample."""
+    if s[k, S_INIT] == 0.0:  # first sample ever: seed the slow means too
+        s[k, S_ACCEL_BIAS_MPS2] = accel
+        s[k, S_STROKE_MEAN_M] = stroke
+    if s[k, S_INIT] != 1.0:  # first sample, or first after invalid input
+        s[k, S_STROKE_PREV_M] = stroke
+        s[k, S_SDOT_MPS] = 0.0
+        s[k, S_ACCEL_MPS2] = accel - s[k, S_ACCEL_BIAS_MPS2]
+        s[k, S_ZDOT_MPS] = 0.0
+        s[k, S_INIT] = 1.0
+    kb = lowpass_gain(p[k, P_FC_BIAS_HZ], dt_s)
+    s[k, S_ACCEL_BIAS_MPS2] += kb * (accel - s[k, S_ACCEL_BIAS_MPS2])
+    s[k, S_STROKE_MEAN_M] += kb * (stroke - s[k, S_STROKE_MEAN_M])
+    ka = lowpass_gain(p[k, P_FC_ACCEL_HZ], dt_s)
+    s[k, S_ACCEL_MPS2] += ka * (accel - s[k, S_ACCEL_BIAS_MPS2] - s[k, S_ACCEL_MPS2])
+    kv = lowpass_gain(p[k, P_FC_STROKE_HZ], dt_s)
+    v_raw = (stroke - s[k, S_STROKE_PREV_M]) / dt_s
+    s[k, S_STROKE_PREV_M] = stroke
+    s[k, S_SDOT_MPS] += kv * (v_raw - s[k, S_SDOT_MPS])
+    leak = math.exp(-TWO_PI * p[k, P_FC_LEAK_HZ] * dt_s)
+    s[k, S_ZDOT_MPS] = leak * s[k, S_ZDOT_MPS] + dt_s * s[k, S_ACCEL_MPS2]
+
+
+@njit(cache=True)
+def _hold(forces_n: np.ndarray, k_new: int, k_cur: int, f_piston: float, hold_n: float) -> int:
+    """Keep the present step unless the new one is at least hold_n nearer the wanted force."""
+    if hold_n <= 0.0 or k_cur < 0:
+        return k_new
+    gain = abs(forces_n[k_cur] - f_piston) - abs(forces_n[k_new] - f_piston)
+    return k_new if gain > hold_n else k_cur
+
+
+@njit(cache=True)
+def _corner(k: int, p: np.ndarray, s: np.ndarray, out: np.ndarray, forces: np.ndarray) -> None:
+    """Evaluate the control law of corner k from its filtered signals."""
+    law = int(p[k, P_LAW])
+    r = p[k, P_RATIO]
+    m = p[k, P_MASS_KG]
+    zdot = s[k, S_ZDOT_MPS]
+    zdd = s[k, S_ACCEL_MPS2]
+    v = s[k, S_SDOT_MPS]
+    phi_all(v, forces)
+    out[k, OUT_SDOT_MPS] = v
+    out[k, OUT_ZDOT_MPS] = zdot
+    out[k, OUT_REF_ACCEL_MPS2] = 0.0
+    out[k, OUT_ERROR_MPS2] = 0.0
+    out[k, OUT_ACTIVE_FORCE_N] = 0.0
+    out[k, OUT_SIGMA_MPS2] = 0.0
+    want = 0.0
+    if law == LAW_PASSIVE:
+        step = min(max(int(p[k, P_PASSIVE_STEP]), 0), N_STEPS - 1)
+        out[k, OUT_STEP] = step
+        out[k, OUT_FORCE_N] = r * forces[step]
+        return
+    if law == LAW_ACTIVE_SKYHOOK:
+        step = nearest_step(forces, 0.0)
+        out[k, OUT_STEP] = step
+        out[k, OUT_FORCE_N] = r * forces[step]
+        out[k, OUT_ACTIVE_FORCE_N] = p[k, P_C_SKY_NSPM] * zdot
+        return
+    if law == LAW_SKYHOOK:
+        want = p[k, P_C_SKY_NSPM] * zdot
+    elif law == LAW_SH_ADD:
+        alpha = p[k, P_ALPHA_RADPS]
+        _, hi = force_range(forces)
+        if zdd * zdd - alpha * alpha * zdot * zdot <= 0.0:
+            on = zdot * v > 0.0  # skyhook region (low frequency)
+        else:
+            on = zdd * v > 0.0  # acceleration-driven region (high frequency)
+        want = r * hi if on else 0.0
+    else:  # OSMC and AFFOSMC
+        sigma, f_t = osmc_target(zdot, zdd, m, p[k, P_VALVE_LAG_S], p[k, P_H_PER_S],
+                                 p[k, P_MU], p[k, P_DELTA_MPS2])
+        out[k, OUT_SIGMA_MPS2] = sigma
+        want = f_t
+        if law == LAW_AFFOSMC:
+            u_o, _ = clip_semi_active(f_t, v, r, forces)
+            x_w = (s[k, S_STROKE_PREV_M] - s[k, S_STROKE_MEAN_M]) / r
+            ref = (-p[k, P_WHEEL_RATE_NPM] * x_w - u_o) / m
+            e = zdd - ref
+            gain = fuzzy_gain(e, p[k, P_E_SCALE_MPS2], p[k, P_K_MIN_KG], p[k, P_K_MAX_KG])
+            want = u_o + gain * e
+            out[k, OUT_REF_ACCEL_MPS2] = ref
+            out[k, OUT_ERROR_MPS2] = e
+    f_w, step = clip_semi_active(want, v, r, forces)
+    step = _hold(forces, step, int(s[k, S_STEP]), f_w / r, p[k, P_HOLD_N])
+    out[k, OUT_STEP] = step
+    out[k, OUT_FORCE_N] = f_w
+
+
+@njit(cache=True)
+def step(t_s: float, dt_s: float, inputs: np.ndarray, params: np.ndarray,
+         state: np.ndarray, out: np.ndarray) -> None:
+    """One controller step for the four corners at time ``t_s`` (sample period ``dt_s``).
+
+    ``inputs`` (4, N_IN), ``params`` (4, N_PARAM), ``state`` (4, N_STATE) and
+    ``out`` (4, N_OUT) are float64 arrays laid out as in ``layout``. A corner
+    whose ``IN_VALID`` is 0 commands its fail-safe step and flags a fault; its
+    fast filter states restart when its input is valid again.
+    """
+    for k in range(N_CORNERS):
+        if inputs[k, IN_VALID] == 0.0:
+            step_fs = min(max(int(params[k, P_FAILSAFE_STEP]), 0), N_STEPS - 1)
+            out[k, OUT_STEP] = step_fs
+            out[k, OUT_FAULT] = 1.0
+            out[k, OUT_FORCE_N] = 0.0
+            out[k, OUT_REF_ACCEL_MPS2] = 0.0
+            out[k, OUT_ERROR_MPS2] = 0.0
+            out[k, OUT_ACTIVE_FORCE_N] = 0.0
+            if state[k, S_INIT] == 1.0:
+                state[k, S_INIT] = 2.0
+            state[k, S_STEP] = step_fs
+        else:
+            _filters(k, dt_s, inputs[k, IN_ACCEL_MPS2], inputs[k, IN_STROKE_M], params, state)
+            forces = state[k, S_FORCES_N : S_FORCES_N + N_STEPS]
+            _corner(k, params, state, out, forces)
+            out[k, OUT_FAULT] = 0.0
+            state[k, S_STEP] = out[k, OUT_STEP]
+        state[k, S_LAST_T_S] = t_s

@@ -1,0 +1,93 @@
+"""Array layouts of the controller step: inputs, parameters, state and outputs.
+
+Every array is float64 with one row per corner (0 FL, 1 FR, 2 RL, 3 RR). The
+column constants below are the only place the layouts are spelled.
+"""
+
+import numpy as np
+
+N_CORNERS = 4
+
+# Control laws (``params[:, P_LAW]``).
+LAW_PASSIVE = 0  # fixed step P_PASSIVE_STEP
+LAW_SKYHOOK = 1  # continuous skyhook, clipped to what the damper can give
+LAW_SH_ADD = 2  # Savaresi's mixed skyhook / acceleration-driven damper (on/off)
+LAW_OSMC = 3  # output feedback sliding mode target force, eq. (6), (14), (18)
+LAW_AFFOSMC = 4  # OSMC + fuzzy following term, eq. (16), (17)
+LAW_ACTIVE_SKYHOOK = 5  # offline reference only: ideal actuator f = c_sky * zdot_b, softest damper
+
+# Inputs, one row per corner.
+IN_ACCEL_MPS2 = 0  # G-sensor: body vertical acceleration above the damper, gravity removed
+IN_STROKE_M = 1  # damper stroke from static ride height, + extension
+IN_VALID = 2  # 1.0 when the corner's sensor data is valid (bus supervision), else 0.0
+IN_ACTUAL_STEP = 3  # actuator's reported step (0..8), -1 when unknown
+N_IN = 4
+
+# Parameters, one row per corner.
+P_LAW = 0
+P_MASS_KG = 1  # nominal sprung mass carried by this corner
+P_WHEEL_RATE_NPM = 2  # nominal spring rate at the wheel (anti-roll bar excluded)
+P_RATIO = 3  # installation ratio r: damper stroke / wheel travel
+P_VALVE_LAG_S = 4  # T of eq. (2a)
+P_H_PER_S = 5  # sliding surface slope h, eq. (6)
+P_MU = 6  # OSMC gain mu, eq. (14) (1/s^2 scale: target force = mu M T sigma/(|sigma|+delta))
+P_DELTA_MPS2 = 7  # chattering constant delta, eq. (14)
+P_K_MAX_KG = 8  # fuzzy gain K at |e| >= e_scale (PB/NB), eq. (16)
+P_K_MIN_KG = 9  # fuzzy gain K at e = 0 (ZE)
+P_E_SCALE_MPS2 = 10  # |e| mapped to the outer sets PB/NB
+P_C_SKY_NSPM = 11  # skyhook coefficient (skyhook, active-skyhook)
+P_ALPHA_RADPS = 12  # SH-ADD crossover frequency
+P_PASSIVE_STEP = 13  # step of LAW_PASSIVE
+P_FAILSAFE_STEP = 14  # step commanded while the corner's input is invalid
+P_FC_STROKE_HZ = 15  # low-pass cut-off of the differentiated stroke
+P_FC_ACCEL_HZ = 16  # low-pass cut-off of the acceleration
+P_FC_LEAK_HZ = 17  # leak (high-pass) corner of the integrated velocity
+P_FC_BIAS_HZ = 18  # corner of the slow mean removed from acceleration and stroke
+P_HOLD_N = 19  # command policy: keep the present step unless the new one is this much better (N)
+N_PARAM = 20
+
+# State, one row per corner.
+S_INIT = 0  # 1.0 once the filters hold a sample
+S_STROKE_PREV_M = 1
+S_SDOT_MPS = 2  # filtered piston speed
+S_ACCEL_MPS2 = 3  # filtered acceleration, bias removed
+S_ACCEL_BIAS_MPS2 = 4  # slow mean of the acceleration
+S_ZDOT_MPS = 5  # leaky-integrated body velocity
+S_STROKE_MEAN_M = 6  # slow mean of the stroke (static offset under load)
+S_STEP = 7  # last commanded step
+S_LAST_T_S = 8  # time of the last step call
+S_FORCES_N = 9  # scratch: the nine piston forces at the present piston speed (9 columns)
+N_STATE = 18
+
+# Outputs, one row per corner.
+OUT_STEP = 0  # commanded step 0..8 (integer valued)
+OUT_FORCE_N = 1  # wheel-side force the law asks of the damper (after the semi-active clip)
+OUT_REF_ACCEL_MPS2 = 2  # reference-model acceleration z̈_bp (AFFOSMC; else 0)
+OUT_ERROR_MPS2 = 3  # tracking error e = z̈_b - z̈_bp (AFFOSMC; else 0)
+OUT_SDOT_MPS = 4  # estimated piston speed
+OUT_ZDOT_MPS = 5  # estimated body velocity
+OUT_FAULT = 6  # 1.0 while the corner is in fail-safe
+OUT_ACTIVE_FORCE_N = 7  # ideal actuator force (LAW_ACTIVE_SKYHOOK only; else 0)
+OUT_SIGMA_MPS2 = 8  # sliding variable sigma = h zdot_b + z̈_b
+N_OUT = 9
+
+LAWS = {
+    "passive-soft": LAW_PASSIVE,
+    "passive-medium": LAW_PASSIVE,
+    "passive-hard": LAW_PASSIVE,
+    "skyhook": LAW_SKYHOOK,
+    "sh-add": LAW_SH_ADD,
+    "osmc": LAW_OSMC,
+    "affosmc": LAW_AFFOSMC,
+    "active-skyhook": LAW_ACTIVE_SKYHOOK,
+}
+
+
+def empty_arrays() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Zeroed inputs, params, state and outputs of the right shapes."""
+    return (
+        np.zeros((N_CORNERS, N_IN)),
+        np.zeros((N_CORNERS, N_PARAM)),
+        np.zeros((N_CORNERS, N_STATE)),
+        np.zeros((N_CORNERS, N_OUT)),
+    )
