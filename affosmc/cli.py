@@ -1,0 +1,53 @@
+"""The ``affosmc`` command: one console script, one subcommand per tool.
+
+Each subcommand lives in its own module with ``add_arguments(parser)`` and
+``run(args) -> int``; modules are imported only when their subcommand runs,
+so ``affosmc check-config`` starts without compiling any numba kernel.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+# subcommand -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "sim": ("affosmc.sim", "offline ride simulation: plant + firmware in lockstep, as fast as possible"),
+    "bench": ("affosmc.bench", "emulator + daemon as two processes on one bus, comfort table at the end"),
+    "daemon": ("affosmc.daemon.main", "the controller daemon (systemd Type=notify)"),
+    "emulator": ("affosmc.emulator.process", "the hardware-in-the-loop emulator process"),
+    "inspect": ("affosmc.report", "decode a candump -L log: counts, rates, errors, comfort metrics"),
+    "replay": ("affosmc.replay", "feed a log's sensor frames through the daemon's step code"),
+    "check-config": ("affosmc.check_config", "validate a daemon or emulator configuration file"),
+    "busload": ("affosmc.dbc.busload", "worst-case bus load of the DBC at 500 kbit/s"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="affosmc", description=__doc__.splitlines()[0])
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, (_module, help_text) in COMMANDS.items():
+        sub.add_parser(name, help=help_text, add_help=False)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    parser = build_parser()
+    if not argv or argv[0] in ("-h", "--help") or argv[0] not in COMMANDS:
+        parser.parse_args(argv)  # prints help or the usage error and exits
+        return 2
+    name, rest = argv[0], argv[1:]
+    module = importlib.import_module(COMMANDS[name][0])
+    if hasattr(module, "add_arguments"):
+        sub = argparse.ArgumentParser(prog=f"affosmc {name}", description=COMMANDS[name][1])
+        module.add_arguments(sub)
+        args = sub.parse_args(rest)
+        return int(module.run(args) or 0)
+    return int(module.main(rest) or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,139 @@
+"""Configuration files of the daemon and the emulator: loading and validation.
+
+Both processes read YAML. Validation is declarative: a schema is a nested
+dict of ``Field``s; ``validate`` walks it and raises ``ConfigError`` naming the
+full key path (``controller.gains.mu``) and the problem. Unknown keys are
+errors too, so a typo never silently falls back to a default. Callers exit
+with ``EX_CONFIG`` (78) on a ``ConfigError``, so systemd does not restart a
+daemon whose configuration can never work.
+"""
+
+from __future__ import annotations
+
+import math
+import pathlib
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import yaml
+
+EX_CONFIG = 78  # sysexits.h: configuration error
+
+
+class ConfigError(Exception):
+    """A configuration value is missing, unknown, of the wrong type or out of range."""
+
+    def __init__(self, path: str, problem: str) -> None:
+        super().__init__(f"{path}: {problem}")
+        self.path = path
+        self.problem = problem
+
+
+@dataclass(frozen=True)
+class Field:
+    """One configuration value: its type, default and allowed range or choices."""
+
+    kind: type | tuple[type, ...]
+    default: Any = None
+    required: bool = False
+    minimum: float | None = None
+    maximum: float | None = None
+    choices: tuple[Any, ...] | None = None
+    check: Callable[[Any], str | None] | None = None  # returns a problem or None
+    nullable: bool = False
+
+
+@dataclass(frozen=True)
+class Section:
+    """A nested mapping; ``open_keys`` lets any key through (python-can bus kwargs)."""
+
+    fields: Mapping[str, Field | Section] = field(default_factory=dict)
+    open_keys: bool = False
+    required: bool = False
+
+
+def _type_name(kind: type | tuple[type, ...]) -> str:
+    kinds = kind if isinstance(kind, tuple) else (kind,)
+    names = {bool: "true/false", int: "integer", float: "number", str: "string", list: "list", dict: "mapping"}
+    return " or ".join(names.get(k, k.__name__) for k in kinds)
+
+
+def _check_value(path: str, spec: Field, value: Any) -> Any:
+    if value is None:
+        if spec.nullable:
+            return None
+        raise ConfigError(path, "must not be empty")
+    kinds = spec.kind if isinstance(spec.kind, tuple) else (spec.kind,)
+    if float in kinds and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if isinstance(value, bool) and bool not in kinds:
+        raise ConfigError(path, f"expected {_type_name(spec.kind)}, got {value!r}")
+    if not isinstance(value, kinds):
+        raise ConfigError(path, f"expected {_type_name(spec.kind)}, got {type(value).__name__} {value!r}")
+    if isinstance(value, float) and not math.isfinite(value):
+        raise ConfigError(path, f"must be finite, got {value}")
+    if spec.choices is not None and value not in spec.choices:
+        raise ConfigError(path, f"must be one of {', '.join(map(str, spec.choices))}; got {value!r}")
+    number = isinstance(value, (int, float))
+    if number and spec.minimum is not None and value < spec.minimum:
+        raise ConfigError(path, f"must be >= {spec.minimum}, got {value}")
+    if number and spec.maximum is not None and value > spec.maximum:
+        raise ConfigError(path, f"must be <= {spec.maximum}, got {value}")
+    if spec.check is not None:
+        problem = spec.check(value)
+        if problem:
+            raise ConfigError(path, problem)
+    return value
+
+
+def validate(data: Any, schema: Section, path: str = "") -> dict[str, Any]:
+    """A copy of ``data`` with defaults filled in; raises ConfigError on the first problem."""
+    where = path or "(top level)"
+    if data is None:
+        data = {}
+    if not isinstance(data, Mapping):
+        raise ConfigError(where, f"expected a mapping, got {type(data).__name__}")
+    out: dict[str, Any] = {}
+    for key in data:
+        if not isinstance(key, str):
+            raise ConfigError(where, f"keys must be strings, got {key!r}")
+        if key not in schema.fields and not schema.open_keys:
+            known = ", ".join(schema.fields) or "none"
+            raise ConfigError(f"{path}.{key}" if path else key, f"unknown key (known here: {known})")
+    for key, spec in schema.fields.items():
+        sub = f"{path}.{key}" if path else key
+        if isinstance(spec, Section):
+            if key not in data and spec.required:
+                raise ConfigError(sub, "missing")
+            out[key] = validate(data.get(key), spec, sub)
+        elif key in data:
+            out[key] = _check_value(sub, spec, data[key])
+        elif spec.required:
+            raise ConfigError(sub, "missing")
+        else:
+            out[key] = spec.default
+    for key in data:
+        if key not in schema.fields:
+            out[key] = data[key]
+    return out
+
+
+def load_yaml(path: str | pathlib.Path) -> Any:
+    """The parsed YAML of ``path``; a missing file or a syntax error is a ConfigError."""
+    p = pathlib.Path(path)
+    try:
+        text = p.read_text()
+    except OSError as exc:
+        raise ConfigError(str(p), f"cannot read: {exc.strerror or exc}") from exc
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"{p}:{mark.line + 1}" if mark is not None else str(p)
+        raise ConfigError(where, f"invalid YAML: {getattr(exc, 'problem', exc)}") from exc
+
+
+def existing_file(value: str) -> str | None:
+    """Field check: the path names a readable file."""
+    return None if pathlib.Path(value).is_file() else f"no such file {value!r}"

@@ -1,0 +1,97 @@
+"""The daemon's configuration schema and its loader.
+
+A documented example ships as ``config/daemon.example.yaml`` (and
+``daemon/systemd/affosmc.yaml`` for a car). Every key is listed here with its
+default; ``affosmc check-config`` and the daemon use the same ``load_settings``.
+"""
+
+from __future__ import annotations
+
+import pathlib
+from typing import Any
+
+from affosmc.config import ConfigError, Field, Section, existing_file, load_yaml, validate
+from affosmc.firmware_model.layout import LAWS
+from affosmc.firmware_model.params import DEFAULT_GAINS, GAIN_COLUMNS
+
+# Gains a config may set; the fail-safe step is a top-level key of its own.
+GAINS = Section(
+    {name: Field(float, default=None, nullable=True, minimum=0.0) for name in GAIN_COLUMNS if name != "failsafe_step"}
+)
+
+DAEMON_SCHEMA = Section(
+    {
+        "bus": Section(
+            {
+                "interface": Field(str, required=True),
+                "channel": Field((str, int), required=True),
+                "receive_own_messages": Field(bool, default=False),
+            },
+            open_keys=True,  # any further python-can kwargs (bitrate, fd, ...)
+            required=True,
+        ),
+        "dbc": Field(str, default=None, nullable=True, check=existing_file),
+        "vehicle": Field(str, default=None, nullable=True, check=existing_file),
+        "controller": Section(
+            {
+                "law": Field(str, default="affosmc", choices=tuple(LAWS)),
+                "gains": GAINS,
+            }
+        ),
+        "supervision": Section(
+            {
+                "sensor_timeout_periods": Field(int, default=3, minimum=1, maximum=100),
+                "recover_good_samples": Field(int, default=25, minimum=1, maximum=10000),
+                "counter_max_gap": Field(int, default=2, minimum=1, maximum=14),
+                "accel_limit_mps2": Field(float, default=9.0, minimum=0.1),
+                "stroke_limit_m": Field(float, default=0.1, minimum=0.001),
+                "actuator_timeout_s": Field(float, default=0.1, minimum=0.001, maximum=10.0),
+            }
+        ),
+        "failsafe_step": Field(int, default=6, minimum=0, maximum=8),
+        "realtime": Section(
+            {
+                "sched_fifo_priority": Field(int, default=0, minimum=0, maximum=99),
+                "cpu_affinity": Field(list, default=None, nullable=True),
+                "gc_freeze": Field(bool, default=True),
+                "lock_memory": Field(bool, default=False),
+            }
+        ),
+        "logging": Section(
+            {
+                "level": Field(str, default="info", choices=("debug", "info", "warning", "error")),
+                "stats_interval_s": Field(float, default=5.0, minimum=0.1),
+                "warn_interval_s": Field(float, default=10.0, minimum=0.0),
+            }
+        ),
+        "run": Section(
+            {
+                "duration_s": Field(float, default=None, nullable=True, minimum=0.0),
+                "stats_file": Field(str, default=None, nullable=True),
+            }
+        ),
+    }
+)
+
+
+def _check_affinity(cpus: list[Any] | None) -> None:
+    if cpus is None:
+        return
+    for i, cpu in enumerate(cpus):
+        if not isinstance(cpu, int) or isinstance(cpu, bool) or cpu < 0:
+            raise ConfigError(f"realtime.cpu_affinity[{i}]", f"expected a CPU number >= 0, got {cpu!r}")
+
+
+def parse_settings(data: Any) -> dict[str, Any]:
+    """Validated daemon settings with defaults filled in (raises ConfigError)."""
+    settings = validate(data, DAEMON_SCHEMA)
+    _check_affinity(settings["realtime"]["cpu_affinity"])
+    gains = {k: v for k, v in settings["controller"]["gains"].items() if v is not None}
+    gains["failsafe_step"] = float(settings["failsafe_step"])
+    settings["controller"]["gains"] = {**DEFAULT_GAINS, **gains}
+    return settings
+
+
+def load_settings(path: str | pathlib.Path) -> dict[str, Any]:
+    """Load and validate a daemon YAML file (raises ConfigError)."""
+    return parse_settings(load_yaml(path))
