@@ -75,10 +75,10 @@ def _check_value(path: str, spec: Field, value: Any) -> Any:
         raise ConfigError(path, f"must be finite, got {value}")
     if spec.choices is not None and value not in spec.choices:
         raise ConfigError(path, f"must be one of {', '.join(map(str, spec.choices))}; got {value!r}")
-    number = isinstance(value, (int, float))
-    if number and spec.minimum is not None and value < spec.minimum:
+    number = float(value) if isinstance(value, (int, float)) else None
+    if number is not None and spec.minimum is not None and number < spec.minimum:
         raise ConfigError(path, f"must be >= {spec.minimum}, got {value}")
-    if number and spec.maximum is not None and value > spec.maximum:
+    if number is not None and spec.maximum is not None and number > spec.maximum:
         raise ConfigError(path, f"must be <= {spec.maximum}, got {value}")
     if spec.check is not None:
         problem = spec.check(value)
