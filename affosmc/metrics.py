@@ -1,0 +1,483 @@
+"""Ride metrics: ISO 2631-1 frequency weightings, run metrics, spectra and the results table.
+
+Only numpy (and numba, a core dependency, for the sample-by-sample filter recurrence) is used here;
+scipy is a test-only reference.  See ``docs/metrics.md`` for the definition of every metric.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Mapping, MutableMapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numba import njit
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+ArrayLikeF = Any  # anything np.asarray(dtype=float) accepts
+
+__all__ = [
+    "METRIC_KEYS",
+    "WEIGHTINGS",
+    "RunTrace",
+    "WeightingParams",
+    "fill_gap_closed",
+    "format_table",
+    "gap_closed",
+    "ride_metrics",
+    "rms",
+    "trace_metrics",
+    "weight_signal",
+    "weighting_magnitude",
+    "weighting_response",
+    "weighting_sos",
+    "welch_psd",
+]
+
+# --------------------------------------------------------------------------------------------------
+# ISO 2631-1:1997 Annex A frequency weightings (analogue definitions)
+# --------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class WeightingParams:
+    """Parameters of one ISO 2631-1 Annex A (Table A.2) weighting; frequencies in Hz.
+
+    ``H = Hh * Hl * Ht * Hs`` with
+      Hh(p) = 1 / (1 + sqrt(2) w1/p + (w1/p)^2)            band-limiting high-pass (Q1 = 1/sqrt 2)
+      Hl(p) = 1 / (1 + sqrt(2) p/w2 + (p/w2)^2)            band-limiting low-pass  (Q2 = 1/sqrt 2)
+      Ht(p) = (1 + p/w3) / (1 + p/(Q4 w4) + (p/w4)^2)      acceleration-velocity transition
+      Hs(p) = (1 + p/(Q5 w5) + (p/w5)^2) / (1 + p/(Q6 w6) + (p/w6)^2) * (w5/w6)^2   upward step
+    ``f5 = f6 = None`` means no upward step (Hs = 1).
+    """
+
+    name: str
+    f1: float
+    f2: float
+    f3: float
+    f4: float
+    q4: float
+    f5: float | None = None
+    q5: float = 1.0
+    f6: float | None = None
+    q6: float = 1.0
+    gain: float = 1.0
+
+
+#: Wk: vertical (z) seat, Wd: horizontal (x, y), We: rotational (roll, pitch, yaw).
+WEIGHTINGS: dict[str, WeightingParams] = {
+    "Wk": WeightingParams("Wk", 0.4, 100.0, 12.5, 12.5, 0.63, 2.37, 0.91, 3.35, 0.91),
+    "Wd": WeightingParams("Wd", 0.4, 100.0, 2.0, 2.0, 0.63),
+    "We": WeightingParams("We", 0.4, 100.0, 1.0, 1.0, 0.63),
+}
+
+_SQRT2 = math.sqrt(2.0)
+
+
+def _params(weighting: str | WeightingParams) -> WeightingParams:
+    if isinstance(weighting, WeightingParams):
+        return weighting
+    try:
+        return WEIGHTINGS[weighting]
+    except KeyError:
+        raise ValueError(f"unknown weighting {weighting!r}; known: {sorted(WEIGHTINGS)}") from None
+
+
+def _analogue_sections(p: WeightingParams) -> list[tuple[tuple[float, float, float], tuple[float, float, float],
+                                                           float]]:
+    """Second-order analogue sections ``(b2, b1, b0), (a2, a1, a0)`` in ``s``, with a warp frequency (Hz).
+
+    ``H(s) = (b2 s^2 + b1 s + b0) / (a2 s^2 + a1 s + a0)`` for each section.
+    """
+    w1 = 2.0 * math.pi * p.f1
+    w2 = 2.0 * math.pi * p.f2
+    w3 = 2.0 * math.pi * p.f3
+    w4 = 2.0 * math.pi * p.f4
+    secs = [
+        # high-pass: s^2 / (s^2 + sqrt2 w1 s + w1^2)
+        ((1.0, 0.0, 0.0), (1.0, _SQRT2 * w1, w1 * w1), p.f1),
+        # low-pass: w2^2 / (s^2 + sqrt2 w2 s + w2^2)
+        ((0.0, 0.0, w2 * w2), (1.0, _SQRT2 * w2, w2 * w2), p.f2),
+        # a-v transition: (1 + s/w3) / (1 + s/(Q4 w4) + s^2/w4^2), multiplied through by w4^2
+        ((0.0, w4 * w4 / w3, w4 * w4), (1.0, w4 / p.q4, w4 * w4), p.f4),
+    ]
+    if p.f5 is not None and p.f6 is not None:
+        w5 = 2.0 * math.pi * p.f5
+        w6 = 2.0 * math.pi * p.f6
+        # (s^2 + w5/Q5 s + w5^2) / (s^2 + w6/Q6 s + w6^2): DC gain (w5/w6)^2, high-frequency gain 1
+        secs.append(((1.0, w5 / p.q5, w5 * w5), (1.0, w6 / p.q6, w6 * w6), math.sqrt(p.f5 * p.f6)))
+    return secs
+
+
+def weighting_response(weighting: str | WeightingParams, f_hz: float | Iterable[float] | FloatArray
+                       ) -> NDArray[np.complex128]:
+    """Complex analogue frequency response ``H(j 2 pi f)`` of an ISO 2631-1 weighting."""
+    p = _params(weighting)
+    f = np.atleast_1d(np.asarray(f_hz, dtype=np.float64))
+    s = 2j * math.pi * f
+    h = np.full(f.shape, p.gain, dtype=np.complex128)
+    for (b2, b1, b0), (a2, a1, a0), _ in _analogue_sections(p):
+        h *= (b2 * s * s + b1 * s + b0) / (a2 * s * s + a1 * s + a0)
+    return h
+
+
+def weighting_magnitude(weighting: str | WeightingParams, f_hz: float | Iterable[float] | FloatArray
+                        ) -> FloatArray:
+    """Magnitude ``|H(j 2 pi f)|`` of the analogue weighting (the factor of ISO 2631-1 Tables 3 and 4)."""
+    return np.abs(weighting_response(weighting, f_hz))
+
+
+def weighting_sos(weighting: str | WeightingParams, fs_hz: float) -> FloatArray:
+    """Digital second-order sections (n, 6) ``[b0, b1, b2, 1, a1, a2]`` for sample rate ``fs_hz``.
+
+    Each analogue section is mapped by the bilinear transform, pre-warped at its own characteristic
+    frequency (f1, f2, f4, sqrt(f5 f6)) so that frequency is reproduced exactly.  A warp frequency
+    above 0.4 fs (the 100 Hz band limit at fs < 250 Hz) is clamped to 0.4 fs: the digital filter then
+    stays within a few per cent of the analogue weighting up to about fs/4.
+    """
+    if fs_hz <= 0.0:
+        raise ValueError("fs_hz must be > 0")
+    p = _params(weighting)
+    rows = []
+    for i, ((b2, b1, b0), (a2, a1, a0), f_w) in enumerate(_analogue_sections(p)):
+        f_warp = min(f_w, 0.4 * fs_hz)
+        w_warp = 2.0 * math.pi * f_warp
+        c = w_warp / math.tan(w_warp / (2.0 * fs_hz))  # s = c (z - 1) / (z + 1)
+        c2 = c * c
+        B0 = b2 * c2 + b1 * c + b0
+        B1 = 2.0 * (b0 - b2 * c2)
+        B2 = b2 * c2 - b1 * c + b0
+        A0 = a2 * c2 + a1 * c + a0
+        A1 = 2.0 * (a0 - a2 * c2)
+        A2 = a2 * c2 - a1 * c + a0
+        g = p.gain if i == 0 else 1.0
+        rows.append([g * B0 / A0, g * B1 / A0, g * B2 / A0, 1.0, A1 / A0, A2 / A0])
+    return np.asarray(rows, dtype=np.float64)
+
+
+@njit(cache=True)
+def _sosfilt_kernel(sos: FloatArray, x: FloatArray, zi: FloatArray, y: FloatArray) -> None:  # pragma: no cover
+    """Cascade of biquads, transposed direct form II; ``zi`` (n_sections, 2) is updated in place."""
+    n_sec = sos.shape[0]
+    for k in range(x.shape[0]):
+        v = x[k]
+        for i in range(n_sec):
+            b0 = sos[i, 0]
+            b1 = sos[i, 1]
+            b2 = sos[i, 2]
+            a1 = sos[i, 4]
+            a2 = sos[i, 5]
+            out = b0 * v + zi[i, 0]
+            zi[i, 0] = b1 * v - a1 * out + zi[i, 1]
+            zi[i, 1] = b2 * v - a2 * out
+            v = out
+        y[k] = v
+
+
+def _steady_state(sos: FloatArray, x0: float) -> FloatArray:
+    """Filter state for a constant input ``x0`` held since t = -inf (no start-up transient)."""
+    zi = np.zeros((sos.shape[0], 2))
+    v = x0
+    for i in range(sos.shape[0]):
+        b0, b1, b2, _, a1, a2 = sos[i]
+        g = (b0 + b1 + b2) / (1.0 + a1 + a2)
+        out = g * v
+        zi[i, 1] = b2 * v - a2 * out
+        zi[i, 0] = b1 * v - a1 * out + zi[i, 1]
+        v = out
+    return zi
+
+
+def weight_signal(x: ArrayLikeF, fs_hz: float, weighting: str | WeightingParams = "Wk",
+                  steady_start: bool = True) -> FloatArray:
+    """Frequency-weight a sampled signal (time domain, causal) with an ISO 2631-1 weighting.
+
+    ``steady_start`` starts the filters in the steady state of the first sample, so a constant offset
+    (sensor bias) causes no start-up transient; with False the state starts at zero.
+    """
+    xa = np.ascontiguousarray(np.asarray(x, dtype=np.float64))
+    if xa.ndim != 1:
+        raise ValueError("x must be one-dimensional")
+    sos = weighting_sos(weighting, fs_hz)
+    y = np.empty_like(xa)
+    if xa.size == 0:
+        return y
+    zi = _steady_state(sos, float(xa[0])) if steady_start else np.zeros((sos.shape[0], 2))
+    _sosfilt_kernel(sos, xa, zi, y)
+    return y
+
+
+# --------------------------------------------------------------------------------------------------
+# Run traces and metrics
+# --------------------------------------------------------------------------------------------------
+
+@dataclass
+class RunTrace:
+    """Time series of one run, sampled uniformly; corner order FL, FR, RL, RR (CONVENTIONS.md).
+
+    Produced by the simulator and the log report; consumed by :func:`trace_metrics` and ``figures``.
+    """
+
+    t_s: FloatArray                      # (n,) sample times, uniform
+    heave_mps2: FloatArray               # (n,) body heave acceleration at the CoG
+    roll_radps2: FloatArray              # (n,) body roll angular acceleration
+    pitch_radps2: FloatArray             # (n,) body pitch angular acceleration
+    corner_accel_mps2: FloatArray        # (n, 4) body vertical acceleration above each damper
+    ref_accel_mps2: FloatArray | None    # (n, 4) reference-model acceleration per corner, or None
+    travel_m: FloatArray                 # (n, 4) suspension travel from static ride height
+    tyre_force_n: FloatArray             # (n, 4) dynamic tyre force (deviation from static load)
+    static_load_n: FloatArray            # (4,) static tyre load per corner
+    step: FloatArray                     # (n, 4) stepper position (steps) per corner
+    error_mps2: FloatArray | None        # (n, 4) model-following tracking error e, or None
+    controller: str = ""
+    speed_kmh: float = 0.0
+    road: str = ""
+
+    @property
+    def fs_hz(self) -> float:
+        """Sample rate from ``t_s`` (median sample interval)."""
+        return sample_rate(self.t_s)
+
+
+def sample_rate(t_s: ArrayLikeF) -> float:
+    """Sample rate of a uniformly sampled time vector; raises ValueError if it is not uniform."""
+    t = np.asarray(t_s, dtype=np.float64)
+    if t.size < 2:
+        raise ValueError("need at least two samples to infer the sample rate")
+    dt = np.diff(t)
+    med = float(np.median(dt))
+    if med <= 0.0 or float(np.max(np.abs(dt - med))) > 1e-3 * med + 1e-12:
+        raise ValueError("t_s is not uniformly sampled")
+    return 1.0 / med
+
+
+METRIC_KEYS: tuple[str, ...] = (
+    "heave_rms_mps2",
+    "roll_rms_radps2",
+    "pitch_rms_radps2",
+    "heave_wk_rms_mps2",
+    "travel_rms_mm",
+    "travel_max_mm",
+    "tyre_load_rms_ratio",
+    "steps_per_s",
+    "tracking_rms_mps2",
+)
+
+
+def rms(x: ArrayLikeF) -> float:
+    """Root mean square over all elements (no mean removal)."""
+    a = np.asarray(x, dtype=np.float64)
+    if a.size == 0:
+        raise ValueError("rms of an empty array")
+    return float(np.sqrt(np.mean(a * a)))
+
+
+def _corners(name: str, a: ArrayLikeF, n: int) -> FloatArray:
+    arr = np.asarray(a, dtype=np.float64)
+    if arr.ndim == 1:
+        arr = arr[:, None]
+    if arr.ndim != 2 or arr.shape[0] != n:
+        raise ValueError(f"{name} must have shape (n, corners) with n = {n}, got {arr.shape}")
+    return arr
+
+
+def ride_metrics(heave_mps2: ArrayLikeF, roll_radps2: ArrayLikeF, pitch_radps2: ArrayLikeF,
+                 travel_m: ArrayLikeF, tyre_force_n: ArrayLikeF, static_load_n: ArrayLikeF,
+                 step: ArrayLikeF, error_mps2: ArrayLikeF | None, fs_hz: float,
+                 settle_s: float = 0.0) -> dict[str, float | None]:
+    """Ride metrics of one run (see docs/metrics.md); returns exactly the keys of :data:`METRIC_KEYS`.
+
+    The first ``settle_s`` seconds are skipped; the Wk weighting runs over the whole record first so
+    its start-up transient falls into the skipped part.  Per-corner arrays are (n, 4) (any number of
+    corners is accepted); ``tyre_force_n`` is the dynamic tyre force, ``static_load_n`` (corners,).
+    """
+    if fs_hz <= 0.0:
+        raise ValueError("fs_hz must be > 0")
+    heave = np.asarray(heave_mps2, dtype=np.float64)
+    n = heave.shape[0]
+    roll = np.asarray(roll_radps2, dtype=np.float64)
+    pitch = np.asarray(pitch_radps2, dtype=np.float64)
+    if heave.ndim != 1 or roll.shape != (n,) or pitch.shape != (n,):
+        raise ValueError("heave, roll and pitch must be 1-D arrays of equal length")
+    travel = _corners("travel_m", travel_m, n)
+    tyre = _corners("tyre_force_n", tyre_force_n, n)
+    steps = _corners("step", step, n)
+    static = np.asarray(static_load_n, dtype=np.float64).reshape(-1)
+    if static.shape[0] != tyre.shape[1]:
+        raise ValueError("static_load_n must have one entry per corner of tyre_force_n")
+    if np.any(static <= 0.0):
+        raise ValueError("static_load_n must be > 0")
+    i0 = round(settle_s * fs_hz) if settle_s > 0.0 else 0
+    if i0 >= n - 1:
+        raise ValueError(f"settle_s = {settle_s} s leaves fewer than two samples of {n}")
+
+    heave_wk = weight_signal(heave, fs_hz, "Wk")
+    sl = slice(i0, n)
+    tyre_ratio = np.sqrt(np.mean(tyre[sl] ** 2, axis=0)) / static
+    moved = np.sum(np.abs(np.diff(steps[sl], axis=0)), axis=0)  # total steps moved per corner
+    duration_s = (n - i0 - 1) / fs_hz
+    tracking: float | None = None
+    if error_mps2 is not None:
+        tracking = rms(_corners("error_mps2", error_mps2, n)[sl])
+    return {
+        "heave_rms_mps2": rms(heave[sl]),
+        "roll_rms_radps2": rms(roll[sl]),
+        "pitch_rms_radps2": rms(pitch[sl]),
+        "heave_wk_rms_mps2": rms(heave_wk[sl]),
+        "travel_rms_mm": 1e3 * rms(travel[sl]),
+        "travel_max_mm": 1e3 * float(np.max(np.abs(travel[sl]))),
+        "tyre_load_rms_ratio": float(np.mean(tyre_ratio)),
+        "steps_per_s": float(np.mean(moved)) / duration_s,
+        "tracking_rms_mps2": tracking,
+    }
+
+
+def trace_metrics(trace: RunTrace, settle_s: float = 0.0) -> dict[str, Any]:
+    """:func:`ride_metrics` of a :class:`RunTrace`, plus its ``controller``, ``speed_kmh`` and ``road``."""
+    out: dict[str, Any] = {"controller": trace.controller, "speed_kmh": trace.speed_kmh, "road": trace.road}
+    out.update(ride_metrics(trace.heave_mps2, trace.roll_radps2, trace.pitch_radps2, trace.travel_m,
+                            trace.tyre_force_n, trace.static_load_n, trace.step, trace.error_mps2,
+                            trace.fs_hz, settle_s=settle_s))
+    return out
+
+
+# --------------------------------------------------------------------------------------------------
+# Gap closed between the best passive setting and the active skyhook
+# --------------------------------------------------------------------------------------------------
+
+PASSIVE_PREFIX = "passive-"
+ACTIVE_NAME = "active-skyhook"
+
+
+def gap_closed(value: float | None, best_passive: float | None, active: float | None) -> float | None:
+    """``(best_passive - value) / (best_passive - active)``: 0 = best passive, 1 = active skyhook.
+
+    None when an input is None or not finite, or when best passive and active are equal.
+    """
+    if value is None or best_passive is None or active is None:
+        return None
+    if not all(math.isfinite(v) for v in (value, best_passive, active)):
+        return None
+    den = best_passive - active
+    if abs(den) <= 1e-12 * max(abs(best_passive), abs(active), 1e-300):
+        return None
+    return (best_passive - value) / den
+
+
+def fill_gap_closed(results: Sequence[MutableMapping[str, Any]], key: str = "heave_rms_mps2",
+                    key_wk: str = "heave_wk_rms_mps2") -> Sequence[MutableMapping[str, Any]]:
+    """Set ``gap_closed`` (from ``key``) and ``gap_closed_wk`` (from ``key_wk``) on every result dict.
+
+    Rows are grouped by ``(speed_kmh, road)``; within a group the reference is the minimum over the
+    controllers whose name starts with ``passive-`` and the ``active-skyhook`` row.  None where a
+    reference is missing.  Modifies the dicts in place and returns ``results``.
+    """
+    groups: dict[tuple[Any, Any], list[MutableMapping[str, Any]]] = {}
+    for r in results:
+        groups.setdefault((r.get("speed_kmh"), r.get("road")), []).append(r)
+    for rows in groups.values():
+        for k, out_key in ((key, "gap_closed"), (key_wk, "gap_closed_wk")):
+            passive = [float(r[k]) for r in rows
+                       if str(r.get("controller", "")).startswith(PASSIVE_PREFIX) and r.get(k) is not None]
+            active_vals = [float(r[k]) for r in rows
+                           if r.get("controller") == ACTIVE_NAME and r.get(k) is not None]
+            best = min(passive) if passive else None
+            active = active_vals[0] if active_vals else None
+            for r in rows:
+                r[out_key] = gap_closed(r.get(k), best, active)
+    return results
+
+
+# --------------------------------------------------------------------------------------------------
+# Spectra
+# --------------------------------------------------------------------------------------------------
+
+
+def welch_psd(x: ArrayLikeF, fs_hz: float, nperseg: int | None = None) -> tuple[FloatArray, FloatArray]:
+    """One-sided power spectral density by Welch's method: Hann window, 50 % overlap, mean removed.
+
+    ``nperseg`` defaults to the largest power of two <= min(n, 8 s of data).  Returns ``(f_hz, psd)``
+    in (unit)^2/Hz; the integral of psd over f equals the variance of x.
+    """
+    a = np.asarray(x, dtype=np.float64)
+    if a.ndim != 1 or a.size < 2:
+        raise ValueError("x must be a 1-D array of at least two samples")
+    n = a.size
+    if nperseg is None:
+        target = min(n, max(2, int(8.0 * fs_hz)))
+        nperseg = 1 << (target.bit_length() - 1)
+    nperseg = min(int(nperseg), n)
+    if nperseg < 2:
+        raise ValueError("nperseg must be >= 2")
+    step = nperseg - nperseg // 2
+    win = 0.5 - 0.5 * np.cos(2.0 * np.pi * np.arange(nperseg) / nperseg)  # periodic Hann
+    scale = 1.0 / (fs_hz * np.sum(win * win))
+    n_seg = 1 + (n - nperseg) // step
+    acc = np.zeros(nperseg // 2 + 1)
+    for k in range(n_seg):
+        seg = a[k * step:k * step + nperseg]
+        seg = (seg - seg.mean()) * win
+        acc += np.abs(np.fft.rfft(seg)) ** 2
+    psd = acc * scale / n_seg
+    if nperseg % 2 == 0:
+        psd[1:-1] *= 2.0
+    else:
+        psd[1:] *= 2.0
+    f = np.fft.rfftfreq(nperseg, 1.0 / fs_hz).astype(np.float64)
+    return f, psd
+
+
+# --------------------------------------------------------------------------------------------------
+# Results table
+# --------------------------------------------------------------------------------------------------
+
+TABLE_COLUMNS: tuple[tuple[str, str, str], ...] = (
+    # (result key, header, format)
+    ("controller", "controller", "s"),
+    ("speed_kmh", "speed_kmh", ".0f"),
+    ("road", "road", "s"),
+    ("heave_rms_mps2", "heave[m/s2]", ".4f"),
+    ("roll_rms_radps2", "roll[rad/s2]", ".4f"),
+    ("pitch_rms_radps2", "pitch[rad/s2]", ".4f"),
+    ("heave_wk_rms_mps2", "heave_wk[m/s2]", ".4f"),
+    ("travel_rms_mm", "travel_rms[mm]", ".2f"),
+    ("travel_max_mm", "travel_max[mm]", ".2f"),
+    ("tyre_load_rms_ratio", "tyre_load", ".4f"),
+    ("steps_per_s", "steps/s", ".2f"),
+    ("tracking_rms_mps2", "tracking[m/s2]", ".4f"),
+    ("gap_closed", "gap_closed", ".3f"),
+    ("gap_closed_wk", "gap_closed_wk", ".3f"),
+    ("aligned", "aligned", "s"),
+)
+
+
+def _cell(value: Any, fmt: str) -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if fmt != "s" and isinstance(value, int | float | np.floating | np.integer):
+        v = float(value)
+        return format(v, fmt) if math.isfinite(v) else str(v)
+    return str(value)
+
+
+def format_table(results: Iterable[Mapping[str, Any]]) -> str:
+    """Plain-text table, one row per result dict (controller and speed), in the given order.
+
+    Missing keys and None are shown as ``-``; booleans (``aligned``) as yes/no.
+    """
+    rows = [[_cell(r.get(k), fmt) for k, _, fmt in TABLE_COLUMNS] for r in results]
+    headers = [h for _, h, _ in TABLE_COLUMNS]
+    widths = [max([len(h)] + [len(row[i]) for row in rows]) for i, h in enumerate(headers)]
+    left = {0, 2}
+
+    def line(cells: Sequence[str]) -> str:
+        return "  ".join(c.ljust(w) if i in left else c.rjust(w) for i, (c, w) in enumerate(zip(cells, widths,
+                                                                                               strict=True)))
+
+    out = [line(headers), "  ".join("-" * w for w in widths)]
+    out += [line(row) for row in rows]
+    return "\n".join(out).rstrip() + "\n"
