@@ -1,0 +1,482 @@
+"""The plant: 7-DOF full vehicle with Table 2 dampers, one fixed-step RK4 kernel.
+
+Used without any bus by the offline simulator (1 kHz) and by the real-time emulator; both call
+``plant_step``. Equations, parameters and assumptions: docs/plant.md.
+
+Coordinates (ISO 8855 axes: x forward, y left, z up), all about the static equilibrium at the
+plant's load, so the zero state is at rest on a flat road:
+heave z (m, at the sprung CG, up), roll phi (rad, positive = left side up), pitch theta (rad,
+positive = nose down), wheel heights z_w (m, up). Body height above corner i:
+``z_b,i = z + y_i phi - x_i theta`` with (x_i, y_i) the corner position relative to the CG.
+"""
+
+from __future__ import annotations
+
+import math
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from numba import njit
+
+from affosmc.emulator.road import road_at_wheel
+from affosmc.firmware_model.damper_map import MAP_FORCE_N, MAP_SPEED_MPS, STEP_MAX
+
+GRAVITY_MPS2 = 9.80665
+
+# ---- state vector x (N_X float64) ----
+X_Z = 0  # heave (m)
+X_ROLL = 1  # roll (rad)
+X_PITCH = 2  # pitch (rad)
+X_ZW = 3  # 4 wheel heights (m), FL FR RL RR
+X_VZ = 7  # heave velocity (m/s)
+X_VROLL = 8  # roll rate (rad/s)
+X_VPITCH = 9  # pitch rate (rad/s)
+X_VZW = 10  # 4 wheel velocities (m/s)
+X_VALVE = 14  # 4 effective valve positions (fractional step 0..8)
+N_X = 18
+
+# ---- input u (4, 2) ----
+U_STEP = 0  # stepper's actual step 0..8
+U_ACTIVE_N = 1  # ideal active force at the wheel (N), damper sign convention
+
+# ---- outputs y (N_Y_BUF float64; y[Y_SCRATCH:] is kernel scratch) ----
+Y_AZ = 0  # heave acceleration (m/s^2)
+Y_AROLL = 1  # roll acceleration (rad/s^2)
+Y_APITCH = 2  # pitch acceleration (rad/s^2)
+Y_ACC = 3  # 4 body vertical accelerations above the dampers (m/s^2, gravity removed)
+Y_VEL = 7  # 4 body vertical velocities above the dampers (m/s)
+Y_STROKE = 11  # 4 damper strokes as the sensor sees them (m, extension +, 0 = curb ride height)
+Y_PISTON_V = 15  # 4 piston speeds (m/s, rebound +)
+Y_FTYRE_DYN = 19  # 4 dynamic tyre forces (N, contact force minus static)
+Y_FTYRE_STATIC = 23  # 4 static tyre loads (N)
+Y_FDAMPER = 27  # 4 damper forces at the piston (N, rebound +)
+Y_ROAD = 31  # 4 road heights under the wheels (m)
+N_Y = 35
+Y_SCRATCH = N_Y
+N_Y_BUF = N_Y + 5 * N_X  # length of the y array passed to plant_step
+
+# ---- parameter array p ----
+P_MS = 0  # sprung mass (kg)
+P_IXX = 1  # sprung roll inertia about the CG (kg m^2)
+P_IYY = 2  # sprung pitch inertia about the CG (kg m^2)
+P_VEPS = 3  # friction smoothing speed (m/s)
+P_TVALVE = 4  # valve lag T (s)
+P_MTOTAL = 5  # total vehicle mass (kg)
+P_X = 8  # 4 corner x relative to the sprung CG (m, forward +)
+P_Y = 12  # 4 corner y relative to the sprung CG (m, left +)
+P_MW = 16  # 4 unsprung masses (kg)
+P_KS = 20  # 4 spring wheel rates (N/m)
+P_KARB = 24  # 4 anti-roll bar rates (N/m on the left-right deflection difference)
+P_KT = 28  # 4 tyre radial stiffnesses (N/m)
+P_CT = 32  # 4 tyre radial damping (N s/m)
+P_R = 36  # 4 installation ratios (damper stroke / wheel travel)
+P_GAIN = 40  # 4 damper force factors (1 + deviation)
+P_FC = 44  # 4 dry friction forces at the piston (N)
+P_FT_STATIC = 48  # 4 static tyre loads (N)
+P_STROKE0 = 52  # 4 static stroke offsets vs curb ride height (m, <= 0 when loaded)
+N_P = 56
+
+CORNERS = ("FL", "FR", "RL", "RR")
+
+
+# ---- fast Table 2 map (same values as firmware_model.damper_map.phi) ----
+# Every breakpoint of the map is a multiple of 0.01 m/s, so a 0.01 m/s cell lies inside one
+# segment: the segment index is a table look-up instead of a search.
+_SEG_CELL_MPS = 0.01
+
+
+def _segment_lut() -> np.ndarray:
+    sp = MAP_SPEED_MPS
+    n_cells = round((sp[-1] - sp[0]) / _SEG_CELL_MPS)
+    lut = np.empty(n_cells, dtype=np.int64)
+    for c in range(n_cells):
+        mid = sp[0] + (c + 0.5) * _SEG_CELL_MPS
+        lut[c] = min(max(int(np.searchsorted(sp, mid)) - 1, 0), sp.size - 2)
+    return lut
+
+
+_SEG_LUT = _segment_lut()
+_SEG_V0 = float(MAP_SPEED_MPS[0])
+_MAP_SPEED = MAP_SPEED_MPS.copy()
+_MAP_FORCE = MAP_FORCE_N.copy()
+
+
+@njit(cache=True, inline="always")
+def _tanh(a: float) -> float:
+    """tanh (exact to rounding), cheaper than libm's for the friction term."""
+    if a > 20.0:
+        return 1.0
+    if a < -20.0:
+        return -1.0
+    e = math.exp(2.0 * a)
+    return (e - 1.0) / (e + 1.0)
+
+
+@njit(cache=True, error_model="numpy")
+def damper_map_force(step: float, v_mps: float) -> float:
+    """Table 2 force (N) at a fractional step and piston speed; equals damper_map.phi."""
+    s = min(max(step, 0.0), float(STEP_MAX))
+    k = min(int(s), STEP_MAX - 1)
+    a = s - k
+    c = int((v_mps - _SEG_V0) / _SEG_CELL_MPS) if v_mps > _SEG_V0 else 0
+    i = _SEG_LUT[min(c, _SEG_LUT.size - 1)]
+    sp = _MAP_SPEED
+    w = (v_mps - sp[i]) / (sp[i + 1] - sp[i])
+    f = _MAP_FORCE
+    lo = f[k, i] + w * (f[k, i + 1] - f[k, i])
+    hi = f[k + 1, i] + w * (f[k + 1, i + 1] - f[k + 1, i])
+    return lo + a * (hi - lo)
+
+
+# ------------------------------------------------------------------ parameters
+
+
+def load_vehicle(path: str | Path | None = None) -> dict[str, Any]:
+    """Vehicle parameters from a YAML file (default: the packaged ``vehicle.yaml``)."""
+    if path is None:
+        text = resources.files("affosmc.emulator").joinpath("vehicle.yaml").read_text("utf-8")
+    else:
+        text = Path(path).read_text("utf-8")
+    data = yaml.safe_load(text)
+    if not isinstance(data, dict):
+        raise ValueError("vehicle: top level must be a mapping")
+    return data
+
+
+def _get(vehicle: dict[str, Any], key: str, lo: float | None = 0.0, lo_open: bool = True,
+         hi: float | None = None) -> float:
+    """Number at dotted ``key``; ValueError naming the key when missing or out of range."""
+    node: Any = vehicle
+    for part in key.split("."):
+        if not isinstance(node, dict) or part not in node:
+            raise ValueError(f"vehicle: missing key '{key}'")
+        node = node[part]
+    if isinstance(node, bool) or not isinstance(node, (int, float)) or not math.isfinite(node):
+        raise ValueError(f"vehicle: key '{key}' must be a finite number, got {node!r}")
+    val = float(node)
+    if lo is not None and (val <= lo if lo_open else val < lo):
+        raise ValueError(f"vehicle: key '{key}' must be {'>' if lo_open else '>='} {lo}, got {val}")
+    if hi is not None and val > hi:
+        raise ValueError(f"vehicle: key '{key}' must be <= {hi}, got {val}")
+    return val
+
+
+def _per_corner(value: float | np.ndarray | list[float], name: str, lo: float, lo_open: bool
+                ) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 0:
+        arr = np.full(4, float(arr))
+    if arr.shape != (4,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be a finite scalar or 4 values (FL FR RL RR), got {value!r}")
+    if np.any(arr <= lo) if lo_open else np.any(arr < lo):
+        raise ValueError(f"{name} must be {'>' if lo_open else '>='} {lo}, got {arr.tolist()}")
+    return arr
+
+
+def _axle(vehicle: dict[str, Any], key: str) -> np.ndarray:
+    """Per-corner array from a front/rear pair of keys 'suspension.{front,rear}.<key>'."""
+    f = _get(vehicle, f"suspension.front.{key}")
+    r = _get(vehicle, f"suspension.rear.{key}")
+    return np.array([f, f, r, r])
+
+
+def _curb(vehicle: dict[str, Any]) -> dict[str, Any]:
+    """Curb-load quantities shared by the builders."""
+    m = _get(vehicle, "geometry.curb_mass_kg")
+    wb = _get(vehicle, "geometry.wheelbase_m")
+    tf = _get(vehicle, "geometry.track_front_m")
+    tr = _get(vehicle, "geometry.track_rear_m")
+    ff = _get(vehicle, "geometry.front_weight_fraction", hi=0.9)
+    mwf = _get(vehicle, "mass.unsprung_front_kg")
+    mwr = _get(vehicle, "mass.unsprung_rear_kg")
+    mw = np.array([mwf, mwf, mwr, mwr])
+    ft_static = m * GRAVITY_MPS2 * np.array([ff, ff, 1.0 - ff, 1.0 - ff]) / 2.0
+    ms_corner = ft_static / GRAVITY_MPS2 - mw
+    if np.any(ms_corner <= 0.0):
+        raise ValueError("vehicle: key 'mass.unsprung_front_kg'/'mass.unsprung_rear_kg' exceeds the corner load")
+    ms = float(ms_corner.sum())
+    a_s = float((ms_corner[2] + ms_corner[3]) * wb / ms)  # sprung CG behind the front axle
+    x_behind = np.array([0.0, 0.0, wb, wb])
+    y_left = np.array([tf / 2, -tf / 2, tr / 2, -tr / 2])
+    return {"m": m, "wb": wb, "mw": mw, "ft_static": ft_static, "ms_corner": ms_corner, "ms": ms,
+            "a_s": a_s, "x_behind": x_behind, "y_left": y_left,
+            "t": np.array([tf, tf, tr, tr])}
+
+
+def nominal_corner_params(vehicle: dict[str, Any]) -> dict[str, Any]:
+    """Per-corner quantities of the controller's nominal model (curb load, no deviation).
+
+    Keys: ``sprung_mass_kg`` (4), ``wheel_rate_npm`` (4, spring at the wheel),
+    ``installation_ratio`` (4), ``valve_lag_s`` (float), ``unsprung_mass_kg`` (4),
+    ``tyre_rate_npm`` (4).
+    """
+    c = _curb(vehicle)
+    kt = _get(vehicle, "tyre.radial_stiffness_npm")
+    return {
+        "sprung_mass_kg": c["ms_corner"].copy(),
+        "wheel_rate_npm": _axle(vehicle, "wheel_rate_npm"),
+        "installation_ratio": _axle(vehicle, "installation_ratio"),
+        "valve_lag_s": _get(vehicle, "damper.valve_lag_s"),
+        "unsprung_mass_kg": c["mw"].copy(),
+        "tyre_rate_npm": np.full(4, kt),
+    }
+
+
+def _stiffness(x_fwd: np.ndarray, y_left: np.ndarray, ks: np.ndarray, karb: np.ndarray,
+               kt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Linear 7x7 stiffness K over (z, phi, theta, z_w0..3) and the 4x7 deflection map D."""
+    D = np.zeros((4, 7))
+    for i in range(4):
+        D[i, :3] = (1.0, y_left[i], -x_fwd[i])
+        D[i, 3 + i] = -1.0
+    K = D.T @ np.diag(ks) @ D
+    for left, right in ((0, 1), (2, 3)):
+        diff = D[left] - D[right]
+        K += karb[left] * np.outer(diff, diff)
+    K[3:, 3:] += np.diag(kt)
+    return K, D
+
+
+def build_plant_params(vehicle: dict[str, Any], load_kg: float | None = None,
+                       damper_deviation: float | np.ndarray | None = None,
+                       friction_n: float | np.ndarray | None = None) -> np.ndarray:
+    """Flat float64 parameter array (index constants ``P_*``) of the plant.
+
+    ``load_kg``: the plant's TOTAL mass (default: curb mass); the part above curb is added to
+    the sprung mass at ``load.*`` and changes the CG, the inertias, the corner loads and the
+    static strokes. ``damper_deviation``: force factor minus one per damper (scalar or 4;
+    default ``damper.deviation``). ``friction_n``: dry friction per damper at the piston
+    (scalar or 4; default ``damper.friction_n``).
+    """
+    c = _curb(vehicle)
+    m_max = _get(vehicle, "load.max_total_mass_kg")
+    m_tot = c["m"] if load_kg is None else float(load_kg)
+    if not (math.isfinite(m_tot) and c["m"] <= m_tot <= m_max):
+        raise ValueError(f"load_kg must be between the curb mass {c['m']} and "
+                         f"load.max_total_mass_kg {m_max}, got {load_kg!r}")
+    m_load = m_tot - c["m"]
+    ixx0 = _get(vehicle, "mass.roll_inertia_kgm2")
+    iyy0 = _get(vehicle, "mass.pitch_inertia_kgm2")
+    h_s = _get(vehicle, "geometry.sprung_cg_height_m")
+    xl = _get(vehicle, "load.x_behind_front_axle_m", lo=None)
+    yl = _get(vehicle, "load.y_left_m", lo=None)
+    zl = _get(vehicle, "load.z_m", lo=0.0, lo_open=False)
+    kx = _get(vehicle, "load.radius_of_gyration_x_m", lo=0.0, lo_open=False)
+    ky = _get(vehicle, "load.radius_of_gyration_y_m", lo=0.0, lo_open=False)
+    ks = _axle(vehicle, "wheel_rate_npm")
+    r = _axle(vehicle, "installation_ratio")
+    if np.any(r > 1.5):
+        raise ValueError("vehicle: key 'suspension.*.installation_ratio' must be <= 1.5")
+    karb = np.array([
+        _get(vehicle, "suspension.front.arb_roll_stiffness_nmprad", lo=0.0, lo_open=False),
+        _get(vehicle, "suspension.rear.arb_roll_stiffness_nmprad", lo=0.0, lo_open=False),
+    ]).repeat(2) / c["t"] ** 2
+    kt = np.full(4, _get(vehicle, "tyre.radial_stiffness_npm"))
+    ct = np.full(4, _get(vehicle, "tyre.radial_damping_nspm", lo=0.0, lo_open=False))
+    veps = _get(vehicle, "damper.friction_v_eps_mps")
+    tvalve = _get(vehicle, "damper.valve_lag_s")
+    if damper_deviation is None:
+        dev_node = vehicle.get("damper", {}).get("deviation")
+        if dev_node is None:
+            raise ValueError("vehicle: missing key 'damper.deviation'")
+        dev = _per_corner(dev_node, "vehicle: key 'damper.deviation'", -1.0, True)
+    else:
+        dev = _per_corner(damper_deviation, "damper_deviation", -1.0, True)
+    if friction_n is None:
+        fc = np.full(4, _get(vehicle, "damper.friction_n", lo=0.0, lo_open=False))
+    else:
+        fc = _per_corner(friction_n, "friction_n", 0.0, False)
+
+    # Static solve of the added load on the linear model, in curb-CG coordinates.
+    x_fwd0 = c["a_s"] - c["x_behind"]
+    K, D = _stiffness(x_fwd0, c["y_left"], ks, karb, kt)
+    w = m_load * GRAVITY_MPS2
+    F = np.zeros(7)
+    F[:3] = (-w, -w * yl, w * (c["a_s"] - xl))
+    dq = np.linalg.solve(K, F)
+    ft_static = c["ft_static"] - kt * dq[3:]
+    stroke0 = r * (D @ dq)
+
+    # Loaded sprung mass, CG and inertias.
+    ms0 = c["ms"]
+    ms = ms0 + m_load
+    xcg = (ms0 * c["a_s"] + m_load * xl) / ms
+    ycg = (m_load * yl) / ms
+    zcg = (ms0 * h_s + m_load * zl) / ms
+    ixx = ixx0 + ms0 * (ycg**2 + (h_s - zcg) ** 2) + m_load * ((yl - ycg) ** 2 + (zl - zcg) ** 2 + kx**2)
+    iyy = (iyy0 + ms0 * ((c["a_s"] - xcg) ** 2 + (h_s - zcg) ** 2)
+           + m_load * ((xl - xcg) ** 2 + (zl - zcg) ** 2 + ky**2))
+
+    p = np.zeros(N_P)
+    p[P_MS] = ms
+    p[P_IXX] = ixx
+    p[P_IYY] = iyy
+    p[P_VEPS] = veps
+    p[P_TVALVE] = tvalve
+    p[P_MTOTAL] = m_tot
+    p[P_X:P_X + 4] = xcg - c["x_behind"]
+    p[P_Y:P_Y + 4] = c["y_left"] - ycg
+    p[P_MW:P_MW + 4] = c["mw"]
+    p[P_KS:P_KS + 4] = ks
+    p[P_KARB:P_KARB + 4] = karb
+    p[P_KT:P_KT + 4] = kt
+    p[P_CT:P_CT + 4] = ct
+    p[P_R:P_R + 4] = r
+    p[P_GAIN:P_GAIN + 4] = 1.0 + dev
+    p[P_FC:P_FC + 4] = fc
+    p[P_FT_STATIC:P_FT_STATIC + 4] = ft_static
+    p[P_STROKE0:P_STROKE0 + 4] = stroke0
+    if np.any(ft_static <= 0.0):
+        raise ValueError("load: key 'load.x_behind_front_axle_m'/'load.y_left_m' lifts a wheel at rest")
+    return p
+
+
+def make_state(step: float = 0.0) -> np.ndarray:
+    """Zero state (static equilibrium at rest) with all valves at ``step``."""
+    x = np.zeros(N_X)
+    x[X_VALVE:X_VALVE + 4] = step
+    return x
+
+
+def make_output() -> np.ndarray:
+    """Output array for ``plant_step`` (N_Y outputs followed by kernel scratch)."""
+    return np.zeros(N_Y_BUF)
+
+
+def make_input(step: float = 0.0) -> np.ndarray:
+    """Input array u (4, 2): stepper steps ``step``, no active force."""
+    u = np.zeros((4, 2))
+    u[:, U_STEP] = step
+    return u
+
+
+# ------------------------------------------------------------------ kernels
+
+
+@njit(cache=True, error_model="numpy")
+def _deriv(t_s: float, x: np.ndarray, u: np.ndarray, p: np.ndarray, road: np.ndarray,
+           dx: np.ndarray, y: np.ndarray, fill: bool) -> None:
+    """State derivative dx of x at t_s; with ``fill`` also the outputs y[:N_Y]."""
+    z = x[X_Z]
+    ph = x[X_ROLL]
+    th = x[X_PITCH]
+    vz = x[X_VZ]
+    vph = x[X_VROLL]
+    vth = x[X_VPITCH]
+    veps = p[P_VEPS]
+    inv_t = 1.0 / p[P_TVALVE]
+    fz = 0.0
+    mx = 0.0
+    my = 0.0
+    for i in range(4):
+        xi = p[P_X + i]
+        yi = p[P_Y + i]
+        zw = x[X_ZW + i]
+        vw = x[X_VZW + i]
+        d = z + yi * ph - xi * th - zw
+        j = i ^ 1
+        dj = z + p[P_Y + j] * ph - p[P_X + j] * th - x[X_ZW + j]
+        vb = vz + yi * vph - xi * vth
+        r = p[P_R + i]
+        v = r * (vb - vw)
+        fd = p[P_GAIN + i] * damper_map_force(x[X_VALVE + i], v) + p[P_FC + i] * _tanh(v / veps)
+        fs = p[P_KS + i] * d + p[P_KARB + i] * (d - dj) + r * fd + u[i, U_ACTIVE_N]
+        zr, vr = road_at_wheel(road, i, t_s)
+        fst = p[P_FT_STATIC + i]
+        ft = fst + p[P_KT + i] * (zr - zw) + p[P_CT + i] * (vr - vw)
+        if ft < 0.0:
+            ft = 0.0
+        fz -= fs
+        mx -= yi * fs
+        my += xi * fs
+        dx[X_ZW + i] = vw
+        dx[X_VZW + i] = (fs + ft - fst) / p[P_MW + i]
+        target = min(max(u[i, U_STEP], 0.0), float(STEP_MAX))
+        dx[X_VALVE + i] = (target - x[X_VALVE + i]) * inv_t
+        if fill:
+            y[Y_VEL + i] = vb
+            y[Y_STROKE + i] = r * d + p[P_STROKE0 + i]
+            y[Y_PISTON_V + i] = v
+            y[Y_FTYRE_DYN + i] = ft - fst
+            y[Y_FTYRE_STATIC + i] = fst
+            y[Y_FDAMPER + i] = fd
+            y[Y_ROAD + i] = zr
+    az = fz / p[P_MS]
+    aph = mx / p[P_IXX]
+    ath = my / p[P_IYY]
+    dx[X_Z] = vz
+    dx[X_ROLL] = vph
+    dx[X_PITCH] = vth
+    dx[X_VZ] = az
+    dx[X_VROLL] = aph
+    dx[X_VPITCH] = ath
+    if fill:
+        y[Y_AZ] = az
+        y[Y_AROLL] = aph
+        y[Y_APITCH] = ath
+        for i in range(4):
+            y[Y_ACC + i] = az + p[P_Y + i] * aph - p[P_X + i] * ath
+
+
+@njit(cache=True, error_model="numpy")
+def plant_deriv(t_s: float, x: np.ndarray, u: np.ndarray, p: np.ndarray, road: np.ndarray,
+                dx: np.ndarray) -> None:
+    """State derivative dx (N_X) at (t_s, x, u); for linearisation and tests."""
+    _deriv(t_s, x, u, p, road, dx, dx, False)
+
+
+@njit(cache=True, error_model="numpy")
+def plant_outputs(t_s: float, x: np.ndarray, u: np.ndarray, p: np.ndarray, road: np.ndarray,
+                  y: np.ndarray) -> None:
+    """Outputs y[:N_Y] at (t_s, x, u) without advancing (y must have N_Y_BUF entries)."""
+    _deriv(t_s, x, u, p, road, y[Y_SCRATCH:Y_SCRATCH + N_X], y, True)
+
+
+@njit(cache=True, error_model="numpy")
+def plant_step(t_s: float, dt_s: float, x: np.ndarray, u: np.ndarray, p: np.ndarray,
+               road: np.ndarray, y: np.ndarray) -> None:
+    """Advance x in place from t_s to t_s + dt_s (classic RK4, u held); fill y at the end.
+
+    ``y`` must have N_Y_BUF entries; y[:N_Y] are the outputs at the new state, the rest is
+    scratch. No allocation.
+    """
+    s = Y_SCRATCH
+    k1 = y[s:s + N_X]
+    k2 = y[s + N_X:s + 2 * N_X]
+    k3 = y[s + 2 * N_X:s + 3 * N_X]
+    k4 = y[s + 3 * N_X:s + 4 * N_X]
+    xs = y[s + 4 * N_X:s + 5 * N_X]
+    h2 = 0.5 * dt_s
+    _deriv(t_s, x, u, p, road, k1, y, False)
+    for n in range(N_X):
+        xs[n] = x[n] + h2 * k1[n]
+    _deriv(t_s + h2, xs, u, p, road, k2, y, False)
+    for n in range(N_X):
+        xs[n] = x[n] + h2 * k2[n]
+    _deriv(t_s + h2, xs, u, p, road, k3, y, False)
+    for n in range(N_X):
+        xs[n] = x[n] + dt_s * k3[n]
+    _deriv(t_s + dt_s, xs, u, p, road, k4, y, False)
+    c = dt_s / 6.0
+    for n in range(N_X):
+        x[n] += c * (k1[n] + 2.0 * k2[n] + 2.0 * k3[n] + k4[n])
+    _deriv(t_s + dt_s, x, u, p, road, k1, y, True)
+
+
+@njit(cache=True, error_model="numpy")
+def plant_energy(x: np.ndarray, p: np.ndarray) -> float:
+    """Mechanical energy (J) about the static equilibrium (exact while all tyres touch)."""
+    e = 0.5 * (p[P_MS] * x[X_VZ] ** 2 + p[P_IXX] * x[X_VROLL] ** 2 + p[P_IYY] * x[X_VPITCH] ** 2)
+    d0 = 0.0
+    for i in range(4):
+        d = x[X_Z] + p[P_Y + i] * x[X_ROLL] - p[P_X + i] * x[X_PITCH] - x[X_ZW + i]
+        e += 0.5 * (p[P_MW + i] * x[X_VZW + i] ** 2 + p[P_KS + i] * d * d
+                    + p[P_KT + i] * x[X_ZW + i] ** 2)
+        if i % 2 == 0:
+            d0 = d
+        else:
+            e += 0.5 * p[P_KARB + i] * (d0 - d) ** 2
+    return e

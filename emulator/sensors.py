@@ -1,0 +1,94 @@
+"""Body G-sensors and damper stroke sensors, deterministic from a seed.
+
+``make_sensor_errors`` pre-generates every random error for ``n_samples`` sample sets, so the
+offline simulator and the real-time emulator produce identical samples for the same seed;
+``sample_sensors`` (njit) turns the plant outputs into sample set ``k``.
+
+Model per channel: ``quantise(true + bias + noise_k)`` with a per-sensor constant bias drawn
+once (normal, ``bias_sigma``), white Gaussian noise (``noise_sigma``) and rounding to the
+``quantum``. Accelerations: body vertical acceleration above each damper, gravity removed,
+positive up (plant ``Y_ACC``). Strokes: damper stroke relative to the curb static ride height,
+positive in extension (plant ``Y_STROKE``).
+
+Arrays (float64)::
+
+    sensor_params (N_SENS_P,)       SENS_* indices below
+    errors        (n_samples+1, 8)  row 0: biases, rows 1..n: noise; columns 0..3 accel
+                                    FL FR RL RR, 4..7 stroke FL FR RL RR
+    out           (8,)              4 accelerations (m/s^2) then 4 strokes (m)
+
+Sample set ``k`` uses noise row ``1 + k % n_samples`` (the noise repeats after n_samples).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from affosmc.emulator.plant import Y_ACC, Y_STROKE
+
+SENS_ACC_NOISE = 0  # m/s^2 RMS
+SENS_ACC_BIAS = 1  # m/s^2, sigma of the per-sensor bias
+SENS_ACC_Q = 2  # m/s^2 quantum
+SENS_STROKE_NOISE = 3  # m RMS
+SENS_STROKE_BIAS = 4  # m, sigma of the per-sensor bias
+SENS_STROKE_Q = 5  # m quantum
+N_SENS_P = 6
+
+OUT_ACC = 0  # 4 accelerations
+OUT_STROKE = 4  # 4 strokes
+N_SENS_OUT = 8
+
+ACC_QUANTUM_MAX_MPS2 = 0.01  # must stay below the bus scale
+STROKE_QUANTUM_MAX_M = 0.05e-3
+
+
+def build_sensor_params(vehicle: dict[str, Any]) -> np.ndarray:
+    """Sensor parameter array from the ``sensors`` section of the vehicle mapping."""
+    keys = ((SENS_ACC_NOISE, "accel.noise_sigma_mps2"), (SENS_ACC_BIAS, "accel.bias_sigma_mps2"),
+            (SENS_ACC_Q, "accel.quantum_mps2"), (SENS_STROKE_NOISE, "stroke.noise_sigma_m"),
+            (SENS_STROKE_BIAS, "stroke.bias_sigma_m"), (SENS_STROKE_Q, "stroke.quantum_m"))
+    sp = np.zeros(N_SENS_P)
+    for idx, key in keys:
+        node: Any = vehicle.get("sensors")
+        for part in key.split("."):
+            node = node.get(part) if isinstance(node, dict) else None
+        if isinstance(node, bool) or not isinstance(node, (int, float)) or node < 0:
+            raise ValueError(f"vehicle: key 'sensors.{key}' must be a number >= 0, got {node!r}")
+        sp[idx] = float(node)
+    if not 0.0 < sp[SENS_ACC_Q] <= ACC_QUANTUM_MAX_MPS2:
+        raise ValueError(f"vehicle: key 'sensors.accel.quantum_mps2' must be in (0, {ACC_QUANTUM_MAX_MPS2}]")
+    if not 0.0 < sp[SENS_STROKE_Q] <= STROKE_QUANTUM_MAX_M:
+        raise ValueError(f"vehicle: key 'sensors.stroke.quantum_m' must be in (0, {STROKE_QUANTUM_MAX_M}]")
+    return sp
+
+
+def make_sensor_errors(seed: int, n_samples: int, sensor_params: np.ndarray) -> np.ndarray:
+    """Biases and noise for ``n_samples`` sample sets, shape (n_samples + 1, 8)."""
+    if n_samples < 1:
+        raise ValueError(f"n_samples must be >= 1, got {n_samples}")
+    rng = np.random.default_rng(seed)
+    bias = rng.standard_normal(8)
+    noise = rng.standard_normal((n_samples, 8))
+    sig_b = np.repeat([sensor_params[SENS_ACC_BIAS], sensor_params[SENS_STROKE_BIAS]], 4)
+    sig_n = np.repeat([sensor_params[SENS_ACC_NOISE], sensor_params[SENS_STROKE_NOISE]], 4)
+    errors = np.empty((n_samples + 1, 8))
+    errors[0] = bias * sig_b
+    errors[1:] = noise * sig_n
+    return errors
+
+
+@njit(cache=True)
+def sample_sensors(k: int, y: np.ndarray, errors: np.ndarray, sensor_params: np.ndarray,
+                   out: np.ndarray) -> None:
+    """Sample set ``k`` from plant outputs ``y``: 4 accelerations then 4 strokes into ``out``."""
+    row = 1 + k % (errors.shape[0] - 1)
+    qa = sensor_params[SENS_ACC_Q]
+    qs = sensor_params[SENS_STROKE_Q]
+    for i in range(4):
+        a = y[Y_ACC + i] + errors[0, i] + errors[row, i]
+        s = y[Y_STROKE + i] + errors[0, 4 + i] + errors[row, 4 + i]
+        out[OUT_ACC + i] = np.round(a / qa) * qa
+        out[OUT_STROKE + i] = np.round(s / qs) * qs

@@ -1,0 +1,106 @@
+# 7-DOF full-vehicle plant parameters (heave, roll, pitch, 4 unsprung masses).
+#
+# Values marked "Table 1" are the paper's test vehicle. Everything else is an ASSUMED
+# typical value for a mid-size front-engined sedan, chosen inside the ranges of the cited
+# references; see docs/plant.md for the derivation (natural frequencies, roll gradient).
+# Corner order everywhere: FL, FR, RL, RR. SI units.
+
+geometry:
+  curb_mass_kg: 1410.0          # Table 1 (weight)
+  wheelbase_m: 2.730            # Table 1
+  track_front_m: 1.485          # Table 1
+  track_rear_m: 1.495           # Table 1
+  # Static front axle share at curb load. Assumed: front-engined FWD sedans carry 58-63 %
+  # on the front axle (Gillespie, "Fundamentals of Vehicle Dynamics", SAE 1992, ch. 2;
+  # typical-data tables in Heissing & Ersoy, "Chassis Handbook", 2011, ch. 1).
+  front_weight_fraction: 0.60
+  # Sprung-mass CG height. Assumed: 0.50-0.58 m for sedans (NHTSA inertial parameter
+  # measurements, Heydinger et al., SAE 1999-01-1336). Used only to place added load.
+  sprung_cg_height_m: 0.55
+
+mass:
+  # Unsprung mass per corner (wheel 195/65R15 + tyre ~17-19 kg, hub, brake, knuckle, half of
+  # links/driveshaft). Assumed: unsprung ~ 10-12 % of vehicle mass (Gillespie ch. 5);
+  # front heavier (driveshaft, larger brakes).
+  unsprung_front_kg: 40.0
+  unsprung_rear_kg: 35.0
+  # Sprung-mass inertias about the sprung CG at curb load. Assumed: NHTSA measurements of
+  # mid-size sedans (SAE 1999-01-1336) give whole-vehicle Ixx ~ 450-650, Iyy ~ 2000-3000 kg m2;
+  # sprung-only values are lower. Pitch: dynamic index Iyy / (m_s a b) ~ 0.8-1.0 (Gillespie ch. 5).
+  roll_inertia_kgm2: 520.0
+  pitch_inertia_kgm2: 1850.0
+
+load:
+  # The plant's total mass ranges from curb 1410 kg to 2000 kg fully loaded (paper 3.2).
+  max_total_mass_kg: 2000.0
+  # Extra load (passengers + luggage) is added to the sprung mass as one lumped mass at this
+  # point. Assumed: the centroid of 5 occupants (front H-points ~1.1 m, rear ~2.0 m behind the
+  # front axle) plus luggage in the boot (~3.1 m) lies ~1.75 m behind the front axle, on the
+  # centre line, ~0.50 m above ground.
+  x_behind_front_axle_m: 1.75
+  y_left_m: 0.0
+  z_m: 0.50
+  # The load is spread over the cabin: own radii of gyration (assumed, cabin half-width / half
+  # length of the occupied area).
+  radius_of_gyration_x_m: 0.40
+  radius_of_gyration_y_m: 0.70
+
+suspension:
+  front:
+    # Wheel rate (spring rate referred to the wheel). Chosen so that the curb ride frequency
+    # (spring in series with tyre) is ~1.2 Hz front / ~1.35 Hz rear, the usual flat-ride
+    # tuning of sedans, 1.0-1.5 Hz (Gillespie ch. 6; Milliken & Milliken, "Race Car Vehicle
+    # Dynamics", SAE 1995, ch. 16).
+    wheel_rate_npm: 24000.0
+    # Anti-roll bar, as roll stiffness at the wheels (N m/rad). Assumed: gives a roll gradient
+    # of ~5 deg/g, typical 4-7 deg/g for sedans (Gillespie ch. 8; Milliken ch. 16).
+    arb_roll_stiffness_nmprad: 18000.0
+    # Installation (motion) ratio damper stroke / wheel travel. Assumed 0.65: double wishbone
+    # dampers on the lower arm give 0.55-0.7 (Milliken & Milliken ch. 16-17; Dixon,
+    # "Suspension Geometry and Computation", Wiley 2009, ch. 5).
+    installation_ratio: 0.65
+  rear:
+    wheel_rate_npm: 19500.0
+    arb_roll_stiffness_nmprad: 4000.0
+    installation_ratio: 0.65
+
+tyre:
+  # 195/65R15 91H at ~2.2 bar: radial stiffness ~180-230 kN/m (Pacejka, "Tire and Vehicle
+  # Dynamics", 3rd ed. 2012, ch. 9; Gillespie ch. 5 gives passenger tyres ~1000-1300 lb/in).
+  # Assumed 200 kN/m, linear, point contact, lifts off when the contact force reaches zero.
+  radial_stiffness_npm: 200000.0
+  # Tyre radial damping is small: ~50-300 N s/m (Pacejka ch. 9). Assumed.
+  radial_damping_nspm: 150.0
+
+damper:
+  # Dry (Coulomb) friction per damper, at the piston: 50-100 N for passenger cars (paper 3.2).
+  # Assumed mid value; the plant can be built with any value per damper.
+  friction_n: 75.0
+  # Smooth Coulomb: F = F_c tanh(v / v_eps). Assumed 8 mm/s (stick band of seals/bushes).
+  friction_v_eps_mps: 0.008
+  # Force factor minus one per damper (FL, FR, RL, RR): new dampers deviate ~ +-10 %, worn
+  # ones lose more (paper 3.2). Nominal plant: no deviation.
+  deviation: [0.0, 0.0, 0.0, 0.0]
+  # First-order valve lag T between the stepper position and the effective valve position.
+  # ASSUMED 10 ms (the paper's Eq. 2a has a lag T but gives no value).
+  valve_lag_s: 0.010
+
+stepper:
+  step_time_s: 0.0075           # paper 2: 7.5 ms per step, nine steps 0..8
+  timeout_s: 0.050              # assumed: fail-safe after 50 ms without a valid command
+  failsafe_step: 4              # assumed: medium (level C) fail-safe damping
+  initial_step: 4
+
+sensors:
+  accel:
+    # MEMS accelerometer, noise density ~150-250 ug/sqrt(Hz) over ~250 Hz bandwidth gives
+    # ~0.02-0.04 m/s2 RMS (e.g. ADXL-class data sheets). Assumed.
+    noise_sigma_mps2: 0.02
+    # Residual offset after calibration, per sensor (assumed, ~5 mg).
+    bias_sigma_mps2: 0.05
+    # 16-bit ADC over +-8 g: 0.0024 m/s2 (below the bus scale 0.005 m/s2).
+    quantum_mps2: 0.0025
+  stroke:
+    noise_sigma_m: 0.00005      # 0.05 mm RMS, potentiometric/Hall stroke sensor (assumed)
+    bias_sigma_m: 0.0002        # 0.2 mm mounting/calibration offset (assumed)
+    quantum_m: 0.000025         # 12-bit over 100 mm: 0.025 mm (below the bus scale 0.05 mm)
