@@ -1,0 +1,192 @@
+"""The one owner of the DBC names: loads ``suspension.dbc`` and describes every frame.
+
+Nothing else in the project spells frame IDs, bit offsets or data IDs; it asks this module
+(``spec("SensorAccel").frame_id``) or builds a :class:`affosmc.dbc.codec.FrameCodec` by name.
+The loaded cantools messages get their AUTOSAR E2E properties (profile 2, data ID list,
+protected length) attached from the DBC attributes ``E2EProfile``/``E2EDataID``, so
+``cantools.autosar.check_profile2_crc(payload, message)`` works on them directly.
+"""
+
+from __future__ import annotations
+
+import enum
+import functools
+import importlib.resources
+import logging
+from dataclasses import dataclass
+
+import cantools
+from cantools.database.can import Database, Message
+from cantools.database.can.formats.arxml.end_to_end_properties import AutosarEnd2EndProperties
+from cantools.database.can.formats.arxml.message_specifics import AutosarMessageSpecifics
+
+LOG = logging.getLogger(__name__)
+
+DBC_FILE = "suspension.dbc"
+BITRATE_BPS = 500_000  # bit/s, used when the DBC has no Baudrate attribute
+
+CORNERS = ("FL", "FR", "RL", "RR")  # corner order everywhere (docs/CONVENTIONS.md)
+
+# E2E profile 2 layout (fixed by the profile; checked on every message at load).
+CRC_SIGNAL = "CRC"
+COUNTER_SIGNAL = "Counter"
+E2E_PROFILE = "P02"
+COUNTER_MODULO = 16
+
+# Message names.
+SENSOR_ACCEL = "SensorAccel"
+SENSOR_STROKE = "SensorStroke"
+DAMPER_COMMAND = "DamperCommand"
+DAMPER_STATUS = "DamperStatus"
+CONTROLLER_STATUS = "ControllerStatus"
+CONTROLLER_DIAG_REF = "ControllerDiagRef"
+CONTROLLER_DIAG_ERR = "ControllerDiagErr"
+EMU_TRUTH = "EmuTruth"
+
+# Per-corner signal name prefixes: signal = prefix + corner, e.g. "BodyAccelFL".
+BODY_ACCEL = "BodyAccel"  # SensorAccel, m/s^2
+STROKE = "Stroke"  # SensorStroke, mm in the DBC, m through the codec
+TARGET_STEP = "TargetStep"  # DamperCommand, 0..8
+ACTUAL_STEP = "ActualStep"  # DamperStatus, 0..8
+ACT_FAULT = "ActFault"  # DamperStatus, 0/1
+ACT_FAIL_SAFE = "ActFailSafe"  # DamperStatus, 0/1
+CORNER_FAULT = "CornerFault"  # ControllerStatus, 0/1
+CORNER_FAIL_SAFE = "CornerFailSafe"  # ControllerStatus, 0/1
+REF_ACCEL = "RefAccel"  # ControllerDiagRef, m/s^2
+TRACK_ERR = "TrackErr"  # ControllerDiagErr, m/s^2
+CTRL_MODE = "CtrlMode"  # DamperCommand and ControllerStatus
+
+
+class ControllerMode(enum.IntEnum):
+    """Values of the ``CtrlMode`` signal (VAL_ table in the DBC; a test keeps them equal)."""
+
+    INIT = 0
+    PASSIVE_SOFT = 1
+    PASSIVE_MEDIUM = 2
+    PASSIVE_HARD = 3
+    SKYHOOK = 4
+    SH_ADD = 5
+    OSMC = 6
+    AFFOSMC = 7
+    FAILSAFE = 8
+    SHUTDOWN = 9
+
+
+@dataclass(frozen=True)
+class MessageSpec:
+    """What a process needs to know about one frame, read from the DBC."""
+
+    name: str
+    frame_id: int
+    dlc: int  # bytes
+    cycle_time_s: float
+    data_id: int  # E2E profile-2 data ID, 0..255
+    senders: tuple[str, ...]
+    receivers: tuple[str, ...]
+    signals: tuple[str, ...]  # payload signals in DBC order, without CRC and Counter
+    units: tuple[str, ...]  # DBC units of ``signals``
+
+
+def corner_signals(prefix: str) -> tuple[str, ...]:
+    """The four per-corner signal names of ``prefix`` in corner order."""
+    return tuple(prefix + corner for corner in CORNERS)
+
+
+@functools.lru_cache(maxsize=1)
+def database() -> Database:
+    """The suspension database (loaded once, E2E properties attached)."""
+    text = importlib.resources.files(__package__).joinpath(DBC_FILE).read_text(encoding="utf-8")
+    db = _as_can(cantools.database.load_string(text, database_format="dbc", strict=True))
+    for msg in db.messages:
+        check_e2e_layout(msg)
+        _attach_e2e(msg)
+    return db
+
+
+def load_file(path: str) -> Database:
+    """Another DBC file (e.g. for ``affosmc busload --dbc``), without E2E checks."""
+    return _as_can(cantools.database.load_file(path))
+
+
+def _as_can(db: object) -> Database:
+    if not isinstance(db, Database):
+        raise TypeError(f"not a CAN database: {type(db).__name__}")
+    return db
+
+
+def message(name: str) -> Message:
+    """The cantools message ``name``."""
+    return database().get_message_by_name(name)
+
+
+def message_names() -> tuple[str, ...]:
+    """All message names in frame-ID order."""
+    return tuple(m.name for m in sorted(database().messages, key=lambda m: m.frame_id))
+
+
+@functools.cache
+def spec(name: str) -> MessageSpec:
+    """The :class:`MessageSpec` of message ``name``."""
+    msg = message(name)
+    payload = [s for s in msg.signals if s.name not in (CRC_SIGNAL, COUNTER_SIGNAL)]
+    return MessageSpec(
+        name=msg.name,
+        frame_id=msg.frame_id,
+        dlc=msg.length,
+        cycle_time_s=cycle_time_s(msg),
+        data_id=data_id(msg),
+        senders=tuple(msg.senders),
+        receivers=tuple(sorted({r for s in msg.signals for r in s.receivers})),
+        signals=tuple(s.name for s in payload),
+        units=tuple(s.unit or "" for s in payload),
+    )
+
+
+def bitrate_bps(db: Database | None = None) -> int:
+    """The bus bit rate from the DBC ``Baudrate`` attribute (bit/s)."""
+    db = database() if db is None else db
+    for bus in db.buses:
+        if bus.baudrate:
+            return int(bus.baudrate)
+    return BITRATE_BPS
+
+
+def cycle_time_s(msg: Message) -> float:
+    """``GenMsgCycleTime`` of ``msg`` in s; ValueError when missing."""
+    if not msg.cycle_time:
+        raise ValueError(f"{msg.name}: no GenMsgCycleTime")
+    return msg.cycle_time * 1e-3
+
+
+def data_id(msg: Message) -> int:
+    """The E2E data ID (DBC attribute ``E2EDataID``) of ``msg``; ValueError when missing."""
+    attrs = msg.dbc.attributes if msg.dbc is not None else {}
+    if "E2EDataID" not in attrs:
+        raise ValueError(f"{msg.name}: no E2EDataID attribute")
+    value = int(attrs["E2EDataID"].value)
+    if not 0 <= value <= 0xFF:
+        raise ValueError(f"{msg.name}: E2EDataID {value} outside 0..255")
+    return value
+
+
+def check_e2e_layout(msg: Message) -> None:
+    """Profile 2 fixes the layout: CRC = byte 0, counter = low nibble of byte 1 (Intel)."""
+    crc = msg.get_signal_by_name(CRC_SIGNAL)
+    ctr = msg.get_signal_by_name(COUNTER_SIGNAL)
+    ok = (
+        crc.start == 0 and crc.length == 8 and crc.byte_order == "little_endian" and not crc.is_signed
+        and ctr.start == 8 and ctr.length == 4 and ctr.byte_order == "little_endian" and not ctr.is_signed
+        and msg.length >= 2
+    )
+    if not ok:
+        raise ValueError(f"{msg.name}: CRC/Counter not at the E2E profile-2 positions")
+
+
+def _attach_e2e(msg: Message) -> None:
+    e2e = AutosarEnd2EndProperties()
+    e2e.category = "Profile2"
+    e2e.data_ids = [data_id(msg)] * COUNTER_MODULO  # one data ID per message, for every counter
+    e2e.payload_length = msg.length
+    specifics = AutosarMessageSpecifics()
+    specifics.e2e = e2e
+    msg.autosar = specifics
