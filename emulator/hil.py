@@ -1,0 +1,36 @@
+"""The emulator's tick: stepper firmware and plant advanced over one sensor period.
+
+The real-time emulator and the offline simulator both call ``hil_tick`` once
+per sensor sample set, so they run the same physics with the same timing:
+
+1. at tick n (time t_n) the sensors are sampled from the plant outputs ``y``;
+2. a stepper command that arrived since tick n-1 takes effect at t_n;
+3. steppers and plant advance from t_n to t_(n+1) in ``n_sub`` fixed steps.
+
+A command computed from sample set n therefore reaches the dampers at t_(n+1)
+on the bench (bus latency well under one period) and in the simulator alike.
+"""
+
+import numpy as np
+from numba import njit
+
+from .plant import U_STEP, plant_step
+from .stepper import stepper_step
+
+
+@njit(cache=True)
+def hil_tick(t_s: float, dt_plant_s: float, n_sub: int, cmd_target: np.ndarray, cmd_valid: np.ndarray,
+             x: np.ndarray, u: np.ndarray, p: np.ndarray, road: np.ndarray, y: np.ndarray,
+             stepper_params: np.ndarray, stepper_state: np.ndarray, stepper_out: np.ndarray) -> None:
+    """Advance steppers and plant from ``t_s`` by ``n_sub`` steps of ``dt_plant_s``.
+
+    ``cmd_valid[i] == 1`` means a fresh valid command ``cmd_target[i]`` arrived for
+    corner i; it is consumed (reset to 0) by the first sub-step.
+    """
+    for i in range(n_sub):
+        t = t_s + i * dt_plant_s
+        stepper_step(t, dt_plant_s, cmd_target, cmd_valid, stepper_params, stepper_state, stepper_out)
+        cmd_valid[:] = 0.0
+        for k in range(4):
+            u[k, U_STEP] = stepper_out[k]
+        plant_step(t, dt_plant_s, x, u, p, road, y)
