@@ -17,6 +17,8 @@ import logging
 
 import numpy as np
 
+from affosmc.dbc import registry
+
 LOG = logging.getLogger(__name__)
 
 CRC8H2F_POLY = 0x2F
@@ -113,8 +115,6 @@ class CounterChecker:
     @classmethod
     def for_message(cls, name: str, max_delta: int = 1) -> CounterChecker:
         """A checker for DBC message ``name``."""
-        from affosmc.dbc import registry  # local: keeps this module free of the DBC load
-
         spec = registry.spec(name)
         return cls(spec.data_id, spec.dlc, max_delta)
 
