@@ -115,6 +115,8 @@ class FrameCodec:
     - ``decode(data) -> (values float64 SI, counter, crc_ok)``; ValueError on a wrong length.
     - ``decode_into(data, out) -> (counter, crc_ok)`` writes into a preallocated array.
     - ``decode_checked(data, checker, out) -> E2EStatus`` never raises (supervised receive).
+    - ``min_si``/``max_si``: the DBC ``[min|max]`` of every signal in SI (encode saturates to
+      them; a decoded value outside, e.g. an actual step of 12, is implausible).
     """
 
     def __init__(self, message_name: str, db: Database | None = None) -> None:
@@ -129,6 +131,9 @@ class FrameCodec:
         self.fields: tuple[FieldPlan, ...] = tuple(field_plan(s, self.dlc) for s in payload)
         self.signals: tuple[str, ...] = tuple(f.name for f in self.fields)
         self._index = {name: i for i, name in enumerate(self.signals)}
+        # DBC [min|max] in SI: the encode saturation limits, and a plausibility range for receivers.
+        self.min_si: FloatArray = np.array([(f.raw_min * f.scale + f.offset) * f.to_si for f in self.fields])
+        self.max_si: FloatArray = np.array([(f.raw_max * f.scale + f.offset) * f.to_si for f in self.fields])
         self.source: str = _generate(self.name, self.fields, self.dlc, self.data_id)
         namespace: dict[str, object] = {"T": CRC8H2F_TABLE, "T16": CRC8H2F_TABLE16, "np": np, "ndarray": np.ndarray}
         exec(compile(self.source, f"<FrameCodec {self.name}>", "exec"), namespace)
@@ -227,10 +232,12 @@ def _generate(name: str, fields: tuple[FieldPlan, ...], dlc: int, data_id: int) 
         "def encode(values, counter):",
         "    if type(values) is ndarray:",
         "        values = values.tolist()",
+        "    else:  # e.g. numpy scalars in a list: make them Python floats",
+        "        values = list(map(float, values))",
         f"    if len(values) != {n}:",
         f"        raise ValueError('{name}: expected {n} values, got %d' % len(values))",
         f"    {names} = values",
-        "    x = (counter & 0xf) << 8",
+        "    x = (int(counter) & 0xf) << 8",
         "    xb = 0",
         "    try:",
     ]

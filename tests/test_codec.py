@@ -108,6 +108,17 @@ def test_encode_saturates_instead_of_wrapping() -> None:
     np.testing.assert_array_equal(values, [7, 8, 0, 8, 5])
 
 
+def test_si_limits_come_from_the_dbc_range() -> None:
+    stroke = CODECS[registry.SENSOR_STROKE]
+    np.testing.assert_allclose(stroke.min_si, -0.1024)
+    np.testing.assert_allclose(stroke.max_si, 0.102375)
+    status = CODECS[registry.DAMPER_STATUS]
+    i = status.index("ActualStepFL")
+    assert (status.min_si[i], status.max_si[i]) == (0, 15)
+    cmd = CODECS[registry.DAMPER_COMMAND]
+    assert cmd.max_si[cmd.index("TargetStepRR")] == 8
+
+
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
 def test_encode_rejects_non_finite(bad: float) -> None:
     with pytest.raises(ValueError, match="SensorAccel"):
@@ -120,6 +131,15 @@ def test_encode_rejects_wrong_count_and_decode_wrong_length() -> None:
         accel.encode([0.0, 0.0, 0.0], 0)
     with pytest.raises(ValueError, match="DLC is 8"):
         accel.decode(bytes(7))
+
+
+def test_encode_accepts_arrays_lists_and_numpy_scalars() -> None:
+    cmd = CODECS[registry.DAMPER_COMMAND]
+    ref = cmd.encode(np.array([7.0, 1.0, 2.0, 3.0, 8.0]), 4)
+    assert cmd.encode([7, 1, 2, 3, 8], 4) == ref
+    assert cmd.encode(np.array([7, 1, 2, 3, 8], dtype=np.int64), 4) == ref
+    assert cmd.encode([np.int64(7), np.float64(1), np.int32(2), 3.0, np.uint8(8)], 4) == ref
+    assert cmd.encode((7, 1, 2, 3, 8), np.int64(4)) == ref
 
 
 def test_counter_wraps_mod_16() -> None:
