@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 from numba import njit
 
+from affosmc.dbc import registry
 from affosmc.emulator import plant as P
 from affosmc.emulator.hil import hil_tick
 from affosmc.emulator.road import KINDS, make_road
@@ -28,15 +29,17 @@ from affosmc.firmware_model import layout as L
 from affosmc.firmware_model import make_params, step
 from affosmc.metrics import RunTrace, fill_gap_closed, format_table, trace_metrics
 
-SENSOR_PERIOD_S = 0.002  # sensor sample sets, 500 Hz (DBC: SensorAccel/SensorStroke cycle)
+SENSOR_PERIOD_S = registry.spec(registry.SENSOR_ACCEL).cycle_time_s  # sample sets, 2 ms
 PLANT_SUBSTEPS = 2  # plant integrated at 1 kHz
-COMMAND_EVERY = 2  # a DamperCommand frame every 2 sample sets (4 ms)
+# A DamperCommand frame after every second sample set (4 ms), as the DBC's cycle times say.
+COMMAND_EVERY = round(registry.spec(registry.DAMPER_COMMAND).cycle_time_s / SENSOR_PERIOD_S)
 START_STEP = 4  # steppers' position when a run starts
 
 CONTROLLERS = ("passive-soft", "passive-medium", "passive-hard", "skyhook", "sh-add", "osmc", "affosmc",
                "active-skyhook")
 PASSIVE = ("passive-soft", "passive-medium", "passive-hard")
 REFERENCE = "active-skyhook"
+HAS_REFERENCE = ("osmc", "affosmc")  # laws with the reference model (tracking error e)
 
 # Columns of the recorded trace, one row per sample set.
 T_HEAVE, T_ROLL, T_PITCH = 0, 1, 2
@@ -138,7 +141,7 @@ def simulate(controller: str, speed_kmh: float, scenario: Scenario,
     speed_mps = speed_kmh / 3.6
     wheelbase = float(vehicle["geometry"]["wheelbase_m"])
     road = make_road(scenario.road, speed_mps, scenario.duration_s + 1.0, scenario.seed, wheelbase)
-    n = int(round(scenario.duration_s / SENSOR_PERIOD_S))
+    n = round(scenario.duration_s / SENSOR_PERIOD_S)
     sensor_params = build_sensor_params(vehicle)
     errors = make_sensor_errors(scenario.seed, n, sensor_params)
     stepper_params = build_stepper_params(vehicle)
@@ -148,15 +151,13 @@ def simulate(controller: str, speed_kmh: float, scenario: Scenario,
     _closed_loop(n, ctrl, x, p, road, stepper_params, stepper_state, sensor_params, errors, trace)
     run = make_trace(trace, p, controller, speed_kmh, scenario.road)
     metrics = trace_metrics(run, settle_s=scenario.settle_s)
-    if controller not in ("affosmc",):
-        metrics["tracking_rms_mps2"] = None
     return metrics, run
 
 
 def make_trace(trace: np.ndarray, p: np.ndarray, controller: str, speed_kmh: float, road: str) -> RunTrace:
     """Wrap a recorded trace array as the metrics' RunTrace."""
     n = trace.shape[0]
-    has_ref = controller == "affosmc"
+    has_ref = controller in HAS_REFERENCE
     return RunTrace(
         t_s=np.arange(n) * SENSOR_PERIOD_S,
         heave_mps2=trace[:, T_HEAVE],

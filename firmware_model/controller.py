@@ -219,16 +219,18 @@ def _corner(k: int, p: np.ndarray, s: np.ndarray, out: np.ndarray, forces: np.nd
         sigma, f_t = osmc_target(zdot, zdd, m, p[k, P_VALVE_LAG_S], p[k, P_H_PER_S],
                                  p[k, P_MU], p[k, P_DELTA_MPS2])
         out[k, OUT_SIGMA_MPS2] = sigma
+        # Reference model: the nominal body equation under the clipped OSMC force. OSMC
+        # reports its tracking error too (as a diagnostic); AFFOSMC feeds it back.
+        u_o, _ = clip_semi_active(f_t, v, r, forces)
+        x_w = (s[k, S_STROKE_PREV_M] - s[k, S_STROKE_MEAN_M]) / r
+        ref = (-p[k, P_WHEEL_RATE_NPM] * x_w - u_o) / m
+        e = zdd - ref
+        out[k, OUT_REF_ACCEL_MPS2] = ref
+        out[k, OUT_ERROR_MPS2] = e
         want = f_t
         if law == LAW_AFFOSMC:
-            u_o, _ = clip_semi_active(f_t, v, r, forces)
-            x_w = (s[k, S_STROKE_PREV_M] - s[k, S_STROKE_MEAN_M]) / r
-            ref = (-p[k, P_WHEEL_RATE_NPM] * x_w - u_o) / m
-            e = zdd - ref
             gain = fuzzy_gain(e, p[k, P_E_SCALE_MPS2], p[k, P_K_MIN_KG], p[k, P_K_MAX_KG])
             want = u_o + gain * e
-            out[k, OUT_REF_ACCEL_MPS2] = ref
-            out[k, OUT_ERROR_MPS2] = e
     f_w, step = clip_semi_active(want, v, r, forces)
     step = _hold(forces, step, int(s[k, S_STEP]), f_w / r, p[k, P_HOLD_N])
     out[k, OUT_STEP] = step

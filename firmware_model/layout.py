@@ -62,8 +62,8 @@ N_STATE = 18
 # Outputs, one row per corner.
 OUT_STEP = 0  # commanded step 0..8 (integer valued)
 OUT_FORCE_N = 1  # wheel-side force the law asks of the damper (after the semi-active clip)
-OUT_REF_ACCEL_MPS2 = 2  # reference-model acceleration z̈_bp (AFFOSMC; else 0)
-OUT_ERROR_MPS2 = 3  # tracking error e = z̈_b - z̈_bp (AFFOSMC; else 0)
+OUT_REF_ACCEL_MPS2 = 2  # reference-model acceleration z̈_bp (OSMC and AFFOSMC; else 0)
+OUT_ERROR_MPS2 = 3  # tracking error e = z̈_b - z̈_bp (OSMC and AFFOSMC; else 0)
 OUT_SDOT_MPS = 4  # estimated piston speed
 OUT_ZDOT_MPS = 5  # estimated body velocity
 OUT_FAULT = 6  # 1.0 while the corner is in fail-safe
