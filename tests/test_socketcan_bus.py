@@ -38,8 +38,8 @@ pytestmark = [
 
 # Generous: under the VM's software emulation Python runs 15-30x slower than on the host.
 RX_TIMEOUT = 5.0
-# How long to wait to conclude that a frame will NOT arrive.  vcan delivers synchronously within
-# send(), so anything that was going to be queued is already queued; this is only a margin.
+# How long to wait to conclude that a frame will NOT arrive.  vcan hands a sent frame to the
+# receiving sockets within the kernel's softirq, microseconds after send(); this is only a margin.
 SILENCE = 0.3
 
 
@@ -131,6 +131,23 @@ def test_kernel_mask_filter_selects_an_id_range() -> None:
         while (m := rx.recv(timeout=SILENCE)) is not None:
             got.append(m.arbitration_id)
         assert got == [0x300, 0x305, 0x30F]
+    finally:
+        tx.shutdown()
+        rx.shutdown()
+
+
+def test_filter_without_extended_key_matches_both_id_lengths() -> None:
+    """python-can only adds CAN_EFF_FLAG to the mask when the filter has an "extended" key:
+    without it, 0x200 matches the 11-bit and the 29-bit frame alike."""
+    tx = _bus()
+    rx = _bus(can_filters=[{"can_id": 0x200, "can_mask": 0x7FF}])
+    try:
+        tx.send(_msg(0x200, b"\x01"))
+        tx.send(_msg(0x200, b"\x02", extended=True))
+        got = []
+        while (m := rx.recv(timeout=SILENCE)) is not None:
+            got.append((m.arbitration_id, m.is_extended_id))
+        assert got == [(0x200, False), (0x200, True)]
     finally:
         tx.shutdown()
         rx.shutdown()

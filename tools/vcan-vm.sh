@@ -12,7 +12,9 @@
 #   tools/vcan-vm.sh check                 boot once and prove vcan0 carries frames (cansend/candump -L)
 #
 # Exit status of `run`: the guest command's own; 125 if the guest never reported one (boot failed,
-# timeout, crash); 2 on usage errors.  Guest stdout+stderr arrive merged on this script's stdout.
+# timeout, crash); 2 on usage errors; 3 when setup cannot get its packages/kernel here (as `run`
+# runs setup first, a command's own 3 is ambiguous: run `setup` separately to tell them apart).
+# Guest stdout+stderr arrive merged on this script's stdout.
 # Knobs (environment):
 #   VCANVM_DIR      cache dir (default ${XDG_CACHE_HOME:-/tmp}/affosmc-vcan-vm)
 #   VCANVM_TIMEOUT  seconds before the VM is killed (default 1800)
@@ -26,6 +28,9 @@ set -euo pipefail
 D=${VCANVM_DIR:-${XDG_CACHE_HOME:-/tmp}/affosmc-vcan-vm}
 SELF=$(readlink -f "${BASH_SOURCE[0]}")
 log() { printf '[vcan-vm] %s\n' "$*" >&2; }
+# Exit 3 = this machine cannot provide the VM (no root/apt, package or kernel unavailable), as
+# opposed to the VM or the command failing; CI uses it to report the tier as not run.
+cannot() { log "CANNOT SET UP: $*"; exit 3; }
 
 # Modules the guest loads at boot.  Their dependencies (virtio core, netfs, can-dev, ...) are
 # resolved by modprobe --show-depends at setup time, in load order.
@@ -39,10 +44,12 @@ setup() {
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'ok installed' || need+=("$p")
   done
   if ((${#need[@]})); then
+    ((EUID == 0)) && command -v apt-get >/dev/null || cannot "need root and apt-get to install ${need[*]}"
     log "apt-get install ${need[*]}"
     # `apt-get update` only when the lists do not know a package yet (fresh container/CI image).
-    apt-cache show "${need[@]}" >/dev/null 2>&1 || apt-get update -qq
-    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${need[@]}" >/dev/null
+    apt-cache show "${need[@]}" >/dev/null 2>&1 || apt-get update -qq || cannot "apt-get update failed"
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${need[@]}" >/dev/null \
+      || cannot "apt-get install ${need[*]} failed"
   fi
 
   if [[ ! -s $D/kver || ! -d $D/kernel/lib/modules/$(cat "$D/kver" 2>/dev/null) ]]; then
@@ -50,14 +57,15 @@ setup() {
     # (e.g. linux-image-6.1.0-42-amd64), which is what we download.  Nothing gets installed:
     # the .deb is only unpacked into the cache.
     local img
-    img=$(apt-cache depends linux-image-amd64 2>/dev/null | awk '/Depends: linux-image-[0-9]/{print $2; exit}')
-    [[ -n $img ]] || { apt-get update -qq
-      img=$(apt-cache depends linux-image-amd64 | awk '/Depends: linux-image-[0-9]/{print $2; exit}'); }
+    kimg() { apt-cache depends linux-image-amd64 2>/dev/null | awk '/Depends: linux-image-[0-9]/{print $2}' | head -1 || true; }
+    img=$(kimg)
+    [[ -n $img ]] || { apt-get update -qq || true; img=$(kimg); }
+    [[ -n $img ]] || cannot "apt knows no linux-image-amd64"
     local kver=${img#linux-image-}
     log "downloading and unpacking $img"
     rm -rf "$D/dl" "$D/kernel" "$D/vmlinux" "$D/initramfs.cpio.gz"
     mkdir -p "$D/dl" "$D/kernel"
-    (cd "$D/dl" && apt-get download -qq -o APT::Sandbox::User=root "$img")  # no _apt warning
+    (cd "$D/dl" && apt-get download -qq -o APT::Sandbox::User=root "$img") || cannot "apt-get download $img failed"
     dpkg -x "$D"/dl/"$img"_*.deb "$D/kernel"
     rm -rf "$D/dl" "$D/kernel/usr/share/doc"
     depmod -b "$D/kernel" "$kver"        # modules.dep, so modprobe -d can resolve dependencies
