@@ -1,0 +1,158 @@
+"""``candump -L`` logs: a tolerant reader, a writer and a bus recorder (python-can's own log classes).
+
+Lines look like ``(1.500000) vcan0 101#29C71E603000007D`` with an optional `` R``/`` T`` flag, as
+written by ``candump -L``, ``python -m can.logger -f x.log`` and :class:`Recorder`. The reader
+parses every line with python-can's :class:`can.CanutilsLogReader`, one line at a time, so a bad
+line is counted and reported (:class:`BadLine`) instead of ending the read.
+"""
+
+from __future__ import annotations
+
+import io
+import logging
+import threading
+from collections.abc import Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import Any, TextIO
+
+import can
+
+LOG = logging.getLogger(__name__)
+
+DEFAULT_CHANNEL = "vcan0"  # channel name written when a frame carries none
+
+
+@dataclass(frozen=True)
+class BadLine:
+    """A log line that is not a candump -L frame."""
+
+    line_no: int  # 1-based
+    text: str
+    reason: str
+
+
+@dataclass
+class LogContents:
+    """Frames of a log in file order, and the lines that could not be read."""
+
+    frames: list[can.Message] = field(default_factory=list)
+    bad_lines: list[BadLine] = field(default_factory=list)
+    lines: int = 0
+
+
+def parse_line(line: str) -> can.Message | None:
+    """The frame on one candump -L line, None for a blank line; ValueError when it is not a frame."""
+    text = line.split("::", 1)[0].strip()  # tolerate cantools decode's "  :: Message(...)" suffix
+    if not text:
+        return None
+    if not text.startswith("("):
+        raise ValueError("not a candump -L line (expected '(timestamp) channel id#data')")
+    try:
+        msg: can.Message = next(iter(can.CanutilsLogReader(io.StringIO(text + "\n"))))
+    except StopIteration:
+        return None
+    except (ValueError, IndexError) as exc:
+        raise ValueError(f"malformed frame: {exc}") from None
+    if not msg.is_error_frame and not msg.is_fd and len(msg.data) > 8:
+        raise ValueError(f"classical CAN frame with {len(msg.data)} data bytes")
+    return msg
+
+
+def iter_lines(lines: Iterable[str], bad: list[BadLine]) -> Iterator[can.Message]:
+    """Frames of ``lines``; every unreadable line is appended to ``bad``."""
+    for no, line in enumerate(lines, start=1):
+        try:
+            msg = parse_line(line)
+        except ValueError as exc:
+            bad.append(BadLine(no, line.rstrip("\n")[:200], str(exc)))
+            continue
+        if msg is not None:
+            yield msg
+
+
+def read_log(path: str | Path) -> LogContents:
+    """All frames of a candump -L file; OSError when the file cannot be opened."""
+    out = LogContents()
+    with open(path, encoding="ascii", errors="replace") as fh:
+        counted = _Counting(fh)
+        out.frames = list(iter_lines(counted, out.bad_lines))
+        out.lines = counted.n
+    return out
+
+
+class _Counting:
+    """Iterates lines of a file and counts them."""
+
+    def __init__(self, fh: TextIO) -> None:
+        self.fh = fh
+        self.n = 0
+
+    def __iter__(self) -> Iterator[str]:
+        for line in self.fh:
+            self.n += 1
+            yield line
+
+
+def write_log(path: str | Path, frames: Iterable[can.Message], channel: str = DEFAULT_CHANNEL) -> int:
+    """Write ``frames`` as a candump -L file; returns the number written."""
+    n = 0
+    with can.CanutilsLogWriter(str(path), channel=channel) as writer:
+        for msg in frames:
+            writer.on_message_received(msg)
+            n += 1
+    return n
+
+
+class _ChannelWriter(can.Listener):  # type: ignore[misc]
+    """Writes every received frame under one channel name (a remote bus reports its URL)."""
+
+    def __init__(self, writer: can.CanutilsLogWriter, channel: str) -> None:
+        self.writer = writer
+        self.channel = channel
+        self.count = 0
+        self.lock = threading.Lock()
+
+    def on_message_received(self, msg: can.Message) -> None:
+        msg.channel = self.channel
+        with self.lock:
+            self.writer.on_message_received(msg)
+            self.count += 1
+
+
+class Recorder:
+    """Records every frame seen on ``bus_config``'s bus into a candump -L file, until closed.
+
+    The recorder opens its own bus (it must see the traffic of both bench processes), so on
+    SocketCAN it needs no filters and on the loopback hub it is one more client.
+    """
+
+    def __init__(self, bus_config: dict[str, Any], path: str | Path, channel: str = DEFAULT_CHANNEL) -> None:
+        self.path = Path(path)
+        self.bus = can.Bus(**bus_config)
+        self.writer = can.CanutilsLogWriter(str(self.path), channel=channel)
+        self.listener = _ChannelWriter(self.writer, channel)
+        self.notifier = can.Notifier(self.bus, [self.listener], timeout=0.1)
+
+    @property
+    def frames(self) -> int:
+        return self.listener.count
+
+    def close(self) -> None:
+        """Stop recording, flush the file and shut the bus down; idempotent."""
+        if self.notifier is None:
+            return
+        self.notifier.stop()
+        self.notifier = None  # type: ignore[assignment]
+        with self.listener.lock:
+            self.writer.stop()
+        self.bus.shutdown()
+        LOG.info("recorded %d frames to %s", self.frames, self.path)
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()

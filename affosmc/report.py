@@ -1,0 +1,461 @@
+"""``affosmc inspect LOG``: decode a candump -L log with the DBC and report on it.
+
+Per message: frame count, rate against the DBC cycle time, counter gaps (frames lost), CRC and
+DLC errors, timeouts (gaps longer than ``TIMEOUT_CYCLES`` cycle times); frames with unknown IDs
+and unreadable lines are counted. From the decoded signals it rebuilds a
+:class:`affosmc.metrics.RunTrace` on the sample-set grid (SensorAccel/SensorStroke, 500 Hz) and
+computes the comfort metrics of ``affosmc sim``:
+
+- heave/roll/pitch: the emulator's truth trace (``--truth``) when given, else EmuTruth frames
+  (50 Hz, held), else a least-squares fit of the four G-sensors to the body geometry;
+- travel from SensorStroke (mean removed), steps from DamperStatus, tracking from
+  ControllerDiagErr, tyre load only from ``--truth``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import math
+import sys
+from collections import Counter
+from collections.abc import Mapping, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from affosmc.canlog import BadLine, LogContents, read_log
+from affosmc.dbc import registry
+from affosmc.dbc.busload import frame_bits_worst
+from affosmc.dbc.codec import FrameCodec, codecs
+from affosmc.metrics import RunTrace, format_table, trace_metrics
+
+LOG = logging.getLogger(__name__)
+
+TIMEOUT_CYCLES = 3  # a gap longer than this many cycle times is a timeout
+COUNTER_MODULO = registry.COUNTER_MODULO
+SETTLE_S = 2.0  # s left out of the metrics, as in ``affosmc sim``
+
+# CtrlMode value -> ``affosmc sim`` controller name
+MODE_TO_CONTROLLER = {
+    registry.ControllerMode.PASSIVE_SOFT: "passive-soft",
+    registry.ControllerMode.PASSIVE_MEDIUM: "passive-medium",
+    registry.ControllerMode.PASSIVE_HARD: "passive-hard",
+    registry.ControllerMode.SKYHOOK: "skyhook",
+    registry.ControllerMode.SH_ADD: "sh-add",
+    registry.ControllerMode.OSMC: "osmc",
+    registry.ControllerMode.AFFOSMC: "affosmc",
+}
+
+
+@dataclass
+class MessageStats:
+    """What the log holds of one DBC message."""
+
+    name: str
+    frame_id: int
+    cycle_s: float  # DBC GenMsgCycleTime
+    count: int = 0
+    rate_hz: float | None = None  # measured: (count - 1) / (last - first)
+    dbc_rate_hz: float = 0.0
+    counter_gaps: int = 0  # counter steps other than +1 (repeats excluded)
+    frames_lost: int = 0  # frames missing according to the counter (and time for long gaps)
+    repeats: int = 0
+    crc_errors: int = 0
+    dlc_errors: int = 0
+    timeouts: int = 0  # gaps > TIMEOUT_CYCLES cycle times
+    max_gap_s: float | None = None
+
+
+@dataclass
+class Series:
+    """Decoded frames of one message with good DLC and CRC, in log order."""
+
+    t_s: np.ndarray  # (n,) log timestamps
+    counter: np.ndarray  # (n,) int
+    values: np.ndarray  # (n, signals) SI
+
+
+@dataclass
+class LogAnalysis:
+    """Everything ``inspect`` reports about one log."""
+
+    path: str
+    lines: int
+    frames: int
+    duration_s: float
+    stats: dict[str, MessageStats]
+    unknown_ids: dict[int, int]
+    bad_lines: list[BadLine]
+    series: dict[str, Series] = field(repr=False)
+    bits_on_wire: int = 0
+    bitrate_bps: int = registry.BITRATE_BPS
+
+    @property
+    def busload_percent(self) -> float | None:
+        """Measured worst-case-stuffed bits per second of log, in % of the bit rate."""
+        if self.duration_s <= 0.0:
+            return None
+        return 100.0 * self.bits_on_wire / self.duration_s / self.bitrate_bps
+
+
+def _counter_stats(st: MessageStats, t: np.ndarray, ctr: np.ndarray) -> None:
+    """Counter gaps, frames lost, repeats and timeouts of one message's accepted frames."""
+    if t.size < 2:
+        return
+    dt = np.diff(t)
+    delta = np.diff(ctr) % COUNTER_MODULO
+    by_time = np.rint(dt / st.cycle_s).astype(np.int64)
+    st.repeats = int(np.sum(delta == 0))
+    lost = 0
+    gaps = 0
+    for d, k in zip(delta.tolist(), by_time.tolist(), strict=True):
+        if d == 0:
+            continue
+        # the counter wraps every 16 frames: for long gaps take the wrap count from the timestamps
+        steps = d + COUNTER_MODULO * max(0, round((k - d) / COUNTER_MODULO))
+        if steps != 1:
+            gaps += 1
+            lost += steps - 1
+    st.counter_gaps = gaps
+    st.frames_lost = lost
+    st.timeouts = int(np.sum(dt > TIMEOUT_CYCLES * st.cycle_s))
+    st.max_gap_s = float(np.max(dt))
+
+
+def analyse(contents: LogContents, path: str = "") -> LogAnalysis:
+    """Per-message statistics and decoded series of a read log."""
+    all_codecs = codecs()
+    by_id: dict[int, FrameCodec] = {c.frame_id: c for c in all_codecs.values()}
+    stats = {c.name: MessageStats(c.name, c.frame_id, c.cycle_time_s, dbc_rate_hz=1.0 / c.cycle_time_s)
+             for c in sorted(all_codecs.values(), key=lambda c: c.frame_id)}
+    rows: dict[str, tuple[list[float], list[int], list[np.ndarray]]] = {n: ([], [], []) for n in stats}
+    times: dict[str, list[float]] = {n: [] for n in stats}
+    unknown: Counter[int] = Counter()
+    bits = 0
+    t_all: list[float] = []
+    for msg in contents.frames:
+        if msg.is_error_frame or msg.is_remote_frame:
+            continue
+        t = float(msg.timestamp)
+        t_all.append(t)
+        bits += frame_bits_worst(len(msg.data))
+        codec = by_id.get(msg.arbitration_id) if not msg.is_extended_id else None
+        if codec is None:
+            unknown[msg.arbitration_id] += 1
+            continue
+        st = stats[codec.name]
+        st.count += 1
+        times[codec.name].append(t)
+        if len(msg.data) != codec.dlc:
+            st.dlc_errors += 1
+            continue
+        values, counter, crc_ok = codec.decode(bytes(msg.data))
+        if not crc_ok:
+            st.crc_errors += 1
+            continue
+        ts, cs, vs = rows[codec.name]
+        ts.append(t)
+        cs.append(counter)
+        vs.append(values)
+    series: dict[str, Series] = {}
+    for name, st in stats.items():
+        tt = np.asarray(times[name])
+        if tt.size >= 2 and tt[-1] > tt[0]:
+            st.rate_hz = (tt.size - 1) / float(tt[-1] - tt[0])
+        ts, cs, vs = rows[name]
+        n_sig = len(all_codecs[name].signals)
+        s = Series(np.asarray(ts, dtype=np.float64), np.asarray(cs, dtype=np.int64),
+                   np.asarray(vs, dtype=np.float64).reshape(len(vs), n_sig))
+        series[name] = s
+        _counter_stats(st, s.t_s, s.counter)
+    duration = (max(t_all) - min(t_all)) if len(t_all) >= 2 else 0.0
+    return LogAnalysis(path=path, lines=contents.lines, frames=len(contents.frames), duration_s=duration,
+                       stats=stats, unknown_ids=dict(sorted(unknown.items())), bad_lines=contents.bad_lines,
+                       series=series, bits_on_wire=bits, bitrate_bps=registry.bitrate_bps())
+
+
+def analyse_file(path: str | Path) -> LogAnalysis:
+    """:func:`analyse` of the log at ``path``."""
+    return analyse(read_log(path), str(path))
+
+
+# --------------------------------------------------------------------------------------------------
+# Trace on the sample-set grid
+# --------------------------------------------------------------------------------------------------
+
+
+def sample_index(t_s: np.ndarray, counter: np.ndarray, period_s: float) -> np.ndarray:
+    """Sample-set number of each frame from its counter, unwrapped with the timestamps (first = 0)."""
+    idx = np.zeros(t_s.size, dtype=np.int64)
+    for i in range(1, t_s.size):
+        d = int(counter[i] - counter[i - 1]) % COUNTER_MODULO
+        k = round(float(t_s[i] - t_s[i - 1]) / period_s)
+        idx[i] = idx[i - 1] + d + COUNTER_MODULO * max(0, round((k - d) / COUNTER_MODULO))
+    return idx
+
+
+def _held(t_grid: np.ndarray, s: Series, cols: slice, default: float = 0.0) -> np.ndarray:
+    """Values of ``s`` held from each frame's time onto ``t_grid`` (zero-order hold)."""
+    out = np.full((t_grid.size, cols.stop - cols.start), default)
+    if s.t_s.size == 0:
+        return out
+    j = np.searchsorted(s.t_s, t_grid, side="right") - 1
+    have = j >= 0
+    out[have] = s.values[j[have], cols]
+    if s.values.shape[0]:
+        out[~have] = s.values[0, cols]
+    return out
+
+
+def _grid_fill(idx: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+    """Values placed at sample indices ``idx`` on an n-grid; missing samples hold the previous one."""
+    out = np.full((n, values.shape[1]), np.nan)
+    ok = (idx >= 0) & (idx < n)
+    out[idx[ok]] = values[ok]
+    for i in range(n):
+        if np.isnan(out[i, 0]):
+            out[i] = out[i - 1] if i > 0 else np.nan_to_num(values[0] if values.size else 0.0)
+    return out
+
+
+def body_from_corners(accel_mps2: np.ndarray, x_m: np.ndarray, y_m: np.ndarray) -> np.ndarray:
+    """Heave, roll and pitch accelerations fitted to corner accelerations ``a_i = h + y_i r - x_i p``."""
+    geometry = np.column_stack([np.ones(4), y_m, -x_m])
+    solution, *_ = np.linalg.lstsq(geometry, accel_mps2.T, rcond=None)
+    return np.asarray(solution.T)
+
+
+def _corner_geometry() -> tuple[np.ndarray, np.ndarray]:
+    from affosmc.emulator import plant as P
+
+    p = P.build_plant_params(P.load_vehicle())
+    return p[P.P_X:P.P_X + 4].copy(), p[P.P_Y:P.P_Y + 4].copy()
+
+
+def controller_of(analysis: LogAnalysis) -> str:
+    """The controller law the log ran (most frequent CtrlMode of ControllerStatus/DamperCommand)."""
+    for name in (registry.CONTROLLER_STATUS, registry.DAMPER_COMMAND):
+        s = analysis.series.get(name)
+        if s is None or s.values.shape[0] == 0:
+            continue
+        col = FrameCodec(name).index(registry.CTRL_MODE)
+        modes = Counter(int(v) for v in s.values[:, col])
+        for mode, _ in modes.most_common():
+            if mode in MODE_TO_CONTROLLER:
+                return MODE_TO_CONTROLLER[registry.ControllerMode(mode)]
+    return ""
+
+
+@dataclass
+class Truth:
+    """The emulator's truth trace: the simulator's trace columns at the sample-set rate."""
+
+    t_s: np.ndarray
+    trace: np.ndarray  # (n, affosmc.sim.N_T)
+    static_load_n: np.ndarray | None
+    summary: dict[str, Any]
+
+
+def load_truth(path: str | Path) -> Truth:
+    """Read an emulator trace file (.npz); ValueError when it lacks the trace columns."""
+    from affosmc import sim
+
+    with np.load(path, allow_pickle=False) as z:
+        keys = set(z.files)
+        if "trace" not in keys:
+            raise ValueError(f"{path}: no 'trace' array (keys: {', '.join(sorted(keys))})")
+        trace = np.asarray(z["trace"], dtype=np.float64)
+        t = np.asarray(z["time"] if "time" in keys else z["t_s"], dtype=np.float64) if keys & {"time", "t_s"} \
+            else np.arange(trace.shape[0]) * sim.SENSOR_PERIOD_S
+        static = np.asarray(z["static_load_n"], dtype=np.float64) if "static_load_n" in keys else None
+        summary: dict[str, Any] = {}
+        if "summary" in keys:
+            try:
+                summary = json.loads(str(z["summary"]))
+            except ValueError:
+                summary = {}
+    if trace.ndim != 2 or trace.shape[1] < sim.N_T:
+        raise ValueError(f"{path}: trace has shape {trace.shape}, expected (n, {sim.N_T})")
+    return Truth(t, trace, static, summary)
+
+
+def log_trace(analysis: LogAnalysis, truth: Truth | None = None, controller: str | None = None,
+              speed_kmh: float | None = None, road: str = "") -> tuple[RunTrace, dict[str, str]]:
+    """The log as a RunTrace on the sample-set grid and the source of each quantity."""
+    from affosmc import sim
+
+    acc = analysis.series[registry.SENSOR_ACCEL]
+    stroke = analysis.series[registry.SENSOR_STROKE]
+    if acc.t_s.size < 10 or stroke.t_s.size < 10:
+        raise ValueError("the log holds fewer than 10 valid SensorAccel/SensorStroke frames")
+    period = registry.spec(registry.SENSOR_ACCEL).cycle_time_s
+    ia = sample_index(acc.t_s, acc.counter, period)
+    istr = sample_index(stroke.t_s, stroke.counter, period)
+    # align the stroke stream to the accel stream: the first stroke frame pairs with the accel frame
+    # of the same counter nearest in time
+    j = int(np.argmin(np.abs(acc.t_s - stroke.t_s[0]) + 1e3 * (acc.counter != stroke.counter[0])))
+    istr = istr + ia[j]
+    n = int(ia[-1]) + 1
+    t_grid = acc.t_s[0] + np.arange(n) * period
+    corner = _grid_fill(ia, acc.values[:, 0:4], n)
+    travel = _grid_fill(istr, stroke.values[:, 0:4], n)
+    travel = travel - travel.mean(axis=0)
+    sources = {"corner_accel": "SensorAccel", "travel": "SensorStroke (mean removed)"}
+
+    controller = controller_of(analysis) if controller is None else controller
+    status = analysis.series[registry.DAMPER_STATUS]
+    steps = _held(t_grid, status, slice(0, 4), default=float(sim.START_STEP))
+    sources["step"] = "DamperStatus"
+    err = analysis.series[registry.CONTROLLER_DIAG_ERR]
+    ref = analysis.series[registry.CONTROLLER_DIAG_REF]
+    error = _held(t_grid, err, slice(0, 4)) if controller == "affosmc" and err.t_s.size else None
+    ref_accel = _held(t_grid, ref, slice(0, 4)) if controller == "affosmc" and ref.t_s.size else None
+    if error is not None:
+        sources["tracking"] = "ControllerDiagErr"
+    truth_s = analysis.series[registry.EMU_TRUTH]
+    tyre = np.zeros((n, 4))
+    static = np.ones(4)
+    if truth is not None:
+        m = min(n, truth.trace.shape[0])
+        body = np.zeros((n, 3))
+        body[:m] = truth.trace[:m, sim.T_HEAVE:sim.T_PITCH + 1]
+        tyre[:m] = truth.trace[:m, sim.T_TYRE:sim.T_TYRE + 4]
+        if truth.static_load_n is not None:
+            static = truth.static_load_n
+        sources["body"] = sources["tyre"] = "truth trace"
+    elif truth_s.t_s.size:
+        body = _held(t_grid, truth_s, slice(0, 3))
+        sources["body"] = "EmuTruth (50 Hz, held)"
+    else:
+        x, y = _corner_geometry()
+        body = body_from_corners(corner, x, y)
+        sources["body"] = "G-sensors by geometry"
+    if speed_kmh is None:
+        speed_kmh = float(np.median(truth_s.values[:, 3]) * 3.6) if truth_s.t_s.size else 0.0
+    run = RunTrace(
+        t_s=t_grid - t_grid[0], heave_mps2=body[:, 0], roll_radps2=body[:, 1], pitch_radps2=body[:, 2],
+        corner_accel_mps2=corner, ref_accel_mps2=ref_accel, travel_m=travel, tyre_force_n=tyre,
+        static_load_n=static, step=steps, error_mps2=error, controller=controller,
+        speed_kmh=round(speed_kmh, 1), road=road)
+    return run, sources
+
+
+def log_metrics(run: RunTrace, sources: Mapping[str, str], settle_s: float = SETTLE_S) -> dict[str, Any]:
+    """The comfort row of a log trace (tyre load only when the truth trace supplied it)."""
+    duration = run.t_s[-1] if run.t_s.size else 0.0
+    settle = settle_s if duration > 2 * settle_s else 0.0
+    row = trace_metrics(run, settle_s=settle)
+    if "tyre" not in sources:
+        row["tyre_load_rms_ratio"] = None
+    return row
+
+
+# --------------------------------------------------------------------------------------------------
+# Output
+# --------------------------------------------------------------------------------------------------
+
+
+def _fmt(v: float | None, spec: str) -> str:
+    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, spec)
+
+
+def format_stats(analysis: LogAnalysis) -> str:
+    """The per-message table, unknown IDs and bad lines as text."""
+    head = (f"{'message':<18}{'id':>6}{'frames':>8}{'rate Hz':>9}{'DBC Hz':>8}{'gaps':>6}{'lost':>6}"
+            f"{'repeat':>7}{'crc':>5}{'dlc':>5}{'timeout':>8}{'max gap ms':>11}")
+    out = [f"{analysis.path}: {analysis.lines} lines, {analysis.frames} frames, {analysis.duration_s:.3f} s",
+           head, "-" * len(head)]
+    for st in analysis.stats.values():
+        gap = None if st.max_gap_s is None else 1e3 * st.max_gap_s
+        out.append(f"{st.name:<18}{st.frame_id:>#6x}{st.count:>8}{_fmt(st.rate_hz, '.1f'):>9}"
+                   f"{st.dbc_rate_hz:>8.1f}{st.counter_gaps:>6}{st.frames_lost:>6}{st.repeats:>7}"
+                   f"{st.crc_errors:>5}{st.dlc_errors:>5}{st.timeouts:>8}{_fmt(gap, '.2f'):>11}")
+    if analysis.unknown_ids:
+        out.append("unknown IDs: " + ", ".join(f"0x{i:X} ({n})" for i, n in analysis.unknown_ids.items()))
+    else:
+        out.append("unknown IDs: none")
+    out.append(f"bad lines: {len(analysis.bad_lines)}")
+    for bad in analysis.bad_lines[:5]:
+        out.append(f"  line {bad.line_no}: {bad.reason}: {bad.text[:60]!r}")
+    load = analysis.busload_percent
+    out.append(f"bus load measured: {_fmt(load, '.2f')} % of {analysis.bitrate_bps // 1000} kbit/s "
+               "(worst-case bit stuffing)")
+    return "\n".join(out)
+
+
+def analysis_json(analysis: LogAnalysis) -> dict[str, Any]:
+    """The JSON-able part of an analysis."""
+    return {
+        "log": analysis.path, "lines": analysis.lines, "frames": analysis.frames,
+        "duration_s": analysis.duration_s, "busload_percent": analysis.busload_percent,
+        "messages": {n: asdict(s) for n, s in analysis.stats.items()},
+        "unknown_ids": {f"0x{i:X}": n for i, n in analysis.unknown_ids.items()},
+        "bad_lines": [asdict(b) for b in analysis.bad_lines],
+    }
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("log", metavar="LOG", help="candump -L log file")
+    parser.add_argument("--truth", metavar="TRACE.npz", help="the emulator's truth trace (tyre load, body motion)")
+    parser.add_argument("--plot", metavar="DIR", help="write Fig. 9-12 style PNGs into DIR")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of the tables")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        analysis = analyse_file(args.log)
+    except OSError as exc:
+        print(f"affosmc inspect: cannot read {args.log}: {exc.strerror or exc}", file=sys.stderr)
+        return 1
+    truth = None
+    if args.truth:
+        try:
+            truth = load_truth(args.truth)
+        except (OSError, ValueError) as exc:
+            print(f"affosmc inspect: cannot use --truth {args.truth}: {exc}", file=sys.stderr)
+            return 1
+    row: dict[str, Any] | None = None
+    sources: dict[str, str] = {}
+    problem = ""
+    try:
+        trace, sources = log_trace(analysis, truth)
+        row = log_metrics(trace, sources)
+    except ValueError as exc:
+        problem = str(exc)
+        trace = None
+    if args.json:
+        out = analysis_json(analysis) | {"metrics": row, "sources": sources}
+        if problem:
+            out["metrics_problem"] = problem
+        print(json.dumps(out, indent=2))
+    else:
+        print(format_stats(analysis))
+        print()
+        if row is not None:
+            print("sources: " + ", ".join(f"{k} from {v}" for k, v in sources.items()))
+            print(format_table([row]))
+        else:
+            print(f"no comfort metrics: {problem}")
+    if args.plot and trace is not None:
+        for path in write_plots([trace], args.plot):
+            print(f"wrote {path}", file=sys.stderr)
+    return 0
+
+
+def write_plots(traces: Sequence[RunTrace], out_dir: str) -> list[str]:
+    """Fig. 9/11 per speed and Fig. 10/12 for runs with a reference model."""
+    from affosmc import figures
+
+    paths: list[str] = []
+    for speed in sorted({t.speed_kmh for t in traces}):
+        at_speed = [t for t in traces if t.speed_kmh == speed]
+        paths += [str(p) for p in figures.plot_response(at_speed, out_dir, speed)]
+        for t in at_speed:
+            if t.ref_accel_mps2 is not None:
+                paths += [str(p) for p in figures.plot_reference(t, out_dir, speed)]
+    return paths
+
