@@ -1,0 +1,516 @@
+"""``affosmc emulator``: the hardware-in-the-loop emulator process.
+
+Plays the vehicle (G-sensors, stroke sensors), the four stepper actuators and the
+emulator's ground truth on a python-can bus, paced in real time on absolute
+deadlines ``t0 + n * 2 ms``. Tick n does exactly what ``affosmc.sim._closed_loop``
+does from the plant side:
+
+1. drain the receive queue: every DamperCommand is E2E-checked (DLC, CRC, counter);
+   a valid one sets the targets applied at this tick (``hil_tick``), a bad one is
+   counted and ignored, anything else is ignored;
+2. sample the sensors from the plant outputs ``y`` (same seeded errors as the simulator)
+   and send SensorAccel + SensorStroke with ``Counter = n mod 16``; DamperStatus and
+   EmuTruth at their DBC cycle times (from the tick count), all through the fault injector;
+3. ``hil_tick``: stepper firmware (with its own command timeout) and plant to t_(n+1).
+
+``EmulatorCore`` holds steps 1-3 without any bus or clock (``tick(n, rx) -> frames``);
+``run_emulator`` adds the bus, the pacing and the trace file. Exit status: 0 after a run
+(also on SIGTERM/SIGINT), 78 for a bad config, 69 when the bus cannot be opened.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import pathlib
+import signal
+import sys
+import time
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import dataclass, field
+from types import FrameType
+from typing import Any
+
+import numpy as np
+
+from affosmc import sim
+from affosmc.config import EX_CONFIG, ConfigError
+from affosmc.dbc import registry
+from affosmc.dbc.codec import FrameCodec
+from affosmc.dbc.e2e import CounterChecker, E2EStatus
+from affosmc.emulator import plant as P
+from affosmc.emulator import stepper as S
+from affosmc.emulator.faults import Fault, FaultInjector, Frame, fault_from_mapping
+from affosmc.emulator.hil import hil_tick
+from affosmc.emulator.road import make_road
+from affosmc.emulator.sensors import build_sensor_params, make_sensor_errors, sample_sensors
+from affosmc.emulator.settings import load_settings, parse_fault, parse_fault_option, scenario_of
+from affosmc.metrics import RunTrace
+
+LOG = logging.getLogger(__name__)
+
+EX_UNAVAILABLE = 69  # sysexits.h: the bus is not there
+PERIOD_S = sim.SENSOR_PERIOD_S  # one tick = one sensor sample set (2 ms)
+BUSY_WAIT_S = 0.0002  # the last 200 us before a deadline are busy-waited
+REJECT_CAUSES = ("bad_crc", "bad_dlc", "repeated", "wrong_sequence", "implausible")
+_STATUS_CAUSE = {E2EStatus.BAD_CRC: "bad_crc", E2EStatus.BAD_DLC: "bad_dlc", E2EStatus.REPEATED: "repeated",
+                 E2EStatus.WRONG_SEQUENCE: "wrong_sequence"}
+
+
+@dataclass
+class Counts:
+    """What the emulator saw and did (the trace summary)."""
+
+    frames_sent: dict[str, int] = field(default_factory=dict)
+    commands_received: int = 0
+    commands_accepted: int = 0
+    commands_rejected: dict[str, int] = field(default_factory=lambda: dict.fromkeys(REJECT_CAUSES, 0))
+    other_frames: int = 0  # frames of other IDs, remote/error/extended frames: ignored
+    failsafe_events: list[dict[str, Any]] = field(default_factory=list)
+
+    @property
+    def rejected_total(self) -> int:
+        return sum(self.commands_rejected.values())
+
+
+class EmulatorCore:
+    """Plant, sensors, steppers and the bus edge of one scenario, without bus or clock."""
+
+    def __init__(self, settings: dict[str, Any], vehicle: dict[str, Any] | None = None) -> None:
+        self.scenario = scenario_of(settings)
+        vehicle = dict(vehicle) if vehicle is not None else P.load_vehicle(settings.get("vehicle"))
+        step_cfg = settings["stepper"]
+        vehicle["stepper"] = {**vehicle["stepper"], **{k: v for k, v in step_cfg.items()
+                                                      if k in ("timeout_s", "failsafe_step") and v is not None}}
+        sc = self.scenario
+        self.speed_mps = sc.speeds_kmh[0] / 3.6
+        self.n_samples = max(1, round(sc.duration_s / PERIOD_S))
+        wheelbase = float(vehicle["geometry"]["wheelbase_m"])
+        self.p = P.build_plant_params(vehicle, load_kg=sc.load_kg, damper_deviation=sc.damper_deviation,
+                                      friction_n=sc.friction_n)
+        self.road = make_road(sc.road, self.speed_mps, sc.duration_s + 1.0, sc.seed, wheelbase)
+        self.sensor_params = build_sensor_params(vehicle)
+        self.errors = make_sensor_errors(sc.seed, self.n_samples, self.sensor_params)
+        self.stepper_params = S.build_stepper_params(vehicle)
+        self.stepper_state = S.make_stepper_state(0.0, sim.START_STEP)
+        self.x = P.make_state(sim.START_STEP)
+        self.u = np.zeros((4, 2))
+        self.y = np.zeros(P.N_Y_BUF)
+        self.sens = np.zeros(8)
+        self.st_out = self.stepper_state[:, S.SS_POS].copy()
+        self.u[:, P.U_STEP] = self.st_out
+        P.plant_outputs(0.0, self.x, self.u, self.p, self.road, self.y)
+        self.cmd = np.full(4, float(sim.START_STEP))
+        self.cmd_valid = np.zeros(4)
+        self.truth = bool(settings["truth"])
+        self.codecs = {name: FrameCodec(name) for name in (registry.SENSOR_ACCEL, registry.SENSOR_STROKE,
+                                                            registry.DAMPER_COMMAND, registry.DAMPER_STATUS,
+                                                            registry.EMU_TRUTH)}
+        self.command_codec = self.codecs[registry.DAMPER_COMMAND]
+        self.checker = CounterChecker(self.command_codec.data_id, self.command_codec.dlc,
+                                      settings["stepper"]["counter_max_gap"])
+        self._cmd_values = np.zeros(len(self.command_codec.signals))
+        self._target_idx = [self.command_codec.index(s) for s in registry.corner_signals(registry.TARGET_STEP)]
+        self.status_every = max(1, round(registry.spec(registry.DAMPER_STATUS).cycle_time_s / PERIOD_S))
+        self.truth_every = max(1, round(registry.spec(registry.EMU_TRUTH).cycle_time_s / PERIOD_S))
+        self._tx_counter = {registry.DAMPER_STATUS: 0, registry.EMU_TRUTH: 0}
+        self._status = np.zeros(len(self.codecs[registry.DAMPER_STATUS].signals))
+        self.faults = FaultInjector([fault_from_mapping(f) for f in settings["faults"]],
+                                    {n: self.codecs[n] for n in (registry.SENSOR_ACCEL, registry.SENSOR_STROKE,
+                                                                 registry.DAMPER_STATUS, registry.EMU_TRUTH)})
+        self.counts = Counts()
+        self.trace = np.full((self.n_samples, sim.N_T), np.nan)
+        self.last_target = np.full(4, float(sim.START_STEP))
+        self.ticks_done = 0
+
+    # -- receive -------------------------------------------------------------------------------
+
+    def receive(self, frames: Iterable[Frame]) -> bool:
+        """Supervise received frames; True when a valid command arrived (targets set)."""
+        got = False
+        cid = self.command_codec.frame_id
+        for frame in frames:
+            if frame.frame_id != cid or frame.extended or frame.remote or frame.error:
+                self.counts.other_frames += 1
+                continue
+            self.counts.commands_received += 1
+            status = self.command_codec.decode_checked(frame.data, self.checker, self._cmd_values)
+            cause = _STATUS_CAUSE.get(status)
+            targets = self._cmd_values[self._target_idx]
+            if cause is None and not np.all((targets >= 0.0) & (targets <= 8.0)):
+                cause = "implausible"
+            if cause is not None:
+                self.counts.commands_rejected[cause] += 1
+                continue
+            self.counts.commands_accepted += 1
+            self.cmd[:] = targets
+            got = True
+        if got:
+            self.cmd_valid[:] = 1.0
+            self.last_target[:] = self.cmd
+        return got
+
+    def check_only(self, frames: Iterable[Frame]) -> bool:
+        """Pre-roll: supervise commands (counted like any other) without applying them."""
+        saved = self.cmd.copy(), self.cmd_valid.copy(), self.last_target.copy()
+        got = self.receive(frames)
+        self.cmd[:], self.cmd_valid[:], self.last_target[:] = saved
+        return got
+
+    # -- one tick ------------------------------------------------------------------------------
+
+    def sensor_frames(self, n: int) -> list[Frame]:
+        """Sample set n from the current plant outputs, encoded (Counter = n mod 16)."""
+        sample_sensors(n, self.y, self.errors, self.sensor_params, self.sens)
+        acc = self.codecs[registry.SENSOR_ACCEL]
+        stroke = self.codecs[registry.SENSOR_STROKE]
+        return [Frame(acc.frame_id, acc.encode(self.sens[:4], n)),
+                Frame(stroke.frame_id, stroke.encode(self.sens[4:], n))]
+
+    def periodic_frames(self, n: int) -> list[Frame]:
+        """DamperStatus and EmuTruth when tick n is on their cycle."""
+        frames: list[Frame] = []
+        if n % self.status_every == 0:
+            frames.append(self._frame(registry.DAMPER_STATUS, self._status_values()))
+        if self.truth and n % self.truth_every == 0:
+            y = self.y
+            frames.append(self._frame(registry.EMU_TRUTH, [y[P.Y_AZ], y[P.Y_AROLL], y[P.Y_APITCH], self.speed_mps]))
+        return frames
+
+    def _frame(self, name: str, values: Sequence[float] | np.ndarray) -> Frame:
+        codec = self.codecs[name]
+        counter = self._tx_counter[name]
+        self._tx_counter[name] = (counter + 1) % registry.COUNTER_MODULO
+        return Frame(codec.frame_id, codec.encode(values, counter))
+
+    def _status_values(self) -> np.ndarray:
+        v = self._status
+        v[0:4] = self.st_out
+        v[4:8] = 0.0  # no actuator hardware faults are modelled
+        v[8:12] = self.stepper_state[:, S.SS_FAILSAFE]
+        v[12] = self.counts.rejected_total % 256
+        return v
+
+    def tick(self, n: int, received: Iterable[Frame]) -> list[Frame]:
+        """Tick n (time n * 2 ms): receive, sample and send, advance the plant; frames to send."""
+        t = n * PERIOD_S
+        self.receive(received)
+        frames = self.sensor_frames(n) + self.periodic_frames(n)
+        if n < self.n_samples:
+            self._record(n)
+        before = self.stepper_state[:, S.SS_FAILSAFE].copy()
+        hil_tick(t, PERIOD_S / sim.PLANT_SUBSTEPS, sim.PLANT_SUBSTEPS, self.cmd, self.cmd_valid, self.x, self.u,
+                 self.p, self.road, self.y, self.stepper_params, self.stepper_state, self.st_out)
+        self._failsafe_events(t + PERIOD_S, before)
+        self.ticks_done = n + 1
+        return self.faults.apply(t, frames, PERIOD_S)
+
+    def _record(self, n: int) -> None:
+        row = self.trace[n]
+        y = self.y
+        row[sim.T_HEAVE] = y[P.Y_AZ]
+        row[sim.T_ROLL] = y[P.Y_AROLL]
+        row[sim.T_PITCH] = y[P.Y_APITCH]
+        row[sim.T_ACC:sim.T_ACC + 4] = y[P.Y_ACC:P.Y_ACC + 4]
+        row[sim.T_TRAVEL:sim.T_TRAVEL + 4] = y[P.Y_STROKE:P.Y_STROKE + 4] - self.p[P.P_STROKE0:P.P_STROKE0 + 4]
+        row[sim.T_TYRE:sim.T_TYRE + 4] = y[P.Y_FTYRE_DYN:P.Y_FTYRE_DYN + 4]
+        row[sim.T_STEP:sim.T_STEP + 4] = self.st_out
+        # Reference and tracking error live in the daemon (ControllerDiag frames): NaN here.
+        row[sim.T_CMD:sim.T_CMD + 4] = self.last_target
+
+    def _failsafe_events(self, t_s: float, before: np.ndarray) -> None:
+        after = self.stepper_state[:, S.SS_FAILSAFE]
+        for k in np.nonzero(after != before)[0]:
+            self.counts.failsafe_events.append({"t_s": round(t_s, 6), "corner": registry.CORNERS[int(k)],
+                                                "event": "enter" if after[k] else "leave"})
+
+    def idle_frames(self, k: int) -> list[Frame]:
+        """Pre-roll tick k (scenario clock not started): the plant at rest, no physics advanced."""
+        acc = self.codecs[registry.SENSOR_ACCEL]
+        stroke = self.codecs[registry.SENSOR_STROKE]
+        sample_sensors(0, self.y, self.errors, self.sensor_params, self.sens)
+        frames = [Frame(acc.frame_id, acc.encode(self.sens[:4], k)),
+                  Frame(stroke.frame_id, stroke.encode(self.sens[4:], k))]
+        if k % self.status_every == 0:
+            frames.append(self._frame(registry.DAMPER_STATUS, self._status_values()))
+        return frames
+
+    def warm_up(self) -> None:
+        """Compile every kernel on scratch copies before the clock starts."""
+        x, y, st = self.x.copy(), self.y.copy(), self.stepper_state.copy()
+        sample_sensors(0, y, self.errors, self.sensor_params, self.sens.copy())
+        hil_tick(0.0, PERIOD_S / 2, 2, self.cmd.copy(), np.zeros(4), x, self.u.copy(), self.p, self.road, y,
+                 self.stepper_params, st, self.st_out.copy())
+        for codec in self.codecs.values():
+            codec.decode(codec.encode(np.zeros(len(codec.signals)), 0))
+
+    def summary(self) -> dict[str, Any]:
+        c = self.counts
+        return {"ticks": self.ticks_done, "frames_sent": dict(c.frames_sent),
+                "commands": {"received": c.commands_received, "accepted": c.commands_accepted,
+                             "rejected": dict(c.commands_rejected), "rejected_total": c.rejected_total},
+                "other_frames_ignored": c.other_frames, "failsafe_events": list(c.failsafe_events),
+                "faults": [f.summary() for f in self.faults.faults]}
+
+
+# -- bus edge ----------------------------------------------------------------------------------
+
+
+def to_message(frame: Frame) -> Any:
+    import can
+
+    return can.Message(arbitration_id=frame.frame_id, data=frame.data, is_extended_id=frame.extended,
+                       is_remote_frame=frame.remote, is_error_frame=frame.error, dlc=frame.length,
+                       check=False)
+
+
+def from_message(msg: Any) -> Frame:
+    return Frame(int(msg.arbitration_id), bytes(msg.data[:msg.dlc]) if msg.data is not None else b"",
+                 extended=bool(msg.is_extended_id), remote=bool(msg.is_remote_frame),
+                 error=bool(msg.is_error_frame))
+
+
+def drain(bus: Any) -> list[Frame]:
+    """Everything queued on ``bus`` right now (never blocks)."""
+    frames: list[Frame] = []
+    while True:
+        msg = bus.recv(timeout=0.0)
+        if msg is None:
+            return frames
+        frames.append(from_message(msg))
+
+
+@dataclass
+class Pacing:
+    """Lateness of the ticks against their absolute deadlines."""
+
+    tolerance_s: float
+    late_ticks: int = 0
+    max_lateness_s: float = 0.0
+
+    def wait_until(self, deadline: float, clock: Callable[[], float] = time.monotonic) -> float:
+        """Sleep, then busy-wait the last ``BUSY_WAIT_S``, until ``deadline``; lateness (s)."""
+        remaining = deadline - clock()
+        if remaining > BUSY_WAIT_S:
+            time.sleep(remaining - BUSY_WAIT_S)
+        now = clock()
+        while now < deadline:
+            now = clock()
+        late = now - deadline
+        if late > self.tolerance_s:
+            self.late_ticks += 1
+        self.max_lateness_s = max(self.max_lateness_s, late)
+        return late
+
+
+class Emulator:
+    """The process: bus, pacing and the core; ``run()`` plays the scenario once."""
+
+    def __init__(self, settings: dict[str, Any], bus: Any, core: EmulatorCore | None = None) -> None:
+        self.settings = settings
+        self.bus = bus
+        self.core = core if core is not None else EmulatorCore(settings)
+        self.pacing = Pacing(settings["late_tolerance_s"])
+        self.stop_requested = False
+        self.send_errors = 0
+        self.waited_s = 0.0
+        self.started = False
+
+    def request_stop(self, *_: object) -> None:
+        self.stop_requested = True
+
+    def send(self, frames: Iterable[Frame]) -> None:
+        sent = self.core.counts.frames_sent
+        ids = {c.frame_id: n for n, c in self.core.codecs.items()}
+        for frame in frames:
+            try:
+                self.bus.send(to_message(frame), timeout=0.0)
+            except Exception as exc:  # a full queue or a bus error must not stop the plant
+                self.send_errors += 1
+                LOG.debug("send failed: %s", exc)
+                continue
+            key = "error" if frame.error else ids.get(frame.frame_id, "other")
+            sent[key] = sent.get(key, 0) + 1
+
+    def pre_roll(self) -> None:
+        """Start delay, then (optionally) wait for the first valid command, in whole counter cycles."""
+        t0 = time.monotonic()
+        delay = self.settings["start_delay_s"]
+        wait = self.settings["wait_for_daemon"]
+        limit = delay + (self.settings["wait_timeout_s"] if wait else 0.0)
+        k = 0
+        got = False
+        while not self.stop_requested:
+            elapsed = k * PERIOD_S
+            done_waiting = elapsed >= delay and (not wait or got or elapsed >= limit)
+            if done_waiting and k % registry.COUNTER_MODULO == 0:
+                break
+            self.pacing.wait_until(t0 + elapsed)
+            if elapsed >= delay and wait and self.core.check_only(drain(self.bus)):
+                got = True
+            elif not wait or elapsed < delay:
+                drain(self.bus)
+            self.send(self.core.idle_frames(k))
+            k += 1
+        if wait and not got and not self.stop_requested:
+            LOG.warning("no valid DamperCommand within %.1f s; starting the scenario anyway",
+                        self.settings["wait_timeout_s"])
+        self.waited_s = k * PERIOD_S
+        self.pacing = Pacing(self.settings["late_tolerance_s"])  # lateness counts the scenario only
+
+    def run(self) -> None:
+        core = self.core
+        core.warm_up()
+        if self.settings["start_delay_s"] > 0 or self.settings["wait_for_daemon"]:
+            self.pre_roll()
+        t0 = time.monotonic()
+        self.started = True
+        for n in range(core.n_samples):
+            if self.stop_requested:
+                break
+            self.pacing.wait_until(t0 + n * PERIOD_S)
+            self.send(core.tick(n, drain(self.bus)))
+
+    def summary(self) -> dict[str, Any]:
+        out = self.core.summary()
+        out.update({"ticks_late": self.pacing.late_ticks, "late_tolerance_s": self.pacing.tolerance_s,
+                    "max_lateness_s": self.pacing.max_lateness_s, "send_errors": self.send_errors,
+                    "pre_roll_s": self.waited_s, "stopped_early": self.core.ticks_done < self.core.n_samples})
+        return out
+
+
+# -- trace file --------------------------------------------------------------------------------
+
+
+def write_trace(path: str | pathlib.Path, core: EmulatorCore, summary: dict[str, Any]) -> pathlib.Path:
+    """Write the ground-truth trace (.npz) and its JSON summary next to it; the .npz path."""
+    p = pathlib.Path(path)
+    if p.suffix != ".npz":
+        p = p.with_name(p.name + ".npz")
+    p.parent.mkdir(parents=True, exist_ok=True)
+    n = min(core.ticks_done, core.n_samples)
+    sc = core.scenario
+    meta = {"scenario": {"road": sc.road, "speed_kmh": sc.speeds_kmh[0], "duration_s": sc.duration_s,
+                         "seed": sc.seed, "load_kg": sc.load_kg, "damper_deviation": sc.damper_deviation,
+                         "friction_n": sc.friction_n}, "period_s": PERIOD_S, **summary}
+    text = json.dumps(meta, indent=2)
+    np.savez(p, t_s=np.arange(n) * PERIOD_S, trace=core.trace[:n],
+             static_load_n=core.p[P.P_FT_STATIC:P.P_FT_STATIC + 4].copy(), summary_json=np.array(text))
+    p.with_suffix(".json").write_text(text + "\n")
+    return p
+
+
+def load_trace(path: str | pathlib.Path, controller: str = "bench") -> tuple[RunTrace, dict[str, Any]]:
+    """A trace file as the metrics' ``RunTrace`` (no reference/error columns) and its summary."""
+    with np.load(path) as data:
+        trace = data["trace"]
+        t_s = data["t_s"]
+        static = data["static_load_n"]
+        summary = json.loads(str(data["summary_json"]))
+    sc = summary["scenario"]
+    run = RunTrace(t_s=t_s, heave_mps2=trace[:, sim.T_HEAVE], roll_radps2=trace[:, sim.T_ROLL],
+                   pitch_radps2=trace[:, sim.T_PITCH], corner_accel_mps2=trace[:, sim.T_ACC:sim.T_ACC + 4],
+                   ref_accel_mps2=None, travel_m=trace[:, sim.T_TRAVEL:sim.T_TRAVEL + 4],
+                   tyre_force_n=trace[:, sim.T_TYRE:sim.T_TYRE + 4], static_load_n=static,
+                   step=trace[:, sim.T_STEP:sim.T_STEP + 4], error_mps2=None, controller=controller,
+                   speed_kmh=float(sc["speed_kmh"]), road=str(sc["road"]))
+    return run, summary
+
+
+# -- command line ------------------------------------------------------------------------------
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", required=True, metavar="FILE", help="emulator YAML (config/emulator.example.yaml)")
+    parser.add_argument("--fault", action="append", default=[], metavar="KIND[:key=value,...]",
+                        help="add a fault, e.g. drop:message=SensorAccel,start_s=1,duration_s=0.05 "
+                             "(repeatable; garbage kinds joined with +)")
+    parser.add_argument("--duration", type=float, metavar="S", help="override scenario.duration_s")
+    parser.add_argument("--trace-file", metavar="PATH", help="override trace_file")
+    parser.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"))
+
+
+def settings_from_args(args: argparse.Namespace) -> dict[str, Any]:
+    """Config file plus command-line overrides, validated (raises ConfigError)."""
+    settings = load_settings(args.config)
+    n = len(settings["faults"])
+    for i, text in enumerate(args.fault):
+        settings["faults"].append(parse_fault(parse_fault_option(text), f"--fault[{n + i}]"))
+    if args.duration is not None:
+        if not 0.01 <= args.duration <= 86400.0:
+            raise ConfigError("--duration", f"must be 0.01..86400 s, got {args.duration:g}")
+        settings["scenario"]["duration_s"] = args.duration
+    if args.trace_file:
+        settings["trace_file"] = args.trace_file
+    return settings
+
+
+def open_bus(bus_cfg: dict[str, Any]) -> Any:
+    import can
+
+    return can.Bus(**bus_cfg)
+
+
+def run_emulator(settings: dict[str, Any], bus: Any) -> dict[str, Any]:
+    """Play the scenario on ``bus`` (SIGTERM/SIGINT stop it early); the summary."""
+    emu = Emulator(settings, bus)
+    previous = {s: signal.signal(s, emu.request_stop) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        emu.run()
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    summary = emu.summary()
+    if settings["trace_file"]:
+        path = write_trace(settings["trace_file"], emu.core, summary)
+        LOG.info("trace written to %s", path)
+    return summary
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=args.log_level.upper(), format="affosmc emulator: %(levelname)s %(message)s")
+    try:
+        settings = settings_from_args(args)
+    except ConfigError as exc:
+        print(f"affosmc emulator: config error: {exc}", file=sys.stderr)
+        return EX_CONFIG
+    stop: list[int] = []
+
+    def early(signum: int, _frame: FrameType | None) -> None:
+        stop.append(signum)
+
+    previous = {s: signal.signal(s, early) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        bus = open_bus(settings["bus"])
+    except Exception as exc:  # python-can raises many types for a missing bus
+        print(f"affosmc emulator: cannot open bus {settings['bus']}: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return EX_UNAVAILABLE
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+    try:
+        if stop:
+            return 0
+        summary = run_emulator(settings, bus)
+    finally:
+        bus.shutdown()
+    c = summary["commands"]
+    LOG.info("%d ticks, %d late (max %.3f ms), commands %d accepted / %d rejected, %d fail-safe events",
+             summary["ticks"], summary["ticks_late"], summary["max_lateness_s"] * 1e3, c["accepted"],
+             c["rejected_total"], len(summary["failsafe_events"]))
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="affosmc emulator", description=__doc__.splitlines()[0])
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())
+
+
+__all__ = ["EX_UNAVAILABLE", "Counts", "Emulator", "EmulatorCore", "Fault", "Pacing", "add_arguments",
+           "load_trace", "run", "run_emulator", "write_trace"]

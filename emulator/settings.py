@@ -1,0 +1,152 @@
+"""The emulator's configuration schema and its loader.
+
+A documented example ships as ``config/emulator.example.yaml``; ``docs/emulator.md``
+explains every key. The scenario keys have the meaning and the defaults of
+``affosmc sim``'s ``Scenario``; ``load_settings``/``parse_settings`` raise
+``ConfigError`` naming the key path (``scenario.speed_kmh``, ``faults[2].message``).
+"""
+
+from __future__ import annotations
+
+import pathlib
+from typing import Any
+
+from affosmc.config import ConfigError, Field, Section, existing_file, load_yaml, validate
+from affosmc.dbc import registry
+from affosmc.emulator.faults import ALL, EMULATOR_MESSAGES, GARBAGE_KINDS, KIND_KEYS, KINDS
+from affosmc.sim import Scenario
+
+ROADS = ("A", "B", "C", "D", "E", "bump", "pothole")
+SPEED_MAX_KMH = 200.0  # EmuTruth.VehicleSpeed reaches 204.75 km/h
+_DEF = Scenario()
+
+SCENARIO = Section(
+    {
+        "road": Field(str, default=_DEF.road, choices=ROADS),
+        "speed_kmh": Field(float, default=_DEF.speeds_kmh[0], minimum=1.0, maximum=SPEED_MAX_KMH),
+        "duration_s": Field(float, default=_DEF.duration_s, minimum=0.01, maximum=86400.0),
+        "seed": Field(int, default=_DEF.seed, minimum=0),
+        "load_kg": Field(float, default=_DEF.load_kg, minimum=1000.0, maximum=3000.0),
+        "damper_deviation": Field(float, default=_DEF.damper_deviation, minimum=-0.9, maximum=1.0),
+        "friction_n": Field(float, default=_DEF.friction_n, minimum=0.0, maximum=1000.0),
+    }
+)
+
+EMULATOR_SCHEMA = Section(
+    {
+        "bus": Section(
+            {
+                "interface": Field(str, required=True),
+                "channel": Field((str, int), required=True),
+                "receive_own_messages": Field(bool, default=False),
+            },
+            open_keys=True,  # any further python-can kwargs (bitrate, can_filters, ...)
+            required=True,
+        ),
+        "vehicle": Field(str, default=None, nullable=True, check=existing_file),
+        "scenario": SCENARIO,
+        "stepper": Section(
+            {
+                "timeout_s": Field(float, default=None, nullable=True, minimum=0.001, maximum=10.0),
+                "failsafe_step": Field(int, default=None, nullable=True, minimum=0, maximum=8),
+                "counter_max_gap": Field(int, default=2, minimum=1, maximum=14),
+            }
+        ),
+        "truth": Field(bool, default=True),
+        "trace_file": Field(str, default=None, nullable=True),
+        "start_delay_s": Field(float, default=0.0, minimum=0.0, maximum=3600.0),
+        "wait_for_daemon": Field(bool, default=False),
+        "wait_timeout_s": Field(float, default=30.0, minimum=0.01, maximum=3600.0),
+        "late_tolerance_s": Field(float, default=0.0005, minimum=0.0, maximum=1.0),
+        "faults": Field(list, default=[]),
+    }
+)
+
+_FAULT_COMMON = {
+    "kind": Field(str, required=True, choices=KINDS),
+    "start_s": Field(float, default=0.0, minimum=0.0),
+    "duration_s": Field(float, default=None, nullable=True, minimum=0.0),
+}
+_FAULT_KEYS = {
+    "message": Field(str, default=None, nullable=True, choices=(*EMULATOR_MESSAGES, ALL)),
+    "jump": Field(int, default=5, minimum=1, maximum=registry.COUNTER_MODULO - 1),
+    "signal": Field(str, default=ALL),
+    "value": Field(float, default=None, nullable=True),
+    "dlc": Field(int, default=None, nullable=True, minimum=0, maximum=8),
+    "rate_hz": Field(float, default=100.0, minimum=0.0, maximum=20000.0),
+    "kinds": Field(list, default=list(GARBAGE_KINDS)),
+    "seed": Field(int, default=0, minimum=0),
+}
+
+
+def parse_fault(entry: Any, path: str) -> dict[str, Any]:
+    """One validated ``faults`` entry (the keys its kind takes, defaults filled in)."""
+    if not isinstance(entry, dict):
+        raise ConfigError(path, f"expected a mapping with a 'kind', got {type(entry).__name__}")
+    kind = entry.get("kind")
+    if kind not in KINDS:
+        raise ConfigError(f"{path}.kind", f"must be one of {', '.join(KINDS)}; got {kind!r}")
+    schema = Section({**_FAULT_COMMON, **{k: _FAULT_KEYS[k] for k in KIND_KEYS[kind]}})
+    fault = validate(entry, schema, path)
+    if "message" in KIND_KEYS[kind] and fault["message"] is None and kind != "silence":
+        raise ConfigError(f"{path}.message", f"missing: one of {', '.join(EMULATOR_MESSAGES)} or all")
+    if kind == "implausible" and fault["signal"] != ALL:
+        _check_signal(fault, path)
+    if kind == "garbage":
+        for i, name in enumerate(fault["kinds"]):
+            if name not in GARBAGE_KINDS:
+                raise ConfigError(f"{path}.kinds[{i}]", f"must be one of {', '.join(GARBAGE_KINDS)}; got {name!r}")
+        if not fault["kinds"]:
+            raise ConfigError(f"{path}.kinds", "must not be empty")
+    return fault
+
+
+def _check_signal(fault: dict[str, Any], path: str) -> None:
+    names = [fault["message"]] if fault["message"] != ALL else list(EMULATOR_MESSAGES)
+    signals = {s for name in names for s in registry.spec(name).signals}
+    if fault["signal"] not in signals:
+        raise ConfigError(f"{path}.signal", f"no signal {fault['signal']!r} in {', '.join(names)}")
+
+
+def parse_settings(data: Any) -> dict[str, Any]:
+    """Validated emulator settings with defaults filled in (raises ConfigError)."""
+    settings = validate(data, EMULATOR_SCHEMA)
+    settings["faults"] = [parse_fault(entry, f"faults[{i}]") for i, entry in enumerate(settings["faults"])]
+    return settings
+
+
+def load_settings(path: str | pathlib.Path) -> dict[str, Any]:
+    """Load and validate an emulator YAML file (raises ConfigError)."""
+    return parse_settings(load_yaml(path))
+
+
+def scenario_of(settings: dict[str, Any]) -> Scenario:
+    """The simulator's Scenario for the emulator's ``scenario`` section (one speed)."""
+    sc = settings["scenario"]
+    return Scenario(road=sc["road"], speeds_kmh=(sc["speed_kmh"],), duration_s=sc["duration_s"], seed=sc["seed"],
+                    load_kg=sc["load_kg"], damper_deviation=sc["damper_deviation"], friction_n=sc["friction_n"])
+
+
+def parse_fault_option(text: str) -> dict[str, Any]:
+    """``--fault KIND[:key=value,...]`` as a raw fault entry (validated by ``parse_fault``)."""
+    kind, _, rest = text.partition(":")
+    entry: dict[str, Any] = {"kind": kind.strip()}
+    for item in filter(None, (s.strip() for s in rest.split(","))):
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise ConfigError(f"--fault {text}", f"expected key=value, got {item!r}")
+        entry[key.strip()] = _scalar(value.strip(), key.strip())
+    return entry
+
+
+def _scalar(value: str, key: str) -> Any:
+    if key == "kinds":
+        return [v for v in value.split("+") if v]
+    if key in ("message", "signal"):
+        return value
+    for conv in (int, float):
+        try:
+            return conv(value)
+        except ValueError:
+            pass
+    return None if value in ("null", "none", "") else value
