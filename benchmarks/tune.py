@@ -30,7 +30,8 @@ from affosmc.sim import PASSIVE, Scenario, simulate
 
 # name -> (low, high, log-scale); gains not listed keep their defaults.
 SPACES: dict[str, dict[str, tuple[float, float, bool]]] = {
-    "osmc": {"h_per_s": (0.5, 40.0, True), "mu": (50.0, 3000.0, True), "delta_mps2": (0.02, 5.0, True)},
+    "osmc": {"h_per_s": (0.5, 40.0, True), "mu": (50.0, 3000.0, True), "delta_mps2": (0.02, 5.0, True),
+             "hold_n": (1.0, 1000.0, True)},
     "affosmc": {
         "h_per_s": (0.5, 40.0, True),
         "mu": (50.0, 3000.0, True),
@@ -38,9 +39,10 @@ SPACES: dict[str, dict[str, tuple[float, float, bool]]] = {
         "k_max_kg": (5.0, 1500.0, True),
         "k_min_frac": (0.0, 0.5, False),
         "e_scale_mps2": (0.05, 3.0, True),
+        "hold_n": (1.0, 1000.0, True),
     },
-    "skyhook": {"c_sky_nspm": (300.0, 20000.0, True)},
-    "sh-add": {"c_sky_nspm": (300.0, 300.0, False), "alpha_radps": (2.0, 60.0, True)},
+    "skyhook": {"c_sky_nspm": (300.0, 20000.0, True), "hold_n": (1.0, 1000.0, True)},
+    "sh-add": {"alpha_radps": (2.0, 60.0, True), "hold_n": (1.0, 1000.0, True)},
     "active-skyhook": {"c_sky_nspm": (300.0, 20000.0, True)},
 }
 
