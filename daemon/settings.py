@@ -10,9 +10,21 @@ from __future__ import annotations
 import pathlib
 from typing import Any
 
+import numpy as np
+
 from affosmc.config import ConfigError, Field, Section, existing_file, load_yaml, validate
 from affosmc.firmware_model.layout import LAWS
-from affosmc.firmware_model.params import DEFAULT_GAINS, GAIN_COLUMNS
+from affosmc.firmware_model.params import DEFAULT_GAINS, GAIN_COLUMNS, make_params
+
+# Laws a car can run (active-skyhook needs an ideal actuator: offline reference only).
+DAEMON_LAWS = tuple(name for name in LAWS if name != "active-skyhook")
+
+
+def _known_interface(name: str) -> str | None:
+    import can
+
+    valid = sorted(can.interfaces.VALID_INTERFACES)
+    return None if name in valid else f"unknown python-can interface {name!r}; one of {', '.join(valid)}"
 
 # Gains a config may set; the fail-safe step is a top-level key of its own.
 GAINS = Section(
@@ -23,7 +35,7 @@ DAEMON_SCHEMA = Section(
     {
         "bus": Section(
             {
-                "interface": Field(str, required=True),
+                "interface": Field(str, required=True, check=_known_interface),
                 "channel": Field((str, int), required=True),
                 "receive_own_messages": Field(bool, default=False),
             },
@@ -34,7 +46,7 @@ DAEMON_SCHEMA = Section(
         "vehicle": Field(str, default=None, nullable=True, check=existing_file),
         "controller": Section(
             {
-                "law": Field(str, default="affosmc", choices=tuple(LAWS)),
+                "law": Field(str, default="affosmc", choices=DAEMON_LAWS),
                 "gains": GAINS,
             }
         ),
@@ -95,3 +107,27 @@ def parse_settings(data: Any) -> dict[str, Any]:
 def load_settings(path: str | pathlib.Path) -> dict[str, Any]:
     """Load and validate a daemon YAML file (raises ConfigError)."""
     return parse_settings(load_yaml(path))
+
+
+def controller_params(settings: dict[str, Any]) -> np.ndarray:
+    """The firmware parameter array of validated settings (nominal car from ``vehicle``).
+
+    Raises ConfigError naming ``vehicle`` or ``controller.gains`` when they cannot work.
+    """
+    from affosmc.emulator import plant  # the one reader of vehicle files
+
+    try:
+        vehicle = plant.load_vehicle(settings["vehicle"])
+        nom = plant.nominal_corner_params(vehicle)
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise ConfigError("vehicle", f"cannot use vehicle file: {exc}") from exc
+    nominal = {
+        "mass_kg": nom["sprung_mass_kg"],
+        "wheel_rate_npm": nom["wheel_rate_npm"],
+        "ratio": nom["installation_ratio"],
+        "valve_lag_s": nom["valve_lag_s"],
+    }
+    try:
+        return make_params(settings["controller"]["law"], nominal, settings["controller"]["gains"])
+    except ValueError as exc:
+        raise ConfigError("controller.gains", str(exc)) from exc

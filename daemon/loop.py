@@ -1,0 +1,424 @@
+"""The controller daemon's loop: receive → supervise → firmware step → encode → send.
+
+:class:`Controller` is the core and never touches a socket: ``process(now_s, msg)`` takes one
+received frame and returns the frames to send; ``tick(now_s)`` applies timeouts and returns
+the timer-driven frames (fail-safe commands while the sensors are lost). Time is passed in,
+so a recorded log fed through it gives the same commands (``affosmc replay``).
+
+Timing (same as ``affosmc.sim``): the firmware step runs once per complete sensor sample set
+with ``dt = sample period × counter delta``; a DamperCommand follows every sample set whose
+counter is even (every 4 ms); ControllerStatus, ControllerDiagRef and ControllerDiagErr go
+out at their DBC cycle times counted in sample sets. While the sensors are lost the
+commands (fail-safe steps, mode FAILSAFE) and status frames are driven by the clock instead.
+
+:func:`run` owns the bus: it is the only place that calls ``recv``/``send``, and it keeps the
+statistics (:class:`Stats`).
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import logging
+import math
+import os
+import signal
+import time
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
+from typing import Any
+
+import can
+import numpy as np
+
+from affosmc.daemon.supervision import FOREIGN, N_CORNERS, SupervisionConfig, Supervisor
+from affosmc.dbc import registry
+from affosmc.dbc.codec import FrameCodec
+from affosmc.firmware_model import layout as L
+from affosmc.firmware_model import step as firmware_step
+
+LOG = logging.getLogger(__name__)
+
+EX_UNAVAILABLE = 69  # sysexits.h: the bus is not there or went away
+COMMAND_EVERY = 2  # a DamperCommand after every sample set with an even counter (4 ms)
+MAX_STEP = 8
+RECV_TIMEOUT_S = 0.001  # s, longest blocking receive, so timers and signals are served
+
+LAW_MODES: dict[str, registry.ControllerMode] = {
+    "passive-soft": registry.ControllerMode.PASSIVE_SOFT,
+    "passive-medium": registry.ControllerMode.PASSIVE_MEDIUM,
+    "passive-hard": registry.ControllerMode.PASSIVE_HARD,
+    "skyhook": registry.ControllerMode.SKYHOOK,
+    "sh-add": registry.ControllerMode.SH_ADD,
+    "osmc": registry.ControllerMode.OSMC,
+    "affosmc": registry.ControllerMode.AFFOSMC,
+}
+
+
+class BusUnavailableError(Exception):
+    """The bus could not be opened or failed while running (exit EX_UNAVAILABLE)."""
+
+
+def _message(codec: FrameCodec, data: bytes) -> can.Message:
+    return can.Message(arbitration_id=codec.frame_id, data=data, is_extended_id=False, dlc=codec.dlc)
+
+
+class Controller:
+    """The daemon's core: frames in, frames out; no I/O, time passed in."""
+
+    def __init__(self, params: np.ndarray, law: str, supervision: SupervisionConfig | None = None,
+                 failsafe_step: int = 6) -> None:
+        self.params = np.ascontiguousarray(params, dtype=np.float64)
+        self.mode = LAW_MODES[law]
+        self.failsafe_step = min(max(int(failsafe_step), 0), MAX_STEP)
+        self.sup = Supervisor(supervision)
+        self.inputs, _p, self.state, self.out = L.empty_arrays()
+        self.inputs[:, L.IN_ACTUAL_STEP] = -1.0
+        self.cmd = FrameCodec(registry.DAMPER_COMMAND)
+        self.status = FrameCodec(registry.CONTROLLER_STATUS)
+        self.diag_ref = FrameCodec(registry.CONTROLLER_DIAG_REF)
+        self.diag_err = FrameCodec(registry.CONTROLLER_DIAG_ERR)
+        self.period_s = self.sup.sample_period_s  # s, sensor sample period (2 ms)
+        self.command_period_s = COMMAND_EVERY * self.period_s  # s, command period while sensors flow
+        self.status_every = max(1, round(self.status.cycle_time_s / self.period_s))  # sample sets
+        self._cmd_values = np.zeros(len(self.cmd.signals))
+        self._status_values = np.zeros(len(self.status.signals))
+        self._ref_values = np.zeros(len(self.diag_ref.signals))
+        self._err_values = np.zeros(len(self.diag_err.signals))
+        self._step_idx = [self.cmd.index(s) for s in registry.corner_signals(registry.TARGET_STEP)]
+        self._mode_idx = self.cmd.index(registry.CTRL_MODE)
+        st = self.status
+        self._st_mode = st.index(registry.CTRL_MODE)
+        self._st_fault = [st.index(s) for s in registry.corner_signals(registry.CORNER_FAULT)]
+        self._st_fs = [st.index(s) for s in registry.corner_signals(registry.CORNER_FAIL_SAFE)]
+        self._st_overrun = st.index("LoopOverrunCount")
+        self._st_reject = st.index("FrameRejectCount")
+        self._st_looptime = st.index("LoopTimeMax")
+        self.cmd_counter = 0
+        self.status_counter = 0
+        self.diag_counter = 0
+        self.sample_index = 0  # sample sets since start, counting missed ones (sample time = index × period)
+        self.commands_sent = 0
+        self.failsafe_commands = 0  # timer-driven commands while the sensors were lost
+        self.overruns = 0  # set by the I/O loop
+        self.loop_time_max_s = 0.0  # longest step in the present status period (set by the I/O loop)
+        self.ever_valid = False
+        self.last_command_s: float | None = None  # now_s of the last DamperCommand
+        self.last_status_s: float | None = None
+        self.steps = np.full(N_CORNERS, float(self.failsafe_step))  # last commanded steps
+
+    # --- the step -----------------------------------------------------------------------
+
+    def warm_up(self) -> None:
+        """Compile and run the firmware step and the encoders once on dummy data."""
+        inputs, _p, state, out = L.empty_arrays()
+        firmware_step(0.0, self.period_s, inputs, self.params, state, out)
+        inputs[:, L.IN_VALID] = 1.0
+        firmware_step(self.period_s, self.period_s, inputs, self.params, state, out)
+        self.cmd.encode(self._cmd_values, 0)
+        self.status.encode(self._status_values, 0)
+
+    def _run_step(self, dt_s: float) -> None:
+        sup = self.sup
+        self.inputs[:, L.IN_ACCEL_MPS2] = sup.accel_mps2
+        self.inputs[:, L.IN_STROKE_M] = sup.stroke_m
+        self.inputs[:, L.IN_VALID] = sup.valid
+        self.inputs[:, L.IN_ACTUAL_STEP] = sup.actual_step
+        firmware_step(self.sample_index * self.period_s, dt_s, self.inputs, self.params, self.state, self.out)
+        for k in range(N_CORNERS):
+            s = self.out[k, L.OUT_STEP]
+            self.steps[k] = min(max(round(s), 0), MAX_STEP) if s == s else self.failsafe_step
+        if sup.valid.any():
+            self.ever_valid = True
+
+    def current_mode(self) -> registry.ControllerMode:
+        if self.sup.valid.any():
+            return self.mode
+        return registry.ControllerMode.FAILSAFE if self.ever_valid else registry.ControllerMode.INIT
+
+    # --- frames out ---------------------------------------------------------------------
+
+    def command_frame(self, now_s: float, steps: np.ndarray | None = None,
+                      mode: registry.ControllerMode | None = None) -> can.Message:
+        """The next DamperCommand with ``steps`` (default: the last computed ones)."""
+        v = self._cmd_values
+        v[self._mode_idx] = int(self.current_mode() if mode is None else mode)
+        src = self.steps if steps is None else steps
+        for k in range(N_CORNERS):
+            v[self._step_idx[k]] = min(max(float(src[k]), 0.0), float(MAX_STEP))
+        msg = _message(self.cmd, self.cmd.encode(v, self.cmd_counter))
+        self.cmd_counter = (self.cmd_counter + 1) % 16
+        self.commands_sent += 1
+        self.last_command_s = now_s
+        return msg
+
+    def failsafe_frame(self, now_s: float, mode: registry.ControllerMode = registry.ControllerMode.FAILSAFE
+                       ) -> can.Message:
+        """A DamperCommand with every corner at the fail-safe step."""
+        return self.command_frame(now_s, np.full(N_CORNERS, float(self.failsafe_step)), mode)
+
+    def status_frames(self, now_s: float) -> list[can.Message]:
+        """ControllerStatus, ControllerDiagRef and ControllerDiagErr (Ref and Err share a counter)."""
+        v = self._status_values
+        v[self._st_mode] = int(self.current_mode())
+        for k in range(N_CORNERS):
+            invalid = self.sup.valid[k] == 0.0
+            v[self._st_fault[k]] = 1.0 if (invalid and self.ever_valid) or self.sup.actuator_fault[k] else 0.0
+            v[self._st_fs[k]] = 1.0 if invalid else 0.0
+        v[self._st_overrun] = self.overruns % 65536
+        v[self._st_reject] = self.sup.rejected_total % 65536
+        v[self._st_looptime] = min(self.loop_time_max_s, self.status.max_si[self._st_looptime])
+        self.loop_time_max_s = 0.0
+        self._ref_values[:] = np.nan_to_num(self.out[:, L.OUT_REF_ACCEL_MPS2])
+        self._err_values[:] = np.nan_to_num(self.out[:, L.OUT_ERROR_MPS2])
+        frames = [
+            _message(self.status, self.status.encode(v, self.status_counter)),
+            _message(self.diag_ref, self.diag_ref.encode(self._ref_values, self.diag_counter)),
+            _message(self.diag_err, self.diag_err.encode(self._err_values, self.diag_counter)),
+        ]
+        self.status_counter = (self.status_counter + 1) % 16
+        self.diag_counter = (self.diag_counter + 1) % 16
+        self.last_status_s = now_s
+        return frames
+
+    # --- entry points -------------------------------------------------------------------
+
+    def process(self, now_s: float, msg: Any) -> list[can.Message]:
+        """Supervise one received frame; the frames to send in answer (often none)."""
+        sup = self.sup
+        if not sup.feed(now_s, msg):
+            return []
+        prev_index = self.sample_index
+        self.sample_index += sup.set_delta
+        self._run_step(sup.set_delta * self.period_s)
+        out: list[can.Message] = []
+        if sup.set_counter % COMMAND_EVERY == 0:
+            out.append(self.command_frame(now_s))
+        if self.sample_index // self.status_every != prev_index // self.status_every:
+            out.extend(self.status_frames(now_s))
+        return out
+
+    def tick(self, now_s: float) -> list[can.Message]:
+        """Timeouts and timer-driven frames as of ``now_s`` (call at least every command period)."""
+        sup = self.sup
+        sup.update(now_s)
+        if not sup.sensors_lost():
+            return []
+        out: list[can.Message] = []
+        if self.last_command_s is None or now_s - self.last_command_s >= self.command_period_s:
+            sup.valid[:] = 0.0
+            self.steps[:] = self.failsafe_step
+            out.append(self.failsafe_frame(now_s, self.current_mode()))
+            self.failsafe_commands += 1
+        if self.last_status_s is None or now_s - self.last_status_s >= self.status.cycle_time_s:
+            out.extend(self.status_frames(now_s))
+        return out
+
+
+def controller_from_settings(settings: Mapping[str, Any]) -> Controller:
+    """A :class:`Controller` for validated daemon settings (``settings.load_settings``)."""
+    from affosmc.daemon.settings import controller_params
+
+    law = settings["controller"]["law"]
+    return Controller(controller_params(settings), law, SupervisionConfig.from_settings(settings["supervision"]),
+                      settings["failsafe_step"])
+
+
+# --- statistics ---------------------------------------------------------------------------
+
+
+def _percentile_us(values: list[float], q: float) -> float:
+    return float(np.percentile(np.asarray(values), q) * 1e6) if values else 0.0
+
+
+@dataclass
+class Stats:
+    """Run statistics of :func:`run`; ``as_dict`` is what ``run.stats_file`` receives."""
+
+    started_s: float = field(default_factory=time.monotonic)
+    cpu_start_s: float = field(default_factory=time.process_time)
+    loops: int = 0
+    latencies_s: list[float] = field(default_factory=list)  # last sensor frame timestamp -> command sent
+    command_times_s: list[float] = field(default_factory=list)  # monotonic send times of sensor-driven commands
+
+    def as_dict(self, ctl: Controller) -> dict[str, Any]:
+        elapsed = max(time.monotonic() - self.started_s, 1e-9)
+        periods = np.diff(np.asarray(self.command_times_s)) if len(self.command_times_s) > 1 else np.zeros(0)
+        jitter = np.abs(periods - ctl.command_period_s) if periods.size else np.zeros(0)
+        sup = ctl.sup
+        return {
+            "elapsed_s": elapsed,
+            "cpu_s": time.process_time() - self.cpu_start_s,
+            "loop_rate_hz": self.loops / elapsed,
+            "samples": sup.samples,
+            "samples_missed": sup.samples_missed,
+            "commands_sent": ctl.commands_sent,
+            "failsafe_commands": ctl.failsafe_commands,
+            "overruns": ctl.overruns,
+            "latency_p50_us": _percentile_us(self.latencies_s, 50),
+            "latency_p99_us": _percentile_us(self.latencies_s, 99),
+            "latency_max_us": max(self.latencies_s) * 1e6 if self.latencies_s else 0.0,
+            "period_jitter_p99_us": float(np.percentile(jitter, 99) * 1e6) if jitter.size else 0.0,
+            "sensor_timeouts": sup.sensor_timeouts,
+            "actuator_timeouts": sup.actuator_timeouts,
+            "rejected": dict(sup.rejected),
+            "corners_valid": [int(v) for v in sup.valid],
+            "mode": ctl.current_mode().name,
+        }
+
+    def line(self, ctl: Controller) -> str:
+        d = self.as_dict(ctl)
+        rejected = ",".join(f"{k}={v}" for k, v in d["rejected"].items() if v) or "none"
+        return (f"stats: mode {d['mode']} loop {d['loop_rate_hz']:.0f} Hz samples {d['samples']} "
+                f"missed {d['samples_missed']} commands {d['commands_sent']} "
+                f"latency p50/p99/max {d['latency_p50_us']:.0f}/{d['latency_p99_us']:.0f}/"
+                f"{d['latency_max_us']:.0f} us jitter p99 {d['period_jitter_p99_us']:.0f} us "
+                f"overruns {d['overruns']} rejected {rejected} cpu {d['cpu_s']:.2f} s")
+
+
+# --- the I/O loop ---------------------------------------------------------------------------
+
+
+class RateLimitedLog:
+    """At most one log line per key every ``interval_s`` (repeats are counted and reported)."""
+
+    def __init__(self, interval_s: float) -> None:
+        self.interval_s = interval_s
+        self._last: dict[str, float] = {}
+        self._suppressed: dict[str, int] = {}
+
+    def warning(self, now_s: float, key: str, text: str) -> None:
+        last = self._last.get(key)
+        if last is not None and now_s - last < self.interval_s:
+            self._suppressed[key] = self._suppressed.get(key, 0) + 1
+            return
+        repeats = self._suppressed.pop(key, 0)
+        self._last[key] = now_s
+        LOG.warning("%s%s", text, f" ({repeats} more since last report)" if repeats else "")
+
+
+@dataclass
+class RunOptions:
+    """What :func:`run` needs beyond the controller."""
+
+    duration_s: float | None = None
+    stats_interval_s: float = 5.0
+    warn_interval_s: float = 10.0
+    stats_file: str | None = None
+    disable_gc: bool = False
+    watchdog: Callable[[], None] | None = None  # called at watchdog_interval_s
+    watchdog_interval_s: float = 0.0
+    status: Callable[[str], None] | None = None  # STATUS= text on change
+
+
+class Stop:
+    """Set by SIGTERM/SIGINT; the loop checks it every receive timeout."""
+
+    def __init__(self) -> None:
+        self.requested = False
+        self.signal_name = ""
+
+    def __call__(self, signum: int, _frame: object) -> None:
+        self.requested = True
+        self.signal_name = signal.Signals(signum).name
+
+    def install(self) -> None:
+        signal.signal(signal.SIGTERM, self)
+        signal.signal(signal.SIGINT, self)
+
+
+def _fault_summary(ctl: Controller) -> str:
+    bad = [c for c, v in zip(registry.CORNERS, ctl.sup.valid, strict=True) if v == 0.0]
+    faults = "all corners ok" if not bad else ("sensors lost" if ctl.sup.sensors_lost() else
+                                                 "fail-safe " + ",".join(bad))
+    return f"mode {ctl.current_mode().name}, {faults}"
+
+
+def _send(bus: can.BusABC, msg: can.Message) -> None:
+    try:
+        bus.send(msg)
+    except (can.CanError, OSError) as exc:
+        raise BusUnavailableError(f"send failed: {exc}") from exc
+
+
+def run(bus: can.BusABC, ctl: Controller, options: RunOptions | None = None, stop: Stop | None = None) -> Stats:
+    """Own ``bus`` until ``stop`` or ``options.duration_s``; the final fail-safe command is sent.
+
+    Raises :class:`BusUnavailableError` when receive or send fails (the caller exits 69).
+    """
+    opt = options or RunOptions()
+    stop = stop or Stop()
+    stats = Stats()
+    warn = RateLimitedLog(opt.warn_interval_s)
+    start = time.monotonic()
+    next_stats = start + opt.stats_interval_s
+    next_watchdog = start
+    last_summary = ""
+    rejected_seen = 0
+    gc_was_enabled = gc.isenabled()
+    if opt.disable_gc:
+        gc.disable()
+    try:
+        while not stop.requested:
+            now = time.monotonic()
+            if opt.duration_s is not None and now - start >= opt.duration_s:
+                break
+            try:
+                msg = bus.recv(RECV_TIMEOUT_S)
+            except (can.CanError, OSError) as exc:
+                raise BusUnavailableError(f"receive failed: {exc}") from exc
+            stats.loops += 1
+            now = time.monotonic()
+            if msg is not None:
+                t0 = time.perf_counter()
+                frames = ctl.process(now, msg)
+                ctl.loop_time_max_s = max(ctl.loop_time_max_s, time.perf_counter() - t0)
+                for out in frames:
+                    _send(bus, out)
+                if frames and frames[0].arbitration_id == ctl.cmd.frame_id:
+                    latency = time.time() - ctl.sup.set_timestamp
+                    stats.latencies_s.append(latency)
+                    stats.command_times_s.append(now)
+                    if latency > ctl.period_s:
+                        ctl.overruns += 1
+            for out in ctl.tick(now):
+                _send(bus, out)
+            if ctl.sup.rejected_total != rejected_seen:
+                rejected_seen = ctl.sup.rejected_total
+                warn.warning(now, "rejected", f"frames rejected: {_rejects(ctl)}")
+            if ctl.sup.sensors_lost() and ctl.ever_valid:
+                warn.warning(now, "lost", "sensor frames lost: all corners fail-safe")
+            if opt.watchdog is not None and now >= next_watchdog:
+                opt.watchdog()
+                next_watchdog = now + opt.watchdog_interval_s
+            summary = _fault_summary(ctl)
+            if opt.status is not None and summary != last_summary:
+                opt.status(summary)
+                last_summary = summary
+            if now >= next_stats:
+                LOG.info("%s", stats.line(ctl))
+                next_stats = now + opt.stats_interval_s
+        if stop.requested:
+            LOG.info("%s: stopping", stop.signal_name)
+    finally:
+        if opt.disable_gc and gc_was_enabled:
+            gc.enable()
+    final = ctl.failsafe_frame(time.monotonic(), registry.ControllerMode.SHUTDOWN)
+    _send(bus, final)
+    LOG.info("final fail-safe command sent: steps %d, mode SHUTDOWN", ctl.failsafe_step)
+    return stats
+
+
+def _rejects(ctl: Controller) -> str:
+    return ", ".join(f"{k} {v}" for k, v in ctl.sup.rejected.items() if v and k != FOREIGN)
+
+
+def write_stats(path: str, stats: Stats, ctl: Controller) -> None:
+    """Write the run statistics as JSON to ``path`` (atomic replace)."""
+    tmp = f"{path}.tmp{os.getpid()}"
+    data = stats.as_dict(ctl)
+    with open(tmp, "w", encoding="utf-8") as fh:
+        json.dump({k: (v if not isinstance(v, float) or math.isfinite(v) else None) for k, v in data.items()},
+                  fh, indent=2)
+        fh.write("\n")
+    os.replace(tmp, path)

@@ -1,0 +1,172 @@
+"""``affosmc daemon --config FILE``: the controller daemon process.
+
+Start-up order: load and validate the configuration (exit 78 on a bad one), build the
+controller, compile and run the firmware step once on dummy data (JIT warm-up), apply the
+real-time measures the system permits, open the bus (exit 69 when it is not there),
+notify READY=1, then run the loop until SIGTERM/SIGINT or ``run.duration_s``. At the end a
+final fail-safe command goes out, STOPPING=1 is notified, the bus is closed and the run
+statistics are written to ``run.stats_file``. Exit codes: 0 after a normal stop, 69 when
+the bus is unavailable or lost, 78 on a configuration error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import ctypes.util
+import gc
+import logging
+import os
+import sys
+from collections.abc import Mapping
+from typing import Any
+
+import can
+
+from affosmc.config import EX_CONFIG, ConfigError
+from affosmc.daemon.loop import (
+    EX_UNAVAILABLE,
+    BusUnavailableError,
+    Controller,
+    RunOptions,
+    Stop,
+    controller_from_settings,
+    write_stats,
+)
+from affosmc.daemon.loop import run as run_loop
+from affosmc.daemon.notify import Notifier
+from affosmc.daemon.settings import load_settings
+
+LOG = logging.getLogger("affosmc.daemon")
+
+MCL_CURRENT, MCL_FUTURE = 1, 2  # <sys/mman.h>
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--config", required=True, metavar="FILE", help="daemon YAML configuration")
+
+
+def setup_logging(level: str, environ: Mapping[str, str] | None = None) -> None:
+    """Log to stderr; without timestamps under systemd (the journal stamps every line)."""
+    env = os.environ if environ is None else environ
+    fmt = "%(levelname)s %(name)s: %(message)s" if env.get("JOURNAL_STREAM") else \
+        "%(asctime)s %(levelname)s %(name)s: %(message)s"
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setFormatter(logging.Formatter(fmt))
+    root = logging.getLogger()
+    root.handlers[:] = [handler]
+    root.setLevel(level.upper())
+
+
+def apply_realtime(section: Mapping[str, Any]) -> list[str]:
+    """SCHED_FIFO, CPU affinity and mlockall as configured; one log line for each refused."""
+    applied: list[str] = []
+    prio = int(section.get("sched_fifo_priority") or 0)
+    if prio > 0:
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+            applied.append(f"SCHED_FIFO {prio}")
+        except (OSError, AttributeError) as exc:
+            LOG.warning("realtime.sched_fifo_priority %d refused (%s): running SCHED_OTHER", prio, exc)
+    cpus = section.get("cpu_affinity")
+    if cpus:
+        try:
+            os.sched_setaffinity(0, set(cpus))
+            applied.append(f"CPUs {sorted(cpus)}")
+        except (OSError, ValueError, AttributeError) as exc:
+            LOG.warning("realtime.cpu_affinity %s refused (%s): running on all CPUs", cpus, exc)
+    if section.get("lock_memory"):
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or None, use_errno=True)
+        if libc.mlockall(MCL_CURRENT | MCL_FUTURE) != 0:
+            LOG.warning("realtime.lock_memory refused (%s): memory may be paged", os.strerror(ctypes.get_errno()))
+        else:
+            applied.append("memory locked")
+    return applied
+
+
+def open_bus(section: Mapping[str, Any], frame_ids: tuple[int, ...]) -> can.BusABC:
+    """The configured python-can bus with receive filters for ``frame_ids``.
+
+    Filters go to every interface: socketcan installs them in the kernel, others filter in
+    python-can. Raises BusUnavailableError when the bus cannot be opened.
+    """
+    kwargs = dict(section)
+    interface = kwargs.pop("interface")
+    channel = kwargs.pop("channel")
+    filters = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in frame_ids]
+    try:
+        return can.Bus(interface=interface, channel=channel, can_filters=filters, **kwargs)
+    except Exception as exc:  # every driver raises its own kind; none of them is a config error
+        raise BusUnavailableError(f"cannot open {interface} bus {channel!r}: {exc}") from exc
+
+
+def _prepare(settings: Mapping[str, Any]) -> Controller:
+    ctl = controller_from_settings(settings)
+    ctl.warm_up()
+    return ctl
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        settings = load_settings(args.config)
+        setup_logging(settings["logging"]["level"])
+        ctl = _prepare(settings)
+    except ConfigError as exc:
+        print(f"affosmc: config error: {exc.path}: {exc.problem}", file=sys.stderr)
+        return EX_CONFIG
+    stop = Stop()
+    stop.install()
+    applied = apply_realtime(settings["realtime"])
+    if settings["realtime"]["gc_freeze"]:
+        gc.collect()
+        gc.freeze()
+    notifier = Notifier()
+    try:
+        bus = open_bus(settings["bus"], ctl.sup.frame_ids)
+    except BusUnavailableError as exc:
+        print(f"affosmc: bus unavailable: {exc}", file=sys.stderr)
+        return EX_UNAVAILABLE
+    LOG.info("running law %s on %s (%s), real-time: %s", settings["controller"]["law"],
+             settings["bus"]["channel"], settings["bus"]["interface"], ", ".join(applied) or "none")
+    run_opts = settings["run"]
+    log_opts = settings["logging"]
+    options = RunOptions(
+        duration_s=run_opts["duration_s"], stats_interval_s=log_opts["stats_interval_s"],
+        warn_interval_s=log_opts["warn_interval_s"], stats_file=run_opts["stats_file"],
+        disable_gc=settings["realtime"]["gc_freeze"],
+        watchdog=notifier.watchdog if notifier.watchdog_interval_s > 0 else None,
+        watchdog_interval_s=notifier.watchdog_interval_s, status=notifier.status,
+    )
+    notifier.ready()
+    code = 0
+    stats = None
+    try:
+        stats = run_loop(bus, ctl, options, stop)
+    except BusUnavailableError as exc:
+        print(f"affosmc: bus unavailable: {exc}", file=sys.stderr)
+        code = EX_UNAVAILABLE
+    finally:
+        notifier.stopping()
+        try:
+            bus.shutdown()
+        except Exception as exc:  # closing a dead bus must not hide the exit code
+            LOG.debug("bus shutdown: %s", exc)
+        notifier.close()
+    if stats is not None:
+        LOG.info("%s", stats.line(ctl))
+        if options.stats_file:
+            try:
+                write_stats(options.stats_file, stats, ctl)
+            except OSError as exc:
+                LOG.error("cannot write run.stats_file %s: %s", options.stats_file, exc)
+    return code
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="affosmc daemon")
+    add_arguments(parser)
+    return run(parser.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,80 @@
+"""systemd service notification (sd_notify) without a dependency, and the watchdog period.
+
+``notify("READY=1")`` sends one datagram to the AF_UNIX socket named by ``NOTIFY_SOCKET``
+(a path, or an abstract name written with a leading ``@``). Without ``NOTIFY_SOCKET``
+(not started by systemd) every call is a no-op. Errors are logged once and never raised:
+the controller must keep running when the service manager is away.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import socket
+from collections.abc import Mapping
+
+LOG = logging.getLogger(__name__)
+
+
+class Notifier:
+    """One datagram socket to the service manager, opened on first use."""
+
+    def __init__(self, environ: Mapping[str, str] | None = None) -> None:
+        env = os.environ if environ is None else environ
+        address = env.get("NOTIFY_SOCKET", "")
+        if address.startswith("@"):
+            address = "\0" + address[1:]
+        self.address = address
+        self._sock: socket.socket | None = None
+        self._failed = False
+        self.watchdog_usec = _int(env.get("WATCHDOG_USEC"))
+        watchdog_pid = _int(env.get("WATCHDOG_PID"))
+        if watchdog_pid and watchdog_pid != os.getpid():
+            self.watchdog_usec = 0  # the watchdog is meant for another process
+
+    @property
+    def enabled(self) -> bool:
+        return bool(self.address)
+
+    @property
+    def watchdog_interval_s(self) -> float:
+        """Ping period: a third of ``WATCHDOG_USEC`` (under half, as sd_watchdog_enabled asks); 0 = off."""
+        return self.watchdog_usec / 3e6 if self.watchdog_usec > 0 else 0.0
+
+    def notify(self, state: str) -> bool:
+        """Send ``state`` (e.g. ``"READY=1"``, ``"STATUS=..."``); True when sent."""
+        if not self.address or self._failed:
+            return False
+        try:
+            if self._sock is None:
+                self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+            self._sock.sendto(state.encode("utf-8", "replace"), self.address)
+            return True
+        except OSError as exc:
+            self._failed = True
+            LOG.warning("sd_notify to %r failed, notifications off: %s", self.address, exc)
+            return False
+
+    def ready(self) -> None:
+        self.notify("READY=1")
+
+    def watchdog(self) -> None:
+        self.notify("WATCHDOG=1")
+
+    def status(self, text: str) -> None:
+        self.notify("STATUS=" + text.replace("\n", " "))
+
+    def stopping(self) -> None:
+        self.notify("STOPPING=1")
+
+    def close(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+            self._sock = None
+
+
+def _int(text: str | None) -> int:
+    try:
+        return int(text) if text else 0
+    except ValueError:
+        return 0

@@ -1,0 +1,176 @@
+"""Frame supervision: every reject cause counted, corner fail-safe and recovery, fuzz."""
+
+from __future__ import annotations
+
+import can
+import numpy as np
+import pytest
+
+from affosmc.daemon import supervision as S
+from affosmc.daemon.supervision import SupervisionConfig, Supervisor
+from affosmc.dbc import registry
+from affosmc.dbc.codec import FrameCodec
+
+PERIOD_S = 0.002
+ACC = FrameCodec(registry.SENSOR_ACCEL)
+STR = FrameCodec(registry.SENSOR_STROKE)
+STAT = FrameCodec(registry.DAMPER_STATUS)
+
+
+def frame(codec: FrameCodec, values: np.ndarray | list[float], counter: int, **kw: object) -> can.Message:
+    return can.Message(arbitration_id=codec.frame_id, data=codec.encode(values, counter), is_extended_id=False,
+                       **kw)
+
+
+def sample_set(sup: Supervisor, n: int, accel: float = 0.5, stroke: float = 0.01,
+               t_s: float | None = None) -> bool:
+    now = n * PERIOD_S if t_s is None else t_s
+    sup.feed(now, frame(ACC, [accel] * 4, n % 16))
+    return sup.feed(now, frame(STR, [stroke] * 4, n % 16))
+
+
+def make(recover: int = 5, **kw: object) -> Supervisor:
+    return Supervisor(SupervisionConfig(recover_good_samples=recover, **kw))  # type: ignore[arg-type]
+
+
+def test_pairs_by_counter_and_recovers_after_good_run() -> None:
+    sup = make(recover=5)
+    for n in range(4):
+        assert sample_set(sup, n)
+        assert not sup.valid.any()  # still inside the recovery run
+    assert sample_set(sup, 4)
+    assert sup.valid.tolist() == [1.0] * 4
+    assert sup.samples == 5 and sup.samples_missed == 0
+    assert sup.accel_mps2.tolist() == pytest.approx([0.5] * 4, abs=0.005)
+    assert sup.stroke_m.tolist() == pytest.approx([0.01] * 4, abs=3e-5)
+
+
+def test_unpaired_frames_do_not_make_a_set() -> None:
+    sup = make()
+    assert not sup.feed(0.0, frame(ACC, [0.0] * 4, 3))
+    assert not sup.feed(0.0, frame(STR, [0.0] * 4, 4))  # other counter
+    assert sup.feed(0.002, frame(ACC, [0.0] * 4, 4))  # completes set 4
+    assert sup.samples == 1
+
+
+def _warm(sup: Supervisor, n: int = 10) -> int:
+    for i in range(n):
+        sample_set(sup, i)
+    assert sup.valid.all()
+    return n
+
+
+@pytest.mark.parametrize("cause", [S.BAD_CRC, S.BAD_DLC, S.REPEATED, S.WRONG_SEQUENCE])
+def test_frame_rejects_are_counted_and_fail_safe_all_corners(cause: str) -> None:
+    sup = make(recover=5)
+    n = _warm(sup)
+    data = bytearray(ACC.encode([0.0] * 4, n % 16))
+    if cause == S.BAD_CRC:
+        data[3] ^= 0x10
+    elif cause == S.BAD_DLC:
+        data = data[:7]
+    elif cause == S.REPEATED:
+        data = bytearray(ACC.encode([0.0] * 4, (n - 1) % 16))
+    else:
+        data = bytearray(ACC.encode([0.0] * 4, (n + 5) % 16))
+    sup.feed(n * PERIOD_S, can.Message(arbitration_id=ACC.frame_id, data=bytes(data), is_extended_id=False))
+    assert sup.rejected[cause] == 1
+    assert sum(sup.rejected.values()) == 1
+    assert not sup.valid.any()
+
+
+def test_dlc_field_disagreeing_with_data_is_bad_dlc() -> None:
+    sup = make()
+    msg = frame(ACC, [0.0] * 4, 0)
+    msg.dlc = 6
+    assert not sup.feed(0.0, msg)
+    assert sup.rejected[S.BAD_DLC] == 1
+
+
+def test_implausible_value_fails_only_that_corner() -> None:
+    sup = make(recover=3, accel_limit_mps2=5.0, stroke_limit_m=0.05)
+    n = _warm(sup)
+    sup.feed(n * PERIOD_S, frame(ACC, [0.0, 7.0, 0.0, 0.0], n % 16))
+    assert sup.feed(n * PERIOD_S, frame(STR, [0.0, 0.0, 0.0, -0.08], n % 16))
+    assert sup.valid.tolist() == [1.0, 0.0, 1.0, 0.0]
+    assert sup.rejected[S.IMPLAUSIBLE] == 2
+    for i in range(n + 1, n + 3):  # recover_good_samples - 1 good sets: still fail-safe
+        sample_set(sup, i)
+        assert sup.valid.tolist() == [1.0, 0.0, 1.0, 0.0]
+    sample_set(sup, n + 3)
+    assert sup.valid.all()
+
+
+def test_foreign_frames_ignored_and_counted() -> None:
+    sup = make()
+    n = _warm(sup)
+    good = ACC.encode([0.0] * 4, n % 16)
+    for msg in (
+        can.Message(arbitration_id=0x7FF, data=b"\x00" * 8, is_extended_id=False),
+        can.Message(arbitration_id=ACC.frame_id, data=good, is_extended_id=True),
+        can.Message(arbitration_id=ACC.frame_id, is_remote_frame=True, dlc=8, is_extended_id=False),
+        can.Message(arbitration_id=ACC.frame_id, is_error_frame=True, is_extended_id=False),
+    ):
+        assert not sup.feed(n * PERIOD_S, msg)
+    assert sup.rejected[S.FOREIGN] == 4
+    assert sup.valid.all()  # foreign traffic does not fail the corners
+    assert sup.feed(n * PERIOD_S, "not a frame") is False
+    assert sup.rejected[S.MALFORMED] == 1
+
+
+def test_counter_gap_within_tolerance_counts_missed_samples() -> None:
+    sup = make(counter_max_gap=2)
+    n = _warm(sup)
+    assert sample_set(sup, n + 1)  # set n missed
+    assert sup.samples_missed == 1 and sup.set_delta == 2
+    assert sup.valid.all()
+
+
+@pytest.mark.parametrize("periods", [1, 3, 7])
+def test_timeout_fails_safe_within_configured_periods(periods: int) -> None:
+    sup = make(recover=4, sensor_timeout_periods=periods)
+    n = _warm(sup)
+    last = (n - 1) * PERIOD_S
+    sup.update(last + (periods + 0.4) * PERIOD_S)  # `periods` frames missed, the next not yet due
+    assert sup.valid.all() and not sup.sensors_lost()
+    sup.update(last + (periods + 1) * PERIOD_S)  # the next one missed too
+    assert not sup.valid.any() and sup.sensors_lost()
+    assert sup.sensor_timeouts == 2  # SensorAccel and SensorStroke
+    t = last + (periods + 2) * PERIOD_S
+    for i in range(3):  # recover_good_samples - 1
+        sample_set(sup, n + 20 + i, t_s=t + i * PERIOD_S)
+        assert not sup.valid.any()
+    sample_set(sup, n + 23, t_s=t + 3 * PERIOD_S)
+    assert sup.valid.all()
+
+
+def test_one_stream_lost_fails_all_corners() -> None:
+    sup = make(recover=2)
+    n = _warm(sup)
+    for i in range(n, n + 10):  # only the accelerations keep coming
+        sup.feed(i * PERIOD_S, frame(ACC, [0.0] * 4, i % 16))
+    assert sup.stroke.timed_out and sup.sensors_lost()
+    assert not sup.valid.any()
+
+
+def test_actuator_status_and_timeout() -> None:
+    sup = make(actuator_timeout_s=0.05)
+    vals = np.zeros(len(STAT.signals))
+    vals[STAT.index("ActualStepFL")] = 3
+    vals[STAT.index("ActualStepRR")] = 12  # > 8: invalid
+    vals[STAT.index("ActFaultFR")] = 1
+    sup.feed(0.0, frame(STAT, vals, 0))
+    assert sup.actual_step.tolist() == [3.0, 0.0, 0.0, -1.0]
+    assert sup.actuator_fault.tolist() == [0.0, 1.0, 0.0, 0.0]
+    sup.update(0.049)
+    assert sup.actual_step[0] == 3.0
+    sup.update(0.051)
+    assert sup.actual_step.tolist() == [-1.0] * 4 and sup.actuator_timeouts == 1
+    bad = bytearray(STAT.encode(vals, 1))
+    bad[0] ^= 1
+    sup.feed(0.06, can.Message(arbitration_id=STAT.frame_id, data=bytes(bad), is_extended_id=False))
+    assert sup.rejected[S.BAD_CRC] == 1 and sup.actual_step[0] == -1.0
+
+
+def test_frame_ids_for_filters() -> None:
+    assert set(make().frame_ids) == {ACC.frame_id, STR.frame_id, STAT.frame_id}
