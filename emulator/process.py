@@ -364,6 +364,8 @@ class Emulator:
         core.warm_up()
         if self.settings["start_delay_s"] > 0 or self.settings["wait_for_daemon"]:
             self.pre_roll()
+        LOG.info("running: road %s at %g km/h for %g s (%d ticks of %g ms)", core.scenario.road,
+                 core.scenario.speeds_kmh[0], core.scenario.duration_s, core.n_samples, PERIOD_S * 1e3)
         t0 = time.monotonic()
         self.started = True
         for n in range(core.n_samples):

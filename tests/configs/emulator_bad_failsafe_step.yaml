@@ -1,0 +1,4 @@
+# expect: stepper.failsafe_step
+bus: {interface: virtual, channel: test}
+stepper:
+  failsafe_step: 9

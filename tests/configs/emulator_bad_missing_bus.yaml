@@ -1,0 +1,3 @@
+# expect: bus
+scenario:
+  duration_s: 5

@@ -1,0 +1,4 @@
+# expect: scenario.road
+bus: {interface: virtual, channel: test}
+scenario:
+  road: F

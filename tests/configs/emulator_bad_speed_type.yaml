@@ -1,0 +1,4 @@
+# expect: scenario.speed_kmh
+bus: {interface: virtual, channel: test}
+scenario:
+  speed_kmh: fast

@@ -1,0 +1,4 @@
+# expect: scenario.sped_kmh
+bus: {interface: virtual, channel: test}
+scenario:
+  sped_kmh: 20

@@ -1,0 +1,110 @@
+"""The emulator's configuration: defaults from the simulator's Scenario, errors naming the key path."""
+
+from __future__ import annotations
+
+import pathlib
+import subprocess
+import sys
+
+import pytest
+
+from affosmc.config import EX_CONFIG, ConfigError
+from affosmc.emulator import process
+from affosmc.emulator.faults import KINDS
+from affosmc.emulator.settings import load_settings, parse_fault, parse_fault_option, parse_settings, scenario_of
+from affosmc.sim import Scenario
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+BAD = sorted((ROOT / "tests" / "configs").glob("emulator_bad_*.yaml"))
+BUS = {"interface": "virtual", "channel": "test"}
+
+
+def _expected_key(path: pathlib.Path) -> str:
+    first = path.read_text().splitlines()[0]
+    assert first.startswith("# expect: ")
+    return first.removeprefix("# expect: ")
+
+
+def test_defaults_are_the_simulators() -> None:
+    s = parse_settings({"bus": BUS})
+    sc, ref = scenario_of(s), Scenario()
+    assert (sc.road, sc.duration_s, sc.seed, sc.load_kg, sc.damper_deviation, sc.friction_n) == (
+        ref.road, ref.duration_s, ref.seed, ref.load_kg, ref.damper_deviation, ref.friction_n)
+    assert sc.speeds_kmh == (ref.speeds_kmh[0],)
+    assert s["truth"] is True and s["trace_file"] is None and s["faults"] == []
+    assert s["stepper"] == {"timeout_s": None, "failsafe_step": None, "counter_max_gap": 2}
+
+
+def test_example_config_is_valid() -> None:
+    s = load_settings(ROOT / "config" / "emulator.example.yaml")
+    assert s["bus"]["interface"] == "socketcan"
+
+
+def test_bus_kwargs_pass_through() -> None:
+    s = parse_settings({"bus": {**BUS, "bitrate": 500000, "can_filters": [{"can_id": 0x110, "can_mask": 0x7FF}]}})
+    assert s["bus"]["bitrate"] == 500000 and s["bus"]["can_filters"][0]["can_id"] == 0x110
+
+
+def test_at_least_five_bad_configs() -> None:
+    assert len(BAD) >= 5
+
+
+@pytest.mark.parametrize("path", BAD, ids=lambda p: p.stem)
+def test_bad_config_names_the_key(path: pathlib.Path) -> None:
+    with pytest.raises(ConfigError) as err:
+        load_settings(path)
+    key = _expected_key(path)
+    if ".yaml:" in key:  # a syntax error names the file and line
+        assert key in str(err.value) and "invalid YAML" in str(err.value)
+    else:
+        assert err.value.path == key, str(err.value)
+
+
+@pytest.mark.parametrize("path", BAD, ids=lambda p: p.stem)
+def test_bad_config_exits_78_with_one_line(path: pathlib.Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert process.main(["--config", str(path)]) == EX_CONFIG
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and _expected_key(path) in err[0]
+
+
+def test_console_script_exits_78() -> None:
+    path = ROOT / "tests" / "configs" / "emulator_bad_road.yaml"
+    res = subprocess.run([sys.executable, "-m", "affosmc", "emulator", "--config", str(path)],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == EX_CONFIG
+    assert "scenario.road" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
+def test_missing_file_is_a_config_error(tmp_path: pathlib.Path) -> None:
+    assert process.main(["--config", str(tmp_path / "nope.yaml")]) == EX_CONFIG
+
+
+@pytest.mark.parametrize("kind", KINDS)
+def test_every_kind_parses_with_defaults(kind: str) -> None:
+    entry = {"kind": kind} if kind in ("silence", "garbage") else {"kind": kind, "message": "SensorAccel"}
+    fault = parse_fault(entry, "faults[0]")
+    assert fault["kind"] == kind and fault["start_s"] == 0.0 and fault["duration_s"] is None
+
+
+def test_fault_option_shorthand() -> None:
+    entry = parse_fault_option("drop:message=SensorAccel,start_s=1,duration_s=0.05")
+    assert entry == {"kind": "drop", "message": "SensorAccel", "start_s": 1, "duration_s": 0.05}
+    garbage = parse_fault(parse_fault_option("garbage:rate_hz=50,kinds=error+remote"), "--fault[0]")
+    assert garbage["kinds"] == ["error", "remote"] and garbage["rate_hz"] == 50.0
+    with pytest.raises(ConfigError, match="key=value"):
+        parse_fault_option("drop:message")
+
+
+def test_implausible_signal_must_exist() -> None:
+    with pytest.raises(ConfigError, match=r"faults\[0\]\.signal"):
+        parse_settings({"bus": BUS, "faults": [{"kind": "implausible", "message": "SensorAccel", "signal": "Nope"}]})
+    ok = parse_settings({"bus": BUS, "faults": [{"kind": "implausible", "message": "SensorStroke",
+                                                 "signal": "StrokeRR", "value": 0.2}]})
+    assert ok["faults"][0]["value"] == 0.2
+
+
+def test_fault_entry_must_be_a_mapping() -> None:
+    with pytest.raises(ConfigError, match=r"faults\[0\]"):
+        parse_settings({"bus": BUS, "faults": ["drop"]})
+    with pytest.raises(ConfigError, match=r"faults\[0\]\.kind"):
+        parse_settings({"bus": BUS, "faults": [{"kind": "meteor"}]})
