@@ -39,6 +39,8 @@ PACKAGES="qemu-system-x86 busybox-static can-utils kmod cpio xz-utils iproute2"
 
 setup() {
   mkdir -p "$D"
+  # Serialise concurrent setups (parallel CI jobs, several shells); released when setup returns.
+  exec 9> "$D/.lock"; flock 9
   local need=() p
   for p in $PACKAGES; do
     dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q 'ok installed' || need+=("$p")
@@ -92,6 +94,7 @@ setup() {
     build_initramfs "$kver"
     echo "$stamp" > "$D/initramfs.stamp"
   fi
+  exec 9>&-
 }
 
 build_initramfs() {
@@ -145,7 +148,9 @@ sync; umount "$N$SHARE"; umount $N/run/vcan-vm; umount /ctl
 poweroff -f
 EOF
   chmod +x "$ird/init"
-  (cd "$ird" && find . | cpio -o -H newc --quiet | gzip -1) > "$D/initramfs.cpio.gz"
+  # Written aside and renamed: a VM starting meanwhile reads the old or the new file, never half.
+  (cd "$ird" && find . | cpio -o -H newc --quiet | gzip -1) > "$D/initramfs.cpio.gz.tmp"
+  mv "$D/initramfs.cpio.gz.tmp" "$D/initramfs.cpio.gz"
   rm -rf "$ird"
 }
 
