@@ -105,13 +105,14 @@ def write_log(path: str | Path, frames: Iterable[can.Message], channel: str = DE
     return n
 
 
-class _ChannelWriter(can.Listener):  # type: ignore[misc]
+class _ChannelWriter(can.Listener):
     """Writes every received frame under one channel name (a remote bus reports its URL)."""
 
     def __init__(self, writer: can.CanutilsLogWriter, channel: str) -> None:
         self.writer = writer
         self.channel = channel
         self.count = 0
+        self.ids: set[int] = set()
         self.lock = threading.Lock()
 
     def on_message_received(self, msg: can.Message) -> None:
@@ -119,6 +120,7 @@ class _ChannelWriter(can.Listener):  # type: ignore[misc]
         with self.lock:
             self.writer.on_message_received(msg)
             self.count += 1
+            self.ids.add(msg.arbitration_id)
 
 
 class Recorder:
@@ -138,6 +140,10 @@ class Recorder:
     @property
     def frames(self) -> int:
         return self.listener.count
+
+    def seen(self, frame_id: int) -> bool:
+        """True once a frame with ``frame_id`` was recorded."""
+        return frame_id in self.listener.ids
 
     def close(self) -> None:
         """Stop recording, flush the file and shut the bus down; idempotent."""

@@ -62,7 +62,7 @@ class MessageStats:
     rate_hz: float | None = None  # measured: (count - 1) / (last - first)
     dbc_rate_hz: float = 0.0
     counter_gaps: int = 0  # counter steps other than +1 (repeats excluded)
-    frames_lost: int = 0  # frames missing according to the counter (and time for long gaps)
+    frames_lost: int = 0  # frames missing by the counter (mod 16: a gap of 16+ frames shows as a timeout)
     repeats: int = 0
     crc_errors: int = 0
     dlc_errors: int = 0
@@ -81,7 +81,11 @@ class Series:
 
 @dataclass
 class LogAnalysis:
-    """Everything ``inspect`` reports about one log."""
+    """Everything ``inspect`` reports about one log.
+
+    ``duration_s``/``bits_on_wire`` cover the span of the sensor frames when the log has any
+    (the bus load while the loop runs), else the whole log.
+    """
 
     path: str
     lines: int
@@ -91,7 +95,7 @@ class LogAnalysis:
     unknown_ids: dict[int, int]
     bad_lines: list[BadLine]
     series: dict[str, Series] = field(repr=False)
-    bits_on_wire: int = 0
+    bits_on_wire: int = 0  # worst-case stuffed bits of the frames inside the measured span
     bitrate_bps: int = registry.BITRATE_BPS
 
     @property
@@ -108,20 +112,10 @@ def _counter_stats(st: MessageStats, t: np.ndarray, ctr: np.ndarray) -> None:
         return
     dt = np.diff(t)
     delta = np.diff(ctr) % COUNTER_MODULO
-    by_time = np.rint(dt / st.cycle_s).astype(np.int64)
     st.repeats = int(np.sum(delta == 0))
-    lost = 0
-    gaps = 0
-    for d, k in zip(delta.tolist(), by_time.tolist(), strict=True):
-        if d == 0:
-            continue
-        # the counter wraps every 16 frames: for long gaps take the wrap count from the timestamps
-        steps = d + COUNTER_MODULO * max(0, round((k - d) / COUNTER_MODULO))
-        if steps != 1:
-            gaps += 1
-            lost += steps - 1
-    st.counter_gaps = gaps
-    st.frames_lost = lost
+    jumps = delta[delta > 1]
+    st.counter_gaps = int(jumps.size)
+    st.frames_lost = int(np.sum(jumps - 1))
     st.timeouts = int(np.sum(dt > TIMEOUT_CYCLES * st.cycle_s))
     st.max_gap_s = float(np.max(dt))
 
@@ -137,12 +131,14 @@ def analyse(contents: LogContents, path: str = "") -> LogAnalysis:
     unknown: Counter[int] = Counter()
     bits = 0
     t_all: list[float] = []
+    bits_each: list[int] = []
     for msg in contents.frames:
         if msg.is_error_frame or msg.is_remote_frame:
             continue
         t = float(msg.timestamp)
         t_all.append(t)
         bits += frame_bits_worst(len(msg.data))
+        bits_each.append(frame_bits_worst(len(msg.data)))
         codec = by_id.get(msg.arbitration_id) if not msg.is_extended_id else None
         if codec is None:
             unknown[msg.arbitration_id] += 1
@@ -173,9 +169,21 @@ def analyse(contents: LogContents, path: str = "") -> LogAnalysis:
         series[name] = s
         _counter_stats(st, s.t_s, s.counter)
     duration = (max(t_all) - min(t_all)) if len(t_all) >= 2 else 0.0
+    window = _sensor_window(series)
+    if window is not None:
+        t_arr = np.asarray(t_all)
+        bits_arr = np.asarray(bits_each)
+        inside = (t_arr >= window[0]) & (t_arr <= window[1])
+        bits, duration = int(np.sum(bits_arr[inside])), window[1] - window[0]
     return LogAnalysis(path=path, lines=contents.lines, frames=len(contents.frames), duration_s=duration,
                        stats=stats, unknown_ids=dict(sorted(unknown.items())), bad_lines=contents.bad_lines,
                        series=series, bits_on_wire=bits, bitrate_bps=registry.bitrate_bps())
+
+
+def _sensor_window(series: Mapping[str, Series]) -> tuple[float, float] | None:
+    """First and last SensorAccel time: the span the bus load is measured over."""
+    t = series[registry.SENSOR_ACCEL].t_s
+    return (float(t[0]), float(t[-1])) if t.size >= 2 and t[-1] > t[0] else None
 
 
 def analyse_file(path: str | Path) -> LogAnalysis:
@@ -188,14 +196,10 @@ def analyse_file(path: str | Path) -> LogAnalysis:
 # --------------------------------------------------------------------------------------------------
 
 
-def sample_index(t_s: np.ndarray, counter: np.ndarray, period_s: float) -> np.ndarray:
-    """Sample-set number of each frame from its counter, unwrapped with the timestamps (first = 0)."""
-    idx = np.zeros(t_s.size, dtype=np.int64)
-    for i in range(1, t_s.size):
-        d = int(counter[i] - counter[i - 1]) % COUNTER_MODULO
-        k = round(float(t_s[i] - t_s[i - 1]) / period_s)
-        idx[i] = idx[i - 1] + d + COUNTER_MODULO * max(0, round((k - d) / COUNTER_MODULO))
-    return idx
+def sample_index(counter: np.ndarray) -> np.ndarray:
+    """Sample-set number of each frame from its unwrapped counter (first = 0, a repeat keeps its number)."""
+    delta = np.diff(counter.astype(np.int64)) % COUNTER_MODULO
+    return np.concatenate([[0], np.cumsum(delta)]).astype(np.int64)
 
 
 def _held(t_grid: np.ndarray, s: Series, cols: slice, default: float = 0.0) -> np.ndarray:
@@ -273,9 +277,10 @@ def load_truth(path: str | Path) -> Truth:
             else np.arange(trace.shape[0]) * sim.SENSOR_PERIOD_S
         static = np.asarray(z["static_load_n"], dtype=np.float64) if "static_load_n" in keys else None
         summary: dict[str, Any] = {}
-        if "summary" in keys:
+        key = "summary_json" if "summary_json" in keys else "summary"
+        if key in keys:
             try:
-                summary = json.loads(str(z["summary"]))
+                summary = json.loads(str(z[key]))
             except ValueError:
                 summary = {}
     if trace.ndim != 2 or trace.shape[1] < sim.N_T:
@@ -283,18 +288,37 @@ def load_truth(path: str | Path) -> Truth:
     return Truth(t, trace, static, summary)
 
 
+def _from(s: Series, t0_s: float) -> Series:
+    keep = s.t_s >= t0_s
+    return Series(s.t_s[keep], s.counter[keep], s.values[keep])
+
+
+def scenario_part(acc: Series, truth: Series) -> Series:
+    """The sensor frames from the scenario's first sample set on.
+
+    An emulator pre-roll (car at rest, no EmuTruth) precedes the scenario; the scenario starts
+    with the last counter-0 sample set sent before the first EmuTruth frame (tick 0 sends both).
+    Without EmuTruth the log is taken from its first sample set.
+    """
+    if truth.t_s.size == 0 or acc.t_s.size == 0:
+        return acc
+    before = np.nonzero((acc.t_s <= truth.t_s[0] + 1e-4) & (acc.counter == 0))[0]
+    return _from(acc, float(acc.t_s[before[-1]])) if before.size else acc
+
+
 def log_trace(analysis: LogAnalysis, truth: Truth | None = None, controller: str | None = None,
               speed_kmh: float | None = None, road: str = "") -> tuple[RunTrace, dict[str, str]]:
     """The log as a RunTrace on the sample-set grid and the source of each quantity."""
     from affosmc import sim
 
-    acc = analysis.series[registry.SENSOR_ACCEL]
+    acc = scenario_part(analysis.series[registry.SENSOR_ACCEL], analysis.series[registry.EMU_TRUTH])
     stroke = analysis.series[registry.SENSOR_STROKE]
+    stroke = _from(stroke, acc.t_s[0] - 1e-4) if acc.t_s.size else stroke
     if acc.t_s.size < 10 or stroke.t_s.size < 10:
         raise ValueError("the log holds fewer than 10 valid SensorAccel/SensorStroke frames")
     period = registry.spec(registry.SENSOR_ACCEL).cycle_time_s
-    ia = sample_index(acc.t_s, acc.counter, period)
-    istr = sample_index(stroke.t_s, stroke.counter, period)
+    ia = sample_index(acc.counter)
+    istr = sample_index(stroke.counter)
     # align the stroke stream to the accel stream: the first stroke frame pairs with the accel frame
     # of the same counter nearest in time
     j = int(np.argmin(np.abs(acc.t_s - stroke.t_s[0]) + 1e3 * (acc.counter != stroke.counter[0])))

@@ -1,0 +1,325 @@
+"""``affosmc bench``: emulator and daemon as two real processes on one bus, measured from the log.
+
+For every controller and speed: write a daemon and an emulator configuration into the run's
+directory, start a recorder (candump -L file ``run.log``), start the daemon
+(``python -m affosmc daemon``), wait until it talks on the bus, start the emulator
+(``python -m affosmc emulator``), wait for the scenario to end, stop the daemon with SIGTERM
+and check both exit statuses. The comfort table is computed from the log (travel, steps,
+tracking) and the emulator's truth trace (body motion at 500 Hz, tyre load); the loop figures
+come from the daemon's stats file; frames lost (counter gaps) and the bus load from the log.
+Next to every row the same scenario is run through ``affosmc sim`` and the heave RMS ratio
+printed: the bench must reproduce the simulator (1 % passive, 5 % controlled).
+
+Runs are sequential (two processes per run already share the machine's cores).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import subprocess
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from affosmc import sim
+from affosmc.canlog import Recorder
+from affosmc.dbc import registry
+from affosmc.metrics import fill_gap_closed, format_table
+from affosmc.report import LogAnalysis, analyse_file, load_truth, log_metrics, log_trace, write_plots
+from affosmc.transport import REMOTE, SOCKETCAN, Transport, TransportError, select_transport, stop_process
+
+LOG = logging.getLogger(__name__)
+
+DEFAULT_DURATION_S = 20.0  # s per run: modest, the machine has two cores
+DAEMON_READY_TIMEOUT_S = 120.0  # s until the daemon's first frame (numba compiles on a cold cache)
+EMULATOR_GRACE_S = 120.0  # s beyond the scenario for the emulator to start and finish
+STOP_TIMEOUT_S = 10.0  # s after SIGTERM
+TAIL_S = 0.3  # s recorded after the daemon stopped (its final fail-safe command)
+BENCH_CONTROLLERS = tuple(c for c in sim.CONTROLLERS if c != sim.REFERENCE)
+TOLERANCE_PASSIVE = 0.01  # heave RMS bench / sim - 1
+TOLERANCE_CONTROLLED = 0.05
+
+
+class BenchError(RuntimeError):
+    """A run could not be completed (a process failed, the daemon never came up)."""
+
+
+@dataclass
+class RunResult:
+    """One bench run: where its files are and what was measured."""
+
+    controller: str
+    speed_kmh: float
+    directory: Path
+    transport: str
+    row: dict[str, Any] = field(default_factory=dict)
+    loop: dict[str, Any] = field(default_factory=dict)
+    daemon_stats: dict[str, Any] = field(default_factory=dict)
+    emulator_summary: dict[str, Any] = field(default_factory=dict)
+    analysis: LogAnalysis | None = None
+    exit_codes: dict[str, int] = field(default_factory=dict)
+    sim_heave_rms_mps2: float | None = None
+    trace: Any = None
+
+    @property
+    def log(self) -> Path:
+        return self.directory / "run.log"
+
+    @property
+    def heave_ratio(self) -> float | None:
+        bench = self.row.get("heave_rms_mps2")
+        if bench is None or not self.sim_heave_rms_mps2:
+            return None
+        return float(bench) / self.sim_heave_rms_mps2
+
+    def json(self) -> dict[str, Any]:
+        return {
+            "controller": self.controller, "speed_kmh": self.speed_kmh, "transport": self.transport,
+            "log": str(self.log), "busload_percent": self.analysis.busload_percent if self.analysis else None,
+            "loop": self.loop, "metrics": self.row, "sim_heave_rms_mps2": self.sim_heave_rms_mps2,
+            "heave_ratio": self.heave_ratio, "exit_codes": self.exit_codes,
+            "rejected": self.daemon_stats.get("rejected"),
+            "commands": self.emulator_summary.get("commands"),
+        }
+
+
+def run_name(controller: str, speed_kmh: float) -> str:
+    return f"{controller}-{speed_kmh:g}kmh".replace(".", "p")
+
+
+def daemon_config(bus: dict[str, Any], controller: str, stats_file: Path) -> dict[str, Any]:
+    """The daemon's configuration for one run."""
+    return {"bus": dict(bus), "controller": {"law": controller},
+            "logging": {"level": "info", "stats_interval_s": 5.0},
+            "run": {"stats_file": str(stats_file)}}
+
+
+def emulator_config(bus: dict[str, Any], scenario: sim.Scenario, speed_kmh: float, trace_file: Path
+                    ) -> dict[str, Any]:
+    """The emulator's configuration for one run (no pre-roll: the daemon is up before it starts)."""
+    return {"bus": dict(bus), "truth": True, "trace_file": str(trace_file),
+            "scenario": {"road": scenario.road, "speed_kmh": float(speed_kmh), "duration_s": scenario.duration_s,
+                         "seed": scenario.seed, "load_kg": scenario.load_kg,
+                         "damper_deviation": scenario.damper_deviation, "friction_n": scenario.friction_n}}
+
+
+def _write_yaml(path: Path, data: dict[str, Any]) -> Path:
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def _spawn(subcommand: str, config: Path, log_path: Path) -> subprocess.Popen[bytes]:
+    with open(log_path, "wb") as err:
+        return subprocess.Popen([sys.executable, "-m", "affosmc", subcommand, "--config", str(config)],
+                                stdin=subprocess.DEVNULL, stdout=err, stderr=subprocess.STDOUT)
+
+
+def _tail(path: Path, lines: int = 5) -> str:
+    try:
+        return " | ".join(path.read_text(errors="replace").strip().splitlines()[-lines:])
+    except OSError:
+        return ""
+
+
+def _wait_for_frame(recorder: Recorder, frame_id: int, proc: subprocess.Popen[bytes], timeout_s: float,
+                    err_log: Path) -> None:
+    """Block until the recorder has seen ``frame_id`` (the daemon is in its loop)."""
+    deadline = time.monotonic() + timeout_s
+    while not recorder.seen(frame_id):
+        if proc.poll() is not None:
+            raise BenchError(f"daemon exited with status {proc.returncode} before sending: {_tail(err_log)}")
+        if time.monotonic() > deadline:
+            raise BenchError(f"daemon sent nothing within {timeout_s:g} s: {_tail(err_log)}")
+        time.sleep(0.02)
+
+
+def _loop_figures(stats: dict[str, Any], analysis: LogAnalysis) -> dict[str, Any]:
+    keys = ("latency_p50_us", "latency_p99_us", "latency_max_us", "period_jitter_p99_us", "samples_missed")
+    loop: dict[str, Any] = {k: stats.get(k) for k in keys}
+    loop["frames_lost"] = sum(s.frames_lost for s in analysis.stats.values())
+    loop["frames_lost_by_message"] = {n: s.frames_lost for n, s in analysis.stats.items() if s.frames_lost}
+    for k in ("samples", "commands_sent", "loop_rate_hz", "cpu_s"):
+        loop[k] = stats.get(k)
+    return loop
+
+
+def bench_run(transport: Transport, controller: str, speed_kmh: float, scenario: sim.Scenario, out_dir: Path
+              ) -> RunResult:
+    """One bench run; raises BenchError when a process fails."""
+    directory = out_dir / run_name(controller, speed_kmh)
+    directory.mkdir(parents=True, exist_ok=True)
+    result = RunResult(controller, speed_kmh, directory, transport.kind)
+    stats_file = directory / "daemon-stats.json"
+    trace_file = directory / "emulator-trace.npz"
+    for stale in (stats_file, trace_file):
+        stale.unlink(missing_ok=True)
+    d_cfg = _write_yaml(directory / "daemon.yaml", daemon_config(transport.bus_config, controller, stats_file))
+    e_cfg = _write_yaml(directory / "emulator.yaml",
+                        emulator_config(transport.bus_config, scenario, speed_kmh, trace_file))
+    label = "remote0" if transport.kind == REMOTE else str(transport.bus_config["channel"])
+    daemon: subprocess.Popen[bytes] | None = None
+    emulator: subprocess.Popen[bytes] | None = None
+    with Recorder(transport.bus_config, result.log, channel=label) as recorder:
+        try:
+            daemon = _spawn("daemon", d_cfg, directory / "daemon.log")
+            _wait_for_frame(recorder, registry.spec(registry.DAMPER_COMMAND).frame_id, daemon,
+                            DAEMON_READY_TIMEOUT_S, directory / "daemon.log")
+            emulator = _spawn("emulator", e_cfg, directory / "emulator.log")
+            try:
+                result.exit_codes["emulator"] = emulator.wait(scenario.duration_s + EMULATOR_GRACE_S)
+            except subprocess.TimeoutExpired:
+                raise BenchError(f"emulator still running {EMULATOR_GRACE_S:g} s after the scenario") from None
+            result.exit_codes["daemon"] = stop_process(daemon, STOP_TIMEOUT_S)
+            time.sleep(TAIL_S)
+        finally:
+            for proc in (emulator, daemon):
+                if proc is not None and proc.poll() is None:
+                    stop_process(proc, STOP_TIMEOUT_S)
+    for name, code in result.exit_codes.items():
+        if code != 0:
+            raise BenchError(f"{name} exited with status {code}: {_tail(directory / f'{name}.log')}")
+    _evaluate(result, stats_file, trace_file, scenario)
+    return result
+
+
+def _evaluate(result: RunResult, stats_file: Path, trace_file: Path, scenario: sim.Scenario) -> None:
+    try:
+        result.daemon_stats = json.loads(stats_file.read_text())
+    except (OSError, ValueError) as exc:
+        raise BenchError(f"no daemon stats file {stats_file}: {exc}") from exc
+    truth = load_truth(trace_file)
+    result.emulator_summary = truth.summary
+    result.analysis = analyse_file(result.log)
+    trace, sources = log_trace(result.analysis, truth, controller=result.controller,
+                               speed_kmh=result.speed_kmh, road=scenario.road)
+    result.trace = trace
+    result.row = log_metrics(trace, sources, scenario.settle_s)
+    if result.controller not in ("affosmc",):
+        result.row["tracking_rms_mps2"] = None
+    result.loop = _loop_figures(result.daemon_stats, result.analysis)
+
+
+# --------------------------------------------------------------------------------------------------
+# The study
+# --------------------------------------------------------------------------------------------------
+
+
+def sim_rows(controllers: list[str], scenario: sim.Scenario) -> dict[tuple[str, float], dict[str, Any]]:
+    """``affosmc sim`` rows of the same scenario, by (controller, speed)."""
+    rows, _ = sim.run_study(list(dict.fromkeys([*controllers, *sim.PASSIVE, sim.REFERENCE])), scenario)
+    return {(r["controller"], float(r["speed_kmh"])): r for r in rows}
+
+
+def tolerance(controller: str) -> float:
+    return TOLERANCE_PASSIVE if controller in sim.PASSIVE else TOLERANCE_CONTROLLED
+
+
+def bench_table(results: list[RunResult], sims: dict[tuple[str, float], dict[str, Any]],
+                with_reference: bool) -> list[dict[str, Any]]:
+    """Bench rows (plus the simulator-only active-skyhook row) with gap_closed filled in."""
+    rows: list[dict[str, Any]] = []
+    for speed in sorted({r.speed_kmh for r in results}):
+        for r in (x for x in results if x.speed_kmh == speed):
+            rows.append(r.row)
+        ref = sims.get((sim.REFERENCE, float(speed)))
+        if with_reference and ref is not None:
+            rows.append({**ref, "controller": f"{sim.REFERENCE} (sim)"})
+    # gap_closed needs the reference under its own name; compute on copies, then copy back
+    work = [dict(r, controller=sim.REFERENCE) if str(r["controller"]).startswith(sim.REFERENCE) else dict(r)
+            for r in rows]
+    if not with_reference:
+        work += [dict(sims[(sim.REFERENCE, float(s))]) for s in sorted({r.speed_kmh for r in results})
+                 if (sim.REFERENCE, float(s)) in sims]
+    fill_gap_closed(work)
+    for row, w in zip(rows, work, strict=False):
+        row["gap_closed"], row["gap_closed_wk"] = w.get("gap_closed"), w.get("gap_closed_wk")
+    return rows
+
+
+def consistency_lines(results: list[RunResult]) -> list[str]:
+    out = [f"{'run':<24}{'bench heave':>12}{'sim heave':>11}{'ratio':>8}{'limit':>7}  verdict"]
+    for r in results:
+        ratio = r.heave_ratio
+        lim = tolerance(r.controller)
+        ok = ratio is not None and abs(ratio - 1.0) <= lim
+        out.append(f"{run_name(r.controller, r.speed_kmh):<24}{r.row.get('heave_rms_mps2', float('nan')):>12.4f}"
+                   f"{r.sim_heave_rms_mps2 or float('nan'):>11.4f}{ratio or float('nan'):>8.4f}"
+                   f"{lim:>7.0%}  {'ok' if ok else 'DEVIATES'}")
+    return out
+
+
+def loop_lines(results: list[RunResult]) -> list[str]:
+    out = [f"{'run':<24}{'p50 us':>8}{'p99 us':>8}{'max us':>8}{'jitter p99':>11}{'missed':>7}{'lost':>6}"
+           f"{'rejected':>9}{'bus %':>7}"]
+    for r in results:
+        lp = r.loop
+        rejected = sum((r.daemon_stats.get("rejected") or {}).values())
+        load = r.analysis.busload_percent if r.analysis else None
+        out.append(f"{run_name(r.controller, r.speed_kmh):<24}{lp.get('latency_p50_us') or 0:>8.0f}"
+                   f"{lp.get('latency_p99_us') or 0:>8.0f}{lp.get('latency_max_us') or 0:>8.0f}"
+                   f"{lp.get('period_jitter_p99_us') or 0:>11.0f}{lp.get('samples_missed') or 0:>7}"
+                   f"{lp.get('frames_lost') or 0:>6}{rejected:>9}{load or 0:>7.2f}")
+    return out
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    sim.add_scenario_arguments(parser, sim.Scenario(duration_s=DEFAULT_DURATION_S))
+    parser.add_argument("--out", metavar="DIR", default="bench-runs",
+                        help="directory for configs, logs, traces and stats (default: bench-runs)")
+    parser.add_argument("--transport", choices=(SOCKETCAN, REMOTE), default=None,
+                        help="force a transport (default: socketcan on vcan0 when present, else remote)")
+
+
+def run(args: argparse.Namespace) -> int:
+    logging.basicConfig(level=logging.INFO, format="affosmc bench: %(message)s")
+    scenario = sim.scenario_from_args(args)
+    wanted = list(args.controller)
+    with_reference = sim.REFERENCE in wanted
+    controllers = [c for c in wanted if c != sim.REFERENCE]
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        transport = select_transport(args.transport, log_file=out_dir / "hub.log")
+    except TransportError as exc:
+        print(f"affosmc bench: {exc}", file=sys.stderr)
+        return 1
+    print(transport.describe(), file=sys.stderr)
+    results: list[RunResult] = []
+    try:
+        with transport:
+            for speed in scenario.speeds_kmh:
+                for controller in controllers:
+                    print(f"run {run_name(controller, speed)}: {scenario.duration_s:g} s ...", file=sys.stderr)
+                    results.append(bench_run(transport, controller, speed, scenario, out_dir))
+    except BenchError as exc:
+        print(f"affosmc bench: {exc}", file=sys.stderr)
+        return 1
+    sims = sim_rows(controllers, scenario)
+    for r in results:
+        r.sim_heave_rms_mps2 = float(sims[(r.controller, float(r.speed_kmh))]["heave_rms_mps2"])
+    rows = bench_table(results, sims, with_reference)
+    if args.json:
+        print(json.dumps({"scenario": asdict(scenario), "transport": transport.kind,
+                          "sim": [sims[k] for k in sorted(sims, key=lambda k: (k[1], k[0]))],
+                          "results": rows, "runs": [r.json() for r in results]}, indent=2, default=str))
+    else:
+        print(f"{transport.describe()}; road {scenario.road}, load {scenario.load_kg:g} kg, dampers "
+              f"{scenario.damper_deviation:+.0%}, friction {scenario.friction_n:g} N, {scenario.duration_s:g} s "
+              f"per run, seed {scenario.seed}")
+        print(format_table(rows))
+        if with_reference:
+            print(f"{sim.REFERENCE} is simulator-only (ideal actuator): its row and gap_closed come from affosmc sim")
+        print("\n".join(consistency_lines(results)))
+        print()
+        print("\n".join(loop_lines(results)))
+    if args.plot:
+        for path in write_plots([r.trace for r in results if r.trace is not None], args.plot):
+            print(f"wrote {path}", file=sys.stderr)
+    deviating = [r for r in results if r.heave_ratio is None or abs(r.heave_ratio - 1.0) > tolerance(r.controller)]
+    return 0 if not deviating else 2
