@@ -22,6 +22,16 @@ test: $(STAMP)
 	$(VENV)/bin/pytest -q
 	NUMBA_DISABLE_JIT=1 $(VENV)/bin/pytest -q -m numerics
 
+# The socketcan tier: pytest -m socketcan inside a QEMU VM with a real vcan0 (docs/vcan-vm.md).
+# numba kernels are compiled on the host for a generic CPU into a cache inside the shared
+# checkout, which the guest then loads instead of compiling under emulation.
+VCAN_NUMBA := NUMBA_CPU_NAME=generic NUMBA_CACHE_DIR=$(CURDIR)/$(VENV)/numba-cache-generic
+
+test-vcan: $(STAMP)
+	tools/vcan-vm.sh setup
+	$(VCAN_NUMBA) $(PY) tests/socketcan/warm_numba.py
+	$(VCAN_NUMBA) tools/vcan-vm.sh run $(CURDIR) $(VENV)/bin/pytest -q -m socketcan
+
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
