@@ -116,11 +116,17 @@ def controller_params(settings: dict[str, Any]) -> np.ndarray:
     """
     from affosmc.emulator import plant  # the one reader of vehicle files
 
+    path = settings["vehicle"]
     try:
-        vehicle = plant.load_vehicle(settings["vehicle"])
+        vehicle = plant.load_vehicle() if path is None else load_yaml(path)
+    except ConfigError as exc:
+        raise ConfigError("vehicle", f"{exc.path}: {exc.problem}") from exc
+    if not isinstance(vehicle, dict):
+        raise ConfigError("vehicle", f"{path}: top level must be a mapping")
+    try:
         nom = plant.nominal_corner_params(vehicle)
-    except (OSError, ValueError, KeyError, TypeError) as exc:
-        raise ConfigError("vehicle", f"cannot use vehicle file: {exc}") from exc
+    except (ValueError, KeyError, TypeError, IndexError) as exc:
+        raise ConfigError("vehicle", f"{path}: cannot use vehicle file: {exc}") from exc
     nominal = {
         "mass_kg": nom["sprung_mass_kg"],
         "wheel_rate_npm": nom["wheel_rate_npm"],
@@ -130,4 +136,6 @@ def controller_params(settings: dict[str, Any]) -> np.ndarray:
     try:
         return make_params(settings["controller"]["law"], nominal, settings["controller"]["gains"])
     except ValueError as exc:
-        raise ConfigError("controller.gains", str(exc)) from exc
+        where, _, problem = str(exc).partition(": ")
+        key = f"controller.{where}" if where.startswith("gains.") else "controller"
+        raise ConfigError(key, problem or where) from exc

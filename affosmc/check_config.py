@@ -1,0 +1,57 @@
+"""``affosmc check-config FILE``: validate a daemon or emulator configuration file.
+
+An emulator configuration has a top-level ``scenario`` key; anything else is checked as a
+daemon configuration (``affosmc.daemon.settings``). Prints ``ok`` and exits 0, or prints
+one line ``affosmc: config error: <key.path>: <problem>`` and exits 78 (EX_CONFIG). No
+numba kernel is compiled and no bus is opened.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import sys
+from collections.abc import Mapping
+from typing import Any
+
+from affosmc.config import EX_CONFIG, ConfigError, load_yaml
+
+LOG = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("file", metavar="FILE", help="daemon or emulator YAML configuration")
+
+
+def kind_of(data: Any) -> str:
+    """``"emulator"`` for a mapping with a top-level ``scenario`` key, else ``"daemon"``."""
+    return "emulator" if isinstance(data, Mapping) and "scenario" in data else "daemon"
+
+
+def check(path: str) -> str:
+    """The kind of configuration ``path`` holds; raises ConfigError when it is invalid."""
+    data = load_yaml(path)
+    kind = kind_of(data)
+    if kind == "emulator":
+        try:
+            module = importlib.import_module("affosmc.emulator.settings")
+        except ModuleNotFoundError as exc:
+            raise ConfigError("scenario", "this installation has no emulator settings to check against") from exc
+        module.load_settings(path)
+    else:
+        from affosmc.daemon.settings import controller_params, parse_settings
+
+        controller_params(parse_settings(data))
+    return kind
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        kind = check(args.file)
+    except ConfigError as exc:
+        print(f"affosmc: config error: {exc.path}: {exc.problem}", file=sys.stderr)
+        return EX_CONFIG
+    print("ok")
+    LOG.debug("%s: %s configuration", args.file, kind)
+    return 0

@@ -1,0 +1,48 @@
+# affosmc controller daemon: documented example for the bench (vcan0).
+# Check it with `affosmc check-config config/daemon.example.yaml`; run it with
+# `affosmc daemon --config config/daemon.example.yaml`. Every key is optional except
+# bus.interface and bus.channel; the values shown are the defaults unless noted.
+
+bus:                       # python-can bus: every key besides these two goes to can.Bus()
+  interface: socketcan     # socketcan (car, vcan0), remote (python-can-remote hub), virtual (tests)
+  channel: vcan0           # can0 on the car; ws://127.0.0.1:PORT/ for the remote hub
+  receive_own_messages: false  # keep false: the daemon reads sensors and actuator status only
+  # bitrate: 500000        # only for interfaces that set it (socketcan: set it with `ip link`)
+
+dbc: null                  # optional path of the DBC in use; checked to exist (the packaged one is used)
+vehicle: null              # vehicle YAML of the nominal model (null: the packaged sedan)
+
+controller:
+  law: affosmc             # passive-soft, passive-medium, passive-hard, skyhook, sh-add, osmc, affosmc
+  gains:                   # any of these overrides the firmware default (null = default)
+    h_per_s: null          # 1/s, sliding surface slope, eq. (6)
+    mu: null               # OSMC gain, eq. (14)
+    delta_mps2: null       # m/s^2, chattering constant, eq. (14)
+    k_max_kg: null         # kg, fuzzy gain at |e| >= e_scale
+    k_min_kg: null         # kg, fuzzy gain at e = 0
+    e_scale_mps2: null     # m/s^2, |e| of the outer fuzzy sets
+
+supervision:
+  sensor_timeout_periods: 3   # sample sets missed in a row before all corners go fail-safe
+  recover_good_samples: 25    # good sample sets in a row before a corner leaves fail-safe (50 ms)
+  counter_max_gap: 2          # largest accepted alive-counter step (1 = no frame may be lost)
+  accel_limit_mps2: 9.0       # |body acceleration| above this rejects the corner's sample
+  stroke_limit_m: 0.1         # |damper stroke| above this rejects the corner's sample
+  actuator_timeout_s: 0.1     # DamperStatus older than this: actual steps unknown
+
+failsafe_step: 6           # step 0..8 of a corner in fail-safe (6 = medium-hard)
+
+realtime:
+  sched_fifo_priority: 0   # > 0: SCHED_FIFO at this priority (needs LimitRTPRIO or CAP_SYS_NICE)
+  cpu_affinity: null       # e.g. [1]: pin the daemon to these CPUs
+  gc_freeze: true          # gc.freeze() after warm-up and gc.disable() in the loop
+  lock_memory: false       # mlockall(): needs LimitMEMLOCK=infinity or CAP_IPC_LOCK
+
+logging:
+  level: info              # debug, info, warning, error
+  stats_interval_s: 5.0    # one stats line on stderr this often
+  warn_interval_s: 10.0    # a repeated warning is logged at most this often
+
+run:
+  duration_s: null         # stop after this long (tests and bench); null: until SIGTERM
+  stats_file: null         # write the run statistics as JSON here at exit

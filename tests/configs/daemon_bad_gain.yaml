@@ -1,0 +1,2 @@
+bus: {interface: virtual, channel: x}
+controller: {gains: {mu: -5}}

@@ -1,0 +1,2 @@
+bus: {interface: virtual, channel: x}
+controller: {gains: {gamma: 1.0}}

@@ -1,0 +1,1 @@
+bus: {interface: flexray, channel: x}

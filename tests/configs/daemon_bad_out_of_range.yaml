@@ -1,0 +1,2 @@
+bus: {interface: virtual, channel: x}
+failsafe_step: 9

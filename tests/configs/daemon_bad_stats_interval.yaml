@@ -1,0 +1,2 @@
+bus: {interface: virtual, channel: x}
+logging: {stats_interval_s: 0}

@@ -1,0 +1,2 @@
+bus: {interface: virtual, channel: x}
+vehicle: tests/configs/daemon_bad_yaml.yaml

@@ -1,0 +1,2 @@
+bus: {interface: virtual, channel: x}
+supervision: {recover_good_samples: many}

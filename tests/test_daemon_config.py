@@ -1,0 +1,81 @@
+"""Bad daemon configurations: each names its key path and exits 78 (EX_CONFIG)."""
+
+from __future__ import annotations
+
+import pathlib
+import subprocess
+import sys
+
+import pytest
+
+from affosmc import check_config
+from affosmc.config import EX_CONFIG, ConfigError
+from affosmc.daemon.settings import load_settings
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+CONFIGS = ROOT / "tests" / "configs"
+AFFOSMC = [sys.executable, "-m", "affosmc"]
+
+# file -> key path the error must name
+BAD = {
+    "daemon_bad_unknown_key.yaml": "supervison",
+    "daemon_bad_wrong_type.yaml": "supervision.recover_good_samples",
+    "daemon_bad_out_of_range.yaml": "failsafe_step",
+    "daemon_bad_missing_bus.yaml": "bus",
+    "daemon_bad_missing_channel.yaml": "bus.channel",
+    "daemon_bad_missing_dbc.yaml": "dbc",
+    "daemon_bad_law.yaml": "controller.law",
+    "daemon_bad_offline_law.yaml": "controller.law",
+    "daemon_bad_gain.yaml": "controller.gains.mu",
+    "daemon_bad_gain_zero.yaml": "controller.gains.delta_mps2",
+    "daemon_bad_gain_unknown.yaml": "controller.gains.gamma",
+    "daemon_bad_cpu_affinity.yaml": "realtime.cpu_affinity[1]",
+    "daemon_bad_yaml.yaml": "daemon_bad_yaml.yaml:2",
+    "daemon_bad_empty.yaml": "bus",
+    "daemon_bad_not_mapping.yaml": "(top level)",
+    "daemon_bad_interface.yaml": "bus.interface",
+    "daemon_bad_stats_interval.yaml": "logging.stats_interval_s",
+    "daemon_bad_vehicle.yaml": "vehicle",
+    "daemon_bad_vehicle_content.yaml": "vehicle",
+}
+
+
+def test_every_bad_config_file_is_listed() -> None:
+    assert {p.name for p in CONFIGS.glob("daemon_bad_*.yaml")} == set(BAD)
+
+
+@pytest.mark.parametrize("name", sorted(BAD))
+def test_bad_config_names_key_path(name: str, monkeypatch: pytest.MonkeyPatch,
+                                   capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.chdir(ROOT)  # vehicle paths in the files are relative to the repository
+    with pytest.raises(ConfigError) as err:
+        check_config.check(str(CONFIGS / name))
+    assert err.value.path.endswith(BAD[name])
+    args = check_config.argparse.Namespace(file=str(CONFIGS / name))
+    assert check_config.run(args) == EX_CONFIG
+    line = capsys.readouterr().err.strip()
+    assert line.startswith("affosmc: config error: ") and BAD[name] in line and "\n" not in line
+
+
+def test_shipped_examples_are_valid(capsys: pytest.CaptureFixture[str]) -> None:
+    for path in (ROOT / "config" / "daemon.example.yaml", ROOT / "daemon" / "systemd" / "affosmc.yaml"):
+        load_settings(path)
+        assert check_config.run(check_config.argparse.Namespace(file=str(path))) == 0
+        assert capsys.readouterr().out.strip() == "ok"
+
+
+def test_kind_detection() -> None:
+    assert check_config.kind_of({"scenario": {}}) == "emulator"
+    assert check_config.kind_of({"bus": {}}) == "daemon"
+    assert check_config.kind_of(None) == "daemon"
+
+
+@pytest.mark.parametrize("command", ["check-config", "daemon"])
+@pytest.mark.parametrize("name", ["daemon_bad_gain.yaml", "daemon_bad_unknown_key.yaml"])
+def test_subprocess_exit_78(command: str, name: str) -> None:
+    path = str(CONFIGS / name)
+    argv = [*AFFOSMC, command, path] if command == "check-config" else [*AFFOSMC, command, "--config", path]
+    proc = subprocess.run(argv, capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert proc.returncode == EX_CONFIG
+    lines = proc.stderr.strip().splitlines()
+    assert lines == [f"affosmc: config error: {BAD[name]}: " + lines[0].split(f"{BAD[name]}: ", 1)[1]]
