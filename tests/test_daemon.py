@@ -1,0 +1,179 @@
+"""The daemon core and its loop: rates, counters, CRC, fail-safe, determinism, virtual bus."""
+
+from __future__ import annotations
+
+import threading
+import time
+import uuid
+
+import can
+import numpy as np
+import pytest
+
+from affosmc.daemon.loop import Controller, RunOptions, Stop, controller_from_settings, run
+from affosmc.daemon.settings import parse_settings
+from affosmc.dbc import registry
+from affosmc.dbc.codec import FrameCodec
+from affosmc.dbc.e2e import CounterChecker, E2EStatus
+
+PERIOD_S = 0.002
+ACC = FrameCodec(registry.SENSOR_ACCEL)
+STR = FrameCodec(registry.SENSOR_STROKE)
+STAT = FrameCodec(registry.DAMPER_STATUS)
+CMD = FrameCodec(registry.DAMPER_COMMAND)
+CST = FrameCodec(registry.CONTROLLER_STATUS)
+REF = FrameCodec(registry.CONTROLLER_DIAG_REF)
+ERR = FrameCodec(registry.CONTROLLER_DIAG_ERR)
+FAILSAFE_STEP = 5
+RECOVER = 10
+Mode = registry.ControllerMode
+
+
+def settings(channel: str = "unused", **supervision: object) -> dict:
+    return parse_settings({
+        "bus": {"interface": "virtual", "channel": channel},
+        "failsafe_step": FAILSAFE_STEP,
+        "supervision": {"recover_good_samples": RECOVER, **supervision},
+    })
+
+
+def sensor_frames(n: int) -> list[can.Message]:
+    """Sample set n: a bumpy ride, the same counter on both frames."""
+    t = n * PERIOD_S
+    accel = 1.5 * np.sin(2 * np.pi * np.array([1.2, 1.3, 1.1, 1.4]) * t) + 0.5 * np.sin(2 * np.pi * 11 * t)
+    stroke = 0.02 * np.sin(2 * np.pi * np.array([1.0, 1.1, 9.0, 10.0]) * t)
+    return [can.Message(arbitration_id=ACC.frame_id, data=ACC.encode(accel, n % 16), is_extended_id=False),
+            can.Message(arbitration_id=STR.frame_id, data=STR.encode(stroke, n % 16), is_extended_id=False)]
+
+
+def drive(ctl: Controller, n_sets: int, start: int = 0) -> list[can.Message]:
+    out: list[can.Message] = []
+    for n in range(start, start + n_sets):
+        now = n * PERIOD_S
+        for msg in sensor_frames(n):
+            out += ctl.process(now, msg)
+        out += ctl.tick(now + 0.0005)
+    return out
+
+
+def commands(frames: list[can.Message]) -> list[np.ndarray]:
+    checker = CounterChecker.for_message(registry.DAMPER_COMMAND)
+    values = []
+    for m in frames:
+        if m.arbitration_id != CMD.frame_id:
+            continue
+        assert m.dlc == CMD.dlc and not m.is_extended_id
+        assert checker.check(m.data) in (E2EStatus.OK, E2EStatus.INITIAL)  # good CRC, +1 counter
+        v, _counter, _ok = CMD.decode(m.data)
+        steps = v[1:]
+        assert np.all((steps >= 0) & (steps <= 8)) and np.all(steps == np.round(steps))
+        values.append(v)
+    return values
+
+
+@pytest.fixture(scope="module")
+def warm() -> None:
+    controller_from_settings(settings()).warm_up()
+
+
+def test_command_after_every_even_counter_set_and_status_at_cycle(warm: None) -> None:
+    ctl = controller_from_settings(settings())
+    frames = drive(ctl, 500)
+    cmds = commands(frames)
+    assert len(cmds) == 250  # every 4 ms
+    ids = [m.arbitration_id for m in frames]
+    per_status = round(CST.cycle_time_s / PERIOD_S)
+    assert ids.count(CST.frame_id) == ids.count(REF.frame_id) == ids.count(ERR.frame_id) == 500 // per_status
+    modes = [int(c[0]) for c in cmds]
+    assert set(modes[: RECOVER // 2 - 1]) == {Mode.INIT} and set(modes[RECOVER // 2 + 1:]) == {Mode.AFFOSMC}
+    steps = np.array([c[1:] for c in cmds])
+    assert np.all(steps[: RECOVER // 2 - 1] == FAILSAFE_STEP)  # fail-safe until the good run completes
+    assert len(np.unique(steps[RECOVER:])) > 1  # the law really commands
+    ref = [m for m in frames if m.arbitration_id == REF.frame_id]
+    err = [m for m in frames if m.arbitration_id == ERR.frame_id]
+    assert [REF.decode(a.data)[1] for a in ref] == [ERR.decode(b.data)[1] for b in err]  # shared counter
+    assert np.any(REF.decode(ref[-1].data)[0] != 0.0)
+
+
+def test_replay_gives_the_same_commands(warm: None) -> None:
+    a = drive(controller_from_settings(settings()), 300)
+    b = drive(controller_from_settings(settings()), 300)
+    assert [(m.arbitration_id, bytes(m.data)) for m in a] == [(m.arbitration_id, bytes(m.data)) for m in b]
+
+
+def test_sensors_lost_timer_commands_fail_safe_then_recovery(warm: None) -> None:
+    ctl = controller_from_settings(settings(sensor_timeout_periods=3))
+    drive(ctl, 100)
+    assert ctl.sup.valid.all()
+    t0 = 99 * PERIOD_S
+    lost: list[can.Message] = []
+    for i in range(1, 101):  # 100 ms without sensor frames, ticked every 1 ms
+        lost += ctl.tick(t0 + i * 0.001)
+    cmds = commands(lost)
+    # Fail-safe from 3.5 periods (7 ms) after the last set, then one command every 4 ms.
+    assert 22 <= len(cmds) <= 24
+    assert all(int(c[0]) == Mode.FAILSAFE and np.all(c[1:] == FAILSAFE_STEP) for c in cmds)
+    assert ctl.failsafe_commands == len(cmds)
+    status = [CST.decode(m.data)[0] for m in lost if m.arbitration_id == CST.frame_id]
+    assert len(status) >= 4 and all(s[CST.index("CornerFailSafeFL")] == 1 for s in status)
+    back = drive(ctl, 40, start=200)
+    cmds = commands(back)
+    assert int(cmds[RECOVER // 2 - 2][0]) == Mode.FAILSAFE and int(cmds[-1][0]) == Mode.AFFOSMC
+
+
+def test_actuator_status_feeds_actual_step(warm: None) -> None:
+    ctl = controller_from_settings(settings())
+    vals = np.zeros(len(STAT.signals))
+    vals[:4] = [1, 2, 3, 4]
+    ctl.process(0.0, can.Message(arbitration_id=STAT.frame_id, data=STAT.encode(vals, 0), is_extended_id=False))
+    drive(ctl, 2)
+    assert ctl.inputs[:, 3].tolist() == [1.0, 2.0, 3.0, 4.0]
+
+
+def test_run_on_virtual_bus(warm: None) -> None:
+    channel = f"affosmc-test-{uuid.uuid4().hex}"
+    daemon_bus = can.Bus(interface="virtual", channel=channel)
+    feeder = can.Bus(interface="virtual", channel=channel)
+    ctl = controller_from_settings(settings(channel, sensor_timeout_periods=100))
+    stop = Stop()
+    result: dict[str, object] = {}
+
+    def daemon() -> None:
+        result["stats"] = run(daemon_bus, ctl, RunOptions(stats_interval_s=60.0), stop)
+
+    thread = threading.Thread(target=daemon)
+    thread.start()
+    received: list[can.Message] = []
+    try:
+        first = feeder.recv(10.0)  # the daemon is up: timer-driven fail-safe commands while no sensors
+        assert first is not None and first.arbitration_id in (CMD.frame_id, CST.frame_id, REF.frame_id)
+        n_sets = 200
+        for n in range(n_sets):
+            for msg in sensor_frames(n):
+                feeder.send(msg)
+            time.sleep(0.001)
+            while (m := feeder.recv(0)) is not None:
+                received.append(m)
+        deadline = time.monotonic() + 10.0
+        while ctl.sup.samples < n_sets and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        stop.requested = True
+        thread.join(10.0)
+    while (m := feeder.recv(0.05)) is not None:
+        received.append(m)
+    daemon_bus.shutdown()
+    feeder.shutdown()
+    assert not thread.is_alive()
+    assert ctl.sup.samples == 200 and ctl.sup.samples_missed == 0
+    assert ctl.commands_sent - ctl.failsafe_commands - 1 == 100  # sensor-driven: every even counter
+    received = [first, *received]
+    cmds = commands(received)
+    assert len(cmds) == ctl.commands_sent
+    final = cmds[-1]
+    assert int(final[0]) == Mode.SHUTDOWN and np.all(final[1:] == FAILSAFE_STEP)
+    stats = result["stats"].as_dict(ctl)  # type: ignore[attr-defined]
+    for key in ("latency_p50_us", "latency_p99_us", "latency_max_us", "period_jitter_p99_us", "samples_missed",
+                "samples", "commands_sent", "rejected", "loop_rate_hz", "cpu_s"):
+        assert key in stats
+    assert stats["samples"] == 200 and stats["latency_p50_us"] > 0
