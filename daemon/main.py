@@ -151,6 +151,7 @@ def run(args: argparse.Namespace) -> int:
             bus.shutdown()
         except Exception as exc:  # closing a dead bus must not hide the exit code
             LOG.debug("bus shutdown: %s", exc)
+            bus._is_shutdown = True  # python-can's flag: do not retry from __del__ at exit
         notifier.close()
     if stats is not None:
         LOG.info("%s", stats.line(ctl))
