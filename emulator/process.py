@@ -21,6 +21,7 @@ does from the plant side:
 from __future__ import annotations
 
 import argparse
+import gc
 import json
 import logging
 import pathlib
@@ -316,6 +317,7 @@ class Emulator:
         self.send_errors = 0
         self.waited_s = 0.0
         self.started = False
+        self.lateness_s = np.zeros(self.core.n_samples)  # per scenario tick, s after its deadline
 
     def request_stop(self, *_: object) -> None:
         self.stop_requested = True
@@ -366,18 +368,32 @@ class Emulator:
             self.pre_roll()
         LOG.info("running: road %s at %g km/h for %g s (%d ticks of %g ms)", core.scenario.road,
                  core.scenario.speeds_kmh[0], core.scenario.duration_s, core.n_samples, PERIOD_S * 1e3)
+        gc.collect()
+        gc.freeze()  # a tick allocates no cycles: no collector pauses while the clock runs
+        gc.disable()
         t0 = time.monotonic()
         self.started = True
-        for n in range(core.n_samples):
-            if self.stop_requested:
-                break
-            self.pacing.wait_until(t0 + n * PERIOD_S)
-            self.send(core.tick(n, drain(self.bus)))
+        try:
+            for n in range(core.n_samples):
+                if self.stop_requested:
+                    break
+                self.lateness_s[n] = self.pacing.wait_until(t0 + n * PERIOD_S)
+                self.send(core.tick(n, drain(self.bus)))
+        finally:
+            gc.enable()
+            gc.unfreeze()
+
+    def _lateness_percentiles(self) -> dict[str, float]:
+        done = self.lateness_s[:self.core.ticks_done]
+        if done.size == 0:
+            return {}
+        return {"lateness_p50_s": float(np.percentile(done, 50)), "lateness_p99_s": float(np.percentile(done, 99))}
 
     def summary(self) -> dict[str, Any]:
         out = self.core.summary()
         out.update({"ticks_late": self.pacing.late_ticks, "late_tolerance_s": self.pacing.tolerance_s,
-                    "max_lateness_s": self.pacing.max_lateness_s, "send_errors": self.send_errors,
+                    "max_lateness_s": self.pacing.max_lateness_s, **self._lateness_percentiles(),
+                    "send_errors": self.send_errors,
                     "pre_roll_s": self.waited_s, "stopped_early": self.core.ticks_done < self.core.n_samples})
         return out
 
