@@ -62,7 +62,8 @@ STEP_TIMING = textwrap.dedent(
     """
 )
 
-COLD_START = "from affosmc.sim import Scenario, simulate; simulate('affosmc', 20.0, Scenario(duration_s=1.0, settle_s=0.2))"
+COLD_START = ("from affosmc.sim import Scenario, simulate; "
+              "simulate('affosmc', 20.0, Scenario(duration_s=1.0, settle_s=0.2))")
 
 
 def sim_speed(duration_s: float) -> float:

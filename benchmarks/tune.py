@@ -21,6 +21,7 @@ import json
 import math
 import sys
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -87,7 +88,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seed", type=int, default=11, help="tuning road/noise seed (default 11)")
     parser.add_argument("--duration", type=float, default=30.0, help="seconds per run (default 30)")
     parser.add_argument("--search-seed", type=int, default=0, help="seed of the random search itself")
+    parser.add_argument("--fix", metavar="JSON", help="keep the gains of an earlier result (its 'gains') fixed "
+                        "and search only the others, e.g. AFFOSMC's fuzzy gains on top of the best OSMC")
     args = parser.parse_args(argv)
+    fixed: dict[str, float] = json.loads(Path(args.fix).read_text())["gains"] if args.fix else {}
+    space = {k: v for k, v in SPACES[args.law].items() if k not in fixed}
     vehicle = load_vehicle()
     scenario = Scenario(duration_s=args.duration, seed=args.seed)
     refs = references(scenario, vehicle)
@@ -95,14 +100,14 @@ def main(argv: list[str] | None = None) -> int:
     best: tuple[float, dict[str, float], list[dict[str, Any]]] = (math.inf, {}, [])
     t0 = time.perf_counter()
     for i in range(args.n):
-        gains = draw(SPACES[args.law], rng)
+        gains = {**fixed, **draw(space, rng)}
         j, rows = score(args.law, gains, scenario, vehicle, refs)
         if j < best[0]:
             best = (j, gains, rows)
             print(f"[{i:4d}] J={j:.4f} " + " ".join(f"{k}={v:.4g}" for k, v in gains.items()), file=sys.stderr)
     j, gains, rows = best
     print(json.dumps({
-        "law": args.law, "J": j, "gains": gains, "tuning_seed": args.seed, "candidates": args.n,
+        "law": args.law, "J": j, "gains": gains, "fixed": sorted(fixed), "tuning_seed": args.seed, "candidates": args.n,
         "duration_s": args.duration, "wall_s": round(time.perf_counter() - t0, 1),
         "heave_rms_mps2": {str(r["speed_kmh"]): r["heave_rms_mps2"] for r in rows},
         "best_passive_heave_rms_mps2": {str(s): refs[s]["heave"] for s in refs},

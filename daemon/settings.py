@@ -14,7 +14,7 @@ import numpy as np
 
 from affosmc.config import ConfigError, Field, Section, existing_file, load_yaml, validate
 from affosmc.firmware_model.layout import LAWS
-from affosmc.firmware_model.params import DEFAULT_GAINS, GAIN_COLUMNS, make_params
+from affosmc.firmware_model.params import GAIN_COLUMNS, make_params
 
 # Laws a car can run (active-skyhook needs an ideal actuator: offline reference only).
 DAEMON_LAWS = tuple(name for name in LAWS if name != "active-skyhook")
@@ -100,7 +100,7 @@ def parse_settings(data: Any) -> dict[str, Any]:
     _check_affinity(settings["realtime"]["cpu_affinity"])
     gains = {k: v for k, v in settings["controller"]["gains"].items() if v is not None}
     gains["failsafe_step"] = float(settings["failsafe_step"])
-    settings["controller"]["gains"] = {**DEFAULT_GAINS, **gains}
+    settings["controller"]["gains"] = gains  # make_params fills the law's tuned defaults
     return settings
 
 

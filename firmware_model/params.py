@@ -55,25 +55,27 @@ GAIN_COLUMNS: dict[str, int] = {
 }
 
 DEFAULT_GAINS: dict[str, float] = {
-    "h_per_s": 5.0,  # 1/s, sliding surface slope (6)
-    "mu": 200.0,  # 1/s^2 scale of (14): |f̃| <= mu M_b T
-    "delta_mps2": 0.5,  # m/s^2, chattering constant (14)
-    "k_max_kg": 100.0,  # kg, fuzzy gain at |e| >= e_scale
-    "k_min_kg": 10.0,  # kg, fuzzy gain at e = 0
-    "e_scale_mps2": 1.0,  # m/s^2, |e| of the outer fuzzy sets
-    "c_sky_nspm": 2500.0,  # N s/m, skyhook coefficient at the wheel
-    "alpha_radps": 2.0 * np.pi * 1.8,  # rad/s, SH-ADD crossover
+    "h_per_s": 15.0,  # 1/s, sliding surface slope (6)
+    "mu": 177.0,  # 1/s^2 scale of (14): |f̃| <= mu M_b T
+    "delta_mps2": 0.089,  # m/s^2, chattering constant (14)
+    "k_max_kg": 5.7,  # kg, fuzzy gain at |e| >= e_scale
+    "k_min_kg": 0.47,  # kg, fuzzy gain at e = 0
+    "e_scale_mps2": 1.86,  # m/s^2, |e| of the outer fuzzy sets
+    "c_sky_nspm": 5040.0,  # N s/m, skyhook coefficient at the wheel
+    "alpha_radps": 5.43,  # rad/s, SH-ADD crossover
     "failsafe_step": 6.0,  # medium-hard
     "fc_stroke_hz": 25.0,  # Hz, low-pass after the stroke differentiator
     "fc_accel_hz": 30.0,  # Hz, acceleration low-pass
     "fc_leak_hz": 0.2,  # Hz, leak of the velocity integrator
     "fc_bias_hz": 0.05,  # Hz, slow mean removed from acceleration and stroke
-    "hold_n": 0.0,  # N, command hysteresis (0: plain φ⁻¹)
+    "hold_n": 388.0,  # N, command hysteresis at the piston (0: plain φ⁻¹ every sample)
 }
 
-# Laws whose gains differ from DEFAULT_GAINS out of the box.
+# Laws whose tuned gains differ from DEFAULT_GAINS (benchmarks/tune.py, tuning seed 11).
 LAW_GAINS: dict[str, dict[str, float]] = {
-    "active-skyhook": {"c_sky_nspm": 2500.0},
+    "skyhook": {"hold_n": 191.0},
+    "sh-add": {"hold_n": 201.0},
+    "active-skyhook": {"c_sky_nspm": 6430.0},
 }
 
 PASSIVE_STEPS = {"passive-soft": 0, "passive-medium": 4, "passive-hard": 8}

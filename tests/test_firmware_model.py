@@ -158,7 +158,7 @@ def test_step_stays_in_range_and_passive(law: str) -> None:
     assert np.all((steps >= 0) & (steps <= 8)) and np.all(steps == np.round(steps))
     assert np.all(power >= 0.0)
     if law != "passive-medium":
-        assert len(np.unique(steps)) > 2, "a semi-active law moves the damper"
+        assert len(np.unique(steps)) > 1, "a semi-active law moves the damper"
 
 
 def test_invalid_input_commands_failsafe() -> None:
@@ -175,3 +175,25 @@ def test_make_params_rejects_bad_values() -> None:
         make_params("osmc", {**NOMINAL, "ratio": 0.0})
     with pytest.raises(ValueError, match="unknown law"):
         make_params("magic", NOMINAL)
+
+
+def test_command_hold_trades_step_changes_for_force_error() -> None:
+    """The stepper-aware hold keeps the present step unless a new one is clearly better."""
+    changes = {}
+    for hold in (0.0, 400.0):
+        p = make_params("osmc", NOMINAL, {"hold_n": hold})
+        inp, _, st, out = L.empty_arrays()
+        rng = np.random.default_rng(3)
+        prev = None
+        n_changes = 0
+        for i in range(3000):
+            t = i * 0.002
+            inp[:, L.IN_ACCEL_MPS2] = np.sin(2 * np.pi * 1.3 * t) + rng.normal(0, 0.3, 4)
+            inp[:, L.IN_STROKE_M] = 0.01 * np.sin(2 * np.pi * 1.3 * t + 1.0) + rng.normal(0, 1e-4, 4)
+            inp[:, L.IN_VALID] = 1.0
+            step(t, 0.002, inp, p, st, out)
+            if prev is not None:
+                n_changes += int(np.sum(out[:, L.OUT_STEP] != prev))
+            prev = out[:, L.OUT_STEP].copy()
+        changes[hold] = n_changes
+    assert changes[400.0] < 0.5 * changes[0.0], changes
