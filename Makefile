@@ -13,7 +13,11 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e '.[bench,test]'
 	touch $(STAMP)
 
+# The main job: the paper's experiment on the bench (emulator + daemon as two processes on one
+# bus, vcan0 when present, else the loopback hub), comfort table at the end. Then the same
+# scenario offline for all controllers, including the active reference.
 bench: $(STAMP)
+	$(VENV)/bin/affosmc bench --controller passive-soft,passive-hard,osmc,affosmc --duration 20 --out bench-runs
 	$(VENV)/bin/affosmc sim
 
 test: $(STAMP)
