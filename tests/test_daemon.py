@@ -177,3 +177,34 @@ def test_run_on_virtual_bus(warm: None) -> None:
                 "samples", "commands_sent", "rejected", "loop_rate_hz", "cpu_s"):
         assert key in stats
     assert stats["samples"] == 200 and stats["latency_p50_us"] > 0
+
+
+def test_refused_realtime_measure_falls_back_with_one_line(caplog: pytest.LogCaptureFixture) -> None:
+    from affosmc.daemon.main import apply_realtime
+
+    with caplog.at_level("WARNING"):
+        applied = apply_realtime({"sched_fifo_priority": 0, "cpu_affinity": [100000], "lock_memory": False})
+    assert applied == []
+    assert [r.getMessage().split(" (")[0] for r in caplog.records] == ["realtime.cpu_affinity [100000] refused"]
+
+
+def test_repeated_warnings_are_rate_limited(caplog: pytest.LogCaptureFixture) -> None:
+    from affosmc.daemon.loop import RateLimitedLog
+
+    log = RateLimitedLog(interval_s=10.0)
+    with caplog.at_level("WARNING"):
+        for i in range(1000):
+            log.warning(i * 0.001, "lost", "sensor frames lost")
+        log.warning(10.5, "lost", "sensor frames lost")
+    assert [r.getMessage() for r in caplog.records] == [
+        "sensor frames lost", "sensor frames lost (999 more since last report)"]
+
+
+def test_bad_frame_on_the_bus_does_not_stop_commands(warm: None) -> None:
+    ctl = controller_from_settings(settings())
+    out = drive(ctl, 50)
+    junk = can.Message(arbitration_id=ACC.frame_id, data=b"\xff" * 8, is_extended_id=False)
+    out += ctl.process(0.1, junk)
+    out += drive(ctl, 50, start=50)
+    assert ctl.sup.rejected["bad_crc"] == 1
+    assert len(commands(out)) == 50
