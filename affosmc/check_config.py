@@ -1,7 +1,8 @@
 """``affosmc check-config FILE``: validate a daemon or emulator configuration file.
 
-An emulator configuration has a top-level ``scenario`` key; anything else is checked as a
-daemon configuration (``affosmc.daemon.settings``). Prints ``ok`` and exits 0, or prints
+An emulator configuration has a top-level ``scenario`` key (or another key only the
+emulator has, such as ``stepper`` or ``faults``); anything else is checked as a daemon
+configuration (``affosmc.daemon.settings``). Prints ``ok`` and exits 0, or prints
 one line ``affosmc: config error: <key.path>: <problem>`` and exits 78 (EX_CONFIG). No
 numba kernel is compiled and no bus is opened.
 """
@@ -24,9 +25,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("file", metavar="FILE", help="daemon or emulator YAML configuration")
 
 
+# Top-level keys only an emulator configuration has (``scenario`` is the documented marker).
+EMULATOR_KEYS = ("scenario", "stepper", "faults", "truth", "trace_file", "start_delay_s", "wait_for_daemon",
+                 "wait_timeout_s", "late_tolerance_s")
+
+
 def kind_of(data: Any) -> str:
-    """``"emulator"`` for a mapping with a top-level ``scenario`` key, else ``"daemon"``."""
-    return "emulator" if isinstance(data, Mapping) and "scenario" in data else "daemon"
+    """``"emulator"`` for a mapping with a top-level ``scenario`` (or other emulator-only) key, else ``"daemon"``."""
+    if isinstance(data, Mapping) and any(key in data for key in EMULATOR_KEYS):
+        return "emulator"
+    return "daemon"
 
 
 def check(path: str) -> str:

@@ -341,14 +341,16 @@ def _send(bus: can.BusABC, msg: can.Message) -> None:
         raise BusUnavailableError(f"send failed: {exc}") from exc
 
 
-def run(bus: can.BusABC, ctl: Controller, options: RunOptions | None = None, stop: Stop | None = None) -> Stats:
+def run(bus: can.BusABC, ctl: Controller, options: RunOptions | None = None, stop: Stop | None = None,
+        stats: Stats | None = None) -> Stats:
     """Own ``bus`` until ``stop`` or ``options.duration_s``; the final fail-safe command is sent.
 
-    Raises :class:`BusUnavailableError` when receive or send fails (the caller exits 69).
+    Raises :class:`BusUnavailableError` when receive or send fails (the caller exits 69);
+    pass ``stats`` to keep the figures up to that point.
     """
     opt = options or RunOptions()
     stop = stop or Stop()
-    stats = Stats()
+    stats = stats if stats is not None else Stats()
     warn = RateLimitedLog(opt.warn_interval_s)
     start = time.monotonic()
     next_stats = start + opt.stats_interval_s

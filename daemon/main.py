@@ -29,6 +29,7 @@ from affosmc.daemon.loop import (
     BusUnavailableError,
     Controller,
     RunOptions,
+    Stats,
     Stop,
     controller_from_settings,
     write_stats,
@@ -139,9 +140,9 @@ def run(args: argparse.Namespace) -> int:
     )
     notifier.ready()
     code = 0
-    stats = None
+    stats = Stats()
     try:
-        stats = run_loop(bus, ctl, options, stop)
+        run_loop(bus, ctl, options, stop, stats)
     except BusUnavailableError as exc:
         print(f"affosmc: bus unavailable: {exc}", file=sys.stderr)
         code = EX_UNAVAILABLE
@@ -153,13 +154,12 @@ def run(args: argparse.Namespace) -> int:
             LOG.debug("bus shutdown: %s", exc)
             bus._is_shutdown = True  # python-can's flag: do not retry from __del__ at exit
         notifier.close()
-    if stats is not None:
-        LOG.info("%s", stats.line(ctl))
-        if options.stats_file:
-            try:
-                write_stats(options.stats_file, stats, ctl)
-            except OSError as exc:
-                LOG.error("cannot write run.stats_file %s: %s", options.stats_file, exc)
+    LOG.info("%s", stats.line(ctl))
+    if options.stats_file:
+        try:
+            write_stats(options.stats_file, stats, ctl)
+        except OSError as exc:
+            LOG.error("cannot write run.stats_file %s: %s", options.stats_file, exc)
     return code
 
 

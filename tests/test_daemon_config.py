@@ -79,3 +79,14 @@ def test_subprocess_exit_78(command: str, name: str) -> None:
     assert proc.returncode == EX_CONFIG
     lines = proc.stderr.strip().splitlines()
     assert lines == [f"affosmc: config error: {BAD[name]}: " + lines[0].split(f"{BAD[name]}: ", 1)[1]]
+
+
+def test_emulator_configs_are_told_apart() -> None:
+    pytest.importorskip("affosmc.emulator.settings")
+    assert check_config.kind_of({"bus": {}, "stepper": {}}) == "emulator"
+    example = ROOT / "config" / "emulator.example.yaml"
+    if example.exists():
+        assert check_config.check(str(example)) == "emulator"
+    with pytest.raises(ConfigError) as err:
+        check_config.check(str(CONFIGS / "emulator_bad_road.yaml"))
+    assert err.value.path == "scenario.road"
