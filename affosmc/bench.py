@@ -25,6 +25,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from affosmc import sim
@@ -41,6 +42,7 @@ DAEMON_READY_TIMEOUT_S = 120.0  # s until the daemon's first frame (numba compil
 EMULATOR_GRACE_S = 120.0  # s beyond the scenario for the emulator to start and finish
 STOP_TIMEOUT_S = 10.0  # s after SIGTERM
 TAIL_S = 0.3  # s recorded after the daemon stopped (its final fail-safe command)
+PRE_ROLL_S = 1.0  # s of the car at rest on the bus before the scenario: the link and both loops settle
 BENCH_CONTROLLERS = tuple(c for c in sim.CONTROLLERS if c != sim.REFERENCE)
 TOLERANCE_PASSIVE = 0.01  # heave RMS bench / sim - 1
 TOLERANCE_CONTROLLED = 0.05
@@ -102,8 +104,8 @@ def daemon_config(bus: dict[str, Any], controller: str, stats_file: Path) -> dic
 
 def emulator_config(bus: dict[str, Any], scenario: sim.Scenario, speed_kmh: float, trace_file: Path
                     ) -> dict[str, Any]:
-    """The emulator's configuration for one run (no pre-roll: the daemon is up before it starts)."""
-    return {"bus": dict(bus), "truth": True, "trace_file": str(trace_file),
+    """The emulator's configuration for one run: ``PRE_ROLL_S`` at rest, then the scenario."""
+    return {"bus": dict(bus), "truth": True, "trace_file": str(trace_file), "start_delay_s": PRE_ROLL_S,
             "scenario": {"road": scenario.road, "speed_kmh": float(speed_kmh), "duration_s": scenario.duration_s,
                          "seed": scenario.seed, "load_kg": scenario.load_kg,
                          "damper_deviation": scenario.damper_deviation, "friction_n": scenario.friction_n}}
@@ -137,6 +139,14 @@ def _wait_for_frame(recorder: Recorder, frame_id: int, proc: subprocess.Popen[by
         if time.monotonic() > deadline:
             raise BenchError(f"daemon sent nothing within {timeout_s:g} s: {_tail(err_log)}")
         time.sleep(0.02)
+
+
+def failsafe_commands(analysis: LogAnalysis, start_s: float, end_s: float) -> int:
+    """DamperCommands in FAILSAFE mode between ``start_s`` and ``end_s`` (log time): daemon-side timeouts."""
+    cmd = analysis.series[registry.DAMPER_COMMAND]
+    col = registry.spec(registry.DAMPER_COMMAND).signals.index(registry.CTRL_MODE)
+    inside = (cmd.t_s >= start_s) & (cmd.t_s <= end_s)
+    return int(np.sum(cmd.values[inside, col] == int(registry.ControllerMode.FAILSAFE)))
 
 
 def _loop_figures(stats: dict[str, Any], analysis: LogAnalysis) -> dict[str, Any]:
@@ -203,6 +213,9 @@ def _evaluate(result: RunResult, stats_file: Path, trace_file: Path, scenario: s
     if result.controller not in ("affosmc",):
         result.row["tracking_rms_mps2"] = None
     result.loop = _loop_figures(result.daemon_stats, result.analysis)
+    start = float(result.analysis.series[registry.EMU_TRUTH].t_s[0]) if trace.t_s.size else 0.0
+    result.loop["failsafe_commands_in_scenario"] = failsafe_commands(result.analysis, start,
+                                                                     start + scenario.duration_s)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -242,6 +255,11 @@ def bench_table(results: list[RunResult], sims: dict[tuple[str, float], dict[str
     return rows
 
 
+def _why(r: RunResult) -> str:
+    n = r.loop.get("failsafe_commands_in_scenario") or 0
+    return f" ({n} fail-safe commands in the scenario: the loop was starved, sensor timeouts)" if n else ""
+
+
 def consistency_lines(results: list[RunResult]) -> list[str]:
     out = [f"{'run':<24}{'bench heave':>12}{'sim heave':>11}{'ratio':>8}{'limit':>7}  verdict"]
     for r in results:
@@ -250,13 +268,13 @@ def consistency_lines(results: list[RunResult]) -> list[str]:
         ok = ratio is not None and abs(ratio - 1.0) <= lim
         out.append(f"{run_name(r.controller, r.speed_kmh):<24}{r.row.get('heave_rms_mps2', float('nan')):>12.4f}"
                    f"{r.sim_heave_rms_mps2 or float('nan'):>11.4f}{ratio or float('nan'):>8.4f}"
-                   f"{lim:>7.0%}  {'ok' if ok else 'DEVIATES'}")
+                   f"{lim:>7.0%}  {'ok' if ok else 'DEVIATES'}{_why(r) if not ok else ''}")
     return out
 
 
 def loop_lines(results: list[RunResult]) -> list[str]:
     out = [f"{'run':<24}{'p50 us':>8}{'p99 us':>8}{'max us':>8}{'jitter p99':>11}{'missed':>7}{'lost':>6}"
-           f"{'rejected':>9}{'bus %':>7}"]
+           f"{'rejected':>9}{'bus %':>7}{'fail-safe cmds':>15}"]
     for r in results:
         lp = r.loop
         rejected = sum((r.daemon_stats.get("rejected") or {}).values())
@@ -264,7 +282,8 @@ def loop_lines(results: list[RunResult]) -> list[str]:
         out.append(f"{run_name(r.controller, r.speed_kmh):<24}{lp.get('latency_p50_us') or 0:>8.0f}"
                    f"{lp.get('latency_p99_us') or 0:>8.0f}{lp.get('latency_max_us') or 0:>8.0f}"
                    f"{lp.get('period_jitter_p99_us') or 0:>11.0f}{lp.get('samples_missed') or 0:>7}"
-                   f"{lp.get('frames_lost') or 0:>6}{rejected:>9}{load or 0:>7.2f}")
+                   f"{lp.get('frames_lost') or 0:>6}{rejected:>9}{load or 0:>7.2f}"
+                   f"{lp.get('failsafe_commands_in_scenario') or 0:>15}")
     return out
 
 

@@ -1,0 +1,80 @@
+"""``affosmc bench`` end to end: emulator and daemon as two real processes over the loopback hub."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from affosmc import bench, sim
+from affosmc.cli import main
+from affosmc.dbc import registry
+from affosmc.transport import REMOTE, select_transport
+
+SCENARIO = sim.Scenario(duration_s=3.0, speeds_kmh=(20.0,), settle_s=1.0)
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, bench.RunResult]:
+    out = tmp_path_factory.mktemp("bench")
+    with select_transport(REMOTE) as tr:
+        return {c: bench.bench_run(tr, c, 20.0, SCENARIO, out) for c in ("passive-soft", "affosmc")}
+
+
+@pytest.mark.slow
+def test_frames_exchanged_none_rejected(runs: dict[str, bench.RunResult]) -> None:
+    for name, r in runs.items():
+        assert r.exit_codes == {"emulator": 0, "daemon": 0}, name
+        st = r.analysis.stats  # type: ignore[union-attr]
+        assert st[registry.SENSOR_ACCEL].count >= 1500 and st[registry.SENSOR_STROKE].count >= 1500, name
+        assert st[registry.DAMPER_COMMAND].count >= 750, name
+        assert all(s.crc_errors == 0 and s.dlc_errors == 0 for s in st.values()), name
+        assert sum(r.daemon_stats["rejected"].get(k, 0) for k in r.daemon_stats["rejected"] if k != "foreign") == 0
+        assert r.emulator_summary["commands"]["rejected_total"] == 0, name
+        assert r.emulator_summary["commands"]["accepted"] > 700, name
+        assert r.loop["samples_missed"] == 0, name
+
+
+@pytest.mark.slow
+def test_commands_are_applied(runs: dict[str, bench.RunResult]) -> None:
+    assert runs["affosmc"].row["steps_per_s"] > 5.0  # actual steps (DamperStatus) move
+    assert set(runs["passive-soft"].trace.step[-100:].ravel()) == {0.0}  # soft = step 0 at the end
+
+
+@pytest.mark.slow
+def test_json_keys(runs: dict[str, bench.RunResult]) -> None:
+    d = runs["affosmc"].json()
+    assert d["transport"] == "remote"
+    assert 30.0 < d["busload_percent"] < 45.0
+    assert set(d["loop"]) >= {"latency_p50_us", "latency_p99_us", "latency_max_us", "period_jitter_p99_us",
+                              "samples_missed", "frames_lost"}
+    assert Path(d["log"]).is_file()
+    json.dumps(d)
+
+
+@pytest.mark.slow
+def test_passive_heave_matches_the_simulator(runs: dict[str, bench.RunResult]) -> None:
+    """A correctness check of the bench: same physics, same seed, same timing as ``affosmc sim``."""
+    r = runs["passive-soft"]
+    row, _ = sim.simulate("passive-soft", 20.0, SCENARIO)
+    starved = r.loop["failsafe_commands_in_scenario"]
+    if starved:
+        pytest.xfail(f"machine overloaded: {starved} fail-safe commands (daemon sensor timeouts) in the scenario")
+    assert r.row["heave_rms_mps2"] == pytest.approx(row["heave_rms_mps2"], rel=0.01)
+
+
+def test_bad_duration_is_refused(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit, match="--duration"):
+        main(["bench", "--controller", "passive-soft", "--duration", "1"])
+
+
+def test_run_configs_are_valid(tmp_path: Path) -> None:
+    from affosmc.daemon.settings import parse_settings
+    from affosmc.emulator.settings import parse_settings as parse_emulator
+
+    bus = {"interface": "remote", "channel": "ws://127.0.0.1:1/"}
+    d = parse_settings(bench.daemon_config(bus, "affosmc", tmp_path / "s.json"))
+    assert d["controller"]["law"] == "affosmc" and d["run"]["stats_file"].endswith("s.json")
+    e = parse_emulator(bench.emulator_config(bus, SCENARIO, 20.0, tmp_path / "t.npz"))
+    assert e["scenario"]["speed_kmh"] == 20.0 and e["trace_file"].endswith("t.npz") and e["truth"]

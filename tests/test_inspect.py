@@ -1,0 +1,128 @@
+"""``affosmc inspect``: the committed bench log, and logs with corrupted lines and bad CRCs."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from affosmc import report
+from affosmc.canlog import parse_line, read_log
+from affosmc.cli import main
+from affosmc.dbc import registry
+from affosmc.dbc.codec import FrameCodec
+
+DATA = Path(__file__).parent / "data"
+LOG_FILE = DATA / "bench-affosmc-20kmh.log"
+SENSORS = (registry.SENSOR_ACCEL, registry.SENSOR_STROKE)
+
+
+@pytest.fixture(scope="module")
+def analysis() -> report.LogAnalysis:
+    return report.analyse_file(LOG_FILE)
+
+
+def test_committed_log_counts_and_rates(analysis: report.LogAnalysis) -> None:
+    assert analysis.bad_lines == []
+    assert analysis.unknown_ids == {}
+    for name, st in analysis.stats.items():
+        assert st.count > 0, name
+        assert st.crc_errors == 0 and st.dlc_errors == 0, name
+    for name in (*SENSORS, registry.DAMPER_STATUS, registry.EMU_TRUTH):
+        st = analysis.stats[name]
+        assert st.rate_hz == pytest.approx(st.dbc_rate_hz, rel=0.03), name  # emulator-paced
+        assert st.frames_lost == 0, name
+    # a sample set is SensorAccel + SensorStroke: one of each
+    assert analysis.stats[registry.SENSOR_ACCEL].count == analysis.stats[registry.SENSOR_STROKE].count
+    # commands follow every second sample set
+    cmd = analysis.stats[registry.DAMPER_COMMAND]
+    assert cmd.count >= analysis.stats[registry.SENSOR_ACCEL].count // 2
+    assert 30.0 < analysis.busload_percent < 45.0  # type: ignore[operator]
+
+
+def test_committed_log_metrics(analysis: report.LogAnalysis) -> None:
+    trace, sources = report.log_trace(analysis)
+    assert trace.controller == "affosmc"
+    assert sources["body"].startswith("EmuTruth")
+    assert trace.speed_kmh == pytest.approx(20.0, abs=0.1)
+    row = report.log_metrics(trace, sources, settle_s=0.5)
+    assert 0.05 < row["heave_rms_mps2"] < 3.0
+    assert row["steps_per_s"] > 1.0  # affosmc moves the dampers
+    assert row["tracking_rms_mps2"] is not None
+    assert row["tyre_load_rms_ratio"] is None  # not on the bus: only from --truth
+    # geometry fit of the four G-sensors gives a heave close to the emulator's truth frames
+    x, y = report._corner_geometry()
+    body = report.body_from_corners(trace.corner_accel_mps2, x, y)
+    i0 = 250
+    assert np.sqrt(np.mean(body[i0:, 0] ** 2)) == pytest.approx(row["heave_rms_mps2"], rel=0.15)
+
+
+def test_cli_json(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["inspect", str(LOG_FILE), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["messages"]["SensorAccel"]["count"] == 1250
+    assert out["bad_lines"] == [] and out["metrics"]["controller"] == "affosmc"
+
+
+def _corrupt(tmp_path: Path) -> Path:
+    lines = LOG_FILE.read_text().splitlines()[:600]
+    codec = FrameCodec(registry.SENSOR_ACCEL)
+    good = codec.encode(np.zeros(4), 3)
+    bad_crc = bytes([good[0] ^ 0xFF]) + good[1:]
+    t = float(lines[-1].split(")")[0][1:]) + 0.001
+    lines += [
+        "this is not a frame",
+        "(12.5) vcan0 10G#0011",  # bad hex id
+        f"({t:.6f}) vcan0 100#{bad_crc.hex().upper()}",  # SensorAccel with a bad CRC
+        f"({t:.6f}) vcan0 7FF#00",  # unknown ID
+        f"({t:.6f}) vcan0 101#0011",  # SensorStroke with a wrong DLC
+        "",
+    ]
+    path = tmp_path / "corrupt.log"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def test_counts_bad_lines_crc_dlc_and_unknown_ids(tmp_path: Path) -> None:
+    a = report.analyse_file(_corrupt(tmp_path))
+    assert [b.line_no for b in a.bad_lines] == [601, 602]
+    assert a.stats[registry.SENSOR_ACCEL].crc_errors == 1
+    assert a.stats[registry.SENSOR_STROKE].dlc_errors == 1
+    assert a.unknown_ids == {0x7FF: 1}
+
+
+def test_cli_reports_corruption_without_crashing(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["inspect", str(_corrupt(tmp_path))]) == 0
+    out = capsys.readouterr().out
+    assert "bad lines: 2" in out and "0x7FF (1)" in out
+
+
+def test_counter_gap_counts_lost_frames(tmp_path: Path) -> None:
+    lines = [ln for ln in LOG_FILE.read_text().splitlines()[:2000]]
+    dropped = [i for i, ln in enumerate(lines) if " 100#" in ln][100:103]  # three SensorAccel frames
+    path = tmp_path / "gap.log"
+    path.write_text("\n".join(ln for i, ln in enumerate(lines) if i not in dropped) + "\n")
+    st = report.analyse_file(path).stats[registry.SENSOR_ACCEL]
+    assert st.frames_lost == 3 and st.counter_gaps == 1
+
+
+def test_missing_file_is_an_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["inspect", str(tmp_path / "nope.log")]) == 1
+    assert "cannot read" in capsys.readouterr().err
+
+
+def test_parse_line_forms() -> None:
+    msg = parse_line("(1.500000) vcan0 101#29C71E603000007D R")
+    assert msg is not None and msg.arbitration_id == 0x101 and len(msg.data) == 8
+    with_decode = parse_line("(1.5) vcan0 101#29C71E603000007D :: SensorStroke(...)")
+    assert with_decode is not None and with_decode.arbitration_id == 0x101
+    assert parse_line("   \n") is None
+    with pytest.raises(ValueError):
+        parse_line("(1.5) vcan0 101#29C71E603000007D00")  # 9 bytes
+
+
+def test_read_log_counts_lines() -> None:
+    contents = read_log(LOG_FILE)
+    assert contents.lines == len(contents.frames) + len(contents.bad_lines)
