@@ -33,6 +33,9 @@ wait_for_daemon: false       # then hold the scenario clock until the first vali
 wait_timeout_s: 30.0         # ... or this long, whichever comes first
 late_tolerance_s: 0.0005     # a tick starting later than this after its deadline counts as late
 
+realtime:
+  sched_fifo_priority: 0     # 1..99: SCHED_FIFO (needs CAP_SYS_NICE; refused -> warning, normal scheduling)
+
 faults: []                   # fault injection at the bus edge; see docs/emulator.md
 # faults:
 #   - {kind: drop, message: SensorAccel, start_s: 10.0, duration_s: 0.05}

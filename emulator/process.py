@@ -24,8 +24,10 @@ import argparse
 import gc
 import json
 import logging
+import os
 import pathlib
 import signal
+import socket
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -465,13 +467,32 @@ def settings_from_args(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def open_bus(bus_cfg: dict[str, Any]) -> Any:
+    """The configured python-can bus; a TCP-carried bus (python-can-remote) gets TCP_NODELAY."""
     import can
 
-    return can.Bus(**bus_cfg)
+    bus = can.Bus(**bus_cfg)
+    sock = getattr(bus, "socket", None)
+    if isinstance(sock, socket.socket) and sock.type == socket.SOCK_STREAM:
+        # Without it Nagle's algorithm holds small frames back until the previous one is acked.
+        sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
+    return bus
+
+
+def set_realtime(priority: int) -> bool:
+    """SCHED_FIFO at ``priority`` for this thread (0: leave it); False with a warning when refused."""
+    if priority <= 0:
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        LOG.warning("SCHED_FIFO priority %d refused (%s); running with normal scheduling", priority, exc)
+        return False
+    return True
 
 
 def run_emulator(settings: dict[str, Any], bus: Any) -> dict[str, Any]:
     """Play the scenario on ``bus`` (SIGTERM/SIGINT stop it early); the summary."""
+    set_realtime(settings["realtime"]["sched_fifo_priority"])
     emu = Emulator(settings, bus)
     previous = {s: signal.signal(s, emu.request_stop) for s in (signal.SIGTERM, signal.SIGINT)}
     try:

@@ -364,3 +364,15 @@ def test_two_processes_over_the_loopback_hub(tmp_path: pathlib.Path) -> None:
     assert summary["commands"]["accepted"] > 0 and summary["commands"]["rejected_total"] == 0
     assert run.step[-1].tolist() == [0.0] * 4  # the commanded softest step reached
     assert summary["failsafe_events"] == []
+
+
+def test_realtime_priority_zero_leaves_scheduling_and_refusal_is_a_warning(
+        monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture) -> None:
+    assert E.set_realtime(0) is False
+
+    def refuse(*_: object) -> None:
+        raise PermissionError("Operation not permitted")
+
+    monkeypatch.setattr(E.os, "sched_setscheduler", refuse)
+    assert E.set_realtime(10) is False
+    assert "SCHED_FIFO priority 10 refused" in caplog.text

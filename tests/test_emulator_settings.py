@@ -33,6 +33,7 @@ def test_defaults_are_the_simulators() -> None:
     assert sc.speeds_kmh == (ref.speeds_kmh[0],)
     assert s["truth"] is True and s["trace_file"] is None and s["faults"] == []
     assert s["stepper"] == {"timeout_s": None, "failsafe_step": None, "counter_max_gap": 2}
+    assert s["realtime"] == {"sched_fifo_priority": 0}
 
 
 def test_example_config_is_valid() -> None:
