@@ -192,7 +192,7 @@ class Controller:
         self.sample_index += sup.set_delta
         self._run_step(sup.set_delta * self.period_s)
         out: list[can.Message] = []
-        if sup.set_counter % COMMAND_EVERY == 0:
+        if sup.set_counter % COMMAND_EVERY == 0 or sup.set_delta >= COMMAND_EVERY:  # even, or an even one lost
             out.append(self.command_frame(now_s))
         if self.sample_index // self.status_every != prev_index // self.status_every:
             out.extend(self.status_frames(now_s))
@@ -227,24 +227,48 @@ def controller_from_settings(settings: Mapping[str, Any]) -> Controller:
 # --- statistics ---------------------------------------------------------------------------
 
 
-def _percentile_us(values: list[float], q: float) -> float:
-    return float(np.percentile(np.asarray(values), q) * 1e6) if values else 0.0
+class Window:
+    """The last ``size`` values of a series in a preallocated ring, with the all-time max."""
+
+    def __init__(self, size: int = 65536) -> None:
+        self._buf = np.zeros(size)
+        self._n = 0
+        self.maximum = 0.0
+
+    def add(self, value: float) -> None:
+        self._buf[self._n % self._buf.size] = value
+        self._n += 1
+        self.maximum = max(self.maximum, value)
+
+    def __len__(self) -> int:
+        return min(self._n, self._buf.size)
+
+    def percentile(self, q: float) -> float:
+        return float(np.percentile(self._buf[: len(self)], q)) if len(self) else 0.0
 
 
 @dataclass
 class Stats:
-    """Run statistics of :func:`run`; ``as_dict`` is what ``run.stats_file`` receives."""
+    """Run statistics of :func:`run`; ``as_dict`` is what ``run.stats_file`` receives.
+
+    Percentiles are over the last 65 536 commands (about 4 min at 250 Hz); maxima over the run.
+    """
 
     started_s: float = field(default_factory=time.monotonic)
     cpu_start_s: float = field(default_factory=time.process_time)
     loops: int = 0
-    latencies_s: list[float] = field(default_factory=list)  # last sensor frame timestamp -> command sent
-    command_times_s: list[float] = field(default_factory=list)  # monotonic send times of sensor-driven commands
+    latency_s: Window = field(default_factory=Window)  # last sensor frame timestamp -> command sent
+    jitter_s: Window = field(default_factory=Window)  # |interval between sensor-driven commands - period|
+    last_command_s: float | None = None  # monotonic time of the last sensor-driven command
+
+    def add_command(self, now_s: float, latency_s: float, period_s: float) -> None:
+        self.latency_s.add(latency_s)
+        if self.last_command_s is not None:
+            self.jitter_s.add(abs(now_s - self.last_command_s - period_s))
+        self.last_command_s = now_s
 
     def as_dict(self, ctl: Controller) -> dict[str, Any]:
         elapsed = max(time.monotonic() - self.started_s, 1e-9)
-        periods = np.diff(np.asarray(self.command_times_s)) if len(self.command_times_s) > 1 else np.zeros(0)
-        jitter = np.abs(periods - ctl.command_period_s) if periods.size else np.zeros(0)
         sup = ctl.sup
         return {
             "elapsed_s": elapsed,
@@ -255,10 +279,11 @@ class Stats:
             "commands_sent": ctl.commands_sent,
             "failsafe_commands": ctl.failsafe_commands,
             "overruns": ctl.overruns,
-            "latency_p50_us": _percentile_us(self.latencies_s, 50),
-            "latency_p99_us": _percentile_us(self.latencies_s, 99),
-            "latency_max_us": max(self.latencies_s) * 1e6 if self.latencies_s else 0.0,
-            "period_jitter_p99_us": float(np.percentile(jitter, 99) * 1e6) if jitter.size else 0.0,
+            "latency_p50_us": self.latency_s.percentile(50) * 1e6,
+            "latency_p99_us": self.latency_s.percentile(99) * 1e6,
+            "latency_max_us": self.latency_s.maximum * 1e6,
+            "period_jitter_p99_us": self.jitter_s.percentile(99) * 1e6,
+            "period_jitter_max_us": self.jitter_s.maximum * 1e6,
             "sensor_timeouts": sup.sensor_timeouts,
             "actuator_timeouts": sup.actuator_timeouts,
             "rejected": dict(sup.rejected),
@@ -355,7 +380,7 @@ def run(bus: can.BusABC, ctl: Controller, options: RunOptions | None = None, sto
     start = time.monotonic()
     next_stats = start + opt.stats_interval_s
     next_watchdog = start
-    last_summary = ""
+    last_key: tuple[object, ...] = ()
     rejected_seen = 0
     gc_was_enabled = gc.isenabled()
     if opt.disable_gc:
@@ -379,8 +404,7 @@ def run(bus: can.BusABC, ctl: Controller, options: RunOptions | None = None, sto
                     _send(bus, out)
                 if frames and frames[0].arbitration_id == ctl.cmd.frame_id:
                     latency = time.time() - ctl.sup.set_timestamp
-                    stats.latencies_s.append(latency)
-                    stats.command_times_s.append(now)
+                    stats.add_command(now, latency, ctl.command_period_s)
                     if latency > ctl.period_s:
                         ctl.overruns += 1
             for out in ctl.tick(now):
@@ -393,10 +417,10 @@ def run(bus: can.BusABC, ctl: Controller, options: RunOptions | None = None, sto
             if opt.watchdog is not None and now >= next_watchdog:
                 opt.watchdog()
                 next_watchdog = now + opt.watchdog_interval_s
-            summary = _fault_summary(ctl)
-            if opt.status is not None and summary != last_summary:
-                opt.status(summary)
-                last_summary = summary
+            key = (ctl.current_mode(), ctl.sup.sensors_lost(), ctl.sup.valid.tobytes())
+            if opt.status is not None and key != last_key:
+                opt.status(_fault_summary(ctl))
+                last_key = key
             if now >= next_stats:
                 LOG.info("%s", stats.line(ctl))
                 next_stats = now + opt.stats_interval_s

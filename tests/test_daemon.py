@@ -208,3 +208,23 @@ def test_bad_frame_on_the_bus_does_not_stop_commands(warm: None) -> None:
     out += drive(ctl, 50, start=50)
     assert ctl.sup.rejected["bad_crc"] == 1
     assert len(commands(out)) == 50
+
+
+def test_lost_even_sample_set_still_gets_its_command(warm: None) -> None:
+    ctl = controller_from_settings(settings())
+    drive(ctl, 20)
+    sent = ctl.commands_sent
+    out: list[can.Message] = []
+    for msg in sensor_frames(21):  # set 20 (even) lost, within counter_max_gap
+        out += ctl.process(21 * PERIOD_S, msg)
+    assert len(commands(out)) == 1 and ctl.commands_sent == sent + 1
+    assert ctl.sup.samples_missed == 1
+
+
+def test_stats_windows_are_bounded() -> None:
+    from affosmc.daemon.loop import Window
+
+    w = Window(size=100)
+    for i in range(1000):
+        w.add(float(i))
+    assert len(w) == 100 and w.maximum == 999.0 and w.percentile(0) == 900.0
