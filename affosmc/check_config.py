@@ -48,9 +48,10 @@ def check(path: str) -> str:
             raise ConfigError("scenario", "this installation has no emulator settings to check against") from exc
         module.load_settings(path)
     else:
-        from affosmc.daemon.settings import controller_params, parse_settings
+        from affosmc.daemon.loop import controller_from_settings
+        from affosmc.daemon.settings import parse_settings
 
-        controller_params(parse_settings(data))
+        controller_from_settings(parse_settings(data))  # builds every codec: no bus, no JIT
     return kind
 
 

@@ -9,7 +9,7 @@ bus:                       # python-can bus: every key besides these two goes to
   receive_own_messages: false  # keep false: the daemon reads sensors and actuator status only
   # bitrate: 500000        # only for interfaces that set it (socketcan: set it with `ip link`)
 
-dbc: null                  # optional path of the DBC in use; checked to exist (the packaged one is used)
+dbc: null                  # DBC the frames are read from (null: the packaged dbc/suspension.dbc)
 vehicle: null              # vehicle YAML of the nominal model (null: the packaged sedan)
 
 controller:

@@ -30,6 +30,7 @@ from typing import Any
 
 import can
 import numpy as np
+from cantools.database.can import Database
 
 from affosmc.daemon.supervision import FOREIGN, N_CORNERS, SupervisionConfig, Supervisor
 from affosmc.dbc import registry
@@ -67,17 +68,17 @@ class Controller:
     """The daemon's core: frames in, frames out; no I/O, time passed in."""
 
     def __init__(self, params: np.ndarray, law: str, supervision: SupervisionConfig | None = None,
-                 failsafe_step: int = 6) -> None:
+                 failsafe_step: int = 6, db: Database | None = None) -> None:
         self.params = np.ascontiguousarray(params, dtype=np.float64)
         self.mode = LAW_MODES[law]
         self.failsafe_step = min(max(int(failsafe_step), 0), MAX_STEP)
-        self.sup = Supervisor(supervision)
+        self.sup = Supervisor(supervision, db)
         self.inputs, _p, self.state, self.out = L.empty_arrays()
         self.inputs[:, L.IN_ACTUAL_STEP] = -1.0
-        self.cmd = FrameCodec(registry.DAMPER_COMMAND)
-        self.status = FrameCodec(registry.CONTROLLER_STATUS)
-        self.diag_ref = FrameCodec(registry.CONTROLLER_DIAG_REF)
-        self.diag_err = FrameCodec(registry.CONTROLLER_DIAG_ERR)
+        self.cmd = FrameCodec(registry.DAMPER_COMMAND, db)
+        self.status = FrameCodec(registry.CONTROLLER_STATUS, db)
+        self.diag_ref = FrameCodec(registry.CONTROLLER_DIAG_REF, db)
+        self.diag_err = FrameCodec(registry.CONTROLLER_DIAG_ERR, db)
         self.period_s = self.sup.sample_period_s  # s, sensor sample period (2 ms)
         self.command_period_s = COMMAND_EVERY * self.period_s  # s, command period while sensors flow
         self.status_every = max(1, round(self.status.cycle_time_s / self.period_s))  # sample sets
@@ -217,11 +218,20 @@ class Controller:
 
 def controller_from_settings(settings: Mapping[str, Any]) -> Controller:
     """A :class:`Controller` for validated daemon settings (``settings.load_settings``)."""
+    from affosmc.config import ConfigError
     from affosmc.daemon.settings import controller_params
 
     law = settings["controller"]["law"]
-    return Controller(controller_params(settings), law, SupervisionConfig.from_settings(settings["supervision"]),
-                      settings["failsafe_step"])
+    params = controller_params(settings)
+    db = None
+    try:
+        if settings.get("dbc"):
+            db = registry.load_file(settings["dbc"])
+        return Controller(params, law, SupervisionConfig.from_settings(settings["supervision"]),
+                          settings["failsafe_step"], db)
+    except Exception as exc:  # cantools parse errors, missing messages/signals/attributes
+        what = f"missing {exc}" if isinstance(exc, KeyError) else str(exc)
+        raise ConfigError("dbc", f"{settings.get('dbc') or 'packaged DBC'}: unusable: {what}") from exc
 
 
 # --- statistics ---------------------------------------------------------------------------

@@ -33,10 +33,11 @@ from typing import Any
 
 import numpy as np
 import numpy.typing as npt
+from cantools.database.can import Database
 
 from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
-from affosmc.dbc.e2e import COUNTER_MODULO, CounterChecker, E2EStatus
+from affosmc.dbc.e2e import COUNTER_MODULO, E2EStatus
 
 LOG = logging.getLogger(__name__)
 
@@ -84,8 +85,8 @@ class _Stream:
     """Receive state of one supervised message."""
 
     codec: FrameCodec
-    checker: CounterChecker
     timeout_s: float
+    max_gap: int
     values: FloatArray = field(init=False)
     counter: int = -1  # counter of the last accepted frame
     last_ok_s: float | None = None  # time of the last accepted frame
@@ -94,18 +95,19 @@ class _Stream:
 
     def __post_init__(self) -> None:
         self.values = np.zeros(len(self.codec.signals))
+        self.checker = self.codec.checker(self.max_gap)
 
 
 class Supervisor:
     """Supervise SensorAccel, SensorStroke and DamperStatus frames (see the module doc)."""
 
-    def __init__(self, config: SupervisionConfig | None = None) -> None:
+    def __init__(self, config: SupervisionConfig | None = None, db: Database | None = None) -> None:
+        """``db``: the DBC to read the frames from (default: the packaged one)."""
         self.config = config or SupervisionConfig()
         c = self.config
-        self.accel = self._stream(registry.SENSOR_ACCEL, c.sensor_timeout_periods)
-        self.stroke = self._stream(registry.SENSOR_STROKE, c.sensor_timeout_periods)
-        self.status = _Stream(FrameCodec(registry.DAMPER_STATUS), CounterChecker.for_message(
-            registry.DAMPER_STATUS, c.counter_max_gap), c.actuator_timeout_s)
+        self.accel = self._stream(FrameCodec(registry.SENSOR_ACCEL, db), c.sensor_timeout_periods)
+        self.stroke = self._stream(FrameCodec(registry.SENSOR_STROKE, db), c.sensor_timeout_periods)
+        self.status = _Stream(FrameCodec(registry.DAMPER_STATUS, db), c.actuator_timeout_s, c.counter_max_gap)
         self._by_id = {s.codec.frame_id: s for s in (self.accel, self.stroke, self.status)}
         self.sample_period_s = self.accel.codec.cycle_time_s  # s, nominal sample-set period
         # Outputs of the latest complete sample set.
@@ -129,12 +131,10 @@ class Supervisor:
         self.actual_step = np.full(N_CORNERS, -1.0)  # step, -1 when unknown
         self.actuator_fault = np.zeros(N_CORNERS)
 
-    def _stream(self, name: str, periods: int) -> _Stream:
-        codec = FrameCodec(name)
-        checker = CounterChecker.for_message(name, self.config.counter_max_gap)
+    def _stream(self, codec: FrameCodec, periods: int) -> _Stream:
         # `periods` frames missed in a row: the gap is then (periods + 1) cycles; half a cycle
         # of margin keeps bus jitter from tripping it.
-        return _Stream(codec, checker, (periods + 0.5) * codec.cycle_time_s)
+        return _Stream(codec, (periods + 0.5) * codec.cycle_time_s, self.config.counter_max_gap)
 
     @property
     def frame_ids(self) -> tuple[int, ...]:

@@ -24,6 +24,7 @@ BAD = {
     "daemon_bad_missing_bus.yaml": "bus",
     "daemon_bad_missing_channel.yaml": "bus.channel",
     "daemon_bad_missing_dbc.yaml": "dbc",
+    "daemon_bad_dbc_content.yaml": "dbc",
     "daemon_bad_law.yaml": "controller.law",
     "daemon_bad_offline_law.yaml": "controller.law",
     "daemon_bad_gain.yaml": "controller.gains.mu",
