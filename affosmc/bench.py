@@ -18,6 +18,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import resource
 import subprocess
 import sys
 import time
@@ -68,6 +69,7 @@ class RunResult:
     exit_codes: dict[str, int] = field(default_factory=dict)
     sim_heave_rms_mps2: float | None = None
     trace: Any = None
+    cpu_s: dict[str, float] = field(default_factory=dict)  # CPU s of each process over its life; "wall" s
 
     @property
     def log(self) -> Path:
@@ -120,6 +122,12 @@ def _spawn(subcommand: str, config: Path, log_path: Path) -> subprocess.Popen[by
     with open(log_path, "wb") as err:
         return subprocess.Popen([sys.executable, "-m", "affosmc", subcommand, "--config", str(config)],
                                 stdin=subprocess.DEVNULL, stdout=err, stderr=subprocess.STDOUT)
+
+
+def _children_cpu_s() -> float:
+    """User + system CPU seconds of all reaped children of this process."""
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return float(ru.ru_utime + ru.ru_stime)
 
 
 def _tail(path: Path, lines: int = 5) -> str:
@@ -177,15 +185,20 @@ def bench_run(transport: Transport, controller: str, speed_kmh: float, scenario:
     emulator: subprocess.Popen[bytes] | None = None
     with Recorder(transport.bus_config, result.log, channel=label) as recorder:
         try:
+            t_start = time.monotonic()
             daemon = _spawn("daemon", d_cfg, directory / "daemon.log")
             _wait_for_frame(recorder, registry.spec(registry.DAMPER_COMMAND).frame_id, daemon,
                             DAEMON_READY_TIMEOUT_S, directory / "daemon.log")
             emulator = _spawn("emulator", e_cfg, directory / "emulator.log")
+            cpu0 = _children_cpu_s()
             try:
-                result.exit_codes["emulator"] = emulator.wait(scenario.duration_s + EMULATOR_GRACE_S)
+                result.exit_codes["emulator"] = emulator.wait(scenario.duration_s + PRE_ROLL_S + EMULATOR_GRACE_S)
             except subprocess.TimeoutExpired:
                 raise BenchError(f"emulator still running {EMULATOR_GRACE_S:g} s after the scenario") from None
+            cpu1 = _children_cpu_s()
             result.exit_codes["daemon"] = stop_process(daemon, STOP_TIMEOUT_S)
+            result.cpu_s = {"emulator": cpu1 - cpu0, "daemon": _children_cpu_s() - cpu1,
+                            "wall": time.monotonic() - t_start}
             time.sleep(TAIL_S)
         finally:
             for proc in (emulator, daemon):
