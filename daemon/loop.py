@@ -391,6 +391,7 @@ def run(bus: can.BusABC, ctl: Controller, options: RunOptions | None = None, sto
     next_stats = start + opt.stats_interval_s
     next_watchdog = start
     last_key: tuple[object, ...] = ()
+    was_lost = False
     rejected_seen = 0
     gc_was_enabled = gc.isenabled()
     if opt.disable_gc:
@@ -422,8 +423,10 @@ def run(bus: can.BusABC, ctl: Controller, options: RunOptions | None = None, sto
             if ctl.sup.rejected_total != rejected_seen:
                 rejected_seen = ctl.sup.rejected_total
                 warn.warning(now, "rejected", f"frames rejected: {_rejects(ctl)}")
-            if ctl.sup.sensors_lost() and ctl.ever_valid:
+            lost = ctl.sup.sensors_lost() and ctl.ever_valid
+            if lost and not was_lost:  # one warning per loss event, rate-limited
                 warn.warning(now, "lost", "sensor frames lost: all corners fail-safe")
+            was_lost = lost
             if opt.watchdog is not None and now >= next_watchdog:
                 opt.watchdog()
                 next_watchdog = now + opt.watchdog_interval_s
