@@ -32,6 +32,7 @@ start_delay_s: 0.0           # send sensor frames of the car at rest this long b
 wait_for_daemon: false       # then hold the scenario clock until the first valid DamperCommand
 wait_timeout_s: 30.0         # ... or this long, whichever comes first
 late_tolerance_s: 0.0005     # a tick starting later than this after its deadline counts as late
+catch_up_factor: 4.0         # after a stall, late ticks run at most this many times real time
 
 realtime:
   sched_fifo_priority: 0     # 1..99: SCHED_FIFO (needs CAP_SYS_NICE; refused -> warning, normal scheduling)

@@ -24,6 +24,7 @@ import argparse
 import gc
 import json
 import logging
+import math
 import os
 import pathlib
 import signal
@@ -286,20 +287,30 @@ def drain(bus: Any) -> list[Frame]:
 
 @dataclass
 class Pacing:
-    """Lateness of the ticks against their absolute deadlines."""
+    """Waits for absolute deadlines and measures each tick's lateness against its own.
+
+    A late tick runs at once, but after a stall the backlog is worked off at most
+    ``catch_up_factor`` times real time (ticks at least ``period / factor`` apart), so the
+    controller on the other end still sees each sample set and can answer it before its
+    commands time out. The deadlines never move: the emulator does not drift.
+    """
 
     tolerance_s: float
+    catch_up_factor: float = 4.0
     late_ticks: int = 0
     max_lateness_s: float = 0.0
+    _last_start: float = -math.inf
 
     def wait_until(self, deadline: float, clock: Callable[[], float] = time.monotonic) -> float:
         """Sleep, then busy-wait the last ``BUSY_WAIT_S``, until ``deadline``; lateness (s)."""
-        remaining = deadline - clock()
+        target = max(deadline, self._last_start + PERIOD_S / self.catch_up_factor)
+        remaining = target - clock()
         if remaining > BUSY_WAIT_S:
             time.sleep(remaining - BUSY_WAIT_S)
         now = clock()
-        while now < deadline:
+        while now < target:
             now = clock()
+        self._last_start = now
         late = now - deadline
         if late > self.tolerance_s:
             self.late_ticks += 1
@@ -314,7 +325,7 @@ class Emulator:
         self.settings = settings
         self.bus = bus
         self.core = core if core is not None else EmulatorCore(settings)
-        self.pacing = Pacing(settings["late_tolerance_s"])
+        self.pacing = Pacing(settings["late_tolerance_s"], settings["catch_up_factor"])
         self.stop_requested = False
         self.send_errors = 0
         self.waited_s = 0.0
@@ -361,7 +372,8 @@ class Emulator:
             LOG.warning("no valid DamperCommand within %.1f s; starting the scenario anyway",
                         self.settings["wait_timeout_s"])
         self.waited_s = k * PERIOD_S
-        self.pacing = Pacing(self.settings["late_tolerance_s"])  # lateness counts the scenario only
+        # lateness counts the scenario only
+        self.pacing = Pacing(self.settings["late_tolerance_s"], self.settings["catch_up_factor"])
 
     def run(self) -> None:
         core = self.core

@@ -223,6 +223,24 @@ def test_pacing_counts_late_ticks_without_drift() -> None:
     assert late.late_ticks == 1 and late.max_lateness_s == pytest.approx(0.002)
 
 
+def test_pacing_catches_up_at_a_bounded_rate() -> None:
+    now = [0.100]  # a 100 ms stall: ticks 0..49 are all due
+
+    def clock() -> float:
+        now[0] += 1e-6  # every clock read costs a microsecond
+        return now[0]
+
+    pacing = E.Pacing(tolerance_s=0.0005, catch_up_factor=4.0)
+    starts = []
+    for n in range(200):
+        pacing.wait_until(n * 0.002, clock=clock)
+        starts.append(now[0])
+    gaps = np.diff(starts)
+    assert gaps.min() >= 0.0005 - 1e-9  # never faster than 4x real time
+    assert starts[-1] == pytest.approx(199 * 0.002, abs=1e-5)  # caught up: back on the absolute deadline
+    assert pacing.late_ticks > 0 and pacing.max_lateness_s == pytest.approx(0.1, abs=1e-4)
+
+
 # -- live on the virtual bus ----------------------------------------------------------------------
 
 
