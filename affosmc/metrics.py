@@ -449,7 +449,6 @@ TABLE_COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("tracking_rms_mps2", "tracking[m/s2]", ".4f"),
     ("gap_closed", "gap_closed", ".3f"),
     ("gap_closed_wk", "gap_closed_wk", ".3f"),
-    ("aligned", "aligned", "s"),
 )
 
 
@@ -467,7 +466,7 @@ def _cell(value: Any, fmt: str) -> str:
 def format_table(results: Iterable[Mapping[str, Any]]) -> str:
     """Plain-text table, one row per result dict (controller and speed), in the given order.
 
-    Missing keys and None are shown as ``-``; booleans (``aligned``) as yes/no.
+    Missing keys and None are shown as ``-``; booleans as yes/no.
     """
     rows = [[_cell(r.get(k), fmt) for k, _, fmt in TABLE_COLUMNS] for r in results]
     headers = [h for _, h, _ in TABLE_COLUMNS]

@@ -270,16 +270,16 @@ def test_welch_psd_matches_scipy_and_parseval() -> None:
 def test_format_table() -> None:
     rows = [
         {"controller": "passive-soft", "speed_kmh": 10.0, "road": "iso-c", "heave_rms_mps2": 1.23456,
-         "tracking_rms_mps2": None, "aligned": True},
+         "tracking_rms_mps2": None},
         {"controller": "affosmc", "speed_kmh": 20.0, "road": "iso-c", "gap_closed": 0.5},
     ]
     text = m.format_table(rows)
     lines = text.splitlines()
     assert len(lines) == 4
     for h in ("controller", "speed_kmh", "road", "heave", "roll", "pitch", "heave_wk", "travel_rms",
-              "travel_max", "tyre_load", "steps/s", "tracking", "gap_closed", "gap_closed_wk", "aligned"):
+              "travel_max", "tyre_load", "steps/s", "tracking", "gap_closed", "gap_closed_wk"):
         assert h in lines[0]
-    assert "1.2346" in lines[2] and "yes" in lines[2]
+    assert "1.2346" in lines[2]
     assert lines[2].split()[0] == "passive-soft" and lines[3].split()[0] == "affosmc"
     assert "0.500" in lines[3]
-    assert lines[3].split().count("-") == 11  # everything but controller, speed, road, gap_closed
+    assert lines[3].split().count("-") == 10  # everything but controller, speed, road, gap_closed
