@@ -41,8 +41,16 @@ rm -rf "$OUT"; mkdir -p "$OUT"
 t_start=$EPOCHREALTIME
 say "guest kernel $(uname -r); ALL TIMINGS BELOW ARE FROM AN EMULATED (TCG) GUEST, NOT PERFORMANCE FIGURES"
 
-# Independent recorder: candump -L (timestamped log format) on vcan0, all IDs, in the background.
-candump -L vcan0 > "$OUT/candump.log" 2> "$OUT/candump.err" &
+# Under emulation a process can stall for hundreds of ms while the emulator bursts its late ticks;
+# with Linux's default ~208 KiB socket receive queue the frames of such a burst are dropped for
+# that socket (seen by the daemon as counter gaps -> `wrong_sequence` rejections, by candump as
+# lost frames) although the emulator sent every one.  Give every socket of this guest an 8 MiB
+# queue (guest-only: its root is a throw-away overlay; real-time hosts do not stall like this).
+sysctl -qw net.core.rmem_default=8388608 net.core.rmem_max=8388608 || say "note: cannot raise rmem_default"
+say "socket receive queue default $(cat /proc/sys/net/core/rmem_default) bytes"
+# Independent recorder: candump -L (timestamped log format) on vcan0, all IDs, in the background,
+# into the guest's tmpfs (a 9p write per frame would slow candump down) with a large queue (-r).
+candump -L -r 8388608 vcan0 > /tmp/candump.log 2> "$OUT/candump.err" &
 dump_pid=$!
 # Stop candump on any exit (SIGINT: candump flushes and exits normally), so the VM can power off.
 trap 'kill -INT $dump_pid 2>/dev/null || true; wait $dump_pid 2>/dev/null || true' EXIT
@@ -58,6 +66,7 @@ bench_s=$(awk -v a="$t0" -v b="$EPOCHREALTIME" 'BEGIN{printf "%.1f", b-a}')
 sleep 0.3                                   # the daemon's last fail-safe frame reaches candump
 kill -INT "$dump_pid"; wait "$dump_pid" || true   # candump exits 130/0 on SIGINT; both fine
 trap - EXIT
+cp /tmp/candump.log "$OUT/candump.log"     # tmpfs vanishes at power-off: keep it in the checkout
 sed 's/^/[bench] /' "$OUT/bench.err"
 say "bench exit status $bench_rc after ${bench_s} s wall (emulated guest)"
 # 0 = ok, 2 = ran to the end but heave RMS deviates from the simulator (timing): both have results.
