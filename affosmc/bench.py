@@ -104,10 +104,15 @@ def daemon_config(bus: dict[str, Any], controller: str, stats_file: Path) -> dic
             "run": {"stats_file": str(stats_file)}}
 
 
+EMULATOR_FIFO_PRIORITY = 10  # SCHED_FIFO priority asked for the emulator process
+
+
 def emulator_config(bus: dict[str, Any], scenario: sim.Scenario, speed_kmh: float, trace_file: Path
                     ) -> dict[str, Any]:
     """The emulator's configuration for one run: ``PRE_ROLL_S`` at rest, then the scenario."""
+    # SCHED_FIFO keeps the plant's 2 ms ticks on time on a busy machine (one warning where refused).
     return {"bus": dict(bus), "truth": True, "trace_file": str(trace_file), "start_delay_s": PRE_ROLL_S,
+            "realtime": {"sched_fifo_priority": EMULATOR_FIFO_PRIORITY},
             "scenario": {"road": scenario.road, "speed_kmh": float(speed_kmh), "duration_s": scenario.duration_s,
                          "seed": scenario.seed, "load_kg": scenario.load_kg,
                          "damper_deviation": scenario.damper_deviation, "friction_n": scenario.friction_n}}
