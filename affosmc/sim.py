@@ -28,6 +28,7 @@ from affosmc.emulator.stepper import build_stepper_params, make_stepper_state
 from affosmc.firmware_model import layout as L
 from affosmc.firmware_model import make_params, step
 from affosmc.metrics import RunTrace, fill_gap_closed, format_table, trace_metrics
+from affosmc.vehicle import controller_nominal
 
 SENSOR_PERIOD_S = registry.spec(registry.SENSOR_ACCEL).cycle_time_s  # sample sets, 2 ms
 PLANT_SUBSTEPS = 2  # plant integrated at 1 kHz
@@ -120,22 +121,11 @@ def _closed_loop(n_samples: int, ctrl_params: np.ndarray, x: np.ndarray, p: np.n
             pending = True
 
 
-def nominal_model(vehicle: Mapping[str, Any]) -> dict[str, Any]:
-    """The controller's nominal per-corner model from the vehicle file (curb load, new dampers)."""
-    nom = P.nominal_corner_params(dict(vehicle))
-    return {
-        "mass_kg": nom["sprung_mass_kg"],
-        "wheel_rate_npm": nom["wheel_rate_npm"],
-        "ratio": nom["installation_ratio"],
-        "valve_lag_s": nom["valve_lag_s"],
-    }
-
-
 def simulate(controller: str, speed_kmh: float, scenario: Scenario,
              vehicle: Mapping[str, Any] | None = None) -> tuple[dict[str, Any], RunTrace]:
     """One run: the metrics row and the recorded trace."""
     vehicle = dict(vehicle) if vehicle is not None else P.load_vehicle()
-    ctrl = make_params(controller, nominal_model(vehicle), scenario.gains)
+    ctrl = make_params(controller, controller_nominal(vehicle), scenario.gains)
     p = P.build_plant_params(vehicle, load_kg=scenario.load_kg, damper_deviation=scenario.damper_deviation,
                              friction_n=scenario.friction_n)
     speed_mps = speed_kmh / 3.6

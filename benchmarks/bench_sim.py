@@ -34,9 +34,9 @@ STEP_TIMING = textwrap.dedent(
     import time, numpy as np
     from numba import njit
     from affosmc.firmware_model import layout as L, make_params, step
-    from affosmc.sim import nominal_model
-    from affosmc.emulator.plant import load_vehicle
-    p = make_params("affosmc", nominal_model(load_vehicle()))
+    from affosmc.vehicle import controller_nominal
+    from affosmc.vehicle import load_vehicle
+    p = make_params("affosmc", controller_nominal(load_vehicle()))
     inp, _, st, out = L.empty_arrays()
     inp[:, L.IN_VALID] = 1.0
     rng = np.random.default_rng(0)

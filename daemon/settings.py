@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from affosmc import vehicle
 from affosmc.config import ConfigError, Field, Section, existing_file, load_yaml, validate
 from affosmc.firmware_model.layout import LAWS
 from affosmc.firmware_model.params import GAIN_COLUMNS, make_params
@@ -114,25 +115,17 @@ def controller_params(settings: dict[str, Any]) -> np.ndarray:
 
     Raises ConfigError naming ``vehicle`` or ``controller.gains`` when they cannot work.
     """
-    from affosmc.emulator import plant  # the one reader of vehicle files
-
     path = settings["vehicle"]
     try:
-        vehicle = plant.load_vehicle() if path is None else load_yaml(path)
+        car = vehicle.load_vehicle() if path is None else load_yaml(path)
     except ConfigError as exc:
         raise ConfigError("vehicle", f"{exc.path}: {exc.problem}") from exc
-    if not isinstance(vehicle, dict):
+    if not isinstance(car, dict):
         raise ConfigError("vehicle", f"{path}: top level must be a mapping")
     try:
-        nom = plant.nominal_corner_params(vehicle)
+        nominal = vehicle.controller_nominal(car)
     except (ValueError, KeyError, TypeError, IndexError) as exc:
         raise ConfigError("vehicle", f"{path}: cannot use vehicle file: {exc}") from exc
-    nominal = {
-        "mass_kg": nom["sprung_mass_kg"],
-        "wheel_rate_npm": nom["wheel_rate_npm"],
-        "ratio": nom["installation_ratio"],
-        "valve_lag_s": nom["valve_lag_s"],
-    }
     try:
         return make_params(settings["controller"]["law"], nominal, settings["controller"]["gains"])
     except ValueError as exc:

@@ -13,18 +13,16 @@ positive = nose down), wheel heights z_w (m, up). Body height above corner i:
 from __future__ import annotations
 
 import math
-from importlib import resources
-from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from numba import njit
 
 from affosmc.emulator.road import road_at_wheel
 from affosmc.firmware_model.damper_map import MAP_FORCE_N, MAP_SPEED_MPS, STEP_MAX
-
-GRAVITY_MPS2 = 9.80665
+from affosmc.vehicle import GRAVITY_MPS2, axle, curb, number, per_corner
+from affosmc.vehicle import load_vehicle as load_vehicle  # re-exported: the plant's users load the car here
+from affosmc.vehicle import nominal_corner_params as nominal_corner_params
 
 # ---- state vector x (N_X float64) ----
 X_Z = 0  # heave (m)
@@ -134,97 +132,6 @@ def damper_map_force(step: float, v_mps: float) -> float:
 # ------------------------------------------------------------------ parameters
 
 
-def load_vehicle(path: str | Path | None = None) -> dict[str, Any]:
-    """Vehicle parameters from a YAML file (default: the packaged ``vehicle.yaml``)."""
-    if path is None:
-        text = resources.files("affosmc.emulator").joinpath("vehicle.yaml").read_text("utf-8")
-    else:
-        text = Path(path).read_text("utf-8")
-    data = yaml.safe_load(text)
-    if not isinstance(data, dict):
-        raise ValueError("vehicle: top level must be a mapping")
-    return data
-
-
-def _get(vehicle: dict[str, Any], key: str, lo: float | None = 0.0, lo_open: bool = True,
-         hi: float | None = None) -> float:
-    """Number at dotted ``key``; ValueError naming the key when missing or out of range."""
-    node: Any = vehicle
-    for part in key.split("."):
-        if not isinstance(node, dict) or part not in node:
-            raise ValueError(f"vehicle: missing key '{key}'")
-        node = node[part]
-    if isinstance(node, bool) or not isinstance(node, (int, float)) or not math.isfinite(node):
-        raise ValueError(f"vehicle: key '{key}' must be a finite number, got {node!r}")
-    val = float(node)
-    if lo is not None and (val <= lo if lo_open else val < lo):
-        raise ValueError(f"vehicle: key '{key}' must be {'>' if lo_open else '>='} {lo}, got {val}")
-    if hi is not None and val > hi:
-        raise ValueError(f"vehicle: key '{key}' must be <= {hi}, got {val}")
-    return val
-
-
-def _per_corner(value: float | np.ndarray | list[float], name: str, lo: float, lo_open: bool
-                ) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float64)
-    if arr.ndim == 0:
-        arr = np.full(4, float(arr))
-    if arr.shape != (4,) or not np.all(np.isfinite(arr)):
-        raise ValueError(f"{name} must be a finite scalar or 4 values (FL FR RL RR), got {value!r}")
-    if np.any(arr <= lo) if lo_open else np.any(arr < lo):
-        raise ValueError(f"{name} must be {'>' if lo_open else '>='} {lo}, got {arr.tolist()}")
-    return arr
-
-
-def _axle(vehicle: dict[str, Any], key: str) -> np.ndarray:
-    """Per-corner array from a front/rear pair of keys 'suspension.{front,rear}.<key>'."""
-    f = _get(vehicle, f"suspension.front.{key}")
-    r = _get(vehicle, f"suspension.rear.{key}")
-    return np.array([f, f, r, r])
-
-
-def _curb(vehicle: dict[str, Any]) -> dict[str, Any]:
-    """Curb-load quantities shared by the builders."""
-    m = _get(vehicle, "geometry.curb_mass_kg")
-    wb = _get(vehicle, "geometry.wheelbase_m")
-    tf = _get(vehicle, "geometry.track_front_m")
-    tr = _get(vehicle, "geometry.track_rear_m")
-    ff = _get(vehicle, "geometry.front_weight_fraction", hi=0.9)
-    mwf = _get(vehicle, "mass.unsprung_front_kg")
-    mwr = _get(vehicle, "mass.unsprung_rear_kg")
-    mw = np.array([mwf, mwf, mwr, mwr])
-    ft_static = m * GRAVITY_MPS2 * np.array([ff, ff, 1.0 - ff, 1.0 - ff]) / 2.0
-    ms_corner = ft_static / GRAVITY_MPS2 - mw
-    if np.any(ms_corner <= 0.0):
-        raise ValueError("vehicle: key 'mass.unsprung_front_kg'/'mass.unsprung_rear_kg' exceeds the corner load")
-    ms = float(ms_corner.sum())
-    a_s = float((ms_corner[2] + ms_corner[3]) * wb / ms)  # sprung CG behind the front axle
-    x_behind = np.array([0.0, 0.0, wb, wb])
-    y_left = np.array([tf / 2, -tf / 2, tr / 2, -tr / 2])
-    return {"m": m, "wb": wb, "mw": mw, "ft_static": ft_static, "ms_corner": ms_corner, "ms": ms,
-            "a_s": a_s, "x_behind": x_behind, "y_left": y_left,
-            "t": np.array([tf, tf, tr, tr])}
-
-
-def nominal_corner_params(vehicle: dict[str, Any]) -> dict[str, Any]:
-    """Per-corner quantities of the controller's nominal model (curb load, no deviation).
-
-    Keys: ``sprung_mass_kg`` (4), ``wheel_rate_npm`` (4, spring at the wheel),
-    ``installation_ratio`` (4), ``valve_lag_s`` (float), ``unsprung_mass_kg`` (4),
-    ``tyre_rate_npm`` (4).
-    """
-    c = _curb(vehicle)
-    kt = _get(vehicle, "tyre.radial_stiffness_npm")
-    return {
-        "sprung_mass_kg": c["ms_corner"].copy(),
-        "wheel_rate_npm": _axle(vehicle, "wheel_rate_npm"),
-        "installation_ratio": _axle(vehicle, "installation_ratio"),
-        "valve_lag_s": _get(vehicle, "damper.valve_lag_s"),
-        "unsprung_mass_kg": c["mw"].copy(),
-        "tyre_rate_npm": np.full(4, kt),
-    }
-
-
 def _stiffness(x_fwd: np.ndarray, y_left: np.ndarray, ks: np.ndarray, karb: np.ndarray,
                kt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Linear 7x7 stiffness K over (z, phi, theta, z_w0..3) and the 4x7 deflection map D."""
@@ -251,44 +158,44 @@ def build_plant_params(vehicle: dict[str, Any], load_kg: float | None = None,
     default ``damper.deviation``). ``friction_n``: dry friction per damper at the piston
     (scalar or 4; default ``damper.friction_n``).
     """
-    c = _curb(vehicle)
-    m_max = _get(vehicle, "load.max_total_mass_kg")
+    c = curb(vehicle)
+    m_max = number(vehicle, "load.max_total_mass_kg")
     m_tot = c["m"] if load_kg is None else float(load_kg)
     if not (math.isfinite(m_tot) and c["m"] <= m_tot <= m_max):
         raise ValueError(f"load_kg must be between the curb mass {c['m']} and "
                          f"load.max_total_mass_kg {m_max}, got {load_kg!r}")
     m_load = m_tot - c["m"]
-    ixx0 = _get(vehicle, "mass.roll_inertia_kgm2")
-    iyy0 = _get(vehicle, "mass.pitch_inertia_kgm2")
-    h_s = _get(vehicle, "geometry.sprung_cg_height_m")
-    xl = _get(vehicle, "load.x_behind_front_axle_m", lo=None)
-    yl = _get(vehicle, "load.y_left_m", lo=None)
-    zl = _get(vehicle, "load.z_m", lo=0.0, lo_open=False)
-    kx = _get(vehicle, "load.radius_of_gyration_x_m", lo=0.0, lo_open=False)
-    ky = _get(vehicle, "load.radius_of_gyration_y_m", lo=0.0, lo_open=False)
-    ks = _axle(vehicle, "wheel_rate_npm")
-    r = _axle(vehicle, "installation_ratio")
+    ixx0 = number(vehicle, "mass.roll_inertia_kgm2")
+    iyy0 = number(vehicle, "mass.pitch_inertia_kgm2")
+    h_s = number(vehicle, "geometry.sprung_cg_height_m")
+    xl = number(vehicle, "load.x_behind_front_axle_m", lo=None)
+    yl = number(vehicle, "load.y_left_m", lo=None)
+    zl = number(vehicle, "load.z_m", lo=0.0, lo_open=False)
+    kx = number(vehicle, "load.radius_of_gyration_x_m", lo=0.0, lo_open=False)
+    ky = number(vehicle, "load.radius_of_gyration_y_m", lo=0.0, lo_open=False)
+    ks = axle(vehicle, "wheel_rate_npm")
+    r = axle(vehicle, "installation_ratio")
     if np.any(r > 1.5):
         raise ValueError("vehicle: key 'suspension.*.installation_ratio' must be <= 1.5")
     karb = np.array([
-        _get(vehicle, "suspension.front.arb_roll_stiffness_nmprad", lo=0.0, lo_open=False),
-        _get(vehicle, "suspension.rear.arb_roll_stiffness_nmprad", lo=0.0, lo_open=False),
+        number(vehicle, "suspension.front.arb_roll_stiffness_nmprad", lo=0.0, lo_open=False),
+        number(vehicle, "suspension.rear.arb_roll_stiffness_nmprad", lo=0.0, lo_open=False),
     ]).repeat(2) / c["t"] ** 2
-    kt = np.full(4, _get(vehicle, "tyre.radial_stiffness_npm"))
-    ct = np.full(4, _get(vehicle, "tyre.radial_damping_nspm", lo=0.0, lo_open=False))
-    veps = _get(vehicle, "damper.friction_v_eps_mps")
-    tvalve = _get(vehicle, "damper.valve_lag_s")
+    kt = np.full(4, number(vehicle, "tyre.radial_stiffness_npm"))
+    ct = np.full(4, number(vehicle, "tyre.radial_damping_nspm", lo=0.0, lo_open=False))
+    veps = number(vehicle, "damper.friction_v_eps_mps")
+    tvalve = number(vehicle, "damper.valve_lag_s")
     if damper_deviation is None:
         dev_node = vehicle.get("damper", {}).get("deviation")
         if dev_node is None:
             raise ValueError("vehicle: missing key 'damper.deviation'")
-        dev = _per_corner(dev_node, "vehicle: key 'damper.deviation'", -1.0, True)
+        dev = per_corner(dev_node, "vehicle: key 'damper.deviation'", -1.0, True)
     else:
-        dev = _per_corner(damper_deviation, "damper_deviation", -1.0, True)
+        dev = per_corner(damper_deviation, "damper_deviation", -1.0, True)
     if friction_n is None:
-        fc = np.full(4, _get(vehicle, "damper.friction_n", lo=0.0, lo_open=False))
+        fc = np.full(4, number(vehicle, "damper.friction_n", lo=0.0, lo_open=False))
     else:
-        fc = _per_corner(friction_n, "friction_n", 0.0, False)
+        fc = per_corner(friction_n, "friction_n", 0.0, False)
 
     # Static solve of the added load on the linear model, in curb-CG coordinates.
     x_fwd0 = c["a_s"] - c["x_behind"]

@@ -34,6 +34,7 @@ from affosmc.emulator.settings import parse_settings
 from affosmc.emulator.stepper import build_stepper_params, make_stepper_state
 from affosmc.firmware_model import make_params
 from affosmc.metrics import trace_metrics
+from affosmc.vehicle import controller_nominal
 
 CMD = FrameCodec(registry.DAMPER_COMMAND)
 ACC = FrameCodec(registry.SENSOR_ACCEL)
@@ -94,7 +95,7 @@ def _offline(settings: dict[str, Any]) -> tuple[list[bytes], np.ndarray]:
         hil_tick(k * sim.SENSOR_PERIOD_S, sim.SENSOR_PERIOD_S / 2, 2, np.zeros(4), np.zeros(4), x, u, p, road, y,
                  stp, st, st_out)
     p, road, sp, errors, stp = build()
-    ctrl = make_params("passive-medium", sim.nominal_model(vehicle), {})
+    ctrl = make_params("passive-medium", controller_nominal(vehicle), {})
     trace = np.zeros((n, sim.N_T))
     sim._closed_loop(n, ctrl, P.make_state(sim.START_STEP), p, road, stp, make_stepper_state(0.0, sim.START_STEP),
                      sp, errors, trace)

@@ -1,0 +1,121 @@
+"""The vehicle file: loading, checked number access and the controller's nominal model.
+
+``affosmc/vehicle.yaml`` describes the car (Table 1 of the paper plus cited typical values).
+The plant builds its full parameters from it (``emulator/plant.py``); the daemon and the
+offline simulator take from it only the nominal per-corner model the controller uses. Keeping
+this reader outside ``emulator/`` lets the daemon read the car without importing the plant.
+"""
+
+from __future__ import annotations
+
+import math
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+
+GRAVITY_MPS2 = 9.80665
+
+
+def load_vehicle(path: str | Path | None = None) -> dict[str, Any]:
+    """Vehicle parameters from a YAML file (default: the packaged ``vehicle.yaml``)."""
+    if path is None:
+        text = resources.files("affosmc").joinpath("vehicle.yaml").read_text("utf-8")
+    else:
+        text = Path(path).read_text("utf-8")
+    data = yaml.safe_load(text)
+    if not isinstance(data, dict):
+        raise ValueError("vehicle: top level must be a mapping")
+    return data
+
+
+def number(vehicle: dict[str, Any], key: str, lo: float | None = 0.0, lo_open: bool = True,
+         hi: float | None = None) -> float:
+    """Number at dotted ``key``; ValueError naming the key when missing or out of range."""
+    node: Any = vehicle
+    for part in key.split("."):
+        if not isinstance(node, dict) or part not in node:
+            raise ValueError(f"vehicle: missing key '{key}'")
+        node = node[part]
+    if isinstance(node, bool) or not isinstance(node, (int, float)) or not math.isfinite(node):
+        raise ValueError(f"vehicle: key '{key}' must be a finite number, got {node!r}")
+    val = float(node)
+    if lo is not None and (val <= lo if lo_open else val < lo):
+        raise ValueError(f"vehicle: key '{key}' must be {'>' if lo_open else '>='} {lo}, got {val}")
+    if hi is not None and val > hi:
+        raise ValueError(f"vehicle: key '{key}' must be <= {hi}, got {val}")
+    return val
+
+
+def per_corner(value: float | np.ndarray | list[float], name: str, lo: float, lo_open: bool
+                ) -> np.ndarray:
+    arr = np.asarray(value, dtype=np.float64)
+    if arr.ndim == 0:
+        arr = np.full(4, float(arr))
+    if arr.shape != (4,) or not np.all(np.isfinite(arr)):
+        raise ValueError(f"{name} must be a finite scalar or 4 values (FL FR RL RR), got {value!r}")
+    if np.any(arr <= lo) if lo_open else np.any(arr < lo):
+        raise ValueError(f"{name} must be {'>' if lo_open else '>='} {lo}, got {arr.tolist()}")
+    return arr
+
+
+def axle(vehicle: dict[str, Any], key: str) -> np.ndarray:
+    """Per-corner array from a front/rear pair of keys 'suspension.{front,rear}.<key>'."""
+    f = number(vehicle, f"suspension.front.{key}")
+    r = number(vehicle, f"suspension.rear.{key}")
+    return np.array([f, f, r, r])
+
+
+def curb(vehicle: dict[str, Any]) -> dict[str, Any]:
+    """Curb-load quantities shared by the builders."""
+    m = number(vehicle, "geometry.curb_mass_kg")
+    wb = number(vehicle, "geometry.wheelbase_m")
+    tf = number(vehicle, "geometry.track_front_m")
+    tr = number(vehicle, "geometry.track_rear_m")
+    ff = number(vehicle, "geometry.front_weight_fraction", hi=0.9)
+    mwf = number(vehicle, "mass.unsprung_front_kg")
+    mwr = number(vehicle, "mass.unsprung_rear_kg")
+    mw = np.array([mwf, mwf, mwr, mwr])
+    ft_static = m * GRAVITY_MPS2 * np.array([ff, ff, 1.0 - ff, 1.0 - ff]) / 2.0
+    ms_corner = ft_static / GRAVITY_MPS2 - mw
+    if np.any(ms_corner <= 0.0):
+        raise ValueError("vehicle: key 'mass.unsprung_front_kg'/'mass.unsprung_rear_kg' exceeds the corner load")
+    ms = float(ms_corner.sum())
+    a_s = float((ms_corner[2] + ms_corner[3]) * wb / ms)  # sprung CG behind the front axle
+    x_behind = np.array([0.0, 0.0, wb, wb])
+    y_left = np.array([tf / 2, -tf / 2, tr / 2, -tr / 2])
+    return {"m": m, "wb": wb, "mw": mw, "ft_static": ft_static, "ms_corner": ms_corner, "ms": ms,
+            "a_s": a_s, "x_behind": x_behind, "y_left": y_left,
+            "t": np.array([tf, tf, tr, tr])}
+
+
+def nominal_corner_params(vehicle: dict[str, Any]) -> dict[str, Any]:
+    """Per-corner quantities of the controller's nominal model (curb load, no deviation).
+
+    Keys: ``sprung_mass_kg`` (4), ``wheel_rate_npm`` (4, spring at the wheel),
+    ``installation_ratio`` (4), ``valve_lag_s`` (float), ``unsprung_mass_kg`` (4),
+    ``tyre_rate_npm`` (4).
+    """
+    c = curb(vehicle)
+    kt = number(vehicle, "tyre.radial_stiffness_npm")
+    return {
+        "sprung_mass_kg": c["ms_corner"].copy(),
+        "wheel_rate_npm": axle(vehicle, "wheel_rate_npm"),
+        "installation_ratio": axle(vehicle, "installation_ratio"),
+        "valve_lag_s": number(vehicle, "damper.valve_lag_s"),
+        "unsprung_mass_kg": c["mw"].copy(),
+        "tyre_rate_npm": np.full(4, kt),
+    }
+
+
+def controller_nominal(vehicle: dict[str, Any]) -> dict[str, Any]:
+    """The nominal model in the form ``firmware_model.make_params`` takes (curb load, new dampers)."""
+    nom = nominal_corner_params(vehicle)
+    return {
+        "mass_kg": nom["sprung_mass_kg"],
+        "wheel_rate_npm": nom["wheel_rate_npm"],
+        "ratio": nom["installation_ratio"],
+        "valve_lag_s": nom["valve_lag_s"],
+    }
