@@ -32,8 +32,9 @@ import yaml
 from affosmc import sim
 from affosmc.canlog import Recorder
 from affosmc.dbc import registry
+from affosmc.figures import write_plots
 from affosmc.metrics import fill_gap_closed, format_table
-from affosmc.report import LogAnalysis, analyse_file, load_truth, log_metrics, log_trace, write_plots
+from affosmc.report import LogAnalysis, analyse_file, load_truth, log_metrics, log_trace
 from affosmc.transport import REMOTE, SOCKETCAN, Transport, TransportError, select_transport, stop_process
 
 LOG = logging.getLogger(__name__)

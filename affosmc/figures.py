@@ -126,3 +126,15 @@ def plot_reference(run: RunTrace, out_dir: str | Path, speed_kmh: float) -> list
     fig.savefig(p, dpi=120)
     plt.close(fig)
     return [p]
+
+
+def write_plots(traces: Sequence[RunTrace], out_dir: str) -> list[str]:
+    """Fig. 9/11 per speed and Fig. 10/12 for runs with a reference model."""
+    paths: list[str] = []
+    for speed in sorted({t.speed_kmh for t in traces}):
+        at_speed = [t for t in traces if t.speed_kmh == speed]
+        paths += [str(p) for p in plot_response(at_speed, out_dir, speed)]
+        for t in at_speed:
+            if t.ref_accel_mps2 is not None:
+                paths += [str(p) for p in plot_reference(t, out_dir, speed)]
+    return paths

@@ -20,7 +20,7 @@ import logging
 import math
 import sys
 from collections import Counter
-from collections.abc import Mapping, Sequence
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,6 +31,7 @@ from affosmc.canlog import BadLine, LogContents, read_log
 from affosmc.dbc import registry
 from affosmc.dbc.busload import frame_bits_worst
 from affosmc.dbc.codec import FrameCodec, codecs
+from affosmc.figures import write_plots
 from affosmc.metrics import RunTrace, format_table, trace_metrics
 
 LOG = logging.getLogger(__name__)
@@ -468,18 +469,3 @@ def run(args: argparse.Namespace) -> int:
         for path in write_plots([trace], args.plot):
             print(f"wrote {path}", file=sys.stderr)
     return 0
-
-
-def write_plots(traces: Sequence[RunTrace], out_dir: str) -> list[str]:
-    """Fig. 9/11 per speed and Fig. 10/12 for runs with a reference model."""
-    from affosmc import figures
-
-    paths: list[str] = []
-    for speed in sorted({t.speed_kmh for t in traces}):
-        at_speed = [t for t in traces if t.speed_kmh == speed]
-        paths += [str(p) for p in figures.plot_response(at_speed, out_dir, speed)]
-        for t in at_speed:
-            if t.ref_accel_mps2 is not None:
-                paths += [str(p) for p in figures.plot_reference(t, out_dir, speed)]
-    return paths
-

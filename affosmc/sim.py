@@ -25,6 +25,7 @@ from affosmc.emulator.hil import hil_tick
 from affosmc.emulator.road import KINDS, make_road
 from affosmc.emulator.sensors import build_sensor_params, make_sensor_errors, sample_sensors
 from affosmc.emulator.stepper import build_stepper_params, make_stepper_state
+from affosmc.figures import write_plots
 from affosmc.firmware_model import layout as L
 from affosmc.firmware_model import make_params, step
 from affosmc.metrics import RunTrace, fill_gap_closed, format_table, trace_metrics
@@ -244,19 +245,6 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
                     load_kg=args.load_kg, damper_deviation=args.damper_deviation, friction_n=args.friction_n)
 
 
-def write_plots(traces: Sequence[RunTrace], out_dir: str, speeds: Sequence[float]) -> list[str]:
-    from affosmc import figures
-
-    paths: list[str] = []
-    for speed in speeds:
-        at_speed = [t for t in traces if t.speed_kmh == speed]
-        paths += [str(p) for p in figures.plot_response(at_speed, out_dir, speed)]
-        for run in at_speed:
-            if run.ref_accel_mps2 is not None:
-                paths += [str(p) for p in figures.plot_reference(run, out_dir, speed)]
-    return paths
-
-
 def run(args: argparse.Namespace) -> int:
     scenario = scenario_from_args(args)
     rows, traces = run_study(args.controller, scenario, keep_traces=bool(args.plot))
@@ -267,6 +255,6 @@ def run(args: argparse.Namespace) -> int:
               f"friction {scenario.friction_n:g} N, {scenario.duration_s:g} s per run, seed {scenario.seed}")
         print(format_table(rows))
     if args.plot:
-        for path in write_plots(traces, args.plot, scenario.speeds_kmh):
+        for path in write_plots(traces, args.plot):
             print(f"wrote {path}", file=sys.stderr)
     return 0
