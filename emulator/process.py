@@ -348,9 +348,13 @@ class Emulator:
             key = "error" if frame.error else ids.get(frame.frame_id, "other")
             sent[key] = sent.get(key, 0) + 1
 
-    def pre_roll(self) -> None:
-        """Start delay, then (optionally) wait for the first valid command, in whole counter cycles."""
-        t0 = time.monotonic()
+    def pre_roll(self, t0: float | None = None) -> float:
+        """Start delay, then (optionally) wait for the first valid command, in whole counter cycles.
+
+        Ticks on the deadlines ``t0 + k * 2 ms``; returns the next one, where the scenario's tick 0
+        goes, so the sensor stream runs on without a gap.
+        """
+        t0 = time.monotonic() if t0 is None else t0
         delay = self.settings["start_delay_s"]
         wait = self.settings["wait_for_daemon"]
         limit = delay + (self.settings["wait_timeout_s"] if wait else 0.0)
@@ -374,20 +378,23 @@ class Emulator:
         self.waited_s = k * PERIOD_S
         # lateness counts the scenario only
         self.pacing = Pacing(self.settings["late_tolerance_s"], self.settings["catch_up_factor"])
+        return t0 + k * PERIOD_S
 
     def run(self) -> None:
         core = self.core
         core.warm_up()
-        if self.settings["start_delay_s"] > 0 or self.settings["wait_for_daemon"]:
-            self.pre_roll()
-        LOG.info("running: road %s at %g km/h for %g s (%d ticks of %g ms)", core.scenario.road,
-                 core.scenario.speeds_kmh[0], core.scenario.duration_s, core.n_samples, PERIOD_S * 1e3)
+        # Before the first frame: a full collection takes tens of milliseconds, and between the
+        # pre-roll and tick 0 it was a sensor gap that tripped the controller's timeout.
         gc.collect()
         gc.freeze()  # a tick allocates no cycles: no collector pauses while the clock runs
         gc.disable()
-        t0 = time.monotonic()
-        self.started = True
         try:
+            t0 = time.monotonic()
+            if self.settings["start_delay_s"] > 0 or self.settings["wait_for_daemon"]:
+                t0 = self.pre_roll(t0)
+            LOG.info("running: road %s at %g km/h for %g s (%d ticks of %g ms)", core.scenario.road,
+                     core.scenario.speeds_kmh[0], core.scenario.duration_s, core.n_samples, PERIOD_S * 1e3)
+            self.started = True
             for n in range(core.n_samples):
                 if self.stop_requested:
                     break

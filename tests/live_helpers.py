@@ -1,0 +1,240 @@
+"""Helpers of the live fault tests: the daemon and the emulator as real processes on one bus.
+
+A :class:`Capture` is one more bus client that keeps every frame it sees (with the bus
+timestamp the hub stamped on it) and decodes them with the project's codec, so a test
+asserts on what the frames say, never on wall-clock sleeps. :func:`spawn` starts
+``python -m affosmc daemon|emulator`` with a configuration written into the test's
+directory; :func:`daemon_config` and :func:`emulator_config` give the configurations.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+import yaml
+
+from affosmc.canlog import write_log
+from affosmc.dbc import registry
+from affosmc.dbc.codec import FrameCodec
+
+ROOT = Path(__file__).resolve().parents[1]
+PERIOD_S = 0.002  # s, sensor sample period (one emulator tick)
+EPS_S = 1e-6  # s, below the spacing of frames, above the float64 resolution of epoch timestamps
+START_TIMEOUT_S = 120.0  # s, a process's first frame (numba compiles on a cold cache)
+STOP_TIMEOUT_S = 20.0  # s, after SIGTERM
+HUB_FIFO_PRIORITY = 5  # SCHED_FIFO asked for the loopback hub (it relays every frame)
+DAEMON_FIFO_PRIORITY = 8
+EMULATOR_FIFO_PRIORITY = 10
+
+CODECS = {name: FrameCodec(name) for name in (registry.SENSOR_ACCEL, registry.SENSOR_STROKE,
+                                              registry.DAMPER_COMMAND, registry.DAMPER_STATUS,
+                                              registry.CONTROLLER_STATUS)}
+ID = {name: c.frame_id for name, c in CODECS.items()}
+MODE = registry.ControllerMode
+
+
+@dataclass
+class Decoded:
+    """Frames of one message in bus order: timestamps (s), payload values (codec order), counters, CRC."""
+
+    t_s: np.ndarray
+    values: np.ndarray
+    counter: np.ndarray
+    crc_ok: np.ndarray
+    codec: FrameCodec
+
+    def col(self, signal: str) -> np.ndarray:
+        return self.values[:, self.codec.index(signal)]
+
+    def corners(self, prefix: str) -> np.ndarray:
+        """(n, 4) of the per-corner signal ``prefix`` (e.g. ``CornerFailSafe``)."""
+        idx = [self.codec.index(s) for s in registry.corner_signals(prefix)]
+        return self.values[:, idx]
+
+
+class Capture(can.Listener):
+    """Every frame on the bus, kept in memory in arrival order (thread-safe)."""
+
+    def __init__(self, bus_config: dict[str, Any]) -> None:
+        self.bus = can.Bus(**bus_config)
+        self.lock = threading.Lock()
+        self.msgs: list[can.Message] = []
+        self.notifier = can.Notifier(self.bus, [self], timeout=0.05)
+
+    def on_message_received(self, msg: can.Message) -> None:
+        with self.lock:
+            self.msgs.append(msg)
+
+    def snapshot(self) -> list[can.Message]:
+        with self.lock:
+            return list(self.msgs)
+
+    def __len__(self) -> int:
+        with self.lock:
+            return len(self.msgs)
+
+    def close(self, log_path: Path | None = None) -> None:
+        self.notifier.stop()
+        self.bus.shutdown()
+        if log_path is not None:  # kept next to the test's configs for a look after a failure
+            write_log(log_path, self.snapshot(), channel="remote0")
+
+    def wait(self, predicate: Callable[[list[can.Message]], bool], timeout_s: float, what: str,
+             procs: Sequence[subprocess.Popen[bytes]] = ()) -> None:
+        """Poll until ``predicate(frames)``; AssertionError naming ``what`` on timeout or a process exit."""
+        deadline = time.monotonic() + timeout_s
+        while not predicate(self.snapshot()):
+            for p in procs:
+                if p.poll() is not None:
+                    raise AssertionError(f"{what}: process {p.args!r} exited with {p.returncode}")
+            if time.monotonic() > deadline:
+                raise AssertionError(f"{what}: not seen within {timeout_s:g} s")
+            time.sleep(0.02)
+
+
+def decode(msgs: Sequence[can.Message], name: str) -> Decoded:
+    """All standard data frames with the ID of ``name`` and its DLC, decoded."""
+    codec = CODECS[name]
+    rows = [m for m in msgs if m.arbitration_id == codec.frame_id and not m.is_extended_id
+            and not m.is_remote_frame and not m.is_error_frame and len(m.data) == codec.dlc]
+    t = np.array([m.timestamp for m in rows], dtype=float)
+    values = np.zeros((len(rows), len(codec.signals)))
+    counter = np.zeros(len(rows), dtype=int)
+    ok = np.zeros(len(rows), dtype=bool)
+    for i, m in enumerate(rows):
+        v, c, good = codec.decode(bytes(m.data))
+        values[i], counter[i], ok[i] = v, c, good
+    return Decoded(t, values, counter, ok, codec)
+
+
+def timestamps(msgs: Sequence[can.Message], name: str) -> np.ndarray:
+    fid = ID[name]
+    return np.array([m.timestamp for m in msgs if m.arbitration_id == fid and not m.is_remote_frame
+                     and not m.is_error_frame and not m.is_extended_id], dtype=float)
+
+
+def has_mode(mode: registry.ControllerMode, at_least: int = 1) -> Callable[[list[can.Message]], bool]:
+    """Predicate: at least ``at_least`` DamperCommands in ``mode`` seen."""
+    def check(msgs: list[can.Message]) -> bool:
+        cmd = decode(msgs, registry.DAMPER_COMMAND)
+        return int(np.sum(cmd.col(registry.CTRL_MODE) == int(mode))) >= at_least
+    return check
+
+
+def seen(name: str, at_least: int = 1) -> Callable[[list[can.Message]], bool]:
+    def check(msgs: list[can.Message]) -> bool:
+        return timestamps(msgs, name).size >= at_least
+    return check
+
+
+# -- processes ----------------------------------------------------------------------------------
+
+
+def set_fifo(pid: int, priority: int) -> None:
+    """SCHED_FIFO for ``pid`` where allowed (root or CAP_SYS_NICE); silently left alone otherwise."""
+    with contextlib.suppress(OSError, AttributeError):
+        os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(priority))
+
+
+def daemon_config(bus: dict[str, Any], directory: Path, law: str = "affosmc", failsafe_step: int = 6,
+                  supervision: dict[str, Any] | None = None) -> dict[str, Any]:
+    return {"bus": dict(bus), "controller": {"law": law}, "failsafe_step": failsafe_step,
+            "supervision": dict(supervision or {}),
+            "realtime": {"sched_fifo_priority": DAEMON_FIFO_PRIORITY},
+            "logging": {"level": "info", "stats_interval_s": 5.0, "warn_interval_s": 1.0},
+            "run": {"stats_file": str(directory / "daemon-stats.json")}}
+
+
+def emulator_config(bus: dict[str, Any], directory: Path, name: str, duration_s: float,
+                    faults: Sequence[dict[str, Any]] = (), start_delay_s: float = 0.5,
+                    stepper: dict[str, Any] | None = None) -> dict[str, Any]:
+    return {"bus": dict(bus), "scenario": {"road": "D", "speed_kmh": 20.0, "duration_s": duration_s, "seed": 1},
+            "stepper": dict(stepper or {}), "start_delay_s": start_delay_s, "truth": True,
+            "trace_file": str(directory / f"{name}-trace.npz"), "faults": [dict(f) for f in faults],
+            "realtime": {"sched_fifo_priority": EMULATOR_FIFO_PRIORITY}}
+
+
+def spawn(subcommand: str, config: dict[str, Any], directory: Path, name: str) -> subprocess.Popen[bytes]:
+    """``python -m affosmc SUBCOMMAND --config DIR/NAME.yaml``, stderr to ``DIR/NAME.log``."""
+    path = directory / f"{name}.yaml"
+    path.write_text(yaml.safe_dump(config, sort_keys=False))
+    env = {k: v for k, v in os.environ.items() if k != "NOTIFY_SOCKET"}
+    with open(directory / f"{name}.log", "wb") as err:
+        return subprocess.Popen([sys.executable, "-m", "affosmc", subcommand, "--config", str(path)], cwd=ROOT,
+                                env=env, stdin=subprocess.DEVNULL, stdout=err, stderr=subprocess.STDOUT)
+
+
+def terminate(proc: subprocess.Popen[bytes], timeout_s: float = STOP_TIMEOUT_S) -> int:
+    """SIGTERM and wait; SIGKILL when it does not stop (the test then fails on the exit code)."""
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(timeout_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait()
+    return int(proc.returncode)
+
+
+def kill(proc: subprocess.Popen[bytes]) -> None:
+    """SIGKILL: no handler runs, no final frame is sent."""
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(STOP_TIMEOUT_S)
+
+
+def read_log(directory: Path, name: str) -> str:
+    try:
+        return (directory / f"{name}.log").read_text(errors="replace")
+    except OSError:
+        return ""
+
+
+def read_json(path: Path) -> dict[str, Any]:
+    return dict(json.loads(path.read_text()))
+
+
+# -- what the frames say ---------------------------------------------------------------------------
+
+
+def first_after(t_s: np.ndarray, after_s: float, mask: np.ndarray | None = None) -> float | None:
+    """The first time in ``t_s`` (where ``mask``) later than ``after_s``; None when there is none."""
+    sel = t_s > after_s
+    if mask is not None:
+        sel &= mask
+    idx = np.nonzero(sel)[0]
+    return float(t_s[idx[0]]) if idx.size else None
+
+
+def count_between(t_s: np.ndarray, start_s: float, end_s: float) -> int:
+    """Frames with ``start_s < t <= end_s``."""
+    return int(np.sum((t_s > start_s) & (t_s <= end_s)))
+
+
+def sets_since_reset(accel_t: np.ndarray, stroke_t: np.ndarray, end_s: float, start_s: float,
+                     timeout_s: float) -> int:
+    """Sample sets (SensorAccel frames) from the last sensor gap longer than ``timeout_s`` up to ``end_s``.
+
+    A gap of either sensor message longer than the daemon's timeout starts the good-sample run
+    anew, so this is the run the daemon counted before it recovered (as far as the bus shows).
+    """
+    reset = start_s
+    for t in (accel_t, stroke_t):
+        sel = t[(t > start_s) & (t <= end_s)]
+        if sel.size > 1:
+            gaps = np.nonzero(np.diff(sel) > timeout_s)[0]
+            if gaps.size:
+                reset = max(reset, float(sel[gaps[-1] + 1]) - EPS_S)
+    return count_between(accel_t, reset, end_s)
