@@ -22,6 +22,7 @@ import resource
 import subprocess
 import sys
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -31,6 +32,7 @@ import yaml
 
 from affosmc import sim
 from affosmc.canlog import Recorder
+from affosmc.config import EX_CONFIG, ConfigError
 from affosmc.dbc import registry
 from affosmc.figures import write_plots
 from affosmc.metrics import fill_gap_closed, format_table
@@ -108,15 +110,16 @@ def daemon_config(bus: dict[str, Any], controller: str, stats_file: Path) -> dic
 EMULATOR_FIFO_PRIORITY = 10  # SCHED_FIFO priority asked for the emulator process
 
 
-def emulator_config(bus: dict[str, Any], scenario: sim.Scenario, speed_kmh: float, trace_file: Path
-                    ) -> dict[str, Any]:
-    """The emulator's configuration for one run: ``PRE_ROLL_S`` at rest, then the scenario."""
+def emulator_config(bus: dict[str, Any], scenario: sim.Scenario, speed_kmh: float, trace_file: Path,
+                    faults: Sequence[dict[str, Any]] = ()) -> dict[str, Any]:
+    """The emulator's configuration for one run: ``PRE_ROLL_S`` at rest, then the scenario (and ``faults``)."""
     # SCHED_FIFO keeps the plant's 2 ms ticks on time on a busy machine (one warning where refused).
     return {"bus": dict(bus), "truth": True, "trace_file": str(trace_file), "start_delay_s": PRE_ROLL_S,
             "realtime": {"sched_fifo_priority": EMULATOR_FIFO_PRIORITY},
             "scenario": {"road": scenario.road, "speed_kmh": float(speed_kmh), "duration_s": scenario.duration_s,
                          "seed": scenario.seed, "load_kg": scenario.load_kg,
-                         "damper_deviation": scenario.damper_deviation, "friction_n": scenario.friction_n}}
+                         "damper_deviation": scenario.damper_deviation, "friction_n": scenario.friction_n},
+            "faults": [dict(f) for f in faults]}
 
 
 def _write_yaml(path: Path, data: dict[str, Any]) -> Path:
@@ -173,9 +176,32 @@ def _loop_figures(stats: dict[str, Any], analysis: LogAnalysis) -> dict[str, Any
     return loop
 
 
-def bench_run(transport: Transport, controller: str, speed_kmh: float, scenario: sim.Scenario, out_dir: Path
-              ) -> RunResult:
-    """One bench run; raises BenchError when a process fails."""
+Monitor = Callable[[dict[str, int]], None]  # called with {"daemon": pid, "emulator": pid} while a run goes
+MONITOR_INTERVAL_S = 0.5  # s between monitor calls
+
+
+def _wait_emulator(emulator: subprocess.Popen[bytes], pids: dict[str, int], timeout_s: float,
+                   monitor: Monitor | None) -> int:
+    """The emulator's exit status; ``monitor(pids)`` every ``MONITOR_INTERVAL_S`` until then."""
+    if monitor is None:
+        return emulator.wait(timeout_s)
+    deadline = time.monotonic() + timeout_s
+    while True:
+        monitor(pids)
+        try:
+            return emulator.wait(min(MONITOR_INTERVAL_S, max(deadline - time.monotonic(), 0.0)))
+        except subprocess.TimeoutExpired:
+            if time.monotonic() >= deadline:
+                raise
+
+
+def bench_run(transport: Transport, controller: str, speed_kmh: float, scenario: sim.Scenario, out_dir: Path,
+              faults: Sequence[dict[str, Any]] = (), monitor: Monitor | None = None) -> RunResult:
+    """One bench run; raises BenchError when a process fails.
+
+    ``faults``: emulator fault entries (validated like its config's ``faults``); ``monitor`` is
+    called with the two processes' PIDs about every 0.5 s while the emulator runs.
+    """
     directory = out_dir / run_name(controller, speed_kmh)
     directory.mkdir(parents=True, exist_ok=True)
     result = RunResult(controller, speed_kmh, directory, transport.kind)
@@ -185,7 +211,7 @@ def bench_run(transport: Transport, controller: str, speed_kmh: float, scenario:
         stale.unlink(missing_ok=True)
     d_cfg = _write_yaml(directory / "daemon.yaml", daemon_config(transport.bus_config, controller, stats_file))
     e_cfg = _write_yaml(directory / "emulator.yaml",
-                        emulator_config(transport.bus_config, scenario, speed_kmh, trace_file))
+                        emulator_config(transport.bus_config, scenario, speed_kmh, trace_file, faults))
     label = "remote0" if transport.kind == REMOTE else str(transport.bus_config["channel"])
     daemon: subprocess.Popen[bytes] | None = None
     emulator: subprocess.Popen[bytes] | None = None
@@ -198,7 +224,9 @@ def bench_run(transport: Transport, controller: str, speed_kmh: float, scenario:
             emulator = _spawn("emulator", e_cfg, directory / "emulator.log")
             cpu0 = _children_cpu_s()
             try:
-                result.exit_codes["emulator"] = emulator.wait(scenario.duration_s + PRE_ROLL_S + EMULATOR_GRACE_S)
+                result.exit_codes["emulator"] = _wait_emulator(
+                    emulator, {"daemon": daemon.pid, "emulator": emulator.pid},
+                    scenario.duration_s + PRE_ROLL_S + EMULATOR_GRACE_S, monitor)
             except subprocess.TimeoutExpired:
                 raise BenchError(f"emulator still running {EMULATOR_GRACE_S:g} s after the scenario") from None
             cpu1 = _children_cpu_s()
@@ -312,11 +340,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="directory for configs, logs, traces and stats (default: bench-runs)")
     parser.add_argument("--transport", choices=(SOCKETCAN, REMOTE), default=None,
                         help="force a transport (default: socketcan on vcan0 when present, else remote)")
+    parser.add_argument("--fault", action="append", default=[], metavar="KIND[:key=value,...]",
+                        help="inject a fault in every run's emulator, as affosmc emulator --fault "
+                             "(repeatable; e.g. garbage:rate_hz=200,kinds=random_id+own_id)")
+
+
+def faults_from_args(texts: Sequence[str]) -> list[dict[str, Any]]:
+    """``--fault`` options as validated emulator fault entries (raises ConfigError)."""
+    from affosmc.emulator.settings import parse_fault, parse_fault_option
+
+    return [parse_fault(parse_fault_option(t), f"--fault[{i}]") for i, t in enumerate(texts)]
 
 
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="affosmc bench: %(message)s")
     scenario = sim.scenario_from_args(args)
+    try:
+        faults = faults_from_args(args.fault)
+    except ConfigError as exc:
+        print(f"affosmc bench: config error: {exc.path}: {exc.problem}", file=sys.stderr)
+        return EX_CONFIG
     wanted = list(args.controller)
     with_reference = sim.REFERENCE in wanted
     controllers = [c for c in wanted if c != sim.REFERENCE]
@@ -334,7 +377,7 @@ def run(args: argparse.Namespace) -> int:
             for speed in scenario.speeds_kmh:
                 for controller in controllers:
                     print(f"run {run_name(controller, speed)}: {scenario.duration_s:g} s ...", file=sys.stderr)
-                    results.append(bench_run(transport, controller, speed, scenario, out_dir))
+                    results.append(bench_run(transport, controller, speed, scenario, out_dir, faults))
     except BenchError as exc:
         print(f"affosmc bench: {exc}", file=sys.stderr)
         return 1
