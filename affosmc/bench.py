@@ -100,22 +100,23 @@ def run_name(controller: str, speed_kmh: float) -> str:
     return f"{controller}-{speed_kmh:g}kmh".replace(".", "p")
 
 
-def daemon_config(bus: dict[str, Any], controller: str, stats_file: Path) -> dict[str, Any]:
+def daemon_config(bus: dict[str, Any], controller: str, stats_file: Path, time_scale: float = 1.0
+                  ) -> dict[str, Any]:
     """The daemon's configuration for one run."""
     return {"bus": dict(bus), "controller": {"law": controller},
             "logging": {"level": "info", "stats_interval_s": 5.0},
-            "run": {"stats_file": str(stats_file)}}
+            "run": {"stats_file": str(stats_file), "time_scale": time_scale}}
 
 
 EMULATOR_FIFO_PRIORITY = 10  # SCHED_FIFO priority asked for the emulator process
 
 
 def emulator_config(bus: dict[str, Any], scenario: sim.Scenario, speed_kmh: float, trace_file: Path,
-                    faults: Sequence[dict[str, Any]] = ()) -> dict[str, Any]:
+                    faults: Sequence[dict[str, Any]] = (), time_scale: float = 1.0) -> dict[str, Any]:
     """The emulator's configuration for one run: ``PRE_ROLL_S`` at rest, then the scenario (and ``faults``)."""
     # SCHED_FIFO keeps the plant's 2 ms ticks on time on a busy machine (one warning where refused).
     return {"bus": dict(bus), "truth": True, "trace_file": str(trace_file), "start_delay_s": PRE_ROLL_S,
-            "realtime": {"sched_fifo_priority": EMULATOR_FIFO_PRIORITY},
+            "realtime": {"sched_fifo_priority": EMULATOR_FIFO_PRIORITY}, "time_scale": time_scale,
             "scenario": {"road": scenario.road, "speed_kmh": float(speed_kmh), "duration_s": scenario.duration_s,
                          "seed": scenario.seed, "load_kg": scenario.load_kg,
                          "damper_deviation": scenario.damper_deviation, "friction_n": scenario.friction_n},
@@ -196,7 +197,8 @@ def _wait_emulator(emulator: subprocess.Popen[bytes], pids: dict[str, int], time
 
 
 def bench_run(transport: Transport, controller: str, speed_kmh: float, scenario: sim.Scenario, out_dir: Path,
-              faults: Sequence[dict[str, Any]] = (), monitor: Monitor | None = None) -> RunResult:
+              faults: Sequence[dict[str, Any]] = (), monitor: Monitor | None = None,
+              time_scale: float = 1.0) -> RunResult:
     """One bench run; raises BenchError when a process fails.
 
     ``faults``: emulator fault entries (validated like its config's ``faults``); ``monitor`` is
@@ -209,9 +211,10 @@ def bench_run(transport: Transport, controller: str, speed_kmh: float, scenario:
     trace_file = directory / "emulator-trace.npz"
     for stale in (stats_file, trace_file):
         stale.unlink(missing_ok=True)
-    d_cfg = _write_yaml(directory / "daemon.yaml", daemon_config(transport.bus_config, controller, stats_file))
+    d_cfg = _write_yaml(directory / "daemon.yaml",
+                        daemon_config(transport.bus_config, controller, stats_file, time_scale))
     e_cfg = _write_yaml(directory / "emulator.yaml",
-                        emulator_config(transport.bus_config, scenario, speed_kmh, trace_file, faults))
+                        emulator_config(transport.bus_config, scenario, speed_kmh, trace_file, faults, time_scale))
     label = "remote0" if transport.kind == REMOTE else str(transport.bus_config["channel"])
     daemon: subprocess.Popen[bytes] | None = None
     emulator: subprocess.Popen[bytes] | None = None
@@ -226,7 +229,7 @@ def bench_run(transport: Transport, controller: str, speed_kmh: float, scenario:
             try:
                 result.exit_codes["emulator"] = _wait_emulator(
                     emulator, {"daemon": daemon.pid, "emulator": emulator.pid},
-                    scenario.duration_s + PRE_ROLL_S + EMULATOR_GRACE_S, monitor)
+                    (scenario.duration_s + PRE_ROLL_S) * time_scale + EMULATOR_GRACE_S, monitor)
             except subprocess.TimeoutExpired:
                 raise BenchError(f"emulator still running {EMULATOR_GRACE_S:g} s after the scenario") from None
             cpu1 = _children_cpu_s()
@@ -257,7 +260,7 @@ def _evaluate(result: RunResult, stats_file: Path, trace_file: Path, scenario: s
                                speed_kmh=result.speed_kmh, road=scenario.road)
     result.trace = trace
     result.row = log_metrics(trace, sources, scenario.settle_s)
-    if result.controller not in ("affosmc",):
+    if result.controller not in sim.HAS_REFERENCE:
         result.row["tracking_rms_mps2"] = None
     result.loop = _loop_figures(result.daemon_stats, result.analysis)
     start = float(result.analysis.series[registry.EMU_TRUTH].t_s[0]) if trace.t_s.size else 0.0
@@ -343,6 +346,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--fault", action="append", default=[], metavar="KIND[:key=value,...]",
                         help="inject a fault in every run's emulator, as affosmc emulator --fault "
                              "(repeatable; e.g. garbage:rate_hz=200,kinds=random_id+own_id)")
+    parser.add_argument("--time-scale", type=float, default=1.0, metavar="X",
+                        help="wall seconds per scenario second for both processes (default 1); > 1 runs "
+                             "the loop in slow motion for a slow machine, e.g. 20 in the emulated vcan guest. "
+                             "Timing figures are then not real-time figures")
 
 
 def faults_from_args(texts: Sequence[str]) -> list[dict[str, Any]]:
@@ -355,6 +362,12 @@ def faults_from_args(texts: Sequence[str]) -> list[dict[str, Any]]:
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="affosmc bench: %(message)s")
     scenario = sim.scenario_from_args(args)
+    if not 1.0 <= args.time_scale <= 1000.0:
+        print(f"affosmc bench: --time-scale must be 1..1000, got {args.time_scale:g}", file=sys.stderr)
+        return 2
+    if args.time_scale > 1.0:
+        print(f"affosmc bench: slow motion, {args.time_scale:g} wall s per scenario s: bus rates, bus load, "
+              "latency and steps/s below are in wall time, not real-time figures", file=sys.stderr)
     try:
         faults = faults_from_args(args.fault)
     except ConfigError as exc:
@@ -377,7 +390,8 @@ def run(args: argparse.Namespace) -> int:
             for speed in scenario.speeds_kmh:
                 for controller in controllers:
                     print(f"run {run_name(controller, speed)}: {scenario.duration_s:g} s ...", file=sys.stderr)
-                    results.append(bench_run(transport, controller, speed, scenario, out_dir, faults))
+                    results.append(bench_run(transport, controller, speed, scenario, out_dir, faults,
+                                             time_scale=args.time_scale))
     except BenchError as exc:
         print(f"affosmc bench: {exc}", file=sys.stderr)
         return 1

@@ -344,6 +344,7 @@ class RunOptions:
     watchdog: Callable[[], None] | None = None  # called at watchdog_interval_s
     watchdog_interval_s: float = 0.0
     status: Callable[[str], None] | None = None  # STATUS= text on change
+    time_scale: float = 1.0  # wall seconds per controller second (slow motion when > 1)
 
 
 class Stop:
@@ -387,7 +388,13 @@ def run(bus: can.BusABC, ctl: Controller, options: RunOptions | None = None, sto
     stop = stop or Stop()
     stats = stats if stats is not None else Stats()
     warn = RateLimitedLog(opt.warn_interval_s)
-    start = time.monotonic()
+    wall0 = time.monotonic()
+
+    def clock() -> float:
+        """The controller's clock: monotonic, slowed down by ``time_scale``."""
+        return wall0 + (time.monotonic() - wall0) / opt.time_scale
+
+    start = clock()
     next_stats = start + opt.stats_interval_s
     next_watchdog = start
     last_key: tuple[object, ...] = ()
@@ -398,7 +405,7 @@ def run(bus: can.BusABC, ctl: Controller, options: RunOptions | None = None, sto
         gc.disable()
     try:
         while not stop.requested:
-            now = time.monotonic()
+            now = clock()
             if opt.duration_s is not None and now - start >= opt.duration_s:
                 break
             try:
@@ -406,7 +413,7 @@ def run(bus: can.BusABC, ctl: Controller, options: RunOptions | None = None, sto
             except (can.CanError, OSError) as exc:
                 raise BusUnavailableError(f"receive failed: {exc}") from exc
             stats.loops += 1
-            now = time.monotonic()
+            now = clock()
             if msg is not None:
                 t0 = time.perf_counter()
                 frames = ctl.process(now, msg)
@@ -442,7 +449,7 @@ def run(bus: can.BusABC, ctl: Controller, options: RunOptions | None = None, sto
     finally:
         if opt.disable_gc and gc_was_enabled:
             gc.enable()
-    final = ctl.failsafe_frame(time.monotonic(), registry.ControllerMode.SHUTDOWN)
+    final = ctl.failsafe_frame(clock(), registry.ControllerMode.SHUTDOWN)
     _send(bus, final)
     LOG.info("final fail-safe command sent: steps %d, mode SHUTDOWN", ctl.failsafe_step)
     return stats

@@ -137,6 +137,7 @@ def run(args: argparse.Namespace) -> int:
         disable_gc=settings["realtime"]["gc_freeze"],
         watchdog=notifier.watchdog if notifier.watchdog_interval_s > 0 else None,
         watchdog_interval_s=notifier.watchdog_interval_s, status=notifier.status,
+        time_scale=run_opts["time_scale"],
     )
     notifier.ready()
     code = 0

@@ -81,6 +81,9 @@ DAEMON_SCHEMA = Section(
             {
                 "duration_s": Field(float, default=None, nullable=True, minimum=0.0),
                 "stats_file": Field(str, default=None, nullable=True),
+                # Wall seconds per controller second: > 1 runs the daemon's clock (timeouts,
+                # timer-driven commands) in slow motion, for a bench in a slow emulated machine.
+                "time_scale": Field(float, default=1.0, minimum=1.0, maximum=1000.0),
             }
         ),
     }

@@ -297,6 +297,7 @@ class Pacing:
 
     tolerance_s: float
     catch_up_factor: float = 4.0
+    time_scale: float = 1.0  # wall seconds per unit of ``clock`` (slow motion when > 1)
     late_ticks: int = 0
     max_lateness_s: float = 0.0
     _last_start: float = -math.inf
@@ -304,9 +305,9 @@ class Pacing:
     def wait_until(self, deadline: float, clock: Callable[[], float] = time.monotonic) -> float:
         """Sleep, then busy-wait the last ``BUSY_WAIT_S``, until ``deadline``; lateness (s)."""
         target = max(deadline, self._last_start + PERIOD_S / self.catch_up_factor)
-        remaining = target - clock()
-        if remaining > BUSY_WAIT_S:
-            time.sleep(remaining - BUSY_WAIT_S)
+        remaining_wall_s = (target - clock()) * self.time_scale
+        if remaining_wall_s > BUSY_WAIT_S:
+            time.sleep(remaining_wall_s - BUSY_WAIT_S)
         now = clock()
         while now < target:
             now = clock()
@@ -325,12 +326,21 @@ class Emulator:
         self.settings = settings
         self.bus = bus
         self.core = core if core is not None else EmulatorCore(settings)
-        self.pacing = Pacing(settings["late_tolerance_s"], settings["catch_up_factor"])
+        self.time_scale = float(settings["time_scale"])
+        self._wall0 = time.monotonic()
+        self.pacing = self._new_pacing()
         self.stop_requested = False
         self.send_errors = 0
         self.waited_s = 0.0
         self.started = False
         self.lateness_s = np.zeros(self.core.n_samples)  # per scenario tick, s after its deadline
+
+    def clock(self) -> float:
+        """Plant time's clock: monotonic, slowed down by ``time_scale``."""
+        return self._wall0 + (time.monotonic() - self._wall0) / self.time_scale
+
+    def _new_pacing(self) -> Pacing:
+        return Pacing(self.settings["late_tolerance_s"], self.settings["catch_up_factor"], self.time_scale)
 
     def request_stop(self, *_: object) -> None:
         self.stop_requested = True
@@ -354,7 +364,7 @@ class Emulator:
         Ticks on the deadlines ``t0 + k * 2 ms``; returns the next one, where the scenario's tick 0
         goes, so the sensor stream runs on without a gap.
         """
-        t0 = time.monotonic() if t0 is None else t0
+        t0 = self.clock() if t0 is None else t0
         delay = self.settings["start_delay_s"]
         wait = self.settings["wait_for_daemon"]
         limit = delay + (self.settings["wait_timeout_s"] if wait else 0.0)
@@ -365,7 +375,7 @@ class Emulator:
             done_waiting = elapsed >= delay and (not wait or got or elapsed >= limit)
             if done_waiting and k % registry.COUNTER_MODULO == 0:
                 break
-            self.pacing.wait_until(t0 + elapsed)
+            self.pacing.wait_until(t0 + elapsed, self.clock)
             if elapsed >= delay and wait and self.core.check_only(drain(self.bus)):
                 got = True
             elif not wait or elapsed < delay:
@@ -377,7 +387,7 @@ class Emulator:
                         self.settings["wait_timeout_s"])
         self.waited_s = k * PERIOD_S
         # lateness counts the scenario only
-        self.pacing = Pacing(self.settings["late_tolerance_s"], self.settings["catch_up_factor"])
+        self.pacing = self._new_pacing()
         return t0 + k * PERIOD_S
 
     def run(self) -> None:
@@ -389,7 +399,7 @@ class Emulator:
         gc.freeze()  # a tick allocates no cycles: no collector pauses while the clock runs
         gc.disable()
         try:
-            t0 = time.monotonic()
+            t0 = self.clock()
             if self.settings["start_delay_s"] > 0 or self.settings["wait_for_daemon"]:
                 t0 = self.pre_roll(t0)
             LOG.info("running: road %s at %g km/h for %g s (%d ticks of %g ms)", core.scenario.road,
@@ -398,7 +408,7 @@ class Emulator:
             for n in range(core.n_samples):
                 if self.stop_requested:
                     break
-                self.lateness_s[n] = self.pacing.wait_until(t0 + n * PERIOD_S)
+                self.lateness_s[n] = self.pacing.wait_until(t0 + n * PERIOD_S, self.clock)
                 self.send(core.tick(n, drain(self.bus)))
         finally:
             gc.enable()

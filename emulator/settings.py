@@ -59,6 +59,9 @@ EMULATOR_SCHEMA = Section(
         "wait_timeout_s": Field(float, default=30.0, minimum=0.01, maximum=3600.0),
         "late_tolerance_s": Field(float, default=0.0005, minimum=0.0, maximum=1.0),
         "catch_up_factor": Field(float, default=4.0, minimum=1.0, maximum=1000.0),
+        # Wall seconds per plant second: > 1 plays the scenario in slow motion (a bench in a
+        # slow emulated machine); the plant, its sensors and steppers keep their own time.
+        "time_scale": Field(float, default=1.0, minimum=1.0, maximum=1000.0),
         "realtime": Section(
             {
                 "sched_fifo_priority": Field(int, default=0, minimum=0, maximum=99),  # 0 = normal scheduling
