@@ -100,12 +100,22 @@ def run_name(controller: str, speed_kmh: float) -> str:
     return f"{controller}-{speed_kmh:g}kmh".replace(".", "p")
 
 
-def daemon_config(bus: dict[str, Any], controller: str, stats_file: Path, time_scale: float = 1.0
-                  ) -> dict[str, Any]:
+# Over the loopback hub (TCP, websockets) a frame sometimes reaches the daemon ~7 ms late on a busy
+# machine although the hub relayed it on time; a CAN bus has no such jitter. The bench's daemon
+# therefore waits 10 sensor periods (21 ms, still well inside the actuators' 50 ms command
+# timeout) before a sensor timeout on that transport; on socketcan it keeps the default.
+REMOTE_SENSOR_TIMEOUT_PERIODS = 10
+
+
+def daemon_config(bus: dict[str, Any], controller: str, stats_file: Path, time_scale: float = 1.0,
+                  sensor_timeout_periods: int | None = None) -> dict[str, Any]:
     """The daemon's configuration for one run."""
-    return {"bus": dict(bus), "controller": {"law": controller},
-            "logging": {"level": "info", "stats_interval_s": 5.0},
-            "run": {"stats_file": str(stats_file), "time_scale": time_scale}}
+    cfg: dict[str, Any] = {"bus": dict(bus), "controller": {"law": controller},
+                           "logging": {"level": "info", "stats_interval_s": 5.0},
+                           "run": {"stats_file": str(stats_file), "time_scale": time_scale}}
+    if sensor_timeout_periods is not None:
+        cfg["supervision"] = {"sensor_timeout_periods": sensor_timeout_periods}
+    return cfg
 
 
 EMULATOR_FIFO_PRIORITY = 10  # SCHED_FIFO priority asked for the emulator process
@@ -211,8 +221,9 @@ def bench_run(transport: Transport, controller: str, speed_kmh: float, scenario:
     trace_file = directory / "emulator-trace.npz"
     for stale in (stats_file, trace_file):
         stale.unlink(missing_ok=True)
+    timeout_periods = REMOTE_SENSOR_TIMEOUT_PERIODS if transport.kind == REMOTE else None
     d_cfg = _write_yaml(directory / "daemon.yaml",
-                        daemon_config(transport.bus_config, controller, stats_file, time_scale))
+                        daemon_config(transport.bus_config, controller, stats_file, time_scale, timeout_periods))
     e_cfg = _write_yaml(directory / "emulator.yaml",
                         emulator_config(transport.bus_config, scenario, speed_kmh, trace_file, faults, time_scale))
     label = "remote0" if transport.kind == REMOTE else str(transport.bus_config["channel"])
@@ -244,11 +255,12 @@ def bench_run(transport: Transport, controller: str, speed_kmh: float, scenario:
     for name, code in result.exit_codes.items():
         if code != 0:
             raise BenchError(f"{name} exited with status {code}: {_tail(directory / f'{name}.log')}")
-    _evaluate(result, stats_file, trace_file, scenario)
+    _evaluate(result, stats_file, trace_file, scenario, time_scale)
     return result
 
 
-def _evaluate(result: RunResult, stats_file: Path, trace_file: Path, scenario: sim.Scenario) -> None:
+def _evaluate(result: RunResult, stats_file: Path, trace_file: Path, scenario: sim.Scenario,
+              time_scale: float = 1.0) -> None:
     try:
         result.daemon_stats = json.loads(stats_file.read_text())
     except (OSError, ValueError) as exc:
@@ -257,7 +269,7 @@ def _evaluate(result: RunResult, stats_file: Path, trace_file: Path, scenario: s
     result.emulator_summary = truth.summary
     result.analysis = analyse_file(result.log)
     trace, sources = log_trace(result.analysis, truth, controller=result.controller,
-                               speed_kmh=result.speed_kmh, road=scenario.road)
+                               speed_kmh=result.speed_kmh, road=scenario.road, time_scale=time_scale)
     result.trace = trace
     result.row = log_metrics(trace, sources, scenario.settle_s)
     if result.controller not in sim.HAS_REFERENCE:
@@ -265,7 +277,7 @@ def _evaluate(result: RunResult, stats_file: Path, trace_file: Path, scenario: s
     result.loop = _loop_figures(result.daemon_stats, result.analysis)
     start = float(result.analysis.series[registry.EMU_TRUTH].t_s[0]) if trace.t_s.size else 0.0
     result.loop["failsafe_commands_in_scenario"] = failsafe_commands(result.analysis, start,
-                                                                     start + scenario.duration_s)
+                                                                     start + scenario.duration_s * time_scale)
 
 
 # --------------------------------------------------------------------------------------------------

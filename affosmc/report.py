@@ -308,8 +308,13 @@ def scenario_part(acc: Series, truth: Series) -> Series:
 
 
 def log_trace(analysis: LogAnalysis, truth: Truth | None = None, controller: str | None = None,
-              speed_kmh: float | None = None, road: str = "") -> tuple[RunTrace, dict[str, str]]:
-    """The log as a RunTrace on the sample-set grid and the source of each quantity."""
+              speed_kmh: float | None = None, road: str = "", time_scale: float = 1.0
+              ) -> tuple[RunTrace, dict[str, str]]:
+    """The log as a RunTrace on the sample-set grid and the source of each quantity.
+
+    ``time_scale``: wall seconds per scenario second of a slow-motion run (bench --time-scale);
+    the log's timestamps are wall time, the trace's are scenario time.
+    """
     from affosmc import sim
 
     acc = scenario_part(analysis.series[registry.SENSOR_ACCEL], analysis.series[registry.EMU_TRUTH])
@@ -325,7 +330,7 @@ def log_trace(analysis: LogAnalysis, truth: Truth | None = None, controller: str
     j = int(np.argmin(np.abs(acc.t_s - stroke.t_s[0]) + 1e3 * (acc.counter != stroke.counter[0])))
     istr = istr + ia[j]
     n = int(ia[-1]) + 1
-    t_grid = acc.t_s[0] + np.arange(n) * period
+    t_grid = acc.t_s[0] + np.arange(n) * period * time_scale  # log (wall) time of each sample set
     corner = _grid_fill(ia, acc.values[:, 0:4], n)
     travel = _grid_fill(istr, stroke.values[:, 0:4], n)
     travel = travel - travel.mean(axis=0)
@@ -337,8 +342,9 @@ def log_trace(analysis: LogAnalysis, truth: Truth | None = None, controller: str
     sources["step"] = "DamperStatus"
     err = analysis.series[registry.CONTROLLER_DIAG_ERR]
     ref = analysis.series[registry.CONTROLLER_DIAG_REF]
-    error = _held(t_grid, err, slice(0, 4)) if controller == "affosmc" and err.t_s.size else None
-    ref_accel = _held(t_grid, ref, slice(0, 4)) if controller == "affosmc" and ref.t_s.size else None
+    with_ref = controller in sim.HAS_REFERENCE
+    error = _held(t_grid, err, slice(0, 4)) if with_ref and err.t_s.size else None
+    ref_accel = _held(t_grid, ref, slice(0, 4)) if with_ref and ref.t_s.size else None
     if error is not None:
         sources["tracking"] = "ControllerDiagErr"
     truth_s = analysis.series[registry.EMU_TRUTH]
@@ -362,7 +368,7 @@ def log_trace(analysis: LogAnalysis, truth: Truth | None = None, controller: str
     if speed_kmh is None:
         speed_kmh = float(np.median(truth_s.values[:, 3]) * 3.6) if truth_s.t_s.size else 0.0
     run = RunTrace(
-        t_s=t_grid - t_grid[0], heave_mps2=body[:, 0], roll_radps2=body[:, 1], pitch_radps2=body[:, 2],
+        t_s=np.arange(n) * period, heave_mps2=body[:, 0], roll_radps2=body[:, 1], pitch_radps2=body[:, 2],
         corner_accel_mps2=corner, ref_accel_mps2=ref_accel, travel_m=travel, tyre_force_n=tyre,
         static_load_n=static, step=steps, error_mps2=error, controller=controller,
         speed_kmh=round(speed_kmh, 1), road=road)
