@@ -31,10 +31,16 @@ test: $(STAMP)
 # checkout, which the guest then loads instead of compiling under emulation.
 VCAN_NUMBA := NUMBA_CPU_NAME=generic NUMBA_CACHE_DIR=$(CURDIR)/$(VENV)/numba-cache-generic
 
+# The guest bench: one affosmc bench over vcan0 in slow motion, recorded by candump -L and decoded
+# by affosmc inspect and cantools; a host bench first fills the generic numba cache for both
+# processes' kernels.
 test-vcan: $(STAMP)
 	tools/vcan-vm.sh setup
 	$(VCAN_NUMBA) $(PY) tests/socketcan/warm_numba.py
+	$(VCAN_NUMBA) $(VENV)/bin/affosmc bench --transport remote --controller affosmc --duration 5 \
+		--out $(VENV)/warm-bench > /dev/null
 	$(VCAN_NUMBA) tools/vcan-vm.sh run $(CURDIR) $(VENV)/bin/pytest -q -m socketcan
+	$(VCAN_NUMBA) tools/vcan-vm.sh run $(CURDIR) bash tests/socketcan/guest_bench.sh
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

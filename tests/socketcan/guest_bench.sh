@@ -16,14 +16,22 @@
 # slower than the host) and cannot be expected to hold the 500 Hz loop.  A bench exit status 2
 # (heave RMS off the simulator's, a consequence of late ticks under emulation) is reported, not fatal.
 #
+# The run is played in slow motion (GB_TIME_SCALE wall seconds per scenario second, default 20),
+# which the guest can hold: daemon clock, emulator pacing and timeouts all stretch together. One
+# SensorAccel message is dropped for GB_DROP_S (0.1 s) at scenario time 2.5 s: the daemon must
+# put the corners in fail-safe (ControllerStatus CornerFailSafe flags, DamperCommand mode
+# FAILSAFE) and recover after it.
+#
 # Knobs: GB_OUT (output folder, default .venv/guest-bench), GB_DURATION (s, default 5: the bench
-# needs > 4), GB_SPEED (km/h, 20), GB_CONTROLLER (affosmc).
+# needs > 4), GB_SPEED (km/h, 20), GB_CONTROLLER (affosmc), GB_TIME_SCALE (20), GB_DROP_S (0.1).
 set -euo pipefail
 
 OUT=${GB_OUT:-.venv/guest-bench}          # inside the shared checkout: survives the VM's power-off
 DURATION=${GB_DURATION:-5}
 SPEED=${GB_SPEED:-20}
 CONTROLLER=${GB_CONTROLLER:-affosmc}
+TIME_SCALE=${GB_TIME_SCALE:-20}
+DROP_S=${GB_DROP_S:-0.1}
 PY=.venv/bin/python
 AFFOSMC=.venv/bin/affosmc
 DBC=dbc/suspension.dbc
@@ -61,6 +69,7 @@ kill -0 "$dump_pid" 2>/dev/null || fail "candump exited at start: $(cat "$OUT/ca
 bench_rc=0
 t0=$EPOCHREALTIME
 "$AFFOSMC" bench --transport socketcan --controller "$CONTROLLER" --speed "$SPEED" --duration "$DURATION" \
+  --time-scale "$TIME_SCALE" --fault "drop:message=SensorAccel,start_s=2.5,duration_s=$DROP_S" \
   --out "$OUT/bench" --json > "$OUT/bench.json" 2> "$OUT/bench.err" || bench_rc=$?
 bench_s=$(awk -v a="$t0" -v b="$EPOCHREALTIME" 'BEGIN{printf "%.1f", b-a}')
 sleep 0.3                                   # the daemon's last fail-safe frame reaches candump
@@ -131,6 +140,41 @@ decoded = [l for l in cantools if re.search(r" :: [A-Za-z_]\w*\(", l)]
 if len(cantools) != len(dump_lines) or len(decoded) != len(dump_lines):
     bad = [l for l in cantools if l not in decoded][:3]
     problems.append(f"cantools decoded {len(decoded)} of {len(dump_lines)} lines; e.g. {bad}")
+
+# --- fail-safe on the dropped sensor message, and recovery: what the daemon said on the bus
+from affosmc.canlog import read_log
+from affosmc.dbc import registry
+from affosmc.dbc.codec import FrameCodec
+
+status = FrameCodec(registry.CONTROLLER_STATUS)
+command = FrameCodec(registry.DAMPER_COMMAND)
+fs_idx = [status.index(s) for s in registry.corner_signals(registry.CORNER_FAIL_SAFE)]
+mode_idx = command.index(registry.CTRL_MODE)
+flags, modes = [], []  # (time, any corner fail-safe) / (time, mode) after the daemon first ran
+for frame in read_log(str(out / "candump.log")).frames:
+    if frame.arbitration_id == status.frame_id and len(frame.data) == status.dlc:
+        values, _, ok = status.decode(bytes(frame.data))
+        flags.append((frame.timestamp, ok and any(values[i] for i in fs_idx)))
+    elif frame.arbitration_id == command.frame_id and len(frame.data) == command.dlc:
+        values, _, ok = command.decode(bytes(frame.data))
+        modes.append((frame.timestamp, int(values[mode_idx])))
+law_mode = max((m for _, m in modes if m not in (registry.ControllerMode.INIT, registry.ControllerMode.FAILSAFE,
+                                                  registry.ControllerMode.SHUTDOWN)), default=None)
+seq = [m for _, m in modes]
+first_law = seq.index(law_mode) if law_mode is not None else None
+went_failsafe = first_law is not None and registry.ControllerMode.FAILSAFE in seq[first_law:]
+recovered = False
+if went_failsafe:
+    fs_at = seq.index(registry.ControllerMode.FAILSAFE, first_law)
+    recovered = law_mode in seq[fs_at:]
+flagged = any(f for _, f in flags)
+if not (went_failsafe and flagged):
+    problems.append(f"dropped SensorAccel: no fail-safe seen (mode FAILSAFE after the law ran: {went_failsafe}, "
+                    f"CornerFailSafe flags: {flagged})")
+elif not recovered:
+    problems.append("dropped SensorAccel: the daemon did not leave fail-safe after the drop")
+print(f"[guest-bench] dropped SensorAccel: commands went FAILSAFE {went_failsafe}, status flags {flagged}, "
+      f"recovered to mode {law_mode}: {recovered}")
 
 # --- measured figures (emulated guest: sizes only, not performance)
 loop = run["loop"]
