@@ -37,6 +37,41 @@ def _line(name: str, value: str, target: str, ok: bool | None) -> str:
     return f"{name:<42}{value:>16}  {target:<14}{verdict}"
 
 
+def core_processing_us(n_sets: int = 10_000) -> tuple[float, float, float]:
+    """Bus-free: the daemon's Controller.process on the frame that completes a sample set, p50/p99/max (us).
+
+    What the daemon's own code costs per sample set (supervision, firmware step, encoding),
+    without the transport's send, on the same machine as the bench.
+    """
+    import time
+
+    import can
+    import numpy as np
+
+    from affosmc.daemon.loop import controller_from_settings
+    from affosmc.daemon.settings import parse_settings
+    from affosmc.dbc import registry
+    from affosmc.dbc.codec import FrameCodec
+
+    ctl = controller_from_settings(parse_settings({"bus": {"interface": "virtual", "channel": "bench"}}))
+    acc, stroke = FrameCodec(registry.SENSOR_ACCEL), FrameCodec(registry.SENSOR_STROKE)
+    rng = np.random.default_rng(0)
+    times = np.empty(n_sets)
+    for n in range(n_sets + 500):
+        t = n * acc.cycle_time_s
+        a = can.Message(arbitration_id=acc.frame_id, data=acc.encode(rng.normal(0, 1, 4), n), timestamp=t,
+                        is_extended_id=False)
+        s = can.Message(arbitration_id=stroke.frame_id, data=stroke.encode(rng.normal(0, 0.005, 4), n),
+                        timestamp=t, is_extended_id=False)
+        ctl.process(t, a)
+        t0 = time.perf_counter()
+        ctl.process(t, s)
+        if n >= 500:  # after warm-up
+            times[n - 500] = time.perf_counter() - t0
+    us = times * 1e6
+    return float(np.percentile(us, 50)), float(np.percentile(us, 99)), float(us.max())
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=60.0, help="scenario seconds (default 60)")
@@ -59,6 +94,9 @@ def main(argv: list[str] | None = None) -> int:
         print(_line("daemon latency p50 [us]", f"{lp['latency_p50_us']:.0f}", "", None))
         print(_line("daemon latency p99 [us]", f"{p99:.0f}", f"<= {TARGET_P99_US:.0f}", p99 <= TARGET_P99_US))
         print(_line("daemon latency max [us]", f"{lp['latency_max_us']:.0f}", "", None))
+        print(_line("  of it in the daemon (recv -> sent) p50 [us]", f"{st.get('processing_p50_us', 0):.0f}", "", None))
+        print(_line("  of it in the daemon (recv -> sent) p99 [us]", f"{st.get('processing_p99_us', 0):.0f}",
+                    f"<= {TARGET_P99_US:.0f}", st.get("processing_p99_us", 0) <= TARGET_P99_US))
         print(_line("command period jitter p99 [us]", f"{lp['period_jitter_p99_us']:.0f}", "", None))
         missed = int(lp["samples_missed"] or 0)
         print(_line("sample sets missed at 500 Hz", f"{missed} of {lp['samples']}", f"{TARGET_MISSED}",
@@ -75,6 +113,11 @@ def main(argv: list[str] | None = None) -> int:
         print(_line("bus load measured [%]", f"{r.analysis.busload_percent:.2f}" if r.analysis else "-", "<= 40",
                     bool(r.analysis and (r.analysis.busload_percent or 0) <= 40.0)))
     codec_tick, cantools_tick, e2e_tick = bench_codec.make_ticks()
+    c50, c99, cmax = core_processing_us()
+    print(_line("daemon core per sample set, bus-free p50 [us]", f"{c50:.1f}", "", None))
+    print(_line("daemon core per sample set, bus-free p99 [us]", f"{c99:.1f}", f"<= {TARGET_P99_US:.0f}",
+                c99 <= TARGET_P99_US))
+    print(_line("daemon core per sample set, bus-free max [us]", f"{cmax:.1f}", "", None))
     t_codec = bench_codec.per_tick_s(codec_tick, args.ticks)
     t_ct = bench_codec.per_tick_s(cantools_tick, args.ticks)
     t_e2e = bench_codec.per_tick_s(e2e_tick, args.ticks)

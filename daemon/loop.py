@@ -268,11 +268,13 @@ class Stats:
     cpu_start_s: float = field(default_factory=time.process_time)
     loops: int = 0
     latency_s: Window = field(default_factory=Window)  # last sensor frame timestamp -> command sent
+    processing_s: Window = field(default_factory=Window)  # frame out of recv() -> command sent (in-process)
     jitter_s: Window = field(default_factory=Window)  # |interval between sensor-driven commands - period|
     last_command_s: float | None = None  # monotonic time of the last sensor-driven command
 
-    def add_command(self, now_s: float, latency_s: float, period_s: float) -> None:
+    def add_command(self, now_s: float, latency_s: float, period_s: float, processing_s: float = 0.0) -> None:
         self.latency_s.add(latency_s)
+        self.processing_s.add(processing_s)
         if self.last_command_s is not None:
             self.jitter_s.add(abs(now_s - self.last_command_s - period_s))
         self.last_command_s = now_s
@@ -292,6 +294,9 @@ class Stats:
             "latency_p50_us": self.latency_s.percentile(50) * 1e6,
             "latency_p99_us": self.latency_s.percentile(99) * 1e6,
             "latency_max_us": self.latency_s.maximum * 1e6,
+            "processing_p50_us": self.processing_s.percentile(50) * 1e6,
+            "processing_p99_us": self.processing_s.percentile(99) * 1e6,
+            "processing_max_us": self.processing_s.maximum * 1e6,
             "period_jitter_p99_us": self.jitter_s.percentile(99) * 1e6,
             "period_jitter_max_us": self.jitter_s.maximum * 1e6,
             "sensor_timeouts": sup.sensor_timeouts,
@@ -422,7 +427,7 @@ def run(bus: can.BusABC, ctl: Controller, options: RunOptions | None = None, sto
                     _send(bus, out)
                 if frames and frames[0].arbitration_id == ctl.cmd.frame_id:
                     latency = time.time() - ctl.sup.set_timestamp
-                    stats.add_command(now, latency, ctl.command_period_s)
+                    stats.add_command(now, latency, ctl.command_period_s, time.perf_counter() - t0)
                     if latency > ctl.period_s:
                         ctl.overruns += 1
             for out in ctl.tick(now):
