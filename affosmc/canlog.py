@@ -133,7 +133,11 @@ class Recorder:
     def __init__(self, bus_config: dict[str, Any], path: str | Path, channel: str = DEFAULT_CHANNEL) -> None:
         self.path = Path(path)
         self.bus = can.Bus(**bus_config)
-        self.writer = can.CanutilsLogWriter(str(self.path), channel=channel)
+        try:
+            self.writer = can.CanutilsLogWriter(str(self.path), channel=channel)
+        except BaseException:
+            self.bus.shutdown()  # a log that cannot be written must not leave the bus open
+            raise
         self.listener = _ChannelWriter(self.writer, channel)
         self.notifier = can.Notifier(self.bus, [self.listener], timeout=0.1)
 

@@ -131,12 +131,15 @@ def replay(frames: list[can.Message], settings: dict[str, Any], lookahead: int =
     law_mode = int(LAW_MODES[settings["controller"]["law"]])
     result = ReplayResult(law=settings["controller"]["law"])
     t0 = float(frames[0].timestamp) if frames else 0.0
+    time_scale = float(settings.get("run", {}).get("time_scale", 1.0) or 1.0)
     logged: list[tuple[float, bytes]] = []
     produced: list[tuple[float, bytes]] = []
     for msg in frames:
         if msg.is_error_frame or msg.is_remote_frame:
             continue
-        t = float(msg.timestamp) - t0  # log time from its first frame: full float precision
+        # log time from its first frame (full float precision), on the daemon's clock: a run in
+        # slow motion (run.time_scale) had its timeouts on the slowed clock
+        t = (float(msg.timestamp) - t0) / time_scale
         if msg.arbitration_id == codec.frame_id:
             logged.append((t, bytes(msg.data)))
         if msg.arbitration_id in own:

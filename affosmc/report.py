@@ -197,9 +197,17 @@ def analyse_file(path: str | Path) -> LogAnalysis:
 # --------------------------------------------------------------------------------------------------
 
 
-def sample_index(counter: np.ndarray) -> np.ndarray:
-    """Sample-set number of each frame from its unwrapped counter (first = 0, a repeat keeps its number)."""
+def sample_index(counter: np.ndarray, t_s: np.ndarray | None = None, period_s: float = 0.0) -> np.ndarray:
+    """Sample-set number of each frame from its unwrapped counter (first = 0, a repeat keeps its number).
+
+    The counter alone wraps every 16 sets, so a gap of 16 or more frames would vanish; with the
+    frames' times ``t_s`` and the (wall) sample period, each step is the counter step mod 16
+    nearest the time step.
+    """
     delta = np.diff(counter.astype(np.int64)) % COUNTER_MODULO
+    if t_s is not None and period_s > 0.0 and delta.size:
+        coarse = np.diff(np.asarray(t_s, dtype=float)) / period_s
+        delta = delta + COUNTER_MODULO * np.maximum(np.round((coarse - delta) / COUNTER_MODULO), 0).astype(np.int64)
     return np.concatenate([[0], np.cumsum(delta)]).astype(np.int64)
 
 
@@ -323,8 +331,8 @@ def log_trace(analysis: LogAnalysis, truth: Truth | None = None, controller: str
     if acc.t_s.size < 10 or stroke.t_s.size < 10:
         raise ValueError("the log holds fewer than 10 valid SensorAccel/SensorStroke frames")
     period = registry.spec(registry.SENSOR_ACCEL).cycle_time_s
-    ia = sample_index(acc.counter)
-    istr = sample_index(stroke.counter)
+    ia = sample_index(acc.counter, acc.t_s, period * time_scale)
+    istr = sample_index(stroke.counter, stroke.t_s, period * time_scale)
     # align the stroke stream to the accel stream: the first stroke frame pairs with the accel frame
     # of the same counter nearest in time
     j = int(np.argmin(np.abs(acc.t_s - stroke.t_s[0]) + 1e3 * (acc.counter != stroke.counter[0])))

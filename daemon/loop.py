@@ -170,8 +170,12 @@ class Controller:
         v[self._st_reject] = self.sup.rejected_total % 65536
         v[self._st_looptime] = min(self.loop_time_max_s, self.status.max_si[self._st_looptime])
         self.loop_time_max_s = 0.0
-        self._ref_values[:] = np.nan_to_num(self.out[:, L.OUT_REF_ACCEL_MPS2])
-        self._err_values[:] = np.nan_to_num(self.out[:, L.OUT_ERROR_MPS2])
+        if self.sup.sensors_lost():  # no step has run since: nothing current to report
+            self._ref_values[:] = 0.0
+            self._err_values[:] = 0.0
+        else:
+            self._ref_values[:] = np.nan_to_num(self.out[:, L.OUT_REF_ACCEL_MPS2])
+            self._err_values[:] = np.nan_to_num(self.out[:, L.OUT_ERROR_MPS2])
         frames = [
             _message(self.status, self.status.encode(v, self.status_counter)),
             _message(self.diag_ref, self.diag_ref.encode(self._ref_values, self.diag_counter)),
@@ -207,7 +211,6 @@ class Controller:
             return []
         out: list[can.Message] = []
         if self.last_command_s is None or now_s - self.last_command_s >= self.command_period_s:
-            sup.valid[:] = 0.0
             self.steps[:] = self.failsafe_step
             out.append(self.failsafe_frame(now_s, self.current_mode()))
             self.failsafe_commands += 1
@@ -223,15 +226,15 @@ def controller_from_settings(settings: Mapping[str, Any]) -> Controller:
 
     law = settings["controller"]["law"]
     params = controller_params(settings)
-    db = None
-    try:
-        if settings.get("dbc"):
-            db = registry.load_file(settings["dbc"])
-        return Controller(params, law, SupervisionConfig.from_settings(settings["supervision"]),
-                          settings["failsafe_step"], db)
+    supervision = SupervisionConfig.from_settings(settings["supervision"])
+    if not settings.get("dbc"):
+        return Controller(params, law, supervision, settings["failsafe_step"], None)
+    try:  # a user's DBC: anything wrong with it is a configuration error, not a crash
+        db = registry.load_file(settings["dbc"])
+        return Controller(params, law, supervision, settings["failsafe_step"], db)
     except Exception as exc:  # cantools parse errors, missing messages/signals/attributes
         what = f"missing {exc}" if isinstance(exc, KeyError) else str(exc)
-        raise ConfigError("dbc", f"{settings.get('dbc') or 'packaged DBC'}: unusable: {what}") from exc
+        raise ConfigError("dbc", f"{settings['dbc']}: unusable: {what}") from exc
 
 
 # --- statistics ---------------------------------------------------------------------------
@@ -400,8 +403,10 @@ def run(bus: can.BusABC, ctl: Controller, options: RunOptions | None = None, sto
         return wall0 + (time.monotonic() - wall0) / opt.time_scale
 
     start = clock()
-    next_stats = start + opt.stats_interval_s
-    next_watchdog = start
+    # Watchdog pings, stats lines and warnings are about the process, not the controller: they
+    # run on wall time even in slow motion (WATCHDOG_USEC is wall time).
+    next_stats = wall0 + opt.stats_interval_s
+    next_watchdog = wall0
     last_key: tuple[object, ...] = ()
     was_lost = False
     rejected_seen = 0
@@ -427,28 +432,31 @@ def run(bus: can.BusABC, ctl: Controller, options: RunOptions | None = None, sto
                     _send(bus, out)
                 if frames and frames[0].arbitration_id == ctl.cmd.frame_id:
                     latency = time.time() - ctl.sup.set_timestamp
-                    stats.add_command(now, latency, ctl.command_period_s, time.perf_counter() - t0)
-                    if latency > ctl.period_s:
+                    processing = time.perf_counter() - t0
+                    stats.add_command(now, latency, ctl.command_period_s, processing)
+                    if processing > ctl.period_s:  # the loop itself took longer than a sample period
                         ctl.overruns += 1
             for out in ctl.tick(now):
                 _send(bus, out)
+            wall = time.monotonic()
             if ctl.sup.rejected_total != rejected_seen:
                 rejected_seen = ctl.sup.rejected_total
-                warn.warning(now, "rejected", f"frames rejected: {_rejects(ctl)}")
+                warn.warning(wall, "rejected", f"frames rejected: {_rejects(ctl)}")
             lost = ctl.sup.sensors_lost() and ctl.ever_valid
             if lost and not was_lost:  # one warning per loss event, rate-limited
-                warn.warning(now, "lost", "sensor frames lost: all corners fail-safe")
+                warn.warning(wall, "lost", "sensor frames lost: all corners fail-safe")
             was_lost = lost
-            if opt.watchdog is not None and now >= next_watchdog:
+            if opt.watchdog is not None and wall >= next_watchdog:
                 opt.watchdog()
-                next_watchdog = now + opt.watchdog_interval_s
-            key = (ctl.current_mode(), ctl.sup.sensors_lost(), ctl.sup.valid.tobytes())
-            if opt.status is not None and key != last_key:
-                opt.status(_fault_summary(ctl))
-                last_key = key
-            if now >= next_stats:
+                next_watchdog = wall + opt.watchdog_interval_s
+            if opt.status is not None:
+                key = (ctl.current_mode(), lost, ctl.sup.valid_mask())
+                if key != last_key:
+                    opt.status(_fault_summary(ctl))
+                    last_key = key
+            if wall >= next_stats:
                 LOG.info("%s", stats.line(ctl))
-                next_stats = now + opt.stats_interval_s
+                next_stats = wall + opt.stats_interval_s
         if stop.requested:
             LOG.info("%s: stopping", stop.signal_name)
     finally:

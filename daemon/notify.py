@@ -2,8 +2,9 @@
 
 ``notify("READY=1")`` sends one datagram to the AF_UNIX socket named by ``NOTIFY_SOCKET``
 (a path, or an abstract name written with a leading ``@``). Without ``NOTIFY_SOCKET``
-(not started by systemd) every call is a no-op. Errors are logged once and never raised:
-the controller must keep running when the service manager is away.
+(not started by systemd) every call is a no-op. Errors are logged once per run of failures,
+retried on the next call and never raised: the controller must keep running when the service
+manager is away, and its watchdog pings must resume when it is back.
 """
 
 from __future__ import annotations
@@ -26,7 +27,7 @@ class Notifier:
             address = "\0" + address[1:]
         self.address = address
         self._sock: socket.socket | None = None
-        self._failed = False
+        self._failures = 0  # consecutive failed sends; logged on the first, retried always
         self.watchdog_usec = _int(env.get("WATCHDOG_USEC"))
         watchdog_pid = _int(env.get("WATCHDOG_PID"))
         if watchdog_pid and watchdog_pid != os.getpid():
@@ -43,17 +44,25 @@ class Notifier:
 
     def notify(self, state: str) -> bool:
         """Send ``state`` (e.g. ``"READY=1"``, ``"STATUS=..."``); True when sent."""
-        if not self.address or self._failed:
+        if not self.address:
             return False
         try:
             if self._sock is None:
-                self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+                # non-blocking: a full queue at the service manager never stalls the control loop
+                self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC
+                                           | socket.SOCK_NONBLOCK)
             self._sock.sendto(state.encode("utf-8", "replace"), self.address)
-            return True
         except OSError as exc:
-            self._failed = True
-            LOG.warning("sd_notify to %r failed, notifications off: %s", self.address, exc)
+            # A transient error (queue full, manager re-executing) must not end the watchdog
+            # pings for good: log the first failure of a run of them, and try again next time.
+            if self._failures == 0:
+                LOG.warning("sd_notify to %r failed (will retry): %s", self.address, exc)
+            self._failures += 1
             return False
+        if self._failures:
+            LOG.info("sd_notify to %r works again after %d failed sends", self.address, self._failures)
+            self._failures = 0
+        return True
 
     def ready(self) -> None:
         self.notify("READY=1")

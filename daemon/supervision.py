@@ -124,6 +124,9 @@ class Supervisor:
         self.actuator_timeouts = 0
         self.rejected = dict.fromkeys(CAUSES, 0)
         self._paired_counter = -1  # counter already delivered as a sample set
+        # Corner order of the sensor payloads, by signal name (a custom DBC may order them otherwise).
+        self._accel_idx = np.array([self.accel.codec.index(s) for s in registry.corner_signals(registry.BODY_ACCEL)])
+        self._stroke_idx = np.array([self.stroke.codec.index(s) for s in registry.corner_signals(registry.STROKE)])
         # Actuators.
         a = self.status.codec
         self._act_step_idx = [a.index(s) for s in registry.corner_signals(registry.ACTUAL_STEP)]
@@ -159,6 +162,7 @@ class Supervisor:
                 stream.checker.reset()  # the first frame after a timeout starts a new sequence
                 self.sensor_timeouts += 1
                 self.set_counter = -1
+                self._paired_counter = -1  # the first set after the timeout pairs whatever its counter
                 self._invalidate_all()
                 LOG.debug("%s timed out at %.6f s", stream.codec.name, now_s)
         st = self.status
@@ -167,6 +171,10 @@ class Supervisor:
             st.checker.reset()
             self.actuator_timeouts += 1
             self.actual_step[:] = -1.0
+
+    def valid_mask(self) -> int:
+        """The corners' validity as bits (bit k = corner k valid)."""
+        return sum(1 << k for k in range(N_CORNERS) if self.valid[k])
 
     def _invalidate_all(self) -> None:
         self.good_run[:] = 0
@@ -242,8 +250,8 @@ class Supervisor:
 
     def _judge_corners(self) -> None:
         c = self.config
-        self.accel_mps2[:] = self.accel.values
-        self.stroke_m[:] = self.stroke.values
+        self.accel_mps2[:] = self.accel.values[self._accel_idx]
+        self.stroke_m[:] = self.stroke.values[self._stroke_idx]
         for k in range(N_CORNERS):
             a = self.accel_mps2[k]
             s = self.stroke_m[k]

@@ -256,6 +256,9 @@ def step(t_s: float, dt_s: float, inputs: np.ndarray, params: np.ndarray,
             out[k, OUT_REF_ACCEL_MPS2] = 0.0
             out[k, OUT_ERROR_MPS2] = 0.0
             out[k, OUT_ACTIVE_FORCE_N] = 0.0
+            out[k, OUT_SIGMA_MPS2] = 0.0
+            out[k, OUT_SDOT_MPS] = 0.0
+            out[k, OUT_ZDOT_MPS] = 0.0
             if state[k, S_INIT] == 1.0:
                 state[k, S_INIT] = 2.0
             state[k, S_STEP] = step_fs

@@ -126,3 +126,13 @@ def test_parse_line_forms() -> None:
 def test_read_log_counts_lines() -> None:
     contents = read_log(LOG_FILE)
     assert contents.lines == len(contents.frames) + len(contents.bad_lines)
+
+
+def test_sample_index_survives_gaps_longer_than_the_counter() -> None:
+    from affosmc.report import sample_index
+
+    counter = np.arange(100) % 16
+    keep = np.r_[0:30, 55:100]  # 25 frames dropped: more than one counter cycle
+    idx = sample_index(counter[keep], keep * 0.002, 0.002)
+    np.testing.assert_array_equal(idx, keep)
+    np.testing.assert_array_equal(sample_index(np.array([3, 4, 4, 5])), [0, 1, 1, 2])  # a repeat keeps its number

@@ -121,3 +121,19 @@ def test_duration_stops_with_exit_0(tmp_path: pathlib.Path) -> None:
     assert proc.returncode == 0, err
     assert lines[0] == "READY=1" and lines[-1] == "STOPPING=1"
     assert "stats: mode" in err
+
+
+def test_notify_retries_after_a_failure(tmp_path: pathlib.Path) -> None:
+    from affosmc.daemon.notify import Notifier
+
+    path = tmp_path / "notify.sock"
+    n = Notifier({"NOTIFY_SOCKET": str(path)})
+    assert not n.notify("WATCHDOG=1")  # nobody listening yet: a failure, not the end
+    server = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    server.bind(str(path))
+    try:
+        assert n.notify("WATCHDOG=1")
+        assert server.recv(64) == b"WATCHDOG=1"
+    finally:
+        server.close()
+        n.close()

@@ -174,3 +174,23 @@ def test_actuator_status_and_timeout() -> None:
 
 def test_frame_ids_for_filters() -> None:
     assert set(make().frame_ids) == {ACC.frame_id, STR.frame_id, STAT.frame_id}
+
+
+def test_after_a_timeout_a_set_with_the_last_counter_pairs_again() -> None:
+    sup = make(recover=1)
+    assert sample_set(sup, 5)
+    sup.update(1.0)  # both streams time out
+    assert sup.sensors_lost()
+    # the sensors come back with the same counter value as the last set before the loss
+    assert sample_set(sup, 5, t_s=1.001)
+    assert sup.valid.tolist() == [1.0] * 4
+
+
+def test_corners_read_by_signal_name() -> None:
+    sup = make(recover=1)
+    now = 0.0
+    sup.feed(now, frame(ACC, [0.1, 0.2, 0.3, 0.4], 0))
+    assert sup.feed(now, frame(STR, [0.001, 0.002, 0.003, 0.004], 0))
+    assert sup.accel_mps2.tolist() == pytest.approx([0.1, 0.2, 0.3, 0.4], abs=0.005)
+    assert sup.stroke_m.tolist() == pytest.approx([0.001, 0.002, 0.003, 0.004], abs=3e-5)
+    assert sup.valid_mask() == 0b1111
