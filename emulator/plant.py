@@ -19,7 +19,7 @@ import numpy as np
 from numba import njit
 
 from affosmc.emulator.road import road_at_wheel
-from affosmc.firmware_model.damper_map import MAP_FORCE_N, MAP_SPEED_MPS, STEP_MAX
+from affosmc.firmware_model.damper_map import STEP_MAX, phi
 from affosmc.vehicle import GRAVITY_MPS2, axle, curb, number, per_corner
 from affosmc.vehicle import load_vehicle as load_vehicle  # re-exported: the plant's users load the car here
 from affosmc.vehicle import nominal_corner_params as nominal_corner_params
@@ -81,27 +81,6 @@ CORNERS = ("FL", "FR", "RL", "RR")
 
 
 # ---- fast Table 2 map (same values as firmware_model.damper_map.phi) ----
-# Every breakpoint of the map is a multiple of 0.01 m/s, so a 0.01 m/s cell lies inside one
-# segment: the segment index is a table look-up instead of a search.
-_SEG_CELL_MPS = 0.01
-
-
-def _segment_lut() -> np.ndarray:
-    sp = MAP_SPEED_MPS
-    n_cells = round((sp[-1] - sp[0]) / _SEG_CELL_MPS)
-    lut = np.empty(n_cells, dtype=np.int64)
-    for c in range(n_cells):
-        mid = sp[0] + (c + 0.5) * _SEG_CELL_MPS
-        lut[c] = min(max(int(np.searchsorted(sp, mid)) - 1, 0), sp.size - 2)
-    return lut
-
-
-_SEG_LUT = _segment_lut()
-_SEG_V0 = float(MAP_SPEED_MPS[0])
-_MAP_SPEED = MAP_SPEED_MPS.copy()
-_MAP_FORCE = MAP_FORCE_N.copy()
-
-
 @njit(cache=True, inline="always")
 def _tanh(a: float) -> float:
     """tanh (exact to rounding), cheaper than libm's for the friction term."""
@@ -111,22 +90,6 @@ def _tanh(a: float) -> float:
         return -1.0
     e = math.exp(2.0 * a)
     return (e - 1.0) / (e + 1.0)
-
-
-@njit(cache=True, error_model="numpy")
-def damper_map_force(step: float, v_mps: float) -> float:
-    """Table 2 force (N) at a fractional step and piston speed; equals damper_map.phi."""
-    s = min(max(step, 0.0), float(STEP_MAX))
-    k = min(int(s), STEP_MAX - 1)
-    a = s - k
-    c = int((v_mps - _SEG_V0) / _SEG_CELL_MPS) if v_mps > _SEG_V0 else 0
-    i = _SEG_LUT[min(c, _SEG_LUT.size - 1)]
-    sp = _MAP_SPEED
-    w = (v_mps - sp[i]) / (sp[i + 1] - sp[i])
-    f = _MAP_FORCE
-    lo = f[k, i] + w * (f[k, i + 1] - f[k, i])
-    hi = f[k + 1, i] + w * (f[k + 1, i + 1] - f[k + 1, i])
-    return lo + a * (hi - lo)
 
 
 # ------------------------------------------------------------------ parameters
@@ -289,7 +252,7 @@ def _deriv(t_s: float, x: np.ndarray, u: np.ndarray, p: np.ndarray, road: np.nda
         vb = vz + yi * vph - xi * vth
         r = p[P_R + i]
         v = r * (vb - vw)
-        fd = p[P_GAIN + i] * damper_map_force(x[X_VALVE + i], v) + p[P_FC + i] * _tanh(v / veps)
+        fd = p[P_GAIN + i] * phi(x[X_VALVE + i], v) + p[P_FC + i] * _tanh(v / veps)
         fs = p[P_KS + i] * d + p[P_KARB + i] * (d - dj) + r * fd + u[i, U_ACTIVE_N]
         zr, vr = road_at_wheel(road, i, t_s)
         fst = p[P_FT_STATIC + i]

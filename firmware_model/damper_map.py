@@ -65,25 +65,36 @@ def _build_map() -> tuple[np.ndarray, np.ndarray]:
 
 MAP_SPEED_MPS, MAP_FORCE_N = _build_map()
 
+# Every breakpoint of the map is a multiple of 0.01 m/s, so a 0.01 m/s cell lies inside one
+# segment: the segment of a speed is a table look-up instead of a search (the plant evaluates
+# the map four times per derivative).
+SEGMENT_CELL_MPS = 0.01
 
-@njit(cache=True)
-def _segment(v_mps: float) -> tuple[int, float]:
-    """Index i and weight w so that force = (1-w) F[i] + w F[i+1] (w may leave 0..1)."""
+
+def _segment_table() -> np.ndarray:
     sp = MAP_SPEED_MPS
-    n = sp.size
-    if v_mps <= sp[0]:
-        i = 0
-    elif v_mps >= sp[n - 1]:
-        i = n - 2
-    else:
-        i = 0
-        while sp[i + 1] < v_mps:
-            i += 1
+    n_cells = round((sp[-1] - sp[0]) / SEGMENT_CELL_MPS)
+    table = np.empty(n_cells, dtype=np.int64)
+    for c in range(n_cells):
+        mid = sp[0] + (c + 0.5) * SEGMENT_CELL_MPS
+        table[c] = min(max(int(np.searchsorted(sp, mid)) - 1, 0), sp.size - 2)
+    return table
+
+
+SEGMENT_OF_CELL = _segment_table()
+
+
+@njit(cache=True, error_model="numpy")
+def _segment(v_mps: float) -> tuple[int, float]:
+    """Index i and weight w so that force = (1-w) F[i] + w F[i+1] (w leaves 0..1 past +-1 m/s)."""
+    sp = MAP_SPEED_MPS
+    c = int((v_mps - sp[0]) / SEGMENT_CELL_MPS) if v_mps > sp[0] else 0
+    i = SEGMENT_OF_CELL[min(c, SEGMENT_OF_CELL.size - 1)]
     w = (v_mps - sp[i]) / (sp[i + 1] - sp[i])
     return i, w
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def phi(step: float, v_mps: float) -> float:
     """Damper force (N) at piston speed ``v_mps`` for a (possibly fractional) step 0..8."""
     s = min(max(step, 0.0), float(STEP_MAX))

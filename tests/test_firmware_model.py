@@ -69,6 +69,15 @@ def test_map_levels_and_odd_steps() -> None:
     assert MAP_FORCE_N.shape == (9, 19)
 
 
+def test_map_against_an_independent_interpolation() -> None:
+    rng = np.random.default_rng(3)
+    speeds = np.concatenate([rng.uniform(-0.99, 0.99, 2000), np.round(np.arange(-0.99, 1.0, 0.01), 2)])
+    for step_k in range(9):
+        ref = np.interp(speeds, MAP_SPEED_MPS, MAP_FORCE_N[step_k])
+        got = np.array([phi(float(step_k), float(v)) for v in speeds])
+        np.testing.assert_allclose(got, ref, atol=1e-9)
+
+
 def test_map_interpolation_and_extrapolation() -> None:
     # halfway between 0.1 and 0.2 m/s, level A
     assert phi(0.0, 0.15) == pytest.approx(0.5 * (42.4 + 67.3) * KGF_TO_N)

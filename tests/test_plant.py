@@ -9,7 +9,6 @@ import pytest
 
 from affosmc.emulator import plant as P
 from affosmc.emulator.road import flat_road, make_road
-from affosmc.firmware_model.damper_map import phi
 
 G = P.GRAVITY_MPS2
 VEH = P.load_vehicle()
@@ -103,14 +102,6 @@ def test_full_load_lowers_heave_frequency():
 
     ratio = heave(P.build_plant_params(VEH, load_kg=2000.0)) / heave(P.build_plant_params(VEH))
     assert 0.80 <= ratio <= 0.92  # paper §3.2: ~13 % shift from empty to full
-
-
-def test_fast_map_equals_table2_phi():
-    rng = np.random.default_rng(3)
-    speeds = np.concatenate([rng.uniform(-1.5, 1.5, 2000), np.round(np.arange(-1.1, 1.1, 0.01), 2)])
-    for v in speeds:
-        for s in (0.0, 0.5, 3.0, 4.25, 7.9, 8.0):
-            assert P.damper_map_force(s, v) == pytest.approx(phi(s, v), abs=1e-9)
 
 
 @pytest.mark.numerics
