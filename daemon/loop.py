@@ -32,17 +32,17 @@ import can
 import numpy as np
 from cantools.database.can import Database
 
-from affosmc.daemon.supervision import FOREIGN, N_CORNERS, SupervisionConfig, Supervisor
+from affosmc.daemon.supervision import FOREIGN, SupervisionConfig, Supervisor
 from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
 from affosmc.firmware_model import layout as L
 from affosmc.firmware_model import step as firmware_step
+from affosmc.firmware_model.damper_map import STEP_MAX as MAX_STEP
+from affosmc.firmware_model.layout import N_CORNERS
 
 LOG = logging.getLogger(__name__)
 
 EX_UNAVAILABLE = 69  # sysexits.h: the bus is not there or went away
-COMMAND_EVERY = 2  # a DamperCommand after every sample set with an even counter (4 ms)
-MAX_STEP = 8
 RECV_TIMEOUT_S = 0.001  # s, longest blocking receive, so timers and signals are served
 
 LAW_MODES: dict[str, registry.ControllerMode] = {
@@ -80,7 +80,10 @@ class Controller:
         self.diag_ref = FrameCodec(registry.CONTROLLER_DIAG_REF, db)
         self.diag_err = FrameCodec(registry.CONTROLLER_DIAG_ERR, db)
         self.period_s = self.sup.sample_period_s  # s, sensor sample period (2 ms)
-        self.command_period_s = COMMAND_EVERY * self.period_s  # s, command period while sensors flow
+        # A DamperCommand after every command_every-th sample set (the DBC's cycle times: every
+        # second one, 4 ms), chosen by the sample counter so the emulator and the simulator agree.
+        self.command_every = max(1, round(self.cmd.cycle_time_s / self.period_s))
+        self.command_period_s = self.command_every * self.period_s  # s, command period while sensors flow
         self.status_every = max(1, round(self.status.cycle_time_s / self.period_s))  # sample sets
         self._cmd_values = np.zeros(len(self.cmd.signals))
         self._status_values = np.zeros(len(self.status.signals))
@@ -197,7 +200,8 @@ class Controller:
         self.sample_index += sup.set_delta
         self._run_step(sup.set_delta * self.period_s)
         out: list[can.Message] = []
-        if sup.set_counter % COMMAND_EVERY == 0 or sup.set_delta >= COMMAND_EVERY:  # even, or an even one lost
+        every = self.command_every
+        if sup.set_counter % every == 0 or sup.set_delta >= every:  # a command set, or one was lost
             out.append(self.command_frame(now_s))
         if self.sample_index // self.status_every != prev_index // self.status_every:
             out.extend(self.status_frames(now_s))

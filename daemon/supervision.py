@@ -38,11 +38,11 @@ from cantools.database.can import Database
 from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
 from affosmc.dbc.e2e import COUNTER_MODULO, E2EStatus
+from affosmc.firmware_model.damper_map import STEP_MAX as MAX_STEP
+from affosmc.firmware_model.layout import N_CORNERS
 
 LOG = logging.getLogger(__name__)
 
-N_CORNERS = 4
-MAX_STEP = 8  # highest stepper position
 
 # Reject causes, in the order the stats print them.
 BAD_DLC = "bad_dlc"

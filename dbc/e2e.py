@@ -24,7 +24,7 @@ LOG = logging.getLogger(__name__)
 CRC8H2F_POLY = 0x2F
 CRC8H2F_INIT = 0xFF
 CRC8H2F_XOR_OUT = 0xFF
-COUNTER_MODULO = 16  # alive counter 0..15
+COUNTER_MODULO = registry.COUNTER_MODULO  # alive counter 0..15
 
 
 def _crc8h2f_table() -> bytes:

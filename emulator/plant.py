@@ -77,7 +77,6 @@ P_FT_STATIC = 48  # 4 static tyre loads (N)
 P_STROKE0 = 52  # 4 static stroke offsets vs curb ride height (m, <= 0 when loaded)
 N_P = 56
 
-CORNERS = ("FL", "FR", "RL", "RR")
 
 
 # ---- fast Table 2 map (same values as firmware_model.damper_map.phi) ----
