@@ -27,7 +27,7 @@ SILENCE_S = 0.3  # how long to wait to conclude that nothing is queued (vcan del
 
 
 def test_daemon_bus_filters_in_the_kernel() -> None:
-    wanted = Supervisor().frame_ids()
+    wanted = Supervisor().frame_ids
     daemon_bus = open_bus({"interface": "socketcan", "channel": CHANNEL}, wanted)
     other = can.Bus(interface="socketcan", channel=CHANNEL)
     try:
