@@ -73,11 +73,6 @@ def profile2_ok(payload: bytes | bytearray | memoryview, data_id: int) -> bool:
     return len(payload) >= 2 and payload[0] == profile2_crc(payload, data_id)
 
 
-def counter_of(payload: bytes | bytearray | memoryview) -> int:
-    """The profile-2 alive counter (low nibble of byte 1)."""
-    return payload[1] & 0x0F
-
-
 class E2EStatus(enum.IntEnum):
     """Reason code of one received frame; OK, OK_SOME_LOST and INITIAL are accepted frames."""
 

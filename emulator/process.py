@@ -326,6 +326,7 @@ class Emulator:
         self.settings = settings
         self.bus = bus
         self.core = core if core is not None else EmulatorCore(settings)
+        self._names_by_id = {c.frame_id: n for n, c in self.core.codecs.items()}  # for the sent counts
         self.time_scale = float(settings["time_scale"])
         self._wall0 = time.monotonic()
         self.pacing = self._new_pacing()
@@ -347,7 +348,7 @@ class Emulator:
 
     def send(self, frames: Iterable[Frame]) -> None:
         sent = self.core.counts.frames_sent
-        ids = {c.frame_id: n for n, c in self.core.codecs.items()}
+        ids = self._names_by_id
         for frame in frames:
             try:
                 self.bus.send(to_message(frame), timeout=0.0)

@@ -20,7 +20,7 @@ LAW_ACTIVE_SKYHOOK = 5  # offline reference only: ideal actuator f = c_sky * zdo
 IN_ACCEL_MPS2 = 0  # G-sensor: body vertical acceleration above the damper, gravity removed
 IN_STROKE_M = 1  # damper stroke from static ride height, + extension
 IN_VALID = 2  # 1.0 when the corner's sensor data is valid (bus supervision), else 0.0
-IN_ACTUAL_STEP = 3  # actuator's reported step (0..8), -1 when unknown
+IN_ACTUAL_STEP = 3  # actuator's reported step (0..8), -1 when unknown; carried, no law uses it yet
 N_IN = 4
 
 # Parameters, one row per corner.
