@@ -37,8 +37,8 @@ VCAN_NUMBA := NUMBA_CPU_NAME=generic NUMBA_CACHE_DIR=$(CURDIR)/$(VENV)/numba-cac
 test-vcan: $(STAMP)
 	tools/vcan-vm.sh setup
 	$(VCAN_NUMBA) $(PY) tests/socketcan/warm_numba.py
-	$(VCAN_NUMBA) $(VENV)/bin/affosmc bench --transport remote --controller affosmc --duration 5 \
-		--out $(VENV)/warm-bench > /dev/null
+	$(VCAN_NUMBA) $(VENV)/bin/affosmc bench --transport remote --controller affosmc --duration 5 --speed 20 \
+		--out $(VENV)/warm-bench > /dev/null || test $$? -eq 2  # 2: ran, off the simulator; only the cache matters
 	$(VCAN_NUMBA) tools/vcan-vm.sh run $(CURDIR) $(VENV)/bin/pytest -q -m socketcan
 	$(VCAN_NUMBA) tools/vcan-vm.sh run $(CURDIR) bash tests/socketcan/guest_bench.sh
 
