@@ -115,8 +115,11 @@ def _assert_recovery(msgs: list[Any], t_back: float) -> float:
     assert t_rec is not None, "the daemon did not leave FAILSAFE after the sensors came back"
     acc_t, str_t = H.timestamps(msgs, ACC), H.timestamps(msgs, STR)
     sets = H.sets_since_reset(acc_t, str_t, t_rec, t_back - H.EPS_S, SENSOR_TIMEOUT_S)
-    # never before the good run is complete; then at the next even-counter set (+1), +2 for pairing
-    assert RECOVER <= sets <= RECOVER + 3, f"recovered after {sets} good sample sets"
+    # Never before the good run is complete (the safety property); then at the next even-counter
+    # set (+1), +2 for pairing. The sets are counted on the hub's clock, so sets stamped while the
+    # daemon was descheduled count too: the same scheduling margin as every bus-time bound.
+    late_sets = round(MARGIN_S / H.PERIOD_S)
+    assert RECOVER <= sets <= RECOVER + 3 + late_sets, f"recovered after {sets} good sample sets"
     between = (cmd.t_s > t_back) & (cmd.t_s < t_rec)
     assert np.all(cmd.col(registry.CTRL_MODE)[between] == int(MODE.FAILSAFE))
     st = H.decode(msgs, STATUS)
