@@ -66,13 +66,17 @@ COLD_START = ("from affosmc.sim import Scenario, simulate; "
               "simulate('affosmc', 20.0, Scenario(duration_s=1.0, settle_s=0.2))")
 
 
-def sim_speed(duration_s: float) -> float:
+def sim_speed(duration_s: float, repeats: int = 5) -> float:
+    """Simulated seconds per wall second, median of ``repeats`` runs after a warm-up run."""
     from affosmc.sim import Scenario, simulate
 
     simulate("affosmc", 20.0, Scenario(duration_s=5.0))  # JIT warm-up (or cache load)
-    t0 = time.perf_counter()
-    simulate("affosmc", 20.0, Scenario(duration_s=duration_s))
-    return duration_s / (time.perf_counter() - t0)
+    speeds = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        simulate("affosmc", 20.0, Scenario(duration_s=duration_s))
+        speeds.append(duration_s / (time.perf_counter() - t0))
+    return float(np.median(speeds))
 
 
 def scipy_speed(duration_s: float) -> tuple[float, float]:
@@ -132,7 +136,7 @@ def main(argv: list[str] | None = None) -> int:
     py_call, _ = step_timing(2000, disable_jit=True)
 
     print(f"{'figure':58s} {'measured':>12s} {'target':>10s}")
-    label = f"affosmc sim, AFFOSMC, one {args.duration:g} s scenario (x real time)"
+    label = f"affosmc sim, AFFOSMC, {args.duration:g} s scenario, median of 5 (x real time)"
     print(f"{label:58s} {speed:12.0f} {'>= 500':>10s}")
     print(f"{'cold start, empty numba cache (s)':58s} {cold:12.2f}")
     print(f"{'second process, cache=True (s)':58s} {warm:12.2f} {'':>10s}  ratio {cold / warm:.1f}x")
