@@ -49,6 +49,7 @@ PLANTS: dict[str, dict[str, float]] = {
 TUNING_PLANTS = ("nominal", "mismatched")  # the tuner's grid; evaluations add "heavy"
 PASSIVE = ("passive-soft", "passive-medium", "passive-hard")
 REFERENCE = "active-skyhook"
+BOUND = "ideal-semi-active"  # the passivity bound: what an ideal continuous semi-active damper closes
 CACHE = Path(os.environ.get("POLICY_GRID_CACHE", "/tmp/policy_grid_refs.json"))
 _VEHICLE: dict[str, Any] | None = None
 
@@ -92,7 +93,7 @@ def references(grid: list[tuple[str, float, str]], seeds: Sequence[int], duratio
     cache: dict[str, dict[str, Any]] = json.loads(CACHE.read_text()) if CACHE.exists() else {}
     jobs: list[tuple[str, dict[str, float], str, float, str, int, float]] = [
         (law, {}, r, s, p, seed, duration) for (r, s, p) in grid for seed in seeds
-            for law in (*PASSIVE, REFERENCE) if _key(law, r, s, p, seed, duration) not in cache]
+            for law in (*PASSIVE, REFERENCE, BOUND) if _key(law, r, s, p, seed, duration) not in cache]
     for job, res in zip(jobs, pool.map(run_one, jobs, chunksize=4), strict=True):
         cache[_key(job[0], *job[2:])] = res
     if jobs:
@@ -113,7 +114,7 @@ def evaluate(law: str, gains: dict[str, float], grid: list[tuple[str, float, str
         for seed in seeds:
             res = results[i]
             i += 1
-            ref = {name: refs[_key(name, r, s, p, seed, duration)] for name in (*PASSIVE, REFERENCE)}
+            ref = {name: refs[_key(name, r, s, p, seed, duration)] for name in (*PASSIVE, REFERENCE, BOUND)}
             best = min(PASSIVE, key=lambda n: ref[n]["av"])
             bp = ref[best]
             act = ref[REFERENCE]["av"]
@@ -122,13 +123,14 @@ def evaluate(law: str, gains: dict[str, float], grid: list[tuple[str, float, str
                 "heave": res["heave"] / bp["heave"], "roll": res["roll"] / bp["roll"],
                 "pitch": res["pitch"] / bp["pitch"], "wk": res["wk"] / bp["wk"],
                 "gap_av": (bp["av"] - res["av"]) / (bp["av"] - act) if bp["av"] > act else float("nan"),
+                "gap_bound": (bp["av"] - ref[BOUND]["av"]) / (bp["av"] - act) if bp["av"] > act else float("nan"),
                 "travel": res["travel_max"] / ref["passive-soft"]["travel_max"],
                 "tyre": res["tyre"] / bp["tyre"],
                 "steps": res["steps"], "best": best,
             })
         cell: dict[str, Any] = {"road": r, "speed": s, "plant": p,
                                 "best": max({row["best"] for row in rows}, key=[row["best"] for row in rows].count)}
-        for k in ("av", "heave", "roll", "pitch", "wk", "gap_av", "travel", "tyre", "steps"):
+        for k in ("av", "heave", "roll", "pitch", "wk", "gap_av", "gap_bound", "travel", "tyre", "steps"):
             vals = np.array([row[k] for row in rows])
             cell[k] = float(np.mean(vals))
             cell[k + "_sd"] = float(np.std(vals, ddof=1)) if len(vals) > 1 else 0.0
@@ -136,8 +138,24 @@ def evaluate(law: str, gains: dict[str, float], grid: list[tuple[str, float, str
     av = np.array([c["av"] for c in per_cell])
     pen = 5.0 * sum(max(0.0, c["travel"] - 1.0) + max(0.0, c["tyre"] - 1.05) for c in per_cell)
     j = float(np.mean(av) + 2.0 * max(0.0, float(np.max(av)) - 1.0) + pen)
-    return {"law": law, "gains": gains, "J": j, "mean_av": float(np.mean(av)), "worst_av": float(np.max(av)),
-            "penalties": pen, "cells": per_cell}
+    return {"law": law, "gains": gains, "J": j, "J_targets": targets_j(per_cell), "mean_av": float(np.mean(av)),
+            "worst_av": float(np.max(av)), "penalties": pen, "cells": per_cell}
+
+
+def targets_j(per_cell: Sequence[dict[str, Any]]) -> float:
+    """The robust objective with the issue's per-cell constraints as penalties (lower is better).
+
+        J_t = mean_c a_v + 2 max(0, worst_c a_v - 1) + 2 sum_c max(0, a_v - 1)
+              + 5 sum_c [max(0, worst part - 1.02) + max(0, tyre - 1.05) + max(0, travel - 1)]
+
+    (every ratio to the cell's best passive setting; travel to passive soft's). A cell 1 % beyond
+    a constraint costs as much as 5 % of the mean a_v ratio: the constraints dominate.
+    """
+    av = np.array([c["av"] for c in per_cell])
+    excess = sum(max(0.0, max(c[k] for k in ("heave", "roll", "pitch", "wk")) - 1.02)
+                 + max(0.0, c["tyre"] - 1.05) + max(0.0, c["travel"] - 1.0) for c in per_cell)
+    return float(np.mean(av) + 2.0 * max(0.0, float(np.max(av)) - 1.0) + 2.0 * float(np.sum(np.maximum(av - 1.0, 0.0)))
+                 + 5.0 * excess)
 
 
 def format_cells(summary: dict[str, Any]) -> str:

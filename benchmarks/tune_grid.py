@@ -1,10 +1,20 @@
-"""Random search of a law's gains and command policy on the grid (issue #10, section 4).
+"""Search of a law's gains and command policy on the grid (issue #10, section 4).
 
-Scores each draw with ``policy_grid.evaluate`` (robust J: mean a_v ratio over the cells plus a
-penalty on the worst cell and on travel / tyre-load violations) on *tuning* seeds, which are
-disjoint from the evaluation seeds (1-8). Appends one JSON line per draw to ``--record``.
+Scores each draw with ``policy_grid.evaluate`` on *tuning* seeds, which are disjoint from the
+evaluation seeds (1-8). Appends one JSON line per draw to ``--record``. Two searches:
+
+- random (``--n``): log-uniform draws, or log-normal around a point (``--around``), scored by the
+  robust J (mean a_v ratio, worst cell, travel / tyre-load violations);
+- Optuna (``--optuna STUDY.journal --trials N``): TPE (multivariate, seeded) scored by
+  ``policy_grid.targets_j`` (the issue's constraints as penalties: a_v beyond 1, parts > 2 %,
+  tyre load > 1.05 x best passive, travel > passive soft's). The study is a journal file: killed
+  and started again it continues to N complete trials (trials a killed run left running are
+  marked failed); ``--start`` is enqueued as the first trial of a new study.
 
     python benchmarks/tune_grid.py --family skyhook-scheduled --n 30 --record docs/tuning/grid-skyhook.jsonl
+    nice -n 10 python benchmarks/tune_grid.py --family skyhook-modal-ground --optuna /tmp/sg.journal \
+        --trials 30 --seeds 101-104 --plants nominal,mismatched,heavy \
+        --record docs/tuning/optuna-skyhook-modal-ground.jsonl
 """
 
 from __future__ import annotations
@@ -40,7 +50,76 @@ FAMILIES: dict[str, tuple[str, dict[str, float], dict[str, tuple[float, float, b
         "c_sky_nspm": (1000.0, 12000.0, True), "hold_n": (1.0, 600.0, True),
         "exc_knee_mps2": (0.05, 2.0, True), "g_heave": (0.3, 2.0, True), "g_roll": (0.1, 2.0, True),
         "g_pitch": (0.3, 3.0, True)}),
+    # Session 2: the groundhook term (tyre-aware) and an equal-budget Optuna search of every family.
+    "skyhook-ground": ("skyhook", {}, {
+        "c_sky_nspm": (2000.0, 15000.0, True), "hold_n": (1.0, 300.0, True), "hold_rel": (0.0, 1.0, False),
+        "exc_knee_mps2": (0.2, 3.0, True), "g_ground": (0.0, 1.0, False)}),
+    "skyhook-modal-ground": ("skyhook", {"modal": 1.0}, {
+        "c_sky_nspm": (2000.0, 15000.0, True), "hold_n": (1.0, 300.0, True), "hold_rel": (0.0, 1.0, False),
+        "exc_knee_mps2": (0.2, 3.0, True), "g_heave": (0.3, 2.0, True), "g_roll": (0.1, 2.0, True),
+        "g_pitch": (0.3, 3.0, True), "g_ground": (0.0, 1.0, False)}),
+    "osmc-ground": ("osmc", {}, {
+        "h_per_s": (2.0, 40.0, True), "mu": (50.0, 1000.0, True), "delta_mps2": (0.02, 2.0, True),
+        "hold_n": (1.0, 300.0, True), "hold_rel": (0.0, 1.0, False), "exc_knee_mps2": (0.05, 3.0, True),
+        "g_ground": (0.0, 1.0, False)}),
+    "affosmc-ground": ("affosmc", {}, {
+        "h_per_s": (2.0, 40.0, True), "mu": (50.0, 1000.0, True), "delta_mps2": (0.02, 2.0, True),
+        "hold_n": (1.0, 300.0, True), "hold_rel": (0.0, 1.0, False), "exc_knee_mps2": (0.05, 3.0, True),
+        "g_ground": (0.0, 1.0, False), "k_max_kg": (1.0, 300.0, True), "k_min_frac": (0.0, 0.5, False),
+        "e_scale_mps2": (0.05, 3.0, True)}),
 }
+FRACTIONS = {"k_min_frac": ("k_min_kg", "k_max_kg")}  # searched name -> (gain, the gain it is a fraction of)
+
+
+def to_gains(fixed: dict[str, float], searched: dict[str, float]) -> dict[str, float]:
+    gains = {**fixed, **{k: v for k, v in searched.items() if k not in FRACTIONS}}
+    for name, (gain, of) in FRACTIONS.items():
+        if name in searched:
+            gains[gain] = float(f"{searched[name] * gains[of]:.4g}")
+    return gains
+
+
+def record_row(family: str, law: str, gains: dict[str, float], s: dict[str, Any], seeds: list[int],
+               duration: float) -> dict[str, Any]:
+    return {"family": family, "law": law, "gains": gains, "J": s["J"], "J_targets": s["J_targets"],
+            "mean_av": s["mean_av"], "worst_av": s["worst_av"], "penalties": s["penalties"],
+            "seeds": seeds, "duration_s": duration,
+            "cells": [{k: c[k] for k in ("road", "speed", "plant", "av", "av_sd", "heave", "roll", "pitch", "wk",
+                                         "gap_av", "gap_bound", "travel", "tyre")} for c in s["cells"]]}
+
+
+def run_optuna(args: argparse.Namespace, law: str, fixed: dict[str, float],
+               space: dict[str, tuple[float, float, bool]], grid: list[tuple[str, float, str]], seeds: list[int],
+               pool: Any, rec: Any) -> tuple[float, dict[str, float]]:
+    import optuna  # a tool dependency ([sweep] extra); the random search runs without it
+    from optuna.storages import JournalStorage
+    from optuna.storages.journal import JournalFileBackend
+    from optuna.trial import TrialState
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    storage = JournalStorage(JournalFileBackend(args.optuna))
+    sampler = optuna.samplers.TPESampler(seed=args.seed, multivariate=True, n_startup_trials=args.startup)
+    study = optuna.create_study(study_name=args.family, storage=storage, load_if_exists=True, sampler=sampler)
+    for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+        storage.set_trial_state_values(t._trial_id, TrialState.FAIL)  # left running by a killed run
+    if args.start and not study.trials:
+        study.enqueue_trial({k: v for k, v in json.loads(args.start).items() if k in space})
+    while len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))) < args.trials:
+        trial = study.ask()
+        searched = {name: float(f"{trial.suggest_float(name, lo, hi, log=log):.4g}")
+                    for name, (lo, hi, log) in space.items()}
+        gains = to_gains(fixed, searched)
+        t0 = time.perf_counter()
+        s = G.evaluate(law, gains, grid, seeds, args.duration, pool)
+        study.tell(trial, s["J_targets"])
+        row = record_row(args.family, law, gains, s, seeds, args.duration)
+        row["trial"] = trial.number
+        rec.write(json.dumps(row) + "\n")
+        rec.flush()
+        print(f"{trial.number:3d} Jt={s['J_targets']:.4f} mean={s['mean_av']:.4f} worst={s['worst_av']:.4f} "
+              f"({time.perf_counter() - t0:.0f} s) {json.dumps(gains)}", flush=True)
+    best = study.best_trial
+    return float(best.value if best.value is not None else math.inf), to_gains(fixed, dict(best.params))
 
 
 def draw(space: dict[str, tuple[float, float, bool]], rng: np.random.Generator) -> dict[str, float]:
@@ -63,15 +142,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--around", default=None,
                     help="JSON gains: draw log-normally around these (local refinement) instead of the ranges")
     ap.add_argument("--spread", type=float, default=0.3, help="sigma of ln(gain) for --around")
+    ap.add_argument("--optuna", metavar="JOURNAL", help="Optuna TPE on this journal file instead of random draws")
+    ap.add_argument("--trials", type=int, default=30, help="--optuna: complete trials the study should have")
+    ap.add_argument("--startup", type=int, default=8, help="--optuna: random trials before TPE")
+    ap.add_argument("--plants", default=",".join(G.TUNING_PLANTS))
+    ap.add_argument("--workers", type=int, default=2)
     args = ap.parse_args(argv)
     seeds = G.parse_seeds(args.seeds)
     if set(seeds) & set(range(1, 9)):
         raise SystemExit("tuning seeds must be disjoint from the evaluation seeds 1-8")
     law, fixed, space = FAMILIES[args.family]
     rng = np.random.default_rng(args.seed)
-    grid = G.cells(G.ROADS, G.SPEEDS, G.TUNING_PLANTS)
+    grid = G.cells(G.ROADS, G.SPEEDS, args.plants.split(","))
     best: tuple[float, dict[str, float]] = (math.inf, {})
-    with Pool(2) as pool, Path(args.record).open("a") as rec:
+    with Pool(args.workers) as pool, Path(args.record).open("a") as rec:
+        if args.optuna:
+            best = run_optuna(args, law, fixed, space, grid, seeds, pool, rec)
+            print(f"best Jt={best[0]:.4f} {json.dumps(best[1])}")
+            return 0
         draws = [json.loads(args.start)] if args.start else []
         if args.around:
             centre = json.loads(args.around)
@@ -80,15 +168,10 @@ def main(argv: list[str] | None = None) -> int:
         else:
             draws += [draw(space, rng) for _ in range(args.n)]
         for i, searched in enumerate(draws):
-            gains = {**fixed, **searched}
+            gains = to_gains(fixed, searched)
             t0 = time.perf_counter()
             s = G.evaluate(law, gains, grid, seeds, args.duration, pool)
-            row: dict[str, Any] = {"family": args.family, "law": law, "gains": gains, "J": s["J"],
-                                   "mean_av": s["mean_av"], "worst_av": s["worst_av"], "penalties": s["penalties"],
-                                   "seeds": seeds, "duration_s": args.duration,
-                                   "cells": [{k: c[k] for k in ("road", "speed", "plant", "av", "av_sd", "heave",
-                                                                "roll", "pitch", "wk", "gap_av", "travel", "tyre")}
-                                             for c in s["cells"]]}
+            row = record_row(args.family, law, gains, s, seeds, args.duration)
             rec.write(json.dumps(row) + "\n")
             rec.flush()
             if s["J"] < best[0]:

@@ -70,7 +70,8 @@ P_FC_SDOT_BODY_HZ = 40  # > 0: the law sees the piston speed low-passed again at
 P_MPC_WHEEL = 41  # 1.0: the prediction is a quarter car (wheel and tyre, road held) instead of a given s_dot
 P_UNSPRUNG_KG = 42  # nominal unsprung mass of the corner (predictive policy's quarter car)
 P_TYRE_RATE_NPM = 43  # nominal tyre rate (predictive policy's quarter car)
-N_PARAM = 44
+P_G_GROUND = 44  # groundhook term: the law's body velocity gets + this x (-wheel velocity - body velocity)
+N_PARAM = 45
 
 POLICY_HOLD = 0
 POLICY_PREDICTIVE = 1

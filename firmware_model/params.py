@@ -27,6 +27,7 @@ from .layout import (
     P_FIT_HEAVE,
     P_FIT_PITCH,
     P_FIT_ROLL,
+    P_G_GROUND,
     P_G_HEAVE,
     P_G_PITCH,
     P_G_ROLL,
@@ -94,6 +95,7 @@ GAIN_COLUMNS: dict[str, int] = {
     "step_time_s": P_STEP_TIME_S,
     "fc_sdot_body_hz": P_FC_SDOT_BODY_HZ,
     "mpc_wheel": P_MPC_WHEEL,
+    "g_ground": P_G_GROUND,
 }
 
 DEFAULT_GAINS: dict[str, float] = {
@@ -129,6 +131,7 @@ DEFAULT_GAINS: dict[str, float] = {
     "step_time_s": 0.0075,  # s, stepper's time per step (paper §2)
     "fc_sdot_body_hz": 0.0,  # Hz, > 0: the law sees the piston speed low-passed again (body band)
     "mpc_wheel": 0.0,  # 1: predict a quarter car with wheel and tyre (road held) instead of a given s_dot
+    "g_ground": 0.0,  # groundhook term: the law's velocity input + g (s_dot / r - z_dot): c_sky (z_dot - g z_dot_w)
 }
 
 NOMINAL_KEYS = ("mass_kg", "wheel_rate_npm", "ratio", "valve_lag_s")

@@ -12,6 +12,11 @@ All kernels work on one corner's rows of the controller's ``params`` and ``state
 - **Modal rebuild**: the four corners' body velocities and accelerations are fitted by a rigid
   body (heave, roll, pitch; least squares over the four G-sensors) and rebuilt per corner with a
   gain per mode (``P_MODAL``, ``P_G_*``). The law stays per corner; only its inputs are modal.
+- **Groundhook term** (``P_G_GROUND`` = g, tyre-aware): the law's body velocity gets
+  ``g (s_dot / r - z_dot_b) = -g z_dot_w`` (the wheel velocity from the corner's body velocity
+  and piston speed), so skyhook asks ``c_sky (z_dot_b - g z_dot_w)``: the hybrid
+  skyhook-groundhook blend that damps the wheel's motion for road holding. Only the velocity
+  input changes (the acceleration input stays the body's).
 - **Predictive step scheduling** (``P_POLICY = POLICY_PREDICTIVE``): per corner, each call,
   the nominal corner body equation ``m a = -k x - r F(valve, s_dot)`` is predicted over a horizon
   that covers the stepper's travel, for the nine stepper targets; each target's step sequence is
@@ -35,6 +40,7 @@ from .layout import (
     P_FIT_HEAVE,
     P_FIT_PITCH,
     P_FIT_ROLL,
+    P_G_GROUND,
     P_G_HEAVE,
     P_G_PITCH,
     P_G_ROLL,
@@ -62,6 +68,7 @@ from .layout import (
     S_EXC_HP_IN,
     S_EXC_LP,
     S_EXC_MS,
+    S_SDOT_MPS,
     S_STEP,
     S_VALVE,
     S_ZDD_FIT,
@@ -102,16 +109,29 @@ def schedule_factor(excitation: float, knee: float) -> float:
 
 @njit(cache=True)
 def modal_rebuild(inputs_valid: np.ndarray, p: np.ndarray, s: np.ndarray) -> None:
-    """Fill S_ZDOT_FIT / S_ZDD_FIT: the modal rebuild where asked and all corners valid, else a copy."""
+    """Fill S_ZDOT_FIT / S_ZDD_FIT: the modal rebuild where asked and all corners valid, else a copy.
+
+    Then the groundhook term (P_G_GROUND) on the velocity, per corner.
+    """
     modal = p[0, P_MODAL] == 1.0
     for k in range(N_CORNERS):
         if inputs_valid[k] == 0.0:
             modal = False
-    if not modal:
+    if modal:
+        _modal_fit(p, s)
+    else:
         for k in range(N_CORNERS):
             s[k, S_ZDOT_FIT] = s[k, S_ZDOT_MPS]
             s[k, S_ZDD_FIT] = s[k, S_ACCEL_MPS2]
-        return
+    for k in range(N_CORNERS):
+        g = p[k, P_G_GROUND]
+        if g != 0.0:
+            s[k, S_ZDOT_FIT] += g * (s[k, S_SDOT_MPS] / p[k, P_RATIO] - s[k, S_ZDOT_MPS])
+
+
+@njit(cache=True)
+def _modal_fit(p: np.ndarray, s: np.ndarray) -> None:
+    """S_ZDOT_FIT / S_ZDD_FIT rebuilt from the rigid-body fit of the four corners, a gain per mode."""
     hv = 0.0
     rv = 0.0
     pv = 0.0

@@ -33,6 +33,8 @@ POLICIES = {
     "scheduled": {"exc_knee_mps2": 0.3, "hold_rel": 0.3, "hold_n": 0.0},
     "modal": {"modal": 1.0, "g_roll": 0.5, "g_pitch": 1.5},
     "body-band": {"fc_sdot_body_hz": 4.0},
+    "groundhook": {"g_ground": 0.6, "hold_n": 50.0},
+    "modal-groundhook": {"modal": 1.0, "g_heave": 0.5, "g_ground": 0.5},
 }
 
 
@@ -124,6 +126,30 @@ def test_modal_rebuild_with_unit_gains_keeps_rigid_motion() -> None:
         inp[:, L.IN_ACTUAL_STEP] = -1.0
         step(t, 0.002, inp, p, st, out)
         np.testing.assert_allclose(out[:, L.OUT_ZDOT_MPS], 0.0, atol=1e-12)
+
+
+@pytest.mark.numerics
+@pytest.mark.parametrize("g", [0.0, 0.5, 1.0])
+def test_groundhook_term_blends_the_body_velocity_with_minus_the_wheel_velocity(g: float) -> None:
+    """The law sees z_dot_b + g (s_dot / r - z_dot_b) = z_dot_b - g z_dot_w, per corner."""
+    plain = make_params("skyhook", NOMINAL)
+    ground = make_params("skyhook", NOMINAL, {"g_ground": g})
+    inp, _, st, out = L.empty_arrays()
+    st_p = st.copy()
+    out_p = out.copy()
+    rng = np.random.default_rng(3)
+    for i in range(300):
+        t = i * 0.002
+        inp[:, L.IN_ACCEL_MPS2] = 2.0 * np.sin(2 * np.pi * 1.3 * t + np.arange(4)) + rng.normal(0, 0.3, 4)
+        inp[:, L.IN_STROKE_M] = 0.01 * np.sin(2 * np.pi * 9.0 * t + np.arange(4))
+        inp[:, L.IN_VALID] = 1.0
+        inp[:, L.IN_ACTUAL_STEP] = -1.0
+        step(t, 0.002, inp, ground, st, out)
+        step(t, 0.002, inp, plain, st_p, out_p)
+        zb = out_p[:, L.OUT_ZDOT_MPS]
+        want = zb + g * (out[:, L.OUT_SDOT_MPS] / 0.65 - zb)
+        np.testing.assert_allclose(out[:, L.OUT_ZDOT_MPS], want, rtol=1e-9, atol=1e-12)
+    assert g == 0.0 or np.any(np.abs(out[:, L.OUT_ZDOT_MPS] - out_p[:, L.OUT_ZDOT_MPS]) > 1e-3)
 
 
 def test_make_params_checks_policy_gains() -> None:
