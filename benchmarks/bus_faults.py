@@ -1,10 +1,12 @@
 """Availability and safety under bus faults: the E2E state machine against the strict rule before it.
 
 Every scenario runs through ``affosmc.tools.lockstep`` (emulator core and daemon core in one process
-on scenario time: exact, not at the mercy of the machine's scheduler), once with the daemon's
-default supervision (E2E state machine) and once with the strict rule it replaced (any error
-fails every corner, 25 good in a row recover: ``e2e_window 25``, both error maxima 0). Both
-with the bench's daemon settings over the hub (sensor timeout 10 periods, 21 ms).
+on scenario time: exact, not at the mercy of the machine's scheduler), with the daemon's
+default supervision (E2E state machine, one window entry per cycle of the sender), with the
+state machine taking one entry per received frame (``e2e_results: frame``) and with the strict
+rule before it (any error fails every corner, 25 good in a row recover: ``e2e_window 25``, both
+error maxima 0, per frame). All with the bench's daemon settings over the hub (sensor timeout
+10 periods, 21 ms).
 
 Scenarios (AFFOSMC, road D, 20 km/h, faults from 1 s to the end unless said):
 - clean;
@@ -18,7 +20,7 @@ Printed per scenario: DamperCommands with any corner in fail-safe, in FAILSAFE m
 against the clean run of the same supervision, commands from a frame that failed a check,
 commands outside 0..8, rejects by cause.
 
-    .venv/bin/python benchmarks/bus_faults.py                 # 10 s scenarios, about 4 minutes
+    .venv/bin/python benchmarks/bus_faults.py                 # 10 s scenarios, about a minute
     .venv/bin/python benchmarks/bus_faults.py --duration 20 --json bus-faults.json
 """
 
@@ -32,7 +34,7 @@ from pathlib import Path
 from typing import Any
 
 from affosmc.dbc import registry
-from affosmc.tools.lockstep import STRICT, LockstepResult, run_lockstep
+from affosmc.tools.lockstep import PER_FRAME, STRICT, LockstepResult, run_lockstep
 
 FAULT_START_S = 1.0
 EVENT_S = 5.0  # start of the lost/corrupted message
@@ -78,7 +80,7 @@ def figures(name: str, r: LockstepResult, clean: LockstepResult | None) -> dict[
 
 def run_all(duration_s: float) -> dict[str, dict[str, dict[str, Any]]]:
     out: dict[str, dict[str, dict[str, Any]]] = {}
-    for label, sup in (("before (strict)", STRICT), ("E2E SM (default)", None)):
+    for label, sup in (("before (strict)", STRICT), ("E2E SM per frame", PER_FRAME), ("E2E SM (default)", None)):
         clean: LockstepResult | None = None
         out[label] = {}
         for name, faults in scenarios().items():

@@ -52,6 +52,9 @@ DAEMON_SCHEMA = Section(
                 "e2e_window": Field(int, default=None, nullable=True, minimum=1, maximum=10000),
                 "e2e_max_errors_valid": Field(int, default=14, minimum=0, maximum=9999),
                 "e2e_max_errors_invalid": Field(int, default=7, minimum=0, maximum=9999),
+                # What enters the window: one result per cycle of the sender ("cycle": a missed counter
+                # is an error, a frame failing CRC/DLC is not one by itself) or per received frame ("frame").
+                "e2e_results": Field(str, default="cycle", choices=("cycle", "frame")),
                 # Newest sample set older than this (bus timestamp → send) after a stall: no command from it.
                 "max_data_age_s": Field(float, default=0.02, minimum=0.001, maximum=10.0),
             }

@@ -15,8 +15,10 @@ Rules (docs/daemon.md):
   counter repeat (``repeated``) or jump by more than ``counter_max_gap`` (``wrong_sequence``).
   A frame that fails is counted and never used.
 - Each supervised message has an E2E state machine (:mod:`affosmc.daemon.e2e_sm`) over the
-  window of its last check results: sporadic errors keep it VALID, persistent ones make it
-  INVALID; only a VALID sensor message makes the corners it carries valid.
+  window of its last check results, one per cycle of the sender by default (a good frame is an
+  OK after an error per missed counter; a failed CRC or DLC by itself is no entry): sporadic
+  errors keep it VALID, persistent ones make it INVALID, a flood of forged frames between the
+  sender's intact ones does neither; only a VALID sensor message makes the corners it carries valid.
 - A value outside ``accel_limit_mps2`` / ``stroke_min_m``..``stroke_max_m``, or changing faster than the
   vehicle's physical limits (``accel_rate_limit_mps3``, ``stroke_rate_limit_mps``) since the
   corner's last good value, rejects that corner of the sample set (``implausible``): its last
@@ -44,7 +46,7 @@ from affosmc.daemon import errorframes
 from affosmc.daemon.e2e_sm import E2EState, E2EStateMachine, WindowConfig
 from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
-from affosmc.dbc.e2e import BAD_DLC, COUNTER_MODULO, IMPLAUSIBLE, REJECT_CAUSE, REJECT_CAUSES
+from affosmc.dbc.e2e import BAD_DLC, COUNTER_MODULO, IMPLAUSIBLE, REJECT_CAUSE, REJECT_CAUSES, REPEATED, WRONG_SEQUENCE
 from affosmc.firmware_model.damper_map import STEP_MAX as MAX_STEP
 from affosmc.firmware_model.layout import N_CORNERS
 
@@ -57,6 +59,10 @@ MALFORMED = "malformed"
 CAUSES = (*REJECT_CAUSES, FOREIGN, MALFORMED)
 
 FloatArray = npt.NDArray[np.float64]
+
+CYCLE_RESULTS = "cycle"  # SupervisionConfig.e2e_results: one window entry per cycle of the sender
+FRAME_RESULTS = "frame"  # one window entry per received frame
+_SEQUENCE_CAUSES = (REPEATED, WRONG_SEQUENCE)  # good CRC, bad counter: a second source or a sequence break
 
 
 @dataclass(frozen=True)
@@ -79,6 +85,11 @@ class SupervisionConfig:
     e2e_window: int | None = None  # None: recover_good_samples + e2e_max_errors_invalid (at least valid + 1)
     e2e_max_errors_valid: int = 14
     e2e_max_errors_invalid: int = 7
+    # What one window entry is (docs/daemon.md): CYCLE_RESULTS, one per cycle of the sender (a
+    # counter step of d enters d - 1 errors and one OK; a frame failing its DLC or CRC enters nothing
+    # by itself: if it was the sender's, the gap shows at the next good frame; a repeated or
+    # out-of-sequence counter with a good CRC is an error), or FRAME_RESULTS, one per received frame.
+    e2e_results: str = "cycle"
     # Physical rate limits (the vehicle file's ``limits``); inf turns the check off.
     accel_rate_limit_mps3: float = 2500.0  # m/s^3, body jerk above a damper
     stroke_rate_limit_mps: float = 5.0  # m/s, damper piston speed
@@ -131,6 +142,9 @@ class Supervisor:
         problem = c.window.problem()
         if problem is not None:
             raise ValueError(f"supervision.{problem[0]}: {problem[1]}")
+        if c.e2e_results not in (CYCLE_RESULTS, FRAME_RESULTS):
+            raise ValueError(f"supervision.e2e_results: {c.e2e_results!r}, not {CYCLE_RESULTS} or {FRAME_RESULTS}")
+        self._per_cycle = c.e2e_results == CYCLE_RESULTS
         self.accel = self._stream(FrameCodec(registry.SENSOR_ACCEL, db), c.sensor_timeout_periods)
         self.stroke = self._stream(FrameCodec(registry.SENSOR_STROKE, db), c.sensor_timeout_periods)
         self.status = _Stream(FrameCodec(registry.DAMPER_STATUS, db), c.actuator_timeout_s, c.counter_max_gap,
@@ -276,10 +290,14 @@ class Supervisor:
         if dlc != len(data):
             self._reject(stream, BAD_DLC)
             return False
+        previous = stream.checker.last_counter
         status = stream.codec.decode_checked(data, stream.checker, stream.values)
         if not status.accepted:
             self._reject(stream, REJECT_CAUSE.get(status, MALFORMED))
             return False
+        if self._per_cycle and previous is not None:  # cycles of the sender missed since its last good frame
+            for _ in range((stream.checker.last_counter - previous) % COUNTER_MODULO - 1):
+                stream.sm.add(False)
         stream.counter = stream.checker.last_counter if stream.checker.last_counter is not None else -1
         stream.last_ok_s = now_s
         stream.timestamp = float(getattr(frame, "timestamp", 0.0) or 0.0)
@@ -296,6 +314,8 @@ class Supervisor:
     def _reject(self, stream: _Stream, cause: str) -> None:
         self.rejected[cause] += 1
         stream.rejects += 1
+        if self._per_cycle and cause not in _SEQUENCE_CAUSES:
+            return  # never used; if it was the sender's frame, its cycle is missed at the next good one
         stream.sm.add(False)
         if stream is self.status:
             if stream.sm.state == E2EState.INVALID:

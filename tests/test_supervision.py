@@ -36,7 +36,8 @@ def make(recover: int = 5, **kw: object) -> Supervisor:
 
 def strict(recover: int = 5, **kw: object) -> Supervisor:
     """The rule before the state machine: any error invalidates, `recover` good ones in a row recover."""
-    return make(recover, e2e_window=recover, e2e_max_errors_valid=0, e2e_max_errors_invalid=0, **kw)
+    return make(recover, e2e_window=recover, e2e_max_errors_valid=0, e2e_max_errors_invalid=0, e2e_results="frame",
+                **kw)
 
 
 def bad_frame(codec: FrameCodec, counter: int, cause: str) -> can.Message:
@@ -108,9 +109,9 @@ def test_sporadic_rejects_keep_the_corners_valid_and_are_never_used(cause: str) 
     assert sup.accel.sm.entered_invalid == 0
 
 
-def test_persistent_errors_invalidate_within_the_window() -> None:
+def test_persistent_errors_invalidate_within_the_window_per_frame() -> None:
     sup = make(recover=5, e2e_window=20, e2e_max_errors_valid=6, e2e_max_errors_invalid=3,
-               sensor_timeout_periods=10)  # the timeout (21 ms) would catch it later
+               sensor_timeout_periods=10, e2e_results="frame")  # the timeout (21 ms) would catch it later
     n = _warm(sup, 30)
     for j in range(7):  # every accel frame bad while stroke keeps coming: the 7th error invalidates
         i = n + j
@@ -121,8 +122,58 @@ def test_persistent_errors_invalidate_within_the_window() -> None:
     assert not sup.sensors_lost()  # invalid by the window, before any timeout
 
 
+def test_persistent_errors_invalidate_within_the_window_per_cycle() -> None:
+    sup = make(recover=5, e2e_window=20, e2e_max_errors_valid=6, e2e_max_errors_invalid=3,
+               sensor_timeout_periods=10)  # the timeout (21 ms) would catch it later
+    n = _warm(sup, 30)
+    for j in range(14):  # every other accel frame corrupted: each good one after a bad one shows a missed cycle
+        i = n + j
+        assert sup.valid.all() or j == 13, j
+        if j % 2 == 0:
+            sup.feed(i * PERIOD_S, bad_frame(ACC, i % COUNTER_MODULO, e2e.BAD_CRC))
+            sup.feed(i * PERIOD_S, frame(STR, [0.01] * 4, i % COUNTER_MODULO))
+        else:
+            sample_set(sup, i)
+    assert sup.accel.sm.errors == 7 and sup.rejected[e2e.BAD_CRC] == 7
+    assert not sup.valid.any() and sup.accel.sm.state == S.E2EState.INVALID
+    assert not sup.sensors_lost()  # invalid by the window, before any timeout
+
+
+@pytest.mark.parametrize("per_frame", [8, 1])
+def test_a_flood_of_failed_frames_between_the_real_ones_enters_no_error_per_cycle(per_frame: int) -> None:
+    # a babbling node: forged frames with bad CRC or DLC on our IDs between the sender's good ones
+    sup = make(recover=5)
+    n = _warm(sup, 40)
+    for i in range(n, n + 300):
+        for j in range(per_frame):
+            sup.feed(i * PERIOD_S, bad_frame(ACC if j % 2 else STR, i % COUNTER_MODULO,
+                                             e2e.BAD_CRC if j % 3 else e2e.BAD_DLC))
+        sample_set(sup, i)
+        assert sup.valid.all(), i
+    assert sup.rejected[e2e.BAD_CRC] + sup.rejected[e2e.BAD_DLC] == 300 * per_frame
+    assert sup.accel.sm.errors == 0 and sup.accel.sm.entered_invalid == 0
+    frames_sup = make(recover=25, e2e_results="frame")  # one entry per frame: the same flood invalidates
+    n = _warm(frames_sup, 40)
+    for i in range(n, n + 10):
+        for j in range(8):
+            frames_sup.feed(i * PERIOD_S, bad_frame(ACC if j % 2 else STR, i % COUNTER_MODULO, e2e.BAD_CRC))
+        sample_set(frames_sup, i)
+    assert not frames_sup.valid.any()
+
+
+def test_a_second_source_with_good_crc_invalidates_per_cycle() -> None:
+    # frames with a good CRC but a repeated counter (a second sender on the ID): errors in the window
+    sup = make(recover=25)  # window 32, 14 errors tolerated
+    n = _warm(sup, 40)
+    for i in range(n, n + 30):
+        sample_set(sup, i)
+        sup.feed(i * PERIOD_S, frame(ACC, [0.4] * 4, i % COUNTER_MODULO))  # the same counter again
+    assert sup.rejected[e2e.REPEATED] == 30
+    assert not sup.valid.any() and sup.accel.sm.state == S.E2EState.INVALID
+
+
 def test_recovery_after_a_window_full_of_errors_takes_min_ok_frames() -> None:
-    sup = make(recover=25)  # default window 32, max errors to recover 7
+    sup = make(recover=25, e2e_results="frame")  # default window 32, max errors to recover 7
     n = 0
     for n in range(40):
         sample_set(sup, n)
@@ -253,7 +304,7 @@ def test_timeout_fails_safe_within_configured_periods(periods: int) -> None:
 
 
 def test_status_message_fault_touches_only_the_actual_steps() -> None:
-    sup = make(recover=3, e2e_window=10, e2e_max_errors_valid=2, e2e_max_errors_invalid=1)
+    sup = make(recover=3, e2e_window=10, e2e_max_errors_valid=2, e2e_max_errors_invalid=1, e2e_results="frame")
     n = _warm(sup)
     vals = np.zeros(len(STAT.signals))
     vals[STAT.index("ActualStepFL")] = 3

@@ -49,7 +49,9 @@ LATENCY_S = 0.0003  # s, frame sent → processed by the daemon (the hub's one-w
 LOOP_TIMEOUT_S = 0.001  # s, the daemon loop's receive timeout: one more tick() per period
 BUS = {"interface": "virtual", "channel": "lockstep"}  # never opened
 # The strict rule before the E2E state machine: any error fails every corner, 25 good in a row recover.
-STRICT = {"e2e_window": 25, "e2e_max_errors_valid": 0, "e2e_max_errors_invalid": 0}
+STRICT = {"e2e_window": 25, "e2e_max_errors_valid": 0, "e2e_max_errors_invalid": 0, "e2e_results": "frame"}
+# The E2E state machine with one window entry per received frame (before per-cycle results).
+PER_FRAME = {"e2e_results": "frame"}
 FAILSAFE = int(registry.ControllerMode.FAILSAFE)
 INIT = int(registry.ControllerMode.INIT)  # fail-safe steps before the first valid sample
 
