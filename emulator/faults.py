@@ -3,8 +3,9 @@
 Faults never touch the physics: the plant, the stepper and the sensors run as in a healthy
 car, and only what leaves the emulator is altered, after the codec has encoded it. Each fault
 is active in ``[start_s, start_s + duration_s)`` of scenario time (``duration_s`` None = until
-the end). ``FaultInjector.apply(t_s, frames, dt_s)`` takes the frames one tick would send and
-returns the frames to put on the bus; it never opens a bus, so every kind is tested offline.
+the end). ``FaultInjector.apply(t_s, frames, dt_s)`` takes the frames one tick would send (``can.Message``,
+the one frame type of every bus edge) and returns the frames to put on the bus; it never opens a
+bus, so every kind is tested offline.
 
 Kinds (``message`` is a DBC message name the emulator sends, or ``all``):
 
@@ -30,8 +31,10 @@ from __future__ import annotations
 
 import random
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
+
+import can
 
 from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
@@ -58,20 +61,15 @@ KIND_KEYS: dict[str, tuple[str, ...]] = {
 DEFAULT_MESSAGE = {"silence": ALL, "garbage": ALL}  # every other kind needs ``message``
 
 
-@dataclass
-class Frame:
-    """One CAN frame as the emulator sends or receives it (bus-free)."""
+def frame(frame_id: int, data: bytes = b"", *, extended: bool = False, remote: bool = False,
+          error: bool = False, dlc: int | None = None) -> can.Message:
+    """A classical CAN frame as python-can carries it; a standard ID unless ``extended``.
 
-    frame_id: int
-    data: bytes
-    extended: bool = False
-    remote: bool = False
-    error: bool = False
-    dlc: int | None = None  # None = len(data) (a remote frame has a DLC but no data)
-
-    @property
-    def length(self) -> int:
-        return len(self.data) if self.dlc is None else self.dlc
+    ``dlc`` None = ``len(data)`` (a remote frame has a DLC but no data). python-can's own
+    default is an extended ID, which no frame of this bus has.
+    """
+    return can.Message(arbitration_id=frame_id, data=data, is_extended_id=extended, is_remote_frame=remote,
+                       is_error_frame=error, dlc=dlc)
 
 
 @dataclass
@@ -99,8 +97,8 @@ class Fault:
             return False
         return self.duration_s is None or t_s < self.start_s + self.duration_s - 1e-12
 
-    def matches(self, frame: Frame, ids: Mapping[int, str]) -> bool:
-        return self.message == ALL or ids.get(frame.frame_id) == self.message
+    def matches(self, msg: can.Message, ids: Mapping[int, str]) -> bool:
+        return self.message == ALL or ids.get(msg.arbitration_id) == self.message
 
     def summary(self) -> dict[str, Any]:
         return {"kind": self.kind, "message": self.message, "start_s": self.start_s,
@@ -129,7 +127,7 @@ class FaultInjector:
         self._rng = {id(f): random.Random(f.seed) for f in self.faults}
         self._credit = {id(f): 0.0 for f in self.faults}
 
-    def apply(self, t_s: float, frames: Sequence[Frame], dt_s: float) -> list[Frame]:
+    def apply(self, t_s: float, frames: Sequence[can.Message], dt_s: float) -> list[can.Message]:
         """The frames to send at ``t_s`` instead of ``frames`` (one tick of ``dt_s``)."""
         out = list(frames)
         for fault in self.faults:
@@ -139,28 +137,28 @@ class FaultInjector:
             out = self._apply_one(fault, out, dt_s)
         return out
 
-    def _apply_one(self, fault: Fault, frames: list[Frame], dt_s: float) -> list[Frame]:
+    def _apply_one(self, fault: Fault, frames: list[can.Message], dt_s: float) -> list[can.Message]:
         if fault.kind == "garbage":
             extra = self._garbage(fault, dt_s)
             fault.injected += len(extra)
             return frames + extra
-        out: list[Frame] = []
-        for frame in frames:
-            if frame.error or frame.remote or not fault.matches(frame, self._ids):
-                out.append(frame)
+        out: list[can.Message] = []
+        for msg in frames:
+            if msg.is_error_frame or msg.is_remote_frame or not fault.matches(msg, self._ids):
+                out.append(msg)
                 continue
             if fault.probability < 1.0 and self._rng[id(fault)].random() >= fault.probability:
-                out.append(frame)
+                out.append(msg)
                 continue
             fault.injected += 1
             if fault.kind in ("drop", "silence"):
                 continue
-            out.append(self._alter(fault, frame))
+            out.append(self._alter(fault, msg))
         return out
 
-    def _alter(self, fault: Fault, frame: Frame) -> Frame:
-        data = bytearray(frame.data)
-        name = self._ids.get(frame.frame_id)
+    def _alter(self, fault: Fault, msg: can.Message) -> can.Message:
+        data = bytearray(msg.data)
+        name = self._ids.get(msg.arbitration_id)
         if fault.kind == "bad_crc":
             data[0] ^= 0xFF
         elif fault.kind == "wrong_dlc":
@@ -169,14 +167,14 @@ class FaultInjector:
         elif name is not None and len(data) >= 2:
             codec = self._codecs[name]
             if fault.kind == "counter_freeze":
-                frozen = fault._frozen.setdefault(frame.frame_id, data[1] & 0x0F)
+                frozen = fault._frozen.setdefault(msg.arbitration_id, data[1] & 0x0F)
                 data[1] = (data[1] & 0xF0) | frozen
             elif fault.kind == "counter_jump":
                 data[1] = (data[1] & 0xF0) | (((data[1] & 0x0F) + fault.jump) % registry.COUNTER_MODULO)
             elif fault.kind == "implausible":
                 data = bytearray(self._implausible(fault, codec, bytes(data)))
             data[0] = profile2_crc(data, codec.data_id)
-        return replace(frame, data=bytes(data), dlc=None)
+        return frame(msg.arbitration_id, bytes(data), extended=msg.is_extended_id)
 
     @staticmethod
     def _implausible(fault: Fault, codec: FrameCodec, data: bytes) -> bytes:
@@ -186,7 +184,7 @@ class FaultInjector:
                 values[i] = codec.max_si[i] if fault.value is None else fault.value
         return codec.encode(values, counter)
 
-    def _garbage(self, fault: Fault, dt_s: float) -> list[Frame]:
+    def _garbage(self, fault: Fault, dt_s: float) -> list[can.Message]:
         key = id(fault)
         self._credit[key] += fault.rate_hz * dt_s
         count = int(self._credit[key] + 1e-9)
@@ -196,20 +194,20 @@ class FaultInjector:
         return [garbage_frame(rng, rng.choice(fault.kinds), own) for _ in range(count)]
 
 
-def garbage_frame(rng: random.Random, kind: str, own: Sequence[FrameCodec]) -> Frame:
+def garbage_frame(rng: random.Random, kind: str, own: Sequence[FrameCodec]) -> can.Message:
     """One garbage frame of ``kind`` (see the module docstring)."""
     if kind == "random_id":
         dlc = rng.randint(0, 8)
-        return Frame(rng.randint(0, 0x7FF), rng.randbytes(dlc))
+        return frame(rng.randint(0, 0x7FF), rng.randbytes(dlc))
     if kind == "own_id":
         codec = rng.choice(own)
-        return Frame(codec.frame_id, rng.randbytes(codec.dlc))
+        return frame(codec.frame_id, rng.randbytes(codec.dlc))
     if kind == "error":
-        return Frame(0, b"", error=True)
+        return frame(0, b"", error=True)
     if kind == "remote":
         codec = rng.choice(own)
-        return Frame(codec.frame_id, b"", remote=True, dlc=codec.dlc)
+        return frame(codec.frame_id, b"", remote=True, dlc=codec.dlc)
     if kind == "extended":
         dlc = rng.randint(0, 8)
-        return Frame(rng.randint(0, 0x1FFFFFFF), rng.randbytes(dlc), extended=True)
+        return frame(rng.randint(0, 0x1FFFFFFF), rng.randbytes(dlc), extended=True)
     raise ValueError(f"unknown garbage kind {kind!r}; one of {', '.join(GARBAGE_KINDS)}")

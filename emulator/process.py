@@ -45,7 +45,7 @@ from affosmc.dbc.e2e import IMPLAUSIBLE, REJECT_CAUSE, REJECT_CAUSES, CounterChe
 from affosmc.emulator import plant as P
 from affosmc.emulator import stepper as S
 from affosmc.emulator import trace as T
-from affosmc.emulator.faults import Fault, FaultInjector, Frame, fault_from_mapping
+from affosmc.emulator.faults import Fault, FaultInjector, fault_from_mapping, frame
 from affosmc.emulator.hil import PLANT_SUBSTEPS, SENSOR_PERIOD_S, START_STEP, hil_tick
 from affosmc.emulator.road import scenario_road
 from affosmc.emulator.sensors import build_sensor_params, make_sensor_errors, sample_sensors
@@ -133,16 +133,16 @@ class EmulatorCore:
 
     # -- receive -------------------------------------------------------------------------------
 
-    def receive(self, frames: Iterable[Frame]) -> bool:
+    def receive(self, frames: Iterable[can.Message]) -> bool:
         """Supervise received frames; True when a valid command arrived (targets set)."""
         got = False
         cid = self.command_codec.frame_id
-        for frame in frames:
-            if frame.frame_id != cid or frame.extended or frame.remote or frame.error:
+        for msg in frames:
+            if msg.arbitration_id != cid or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
                 self.counts.other_frames += 1
                 continue
             self.counts.commands_received += 1
-            status = self.command_codec.decode_checked(frame.data, self.checker, self._cmd_values)
+            status = self.command_codec.decode_checked(payload(msg), self.checker, self._cmd_values)
             cause = REJECT_CAUSE.get(status)
             targets = self._cmd_values[self._target_idx]
             if cause is None and not np.all((targets >= 0.0) & (targets <= 8.0)):
@@ -158,7 +158,7 @@ class EmulatorCore:
             self.last_target[:] = self.cmd
         return got
 
-    def check_only(self, frames: Iterable[Frame]) -> bool:
+    def check_only(self, frames: Iterable[can.Message]) -> bool:
         """Pre-roll: supervise commands (counted like any other) without applying them."""
         saved = self.cmd.copy(), self.cmd_valid.copy(), self.last_target.copy()
         got = self.receive(frames)
@@ -167,17 +167,21 @@ class EmulatorCore:
 
     # -- one tick ------------------------------------------------------------------------------
 
-    def sensor_frames(self, n: int) -> list[Frame]:
+    def sensor_frames(self, n: int) -> list[can.Message]:
         """Sample set n from the current plant outputs, encoded (Counter = n mod 16)."""
         sample_sensors(n, self.y, self.errors, self.sensor_params, self.sens)
+        return self._sample_set(n)
+
+    def _sample_set(self, counter: int) -> list[can.Message]:
+        """SensorAccel and SensorStroke of the sensor values last sampled."""
         acc = self.codecs[registry.SENSOR_ACCEL]
         stroke = self.codecs[registry.SENSOR_STROKE]
-        return [Frame(acc.frame_id, acc.encode(self.sens[:4], n)),
-                Frame(stroke.frame_id, stroke.encode(self.sens[4:], n))]
+        return [frame(acc.frame_id, acc.encode(self.sens[:4], counter)),
+                frame(stroke.frame_id, stroke.encode(self.sens[4:], counter))]
 
-    def periodic_frames(self, n: int) -> list[Frame]:
+    def periodic_frames(self, n: int) -> list[can.Message]:
         """DamperStatus and EmuTruth when tick n is on their cycle."""
-        frames: list[Frame] = []
+        frames: list[can.Message] = []
         if n % self.status_every == 0:
             frames.append(self._frame(registry.DAMPER_STATUS, self._status_values()))
         if self.truth and n % self.truth_every == 0:
@@ -186,11 +190,11 @@ class EmulatorCore:
             frames.append(self._frame(registry.EMU_TRUTH, self._truth))
         return frames
 
-    def _frame(self, name: str, values: Sequence[float] | np.ndarray) -> Frame:
+    def _frame(self, name: str, values: Sequence[float] | np.ndarray) -> can.Message:
         codec = self.codecs[name]
         counter = self._tx_counter[name]
         self._tx_counter[name] = (counter + 1) % registry.COUNTER_MODULO
-        return Frame(codec.frame_id, codec.encode(values, counter))
+        return frame(codec.frame_id, codec.encode(values, counter))
 
     def _status_values(self) -> np.ndarray:
         v, i = self._status, self._status_idx
@@ -200,7 +204,7 @@ class EmulatorCore:
         v[i[registry.CMD_REJECT_COUNT]] = self.counts.rejected_total % 256
         return v
 
-    def tick(self, n: int, received: Iterable[Frame]) -> list[Frame]:
+    def tick(self, n: int, received: Iterable[can.Message]) -> list[can.Message]:
         """Tick n (time n * 2 ms): receive, sample and send, advance the plant; frames to send."""
         t = n * PERIOD_S
         self.receive(received)
@@ -233,13 +237,10 @@ class EmulatorCore:
             self.counts.failsafe_events.append({"t_s": round(t_s, 6), "corner": registry.CORNERS[int(k)],
                                                 "event": "enter" if after[k] else "leave"})
 
-    def idle_frames(self, k: int) -> list[Frame]:
+    def idle_frames(self, k: int) -> list[can.Message]:
         """Pre-roll tick k (scenario clock not started): the plant at rest, no physics advanced."""
-        acc = self.codecs[registry.SENSOR_ACCEL]
-        stroke = self.codecs[registry.SENSOR_STROKE]
         sample_sensors(0, self.y, self.errors, self.sensor_params, self.sens)
-        frames = [Frame(acc.frame_id, acc.encode(self.sens[:4], k)),
-                  Frame(stroke.frame_id, stroke.encode(self.sens[4:], k))]
+        frames = self._sample_set(k)
         if k % self.status_every == 0:
             frames.append(self._frame(registry.DAMPER_STATUS, self._status_values()))
         return frames
@@ -265,26 +266,19 @@ class EmulatorCore:
 # -- bus edge ----------------------------------------------------------------------------------
 
 
-def to_message(frame: Frame) -> Any:
-    return can.Message(arbitration_id=frame.frame_id, data=frame.data, is_extended_id=frame.extended,
-                       is_remote_frame=frame.remote, is_error_frame=frame.error, dlc=frame.length,
-                       check=False)
+def payload(msg: can.Message) -> bytes:
+    """The data bytes a received frame carries: its first DLC bytes."""
+    return bytes(msg.data[:msg.dlc]) if msg.data is not None else b""
 
 
-def from_message(msg: Any) -> Frame:
-    return Frame(int(msg.arbitration_id), bytes(msg.data[:msg.dlc]) if msg.data is not None else b"",
-                 extended=bool(msg.is_extended_id), remote=bool(msg.is_remote_frame),
-                 error=bool(msg.is_error_frame))
-
-
-def drain(bus: Any) -> list[Frame]:
+def drain(bus: Any) -> list[can.Message]:
     """Everything queued on ``bus`` right now (never blocks)."""
-    frames: list[Frame] = []
+    frames: list[can.Message] = []
     while True:
         msg = bus.recv(timeout=0.0)
         if msg is None:
             return frames
-        frames.append(from_message(msg))
+        frames.append(msg)
 
 
 @dataclass
@@ -348,17 +342,17 @@ class Emulator:
     def request_stop(self, *_: object) -> None:
         self.stop_requested = True
 
-    def send(self, frames: Iterable[Frame]) -> None:
+    def send(self, frames: Iterable[can.Message]) -> None:
         sent = self.core.counts.frames_sent
         ids = self._names_by_id
-        for frame in frames:
+        for msg in frames:
             try:
-                self.bus.send(to_message(frame), timeout=0.0)
+                self.bus.send(msg, timeout=0.0)
             except Exception as exc:  # a full queue or a bus error must not stop the plant
                 self.send_errors += 1
                 LOG.debug("send failed: %s", exc)
                 continue
-            key = "error" if frame.error else ids.get(frame.frame_id, "other")
+            key = "error" if msg.is_error_frame else ids.get(msg.arbitration_id, "other")
             sent[key] = sent.get(key, 0) + 1
 
     def pre_roll(self, t0: float | None = None) -> float:

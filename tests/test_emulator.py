@@ -32,7 +32,7 @@ from affosmc.emulator import plant as P
 from affosmc.emulator import process as E
 from affosmc.emulator import trace as TR
 from affosmc.emulator.closed_loop import closed_loop
-from affosmc.emulator.faults import Frame
+from affosmc.emulator.faults import frame
 from affosmc.emulator.hil import hil_tick
 from affosmc.emulator.road import make_road
 from affosmc.emulator.sensors import build_sensor_params, make_sensor_errors, sample_sensors
@@ -61,14 +61,14 @@ def _settings(**over: Any) -> dict[str, Any]:
     return parse_settings(data)
 
 
-def _command(targets: tuple[float, ...] | float, counter: int) -> Frame:
+def _command(targets: tuple[float, ...] | float, counter: int) -> can.Message:
     steps = (targets,) * 4 if isinstance(targets, (int, float)) else targets
     values = [float(registry.ControllerMode.AFFOSMC), *steps]
-    return Frame(CMD.frame_id, CMD.encode(values, counter))
+    return frame(CMD.frame_id, CMD.encode(values, counter))
 
 
-def _status(frames: list[Frame]) -> list[np.ndarray]:
-    return [STATUS.decode(f.data)[0] for f in frames if f.frame_id == STATUS.frame_id]
+def _status(frames: list[can.Message]) -> list[np.ndarray]:
+    return [STATUS.decode(f.data)[0] for f in frames if f.arbitration_id == STATUS.frame_id]
 
 
 # -- the tick, bus-free ---------------------------------------------------------------------------
@@ -112,7 +112,7 @@ def test_same_seed_gives_the_simulators_samples_bit_for_bit() -> None:
     settings = _settings()
     core = E.EmulatorCore(settings)
     sent = [core.tick(n, []) for n in range(core.n_samples)]
-    payloads = [f.data for frames in sent for f in frames if f.frame_id in (ACC.frame_id, STROKE.frame_id)]
+    payloads = [f.data for frames in sent for f in frames if f.arbitration_id in (ACC.frame_id, STROKE.frame_id)]
     expected, trace = _offline(settings)
     assert payloads == expected
     for col in (TR.T_HEAVE, TR.T_ROLL, TR.T_PITCH, *range(TR.T_ACC, TR.T_ACC + 4),
@@ -125,20 +125,20 @@ def test_same_seed_gives_the_simulators_samples_bit_for_bit() -> None:
 def test_frames_of_a_tick_and_their_cycles() -> None:
     core = E.EmulatorCore(_settings())
     ticks = [core.tick(n, []) for n in range(40)]
-    ids = [[f.frame_id for f in frames] for frames in ticks]
+    ids = [[f.arbitration_id for f in frames] for frames in ticks]
     assert all(i[:2] == [ACC.frame_id, STROKE.frame_id] for i in ids)
     assert [n for n, i in enumerate(ids) if STATUS.frame_id in i] == list(range(0, 40, 5))  # 10 ms
     assert [n for n, i in enumerate(ids) if TRUTH.frame_id in i] == [0, 10, 20, 30]  # 20 ms
-    truth = [TRUTH.decode(f.data) for frames in ticks for f in frames if f.frame_id == TRUTH.frame_id]
+    truth = [TRUTH.decode(f.data) for frames in ticks for f in frames if f.arbitration_id == TRUTH.frame_id]
     assert [c for _, c, ok in truth] == [0, 1, 2, 3] and all(ok for *_, ok in truth)
     assert truth[0][0][3] == pytest.approx(20.0 / 3.6, abs=0.05 / 3.6)
     quiet = E.EmulatorCore(_settings(truth=False))
-    assert all(f.frame_id != TRUTH.frame_id for n in range(20) for f in quiet.tick(n, []))
+    assert all(f.arbitration_id != TRUTH.frame_id for n in range(20) for f in quiet.tick(n, []))
 
 
 def test_valid_commands_move_the_actuators_one_step_per_7_5_ms() -> None:
     core = E.EmulatorCore(_settings())
-    frames: list[Frame] = []
+    frames: list[can.Message] = []
     for n in range(40):
         rx = [_command(8.0, n // 2)] if n % 2 == 0 else []
         frames += core.tick(n, rx)
@@ -172,11 +172,11 @@ def test_command_timeout_drives_to_the_failsafe_step_and_reports_it() -> None:
     assert core.stepper_state[:, 4].tolist() == [0.0] * 4  # SS_FAILSAFE cleared
 
 
-def _raw_command(step_nibble: int, counter: int) -> Frame:
+def _raw_command(step_nibble: int, counter: int) -> can.Message:
     data = bytearray(CMD.encode([7.0, 4.0, 4.0, 4.0, 4.0], counter))
     data[2] = (step_nibble & 0x0F) | (data[2] & 0xF0)  # TargetStepFL, bits 16..19
     data[0] = profile2_crc(data, CMD.data_id)
-    return Frame(CMD.frame_id, bytes(data))
+    return frame(CMD.frame_id, bytes(data))
 
 
 def test_bad_commands_are_ignored_and_counted_by_cause() -> None:
@@ -186,10 +186,10 @@ def test_bad_commands_are_ignored_and_counted_by_cause() -> None:
     bad_crc.data = bytes([bad_crc.data[0] ^ 0x55]) + bad_crc.data[1:]
     rx = [bad_crc, _command(1.0, 0),  # repeated counter
           _command(1.0, 9),  # jump of 9 > counter_max_gap 2 (re-synchronises on 9)
-          Frame(CMD.frame_id, _command(1.0, 10).data[:3]),  # wrong DLC
+          frame(CMD.frame_id, _command(1.0, 10).data[:3]),  # wrong DLC
           _raw_command(12, 10),  # TargetStepFL 12: outside 0..8
-          Frame(CMD.frame_id, b"", remote=True, dlc=4), Frame(CMD.frame_id, _command(1.0, 10).data, extended=True),
-          Frame(0x7FF, b"\x00" * 8), Frame(0, b"", error=True)]
+          frame(CMD.frame_id, b"", remote=True, dlc=4), frame(CMD.frame_id, _command(1.0, 10).data, extended=True),
+          frame(0x7FF, b"\x00" * 8), frame(0, b"", error=True)]
     frames = core.tick(1, rx)
     for n in range(2, 6):
         frames += core.tick(n, [])

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import can
 import numpy as np
 import pytest
 
@@ -9,20 +10,25 @@ from affosmc.daemon.supervision import SupervisionConfig
 from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
 from affosmc.dbc.e2e import CounterChecker, E2EStatus, profile2_ok
-from affosmc.emulator.faults import GARBAGE_KINDS, Fault, FaultInjector, Frame, fault_from_mapping
+from affosmc.emulator.faults import GARBAGE_KINDS, Fault, FaultInjector, fault_from_mapping, frame
 
 ACC = FrameCodec(registry.SENSOR_ACCEL)
 STROKE = FrameCodec(registry.SENSOR_STROKE)
 DT = 0.002
 
 
-def _tick(n: int) -> list[Frame]:
+def _tick(n: int) -> list[can.Message]:
     acc = np.array([0.09, -0.21, 0.3, -0.39]) + 0.001 * n  # multiples of the 0.03 m/s^2 LSB
     stroke = np.array([0.001, -0.002, 0.003, -0.004])
-    return [Frame(ACC.frame_id, ACC.encode(acc, n)), Frame(STROKE.frame_id, STROKE.encode(stroke, n))]
+    return [frame(ACC.frame_id, ACC.encode(acc, n)), frame(STROKE.frame_id, STROKE.encode(stroke, n))]
 
 
-def _run(fault: Fault, ticks: int = 50) -> list[list[Frame]]:
+def _same(a: list[can.Message], b: list[can.Message]) -> bool:
+    """Frame by frame equal in every field a bus carries (python-can compares objects by identity)."""
+    return len(a) == len(b) and all(x.equals(y, timestamp_delta=None) for x, y in zip(a, b, strict=True))
+
+
+def _run(fault: Fault, ticks: int = 50) -> list[list[can.Message]]:
     inj = FaultInjector([fault])
     return [inj.apply(n * DT, _tick(n), DT) for n in range(ticks)]
 
@@ -31,7 +37,7 @@ def test_drop_removes_only_that_message_inside_the_window() -> None:
     fault = Fault("drop", start_s=0.02, duration_s=0.01, message=registry.SENSOR_ACCEL)
     out = _run(fault)
     for n, frames in enumerate(out):
-        ids = [f.frame_id for f in frames]
+        ids = [f.arbitration_id for f in frames]
         assert STROKE.frame_id in ids
         assert (ACC.frame_id in ids) == (not 10 <= n < 15), n
     assert fault.injected == 5
@@ -106,11 +112,11 @@ def test_implausible_stroke_default_is_beyond_the_daemon_limit() -> None:
 def test_wrong_dlc_cuts_or_pads() -> None:
     short = _run(Fault("wrong_dlc", message=registry.SENSOR_ACCEL), ticks=1)[0][0]
     long = _run(Fault("wrong_dlc", message=registry.SENSOR_ACCEL, dlc=8), ticks=1)[0][0]
-    assert short.length == 7 and CounterChecker.for_message(registry.SENSOR_ACCEL).check(short.data) == \
-        E2EStatus.BAD_DLC
-    assert long.length == 8
+    assert short.dlc == len(short.data) == 7
+    assert CounterChecker.for_message(registry.SENSOR_ACCEL).check(bytes(short.data)) == E2EStatus.BAD_DLC
+    assert long.dlc == len(long.data) == 8
     zero = _run(Fault("wrong_dlc", message=registry.SENSOR_STROKE, dlc=0), ticks=1)[0][1]
-    assert zero.length == 0
+    assert zero.dlc == len(zero.data) == 0
 
 
 def test_garbage_rate_kinds_and_seed() -> None:
@@ -118,14 +124,15 @@ def test_garbage_rate_kinds_and_seed() -> None:
     out = _run(fault, ticks=100)  # 0.2 s at 1 kHz: 200 extra frames
     extra = [f for frames in out for f in frames[2:]]
     assert len(extra) == 200 == fault.injected
-    assert all(frames[:2] == _tick(n) for n, frames in enumerate(out))
-    assert any(f.error for f in extra) and any(f.remote for f in extra) and any(f.extended for f in extra)
+    assert all(_same(frames[:2], _tick(n)) for n, frames in enumerate(out))
+    assert any(f.is_error_frame for f in extra) and any(f.is_remote_frame for f in extra)
+    assert any(f.is_extended_id for f in extra)
     own = {c.frame_id for c in FaultInjector([])._codecs.values()}
-    assert any(f.frame_id in own and not f.remote and not f.error for f in extra)
-    assert all(f.extended or f.frame_id <= 0x7FF for f in extra)
-    assert all(0 <= f.length <= 8 for f in extra)
+    assert any(f.arbitration_id in own and not f.is_remote_frame and not f.is_error_frame for f in extra)
+    assert all(f.is_extended_id or f.arbitration_id <= 0x7FF for f in extra)
+    assert all(0 <= f.dlc <= 8 for f in extra)
     again = [f for frames in _run(Fault("garbage", rate_hz=1000.0, seed=7), ticks=100) for f in frames[2:]]
-    assert again == extra
+    assert _same(again, extra)
 
 
 @pytest.mark.parametrize("kind", GARBAGE_KINDS)
@@ -133,9 +140,11 @@ def test_each_garbage_kind_alone(kind: str) -> None:
     fault = Fault("garbage", rate_hz=500.0, kinds=(kind,), seed=1)
     extra = [f for frames in _run(fault, ticks=10) for f in frames[2:]]
     assert len(extra) == 10
-    checks = {"error": lambda f: f.error, "remote": lambda f: f.remote and f.length > 0 and not f.data,
-              "extended": lambda f: f.extended, "random_id": lambda f: not f.extended and not f.remote,
-              "own_id": lambda f: f.frame_id in (ACC.frame_id, STROKE.frame_id, 0x120, 0x300)}
+    checks = {"error": lambda f: f.is_error_frame,
+              "remote": lambda f: f.is_remote_frame and f.dlc > 0 and not f.data,
+              "extended": lambda f: f.is_extended_id,
+              "random_id": lambda f: not f.is_extended_id and not f.is_remote_frame,
+              "own_id": lambda f: f.arbitration_id in (ACC.frame_id, STROKE.frame_id, 0x120, 0x300)}
     assert all(checks[kind](f) for f in extra)
 
 
@@ -149,5 +158,5 @@ def test_faults_compose_in_order() -> None:
     inj = FaultInjector([Fault("bad_crc", message=registry.SENSOR_ACCEL),
                          Fault("drop", message=registry.SENSOR_STROKE)])
     frames = inj.apply(0.0, _tick(0), DT)
-    assert [f.frame_id for f in frames] == [ACC.frame_id]
+    assert [f.arbitration_id for f in frames] == [ACC.frame_id]
     assert not profile2_ok(frames[0].data, ACC.data_id)

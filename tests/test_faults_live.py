@@ -234,7 +234,8 @@ def _garbage_on(frame_id: int, ticks: int) -> int:
                             "seed": GARBAGE_SEED})
     inj = FaultInjector([f])
     return sum(1 for n in range(ticks) for fr in inj.apply(n * H.PERIOD_S, [], H.PERIOD_S)
-               if fr.frame_id == frame_id and not fr.extended and not fr.error and not fr.remote)
+               if fr.arbitration_id == frame_id and not fr.is_extended_id and not fr.is_error_frame
+               and not fr.is_remote_frame)
 
 
 def test_live_fuzz_garbage(hub: Transport, capture: H.Capture, tmp_path: Path) -> None:

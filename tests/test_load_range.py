@@ -38,12 +38,12 @@ def _lockstep(load_kg: float, road: str, speed_kmh: float, duration_s: float) ->
     to_emu: list[Any] = []
     for n in range(emu.n_samples):
         now = n * PERIOD_S
-        frames = emu.tick(n, [E.from_message(m) for m in to_emu])
+        frames = emu.tick(n, to_emu)
         to_emu = []
         for frame in frames:
-            if frame.frame_id == STROKE.frame_id:
-                strokes.append(STROKE.decode(frame.data)[0])
-            to_emu += ctl.process(now, E.to_message(frame))
+            if frame.arbitration_id == STROKE.frame_id:
+                strokes.append(STROKE.decode(bytes(frame.data))[0])
+            to_emu += ctl.process(now, frame)
         to_emu += ctl.tick(now + 0.0005)
         if n > 100 and not ctl.sup.valid.all():
             invalid_after_start += 1

@@ -35,9 +35,8 @@ from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
 from affosmc.dbc.e2e import profile2_ok
 from affosmc.emulator import trace as TR
-from affosmc.emulator.faults import Frame
 from affosmc.emulator.hil import SENSOR_PERIOD_S
-from affosmc.emulator.process import EmulatorCore, from_message, to_message
+from affosmc.emulator.process import EmulatorCore
 from affosmc.emulator.scenario import Scenario
 from affosmc.emulator.settings import parse_settings as parse_emulator_settings
 from affosmc.tools import bench
@@ -161,15 +160,14 @@ def run_lockstep(faults: Sequence[Mapping[str, Any]] = (), supervision: Mapping[
     rng = random.Random(order_seed)
     res = LockstepResult()
     log: list[tuple[float, int, int]] = []
-    received: list[Frame] = []
+    received: list[can.Message] = []
     for n in range(core.n_samples):
         frames = core.tick(n, received)
         received = []
         rng.shuffle(frames)
         t = n * PERIOD_S + LATENCY_S
         out: list[can.Message] = []
-        for i, frame in enumerate(frames):
-            msg = to_message(frame)
+        for i, msg in enumerate(frames):
             now = t + i * 1e-6
             msg.timestamp = now
             if record is not None:
@@ -189,14 +187,14 @@ def run_lockstep(faults: Sequence[Mapping[str, Any]] = (), supervision: Mapping[
         out.extend(sent)
         for msg in out:
             if msg.arbitration_id != cmd_codec.frame_id:
-                received.append(from_message(msg))
+                received.append(msg)
                 continue
             values, _counter, crc_ok = cmd_codec.decode(bytes(msg.data))
             steps = values[step_idx]
             mode = int(values[mode_idx])
             valid = int(ctl.sup.valid.sum())
             log.append((n * PERIOD_S + LATENCY_S, mode, valid))
-            received.append(from_message(msg))
+            received.append(msg)
             if n * PERIOD_S < count_from_s:
                 continue
             res.commands += 1
