@@ -579,6 +579,134 @@ def _compute(link: Link, ctl: Controller, stats: Stats, now: float, age: float, 
             ctl.overruns += 1
 
 
+class _Chores:
+    """The loop's duties besides frames, once per loop turn, in this order: reject and loss
+    warnings, the no-sensors warning, a requested reload, watchdog pings, status, stats lines.
+
+    They are about the process, not the controller: they run on wall time even in slow motion
+    (WATCHDOG_USEC is wall time).
+    """
+
+    def __init__(self, opt: RunOptions, warn: RateLimitedLog, wall0: float) -> None:
+        self.opt = opt
+        self.warn = warn
+        self.wall0 = wall0
+        self.next_stats = wall0 + opt.stats_interval_s
+        self.next_watchdog = wall0
+        self.next_no_sensors = wall0 + NO_SENSORS_GRACE_S
+        self.no_sensors_repeat_s = max(opt.warn_interval_s, NO_SENSORS_MIN_INTERVAL_S)
+        self.last_key: tuple[object, ...] = ()
+        self.was_lost = False
+        self.rejected_seen = 0
+
+    def run(self, wall: float, ctl: Controller, stats: Stats, stop: Stop) -> None:
+        lost = self._warn(wall, ctl)
+        if stop.reload_requested:
+            stop.reload_requested = False
+            if self.opt.reload is not None:
+                self.opt.reload(ctl)  # between frames: the next sample set runs the new settings
+        self._ping(wall)
+        self._status(ctl, lost)
+        if wall >= self.next_stats:
+            LOG.info("%s", stats.line(ctl))
+            self.next_stats = wall + self.opt.stats_interval_s
+
+    def _warn(self, wall: float, ctl: Controller) -> bool:
+        """Rate-limited warnings of rejects, of a sensor loss and of no valid sample since start; lost?"""
+        if ctl.sup.rejected_total != self.rejected_seen:
+            self.rejected_seen = ctl.sup.rejected_total
+            self.warn.warning(wall, "rejected", f"frames rejected: {_rejects(ctl)}")
+        lost = ctl.sup.sensors_lost() and ctl.ever_valid
+        if lost and not self.was_lost:  # one warning per loss event, rate-limited
+            self.warn.warning(wall, "lost", "sensor frames lost: all corners fail-safe")
+        self.was_lost = lost
+        if not ctl.ever_valid and wall >= self.next_no_sensors:  # nothing valid since start
+            LOG.warning("no valid sensor frames for %.0f s since start: sending fail-safe commands (step %d)",
+                        wall - self.wall0, ctl.failsafe_step)
+            self.next_no_sensors = wall + self.no_sensors_repeat_s
+        return lost
+
+    def _ping(self, wall: float) -> None:
+        if self.opt.watchdog is not None and wall >= self.next_watchdog:
+            self.opt.watchdog()
+            self.next_watchdog = wall + self.opt.watchdog_interval_s
+
+    def _status(self, ctl: Controller, lost: bool) -> None:
+        if self.opt.status is None:
+            return
+        key = (ctl.current_mode(), lost, ctl.sup.valid_mask())
+        if key != self.last_key:
+            self.opt.status(_fault_summary(ctl))
+            self.last_key = key
+
+
+class _Loop:
+    """One run of the loop: receive → supervise → step → send, the timers, then the chores."""
+
+    def __init__(self, bus: can.BusABC, ctl: Controller, opt: RunOptions, stop: Stop, stats: Stats) -> None:
+        self.ctl, self.opt, self.stop, self.stats = ctl, opt, stop, stats
+        warn = RateLimitedLog(opt.warn_interval_s)
+        self.link = Link(bus, warn, opt.reopen, opt.reconnect_s)
+        stats.link = self.link
+        self.wall0 = time.monotonic()
+        self.chores = _Chores(opt, warn, self.wall0)
+
+    def clock(self) -> float:
+        """The controller's clock: monotonic, slowed down by ``time_scale``."""
+        return self.wall0 + (time.monotonic() - self.wall0) / self.opt.time_scale
+
+    def serve(self) -> None:
+        """Turn until stop is requested or ``duration_s`` of controller time is over."""
+        opt, link = self.opt, self.link
+        start = self.clock()
+        carry: can.Message | None = None
+        while not self.stop.requested:
+            now = self.clock()
+            if opt.duration_s is not None and now - start >= opt.duration_s:
+                return
+            msg = carry if carry is not None else link.recv(RECV_TIMEOUT_S)
+            carry = None
+            self.stats.loops += 1
+            now = self.clock()
+            if msg is not None:
+                carry = link.recv(0.0)  # more queued already? then this frame is not the newest
+                self.frame(now, msg, newer_queued=carry is not None)
+            self.send_due(now)
+            self.chores.run(time.monotonic(), self.ctl, self.stats, self.stop)
+
+    def frame(self, now: float, msg: can.Message, newer_queued: bool) -> None:
+        """One received frame: to the attachment when it wants it, else supervised (and a step on a full set)."""
+        ctl, attachment = self.ctl, self.opt.attachment
+        if attachment is not None and attachment.wants(msg):
+            attachment.on_frame(now, msg)
+            return
+        t0 = time.perf_counter()
+        if not ctl.feed(now, msg):
+            return
+        stamp = ctl.sup.set_timestamp  # bus timestamp (time.time() base); 0 when the bus gives none
+        age = (time.time() - stamp) / self.opt.time_scale if stamp > 0.0 else 0.0
+        # behind by more than the sensor timeout (a stall) with newer frames queued:
+        # supervise on, compute on the newest set only
+        if not (newer_queued and age > ctl.backlog_age_s):
+            _compute(self.link, ctl, self.stats, now, age, t0)
+
+    def send_due(self, now: float) -> None:
+        """Frames due by the clock: fail-safe commands on timeouts, status cycles, the attachment's."""
+        for out in self.ctl.tick(now):
+            self.link.send(out)
+        if self.opt.attachment is not None:
+            for out in self.opt.attachment.poll(now):
+                self.link.send(out)
+
+    def finish(self) -> None:
+        """The final fail-safe command (mode SHUTDOWN)."""
+        if self.stop.requested:
+            LOG.info("%s: stopping", self.stop.signal_name)
+        final = self.ctl.failsafe_frame(self.clock(), registry.ControllerMode.SHUTDOWN)
+        if self.link.send(final):
+            LOG.info("final fail-safe command sent: steps %d, mode SHUTDOWN", self.ctl.failsafe_step)
+
+
 def run(bus: can.BusABC, ctl: Controller, options: RunOptions | None = None, stop: Stop | None = None,
         stats: Stats | None = None) -> Stats:
     """Own ``bus`` until ``stop`` or ``options.duration_s``; the final fail-safe command is sent.
@@ -588,95 +716,18 @@ def run(bus: can.BusABC, ctl: Controller, options: RunOptions | None = None, sto
     :class:`BusUnavailableError` (the caller exits 69); pass ``stats`` to keep the figures up to that point.
     """
     opt = options or RunOptions()
-    stop = stop or Stop()
     stats = stats if stats is not None else Stats()
-    warn = RateLimitedLog(opt.warn_interval_s)
-    no_sensors_repeat_s = max(opt.warn_interval_s, NO_SENSORS_MIN_INTERVAL_S)
-    link = Link(bus, warn, opt.reopen, opt.reconnect_s)
-    stats.link = link
-    wall0 = time.monotonic()
-
-    def clock() -> float:
-        """The controller's clock: monotonic, slowed down by ``time_scale``."""
-        return wall0 + (time.monotonic() - wall0) / opt.time_scale
-
-    start = clock()
-    # Watchdog pings, stats lines and warnings are about the process, not the controller: they
-    # run on wall time even in slow motion (WATCHDOG_USEC is wall time).
-    next_stats = wall0 + opt.stats_interval_s
-    next_watchdog = wall0
-    next_no_sensors = wall0 + NO_SENSORS_GRACE_S
-    last_key: tuple[object, ...] = ()
-    was_lost = False
-    rejected_seen = 0
+    loop = _Loop(bus, ctl, opt, stop or Stop(), stats)
     gc_was_enabled = gc.isenabled()
-    attachment = opt.attachment
-    carry: can.Message | None = None
     if opt.disable_gc:
         gc.disable()
     try:
-        while not stop.requested:
-            now = clock()
-            if opt.duration_s is not None and now - start >= opt.duration_s:
-                break
-            msg = carry if carry is not None else link.recv(RECV_TIMEOUT_S)
-            carry = None
-            stats.loops += 1
-            now = clock()
-            if msg is not None:
-                carry = link.recv(0.0)  # more queued already? then this frame is not the newest
-                if attachment is not None and attachment.wants(msg):
-                    attachment.on_frame(now, msg)
-                else:
-                    t0 = time.perf_counter()
-                    if ctl.feed(now, msg):
-                        stamp = ctl.sup.set_timestamp  # bus timestamp (time.time() base); 0 when the bus gives none
-                        age = (time.time() - stamp) / opt.time_scale if stamp > 0.0 else 0.0
-                        # behind by more than the sensor timeout (a stall) with newer frames queued:
-                        # supervise on, compute on the newest set only
-                        if not (carry is not None and age > ctl.backlog_age_s):
-                            _compute(link, ctl, stats, now, age, t0)
-            for out in ctl.tick(now):
-                link.send(out)
-            if attachment is not None:
-                for out in attachment.poll(now):
-                    link.send(out)
-            wall = time.monotonic()
-            if ctl.sup.rejected_total != rejected_seen:
-                rejected_seen = ctl.sup.rejected_total
-                warn.warning(wall, "rejected", f"frames rejected: {_rejects(ctl)}")
-            lost = ctl.sup.sensors_lost() and ctl.ever_valid
-            if lost and not was_lost:  # one warning per loss event, rate-limited
-                warn.warning(wall, "lost", "sensor frames lost: all corners fail-safe")
-            was_lost = lost
-            if not ctl.ever_valid and wall >= next_no_sensors:  # nothing valid since start
-                LOG.warning("no valid sensor frames for %.0f s since start: sending fail-safe commands (step %d)",
-                            wall - wall0, ctl.failsafe_step)
-                next_no_sensors = wall + no_sensors_repeat_s
-            if stop.reload_requested:
-                stop.reload_requested = False
-                if opt.reload is not None:
-                    opt.reload(ctl)  # between frames: the next sample set runs the new settings
-            if opt.watchdog is not None and wall >= next_watchdog:
-                opt.watchdog()
-                next_watchdog = wall + opt.watchdog_interval_s
-            if opt.status is not None:
-                key = (ctl.current_mode(), lost, ctl.sup.valid_mask())
-                if key != last_key:
-                    opt.status(_fault_summary(ctl))
-                    last_key = key
-            if wall >= next_stats:
-                LOG.info("%s", stats.line(ctl))
-                next_stats = wall + opt.stats_interval_s
-        if stop.requested:
-            LOG.info("%s: stopping", stop.signal_name)
-        final = ctl.failsafe_frame(clock(), registry.ControllerMode.SHUTDOWN)
-        if link.send(final):
-            LOG.info("final fail-safe command sent: steps %d, mode SHUTDOWN", ctl.failsafe_step)
+        loop.serve()
+        loop.finish()
     finally:
         if opt.disable_gc and gc_was_enabled:
             gc.enable()
-        link.close_reopened()
+        loop.link.close_reopened()
     return stats
 
 
