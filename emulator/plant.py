@@ -13,7 +13,7 @@ positive = nose down), wheel heights z_w (m, up). Body height above corner i:
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit
@@ -173,6 +173,48 @@ def _stiffness(x_fwd: np.ndarray, y_left: np.ndarray, ks: np.ndarray, karb: np.n
     return K, D
 
 
+class _Load(NamedTuple):
+    """The mass above curb and where it sits (vehicle.yaml ``load.*``; m, kg, curb-CG x from the front axle)."""
+
+    m_kg: float
+    x_behind_m: float
+    y_left_m: float
+    z_m: float
+    kx_m: float  # radius of gyration about x
+    ky_m: float  # radius of gyration about y
+
+
+class _Springs(NamedTuple):
+    """Per corner (FL FR RL RR): wheel rate, installation ratio, ARB at the wheel, tyre rate and damping."""
+
+    ks: np.ndarray  # N/m
+    r: np.ndarray
+    karb: np.ndarray  # N/m
+    kt: np.ndarray  # N/m
+    ct: np.ndarray  # N s/m
+
+
+class _Damper(NamedTuple):
+    """The dampers' friction, valve and bump-stop parameters, and the force factor per corner."""
+
+    veps_mps: float
+    bump: list[float]  # BUMP_STOP_KEYS order
+    tvalve_s: float
+    gain: np.ndarray  # 1 + deviation
+    fc_n: np.ndarray
+
+
+class _Body(NamedTuple):
+    """The loaded sprung mass: mass, CG (x from the front axle, y left, z up) and inertias."""
+
+    ms_kg: float
+    xcg_m: float
+    ycg_m: float
+    zcg_m: float
+    ixx_kgm2: float
+    iyy_kgm2: float
+
+
 def build_plant_params(vehicle: dict[str, Any], load_kg: float | None = None,
                        damper_deviation: float | np.ndarray | None = None,
                        friction_n: float | np.ndarray | None = None) -> np.ndarray:
@@ -185,20 +227,35 @@ def build_plant_params(vehicle: dict[str, Any], load_kg: float | None = None,
     (scalar or 4; default ``damper.friction_n``).
     """
     c = curb(vehicle)
+    m_tot = _total_mass(vehicle, c["m"], load_kg)
+    inertia0 = (number(vehicle, "mass.roll_inertia_kgm2"), number(vehicle, "mass.pitch_inertia_kgm2"),
+                number(vehicle, "geometry.sprung_cg_height_m"))
+    load = _load(vehicle, m_tot - c["m"])
+    springs = _springs(vehicle, c["t"])
+    damper = _damper(vehicle, damper_deviation, friction_n)
+    ft_static, stroke0 = _static_load(c, load, springs)
+    body = _loaded_body(c, inertia0, load)
+    return _pack(m_tot, c, body, springs, damper, ft_static, stroke0)
+
+
+def _total_mass(vehicle: dict[str, Any], m_curb: float, load_kg: float | None) -> float:
+    """The plant's total mass: ``load_kg`` checked against curb and ``load.max_total_mass_kg``."""
     m_max = number(vehicle, "load.max_total_mass_kg")
-    m_tot = c["m"] if load_kg is None else float(load_kg)
-    if not (math.isfinite(m_tot) and c["m"] <= m_tot <= m_max):
-        raise ValueError(f"load_kg must be between the curb mass {c['m']} and "
+    m_tot = m_curb if load_kg is None else float(load_kg)
+    if not (math.isfinite(m_tot) and m_curb <= m_tot <= m_max):
+        raise ValueError(f"load_kg must be between the curb mass {m_curb} and "
                          f"load.max_total_mass_kg {m_max}, got {load_kg!r}")
-    m_load = m_tot - c["m"]
-    ixx0 = number(vehicle, "mass.roll_inertia_kgm2")
-    iyy0 = number(vehicle, "mass.pitch_inertia_kgm2")
-    h_s = number(vehicle, "geometry.sprung_cg_height_m")
-    xl = number(vehicle, "load.x_behind_front_axle_m", lo=None)
-    yl = number(vehicle, "load.y_left_m", lo=None)
-    zl = number(vehicle, "load.z_m", lo=0.0, lo_open=False)
-    kx = number(vehicle, "load.radius_of_gyration_x_m", lo=0.0, lo_open=False)
-    ky = number(vehicle, "load.radius_of_gyration_y_m", lo=0.0, lo_open=False)
+    return m_tot
+
+
+def _load(vehicle: dict[str, Any], m_load: float) -> _Load:
+    return _Load(m_load, number(vehicle, "load.x_behind_front_axle_m", lo=None),
+                 number(vehicle, "load.y_left_m", lo=None), number(vehicle, "load.z_m", lo=0.0, lo_open=False),
+                 number(vehicle, "load.radius_of_gyration_x_m", lo=0.0, lo_open=False),
+                 number(vehicle, "load.radius_of_gyration_y_m", lo=0.0, lo_open=False))
+
+
+def _springs(vehicle: dict[str, Any], track_m: float) -> _Springs:
     ks = axle(vehicle, "wheel_rate_npm")
     r = axle(vehicle, "installation_ratio")
     if np.any(r > 1.5):
@@ -206,9 +263,15 @@ def build_plant_params(vehicle: dict[str, Any], load_kg: float | None = None,
     karb = np.array([
         number(vehicle, "suspension.front.arb_roll_stiffness_nmprad", lo=0.0, lo_open=False),
         number(vehicle, "suspension.rear.arb_roll_stiffness_nmprad", lo=0.0, lo_open=False),
-    ]).repeat(2) / c["t"] ** 2
+    ]).repeat(2) / track_m ** 2
     kt = np.full(4, number(vehicle, "tyre.radial_stiffness_npm"))
     ct = np.full(4, number(vehicle, "tyre.radial_damping_nspm", lo=0.0, lo_open=False))
+    return _Springs(ks, r, karb, kt, ct)
+
+
+def _damper(vehicle: dict[str, Any], damper_deviation: float | np.ndarray | None,
+            friction_n: float | np.ndarray | None) -> _Damper:
+    """Damper parameters; ``damper_deviation`` and ``friction_n`` override the vehicle file's."""
     veps = number(vehicle, "damper.friction_v_eps_mps")
     bump = [number(vehicle, f"bump_stop.{key}") for key in BUMP_STOP_KEYS]
     tvalve = number(vehicle, "damper.valve_lag_s")
@@ -223,49 +286,62 @@ def build_plant_params(vehicle: dict[str, Any], load_kg: float | None = None,
         fc = np.full(4, number(vehicle, "damper.friction_n", lo=0.0, lo_open=False))
     else:
         fc = per_corner(friction_n, "friction_n", 0.0, False)
+    return _Damper(veps, bump, tvalve, 1.0 + dev, fc)
 
-    # Static solve of the added load on the linear model, in curb-CG coordinates.
+
+def _static_load(c: dict[str, Any], load: _Load, springs: _Springs) -> tuple[np.ndarray, np.ndarray]:
+    """Static tyre loads (N) and strokes (m) with the added load: a solve of the linear model
+    in curb-CG coordinates. Raises when the load lifts a wheel."""
     x_fwd0 = c["a_s"] - c["x_behind"]
-    K, D = _stiffness(x_fwd0, c["y_left"], ks, karb, kt)
-    w = m_load * GRAVITY_MPS2
+    K, D = _stiffness(x_fwd0, c["y_left"], springs.ks, springs.karb, springs.kt)
+    w = load.m_kg * GRAVITY_MPS2
     F = np.zeros(7)
-    F[:3] = (-w, -w * yl, w * (c["a_s"] - xl))
+    F[:3] = (-w, -w * load.y_left_m, w * (c["a_s"] - load.x_behind_m))
     dq = np.linalg.solve(K, F)
-    ft_static = c["ft_static"] - kt * dq[3:]
-    stroke0 = r * (D @ dq)
+    ft_static = c["ft_static"] - springs.kt * dq[3:]
+    if np.any(ft_static <= 0.0):
+        raise ValueError("load: key 'load.x_behind_front_axle_m'/'load.y_left_m' lifts a wheel at rest")
+    return ft_static, springs.r * (D @ dq)
 
-    # Loaded sprung mass, CG and inertias.
+
+def _loaded_body(c: dict[str, Any], inertia0: tuple[float, float, float], load: _Load) -> _Body:
+    """Sprung mass, CG and inertias with the load (parallel axes from the curb body's)."""
+    ixx0, iyy0, h_s = inertia0
+    m_load, xl, yl, zl = load.m_kg, load.x_behind_m, load.y_left_m, load.z_m
     ms0 = c["ms"]
     ms = ms0 + m_load
     xcg = (ms0 * c["a_s"] + m_load * xl) / ms
     ycg = (m_load * yl) / ms
     zcg = (ms0 * h_s + m_load * zl) / ms
-    ixx = ixx0 + ms0 * (ycg**2 + (h_s - zcg) ** 2) + m_load * ((yl - ycg) ** 2 + (zl - zcg) ** 2 + kx**2)
+    ixx = ixx0 + ms0 * (ycg**2 + (h_s - zcg) ** 2) + m_load * ((yl - ycg) ** 2 + (zl - zcg) ** 2 + load.kx_m**2)
     iyy = (iyy0 + ms0 * ((c["a_s"] - xcg) ** 2 + (h_s - zcg) ** 2)
-           + m_load * ((xl - xcg) ** 2 + (zl - zcg) ** 2 + ky**2))
+           + m_load * ((xl - xcg) ** 2 + (zl - zcg) ** 2 + load.ky_m**2))
+    return _Body(ms, xcg, ycg, zcg, ixx, iyy)
 
+
+def _pack(m_tot: float, c: dict[str, Any], body: _Body, springs: _Springs, damper: _Damper,
+          ft_static: np.ndarray, stroke0: np.ndarray) -> np.ndarray:
+    """The flat parameter array the kernels index with ``P_*``."""
     p = np.zeros(N_P)
-    p[P_MS] = ms
-    p[P_IXX] = ixx
-    p[P_IYY] = iyy
-    p[P_VEPS] = veps
-    p[P_TVALVE] = tvalve
+    p[P_MS] = body.ms_kg
+    p[P_IXX] = body.ixx_kgm2
+    p[P_IYY] = body.iyy_kgm2
+    p[P_VEPS] = damper.veps_mps
+    p[P_TVALVE] = damper.tvalve_s
     p[P_MTOTAL] = m_tot
-    p[P_X:P_X + 4] = xcg - c["x_behind"]
-    p[P_Y:P_Y + 4] = c["y_left"] - ycg
+    p[P_X:P_X + 4] = body.xcg_m - c["x_behind"]
+    p[P_Y:P_Y + 4] = c["y_left"] - body.ycg_m
     p[P_MW:P_MW + 4] = c["mw"]
-    p[P_KS:P_KS + 4] = ks
-    p[P_KARB:P_KARB + 4] = karb
-    p[P_KT:P_KT + 4] = kt
-    p[P_CT:P_CT + 4] = ct
-    p[P_R:P_R + 4] = r
-    p[P_GAIN:P_GAIN + 4] = 1.0 + dev
-    p[P_FC:P_FC + 4] = fc
+    p[P_KS:P_KS + 4] = springs.ks
+    p[P_KARB:P_KARB + 4] = springs.karb
+    p[P_KT:P_KT + 4] = springs.kt
+    p[P_CT:P_CT + 4] = springs.ct
+    p[P_R:P_R + 4] = springs.r
+    p[P_GAIN:P_GAIN + 4] = damper.gain
+    p[P_FC:P_FC + 4] = damper.fc_n
     p[P_FT_STATIC:P_FT_STATIC + 4] = ft_static
     p[P_STROKE0:P_STROKE0 + 4] = stroke0
-    p[P_BS_JOUNCE_CLEAR:P_BS_REBOUND_K3 + 1] = bump
-    if np.any(ft_static <= 0.0):
-        raise ValueError("load: key 'load.x_behind_front_axle_m'/'load.y_left_m' lifts a wheel at rest")
+    p[P_BS_JOUNCE_CLEAR:P_BS_REBOUND_K3 + 1] = damper.bump
     return p
 
 
