@@ -424,77 +424,126 @@ def faults_from_args(texts: Sequence[str]) -> list[dict[str, Any]]:
     return [parse_fault(parse_fault_option(t), f"--fault[{i}]") for i, t in enumerate(texts)]
 
 
+class _RefusedError(Exception):
+    """Why the bench cannot run (one line, printed as ``affosmc bench: why``) and its exit code."""
+
+    def __init__(self, code: int, why: str) -> None:
+        super().__init__(why)
+        self.code = code
+
+
+@dataclass
+class _Plan:
+    """What the command line asks for, checked."""
+
+    scenario: Scenario
+    faults: list[dict[str, Any]]
+    controllers: list[str]
+    time_scale: float
+    out_dir: Path
+    with_reference: bool = True  # the active-skyhook row from affosmc sim, for gap_closed
+
+
 def run(args: argparse.Namespace) -> int:
     logging.basicConfig(level=logging.INFO, format="affosmc bench: %(message)s")
+    try:
+        plan = _plan(args)
+        transport = _open_transport(args.transport, plan.out_dir)
+        results = _bench_runs(transport, plan)
+    except _RefusedError as exc:
+        print(f"affosmc bench: {exc}", file=sys.stderr)
+        return exc.code
+    sims, rows = _beside_the_simulator(results, plan)
+    if args.json:
+        print(json.dumps({"scenario": asdict(plan.scenario), "transport": transport.kind,
+                          "sim": [sims[k] for k in sorted(sims, key=lambda k: (k[1], k[0]))],
+                          "results": rows, "runs": [r.json() for r in results]}, indent=2, default=str))
+    else:
+        _print_tables(transport, plan, rows, results, wide=args.wide)
+    if args.plot:
+        for path in write_plots([r.trace for r in results if r.trace is not None], args.plot,
+                                args.plot_controllers, args.plot_format, plan.scenario.settle_s):
+            print(f"wrote {path}", file=sys.stderr)
+    failing = [r for r in results if verdict(r, bool(plan.faults)) != "ok"]
+    return EX_OK if not failing else EX_FAIL
+
+
+def _plan(args: argparse.Namespace) -> _Plan:
+    """Scenario, time scale, faults and controllers of the command line (raises _RefusedError)."""
     scenario = sim.scenario_from_args(args)
     if not 1.0 <= args.time_scale <= 1000.0:
-        print(f"affosmc bench: --time-scale must be 1..1000, got {args.time_scale:g}", file=sys.stderr)
-        return EX_USAGE
+        raise _RefusedError(EX_USAGE, f"--time-scale must be 1..1000, got {args.time_scale:g}")
     if args.time_scale > 1.0:
         print(f"affosmc bench: slow motion, {args.time_scale:g} wall s per scenario s: bus rates, bus load, "
               "latency and steps/s below are in wall time, not real-time figures", file=sys.stderr)
     try:
         faults = faults_from_args(args.fault)
     except ConfigError as exc:
-        print(f"affosmc bench: config error: {exc.path}: {exc.problem}", file=sys.stderr)
-        return EX_CONFIG
+        raise _RefusedError(EX_CONFIG, f"config error: {exc.path}: {exc.problem}") from exc
     wanted = list(args.controller)
     if wanted == list(CONTROLLERS):  # the default, or "all": every law a car can run
         wanted = list(ONLINE)
     bounds = [c for c in wanted if c in BOUNDS]
     if bounds:
-        print(f"affosmc bench: {', '.join(bounds)}: offline bound (ideal actuator or damper), "
-              "affosmc sim only; the bench table shows active-skyhook's sim row", file=sys.stderr)
-        return EX_USAGE
-    with_reference = True  # the active-skyhook row from affosmc sim, for gap_closed
-    controllers = wanted
-    out_dir = Path(args.out)
+        raise _RefusedError(EX_USAGE, f"{', '.join(bounds)}: offline bound (ideal actuator or damper), "
+                       "affosmc sim only; the bench table shows active-skyhook's sim row")
+    return _Plan(scenario, faults, wanted, args.time_scale, Path(args.out))
+
+
+def _open_transport(kind: str | None, out_dir: Path) -> Transport:
+    """The output folder made, the bus transport chosen (the hub logs into the folder)."""
     out_dir.mkdir(parents=True, exist_ok=True)
     try:
-        transport = select_transport(args.transport, log_file=out_dir / "hub.log")
+        transport = select_transport(kind, log_file=out_dir / "hub.log")
     except TransportError as exc:
-        print(f"affosmc bench: {exc}", file=sys.stderr)
-        return EX_UNAVAILABLE
+        raise _RefusedError(EX_UNAVAILABLE, str(exc)) from exc
     print(transport.describe(), file=sys.stderr)
+    return transport
+
+
+def _bench_runs(transport: Transport, plan: _Plan) -> list[RunResult]:
+    """Every speed × controller as one bench run on ``transport``, with progress and ETA."""
     if not kernels_cached():
         print("affosmc bench: numba kernels not cached yet: the first run's processes compile them first "
               f"(about {COLD_COMPILE_S:g} s)", file=sys.stderr)
-    progress = Progress(len(scenario.speeds_kmh) * len(controllers),
-                        (scenario.duration_s + PRE_ROLL_S) * args.time_scale + RUN_OVERHEAD_S)
+    scenario = plan.scenario
+    progress = Progress(len(scenario.speeds_kmh) * len(plan.controllers),
+                        (scenario.duration_s + PRE_ROLL_S) * plan.time_scale + RUN_OVERHEAD_S)
     results: list[RunResult] = []
     try:
         with transport:
             for speed in scenario.speeds_kmh:
-                for controller in controllers:
+                for controller in plan.controllers:
                     print(progress.start(run_name(controller, speed), scenario.duration_s), file=sys.stderr)
-                    results.append(bench_run(transport, controller, speed, scenario, out_dir, faults,
-                                             time_scale=args.time_scale))
+                    results.append(bench_run(transport, controller, speed, scenario, plan.out_dir, plan.faults,
+                                             time_scale=plan.time_scale))
                     progress.done()
     except BenchError as exc:
-        print(f"affosmc bench: {exc}", file=sys.stderr)
-        return EX_FAIL
-    print(f"simulator runs for comparison: {len(controllers) * len(scenario.speeds_kmh)} ...", file=sys.stderr)
-    sims = sim_rows(controllers, scenario)
+        raise _RefusedError(EX_FAIL, str(exc)) from exc
+    return results
+
+
+def _beside_the_simulator(results: list[RunResult],
+                          plan: _Plan) -> tuple[dict[tuple[str, float], dict[str, Any]], list[dict[str, Any]]]:
+    """The simulator's rows for the same runs, their heave RMS on each result, and the bench table rows."""
+    print(f"simulator runs for comparison: {len(plan.controllers) * len(plan.scenario.speeds_kmh)} ...",
+          file=sys.stderr)
+    sims = sim_rows(plan.controllers, plan.scenario)
     for r in results:
         r.sim_heave_rms_mps2 = float(sims[(r.controller, float(r.speed_kmh))]["heave_rms_mps2"])
-    rows = bench_table(results, sims, with_reference)
-    if args.json:
-        print(json.dumps({"scenario": asdict(scenario), "transport": transport.kind,
-                          "sim": [sims[k] for k in sorted(sims, key=lambda k: (k[1], k[0]))],
-                          "results": rows, "runs": [r.json() for r in results]}, indent=2, default=str))
-    else:
-        print(f"{transport.describe()}; road {scenario.road}, load {scenario.load_kg:g} kg, dampers "
-              f"{scenario.damper_deviation:+.0%}, friction {scenario.friction_n:g} N, {scenario.duration_s:g} s "
-              f"per run, seed {scenario.seed}")
-        print(format_table(rows, wide=args.wide))
-        if with_reference:
-            print(f"{REFERENCE} is simulator-only (ideal actuator): its row and gap_closed come from affosmc sim")
-        print("\n".join(consistency_lines(results, bool(faults))))
-        print()
-        print("\n".join(loop_lines(results)))
-    if args.plot:
-        for path in write_plots([r.trace for r in results if r.trace is not None], args.plot,
-                                args.plot_controllers, args.plot_format, scenario.settle_s):
-            print(f"wrote {path}", file=sys.stderr)
-    failing = [r for r in results if verdict(r, bool(faults)) != "ok"]
-    return EX_OK if not failing else EX_FAIL
+    return sims, bench_table(results, sims, plan.with_reference)
+
+
+def _print_tables(transport: Transport, plan: _Plan, rows: list[dict[str, Any]], results: list[RunResult],
+                  wide: bool) -> None:
+    """The comfort table, the bench/sim consistency and the loop figures, as text."""
+    sc = plan.scenario
+    print(f"{transport.describe()}; road {sc.road}, load {sc.load_kg:g} kg, dampers "
+          f"{sc.damper_deviation:+.0%}, friction {sc.friction_n:g} N, {sc.duration_s:g} s "
+          f"per run, seed {sc.seed}")
+    print(format_table(rows, wide=wide))
+    if plan.with_reference:
+        print(f"{REFERENCE} is simulator-only (ideal actuator): its row and gap_closed come from affosmc sim")
+    print("\n".join(consistency_lines(results, bool(plan.faults))))
+    print()
+    print("\n".join(loop_lines(results)))
