@@ -19,7 +19,7 @@ import json
 import math
 import sys
 from collections import Counter
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -114,64 +114,89 @@ def _counter_stats(st: MessageStats, t: np.ndarray, ctr: np.ndarray) -> None:
     st.max_gap_s = float(np.max(dt))
 
 
-def analyse(contents: LogContents, path: str = "") -> LogAnalysis:
-    """Per-message statistics and decoded series of a read log."""
-    all_codecs = codecs()
-    by_id: dict[int, FrameCodec] = {c.frame_id: c for c in all_codecs.values()}
-    stats = {c.name: MessageStats(c.name, c.frame_id, c.cycle_time_s, dbc_rate_hz=1.0 / c.cycle_time_s)
-             for c in sorted(all_codecs.values(), key=lambda c: c.frame_id)}
-    rows: dict[str, tuple[list[float], list[int], list[np.ndarray]]] = {n: ([], [], []) for n in stats}
-    times: dict[str, list[float]] = {n: [] for n in stats}
-    unknown: Counter[int] = Counter()
-    bits = 0
-    t_all: list[float] = []
-    bits_each: list[int] = []
-    for msg in contents.frames:
-        if msg.is_error_frame or msg.is_remote_frame:
-            continue
+@dataclass
+class _Tally:
+    """One pass over a log's frames: each DBC message's frames, and every data frame's time and bits."""
+
+    stats: dict[str, MessageStats]  # by message, in frame ID order
+    times: dict[str, list[float]]  # every frame of the message, good or bad
+    rows: dict[str, tuple[list[float], list[int], list[np.ndarray]]]  # time, counter, values of the good ones
+    unknown: Counter[int] = field(default_factory=Counter)  # frames of IDs the DBC does not have
+    t_all: list[float] = field(default_factory=list)
+    bits_each: list[int] = field(default_factory=list)  # worst-case stuffed bits
+
+    def add(self, msg: Any, codec: FrameCodec | None) -> None:
+        """One data frame; ``codec`` of its message, None for an ID the DBC does not have."""
         t = float(msg.timestamp)
-        t_all.append(t)
-        bits += frame_bits_worst(len(msg.data))
-        bits_each.append(frame_bits_worst(len(msg.data)))
-        codec = by_id.get(msg.arbitration_id) if not msg.is_extended_id else None
+        self.t_all.append(t)
+        self.bits_each.append(frame_bits_worst(len(msg.data)))
         if codec is None:
-            unknown[msg.arbitration_id] += 1
-            continue
-        st = stats[codec.name]
+            self.unknown[msg.arbitration_id] += 1
+            return
+        st = self.stats[codec.name]
         st.count += 1
-        times[codec.name].append(t)
+        self.times[codec.name].append(t)
         if len(msg.data) != codec.dlc:
             st.dlc_errors += 1
-            continue
+            return
         values, counter, crc_ok = codec.decode(bytes(msg.data))
         if not crc_ok:
             st.crc_errors += 1
-            continue
-        ts, cs, vs = rows[codec.name]
+            return
+        ts, cs, vs = self.rows[codec.name]
         ts.append(t)
         cs.append(counter)
         vs.append(values)
-    series: dict[str, Series] = {}
-    for name, st in stats.items():
-        tt = np.asarray(times[name])
-        if tt.size >= 2 and tt[-1] > tt[0]:
-            st.rate_hz = (tt.size - 1) / float(tt[-1] - tt[0])
-        ts, cs, vs = rows[name]
-        n_sig = len(all_codecs[name].signals)
-        s = Series(np.asarray(ts, dtype=np.float64), np.asarray(cs, dtype=np.int64),
-                   np.asarray(vs, dtype=np.float64).reshape(len(vs), n_sig))
-        series[name] = s
-        _counter_stats(st, s.t_s, s.counter)
+
+
+def analyse(contents: LogContents, path: str = "") -> LogAnalysis:
+    """Per-message statistics and decoded series of a read log."""
+    all_codecs = codecs()
+    tally = _tally(contents.frames, all_codecs)
+    series = {name: _series(tally, name, len(all_codecs[name].signals)) for name in tally.stats}
+    bits, duration = _measured_span(tally, series)
+    return LogAnalysis(path=path, lines=contents.lines, frames=len(contents.frames), duration_s=duration,
+                       stats=tally.stats, unknown_ids=dict(sorted(tally.unknown.items())),
+                       bad_lines=contents.bad_lines, series=series, bits_on_wire=bits,
+                       bitrate_bps=registry.bitrate_bps())
+
+
+def _tally(frames: Sequence[Any], all_codecs: Mapping[str, FrameCodec]) -> _Tally:
+    """Every data frame of the log counted, checked and decoded (error and remote frames skipped)."""
+    by_id: dict[int, FrameCodec] = {c.frame_id: c for c in all_codecs.values()}
+    stats = {c.name: MessageStats(c.name, c.frame_id, c.cycle_time_s, dbc_rate_hz=1.0 / c.cycle_time_s)
+             for c in sorted(all_codecs.values(), key=lambda c: c.frame_id)}
+    tally = _Tally(stats, {n: [] for n in stats}, {n: ([], [], []) for n in stats})
+    for msg in frames:
+        if msg.is_error_frame or msg.is_remote_frame:
+            continue
+        tally.add(msg, by_id.get(msg.arbitration_id) if not msg.is_extended_id else None)
+    return tally
+
+
+def _series(tally: _Tally, name: str, n_signals: int) -> Series:
+    """The good frames of message ``name`` as a Series; its measured rate and counter figures set."""
+    st = tally.stats[name]
+    tt = np.asarray(tally.times[name])
+    if tt.size >= 2 and tt[-1] > tt[0]:
+        st.rate_hz = (tt.size - 1) / float(tt[-1] - tt[0])
+    ts, cs, vs = tally.rows[name]
+    s = Series(np.asarray(ts, dtype=np.float64), np.asarray(cs, dtype=np.int64),
+               np.asarray(vs, dtype=np.float64).reshape(len(vs), n_signals))
+    _counter_stats(st, s.t_s, s.counter)
+    return s
+
+
+def _measured_span(tally: _Tally, series: Mapping[str, Series]) -> tuple[int, float]:
+    """Bits on the wire and duration (s) of the bus-load span: the sensor frames', else the whole log's."""
+    t_all = tally.t_all
     duration = (max(t_all) - min(t_all)) if len(t_all) >= 2 else 0.0
     window = _sensor_window(series)
-    if window is not None:
-        t_arr = np.asarray(t_all)
-        bits_arr = np.asarray(bits_each)
-        inside = (t_arr >= window[0]) & (t_arr <= window[1])
-        bits, duration = int(np.sum(bits_arr[inside])), window[1] - window[0]
-    return LogAnalysis(path=path, lines=contents.lines, frames=len(contents.frames), duration_s=duration,
-                       stats=stats, unknown_ids=dict(sorted(unknown.items())), bad_lines=contents.bad_lines,
-                       series=series, bits_on_wire=bits, bitrate_bps=registry.bitrate_bps())
+    if window is None:
+        return sum(tally.bits_each), duration
+    t_arr = np.asarray(t_all)
+    inside = (t_arr >= window[0]) & (t_arr <= window[1])
+    return int(np.sum(np.asarray(tally.bits_each)[inside])), window[1] - window[0]
 
 
 def _sensor_window(series: Mapping[str, Series]) -> tuple[float, float] | None:
@@ -314,6 +339,17 @@ def scenario_part(acc: Series, truth: Series) -> Series:
     return _from(acc, float(acc.t_s[before[-1]])) if before.size else acc
 
 
+@dataclass
+class _SensorGrid:
+    """The sensor streams of a log on the sample-set grid (one row per sample set n)."""
+
+    n: int
+    period_s: float  # scenario time per sample set
+    t_log: np.ndarray  # (n,) log (wall) time of each sample set
+    corner_accel: np.ndarray  # (n, 4) m/s^2
+    travel: np.ndarray  # (n, 4) m, mean removed
+
+
 def log_trace(analysis: LogAnalysis, truth: Truth | None = None, controller: str | None = None,
               speed_kmh: float | None = None, road: str = "", time_scale: float = 1.0
               ) -> tuple[RunTrace, dict[str, str]]:
@@ -322,6 +358,23 @@ def log_trace(analysis: LogAnalysis, truth: Truth | None = None, controller: str
     ``time_scale``: wall seconds per scenario second of a slow-motion run (bench --time-scale);
     the log's timestamps are wall time, the trace's are scenario time.
     """
+    grid = _sensor_grid(analysis, time_scale)
+    sources = {"corner_accel": registry.SENSOR_ACCEL, "travel": f"{registry.SENSOR_STROKE} (mean removed)"}
+    controller = controller_of(analysis) if controller is None else controller
+    steps, error, ref_accel = _actuation(analysis, grid, controller, sources)
+    body, tyre, static = _body_and_tyres(analysis, grid, truth, sources)
+    if speed_kmh is None:
+        speed_kmh = _logged_speed_kmh(analysis)
+    run = RunTrace(
+        t_s=np.arange(grid.n) * grid.period_s, heave_mps2=body[:, 0], roll_radps2=body[:, 1],
+        pitch_radps2=body[:, 2], corner_accel_mps2=grid.corner_accel, ref_accel_mps2=ref_accel,
+        travel_m=grid.travel, tyre_force_n=tyre, static_load_n=static, step=steps, error_mps2=error,
+        controller=controller, speed_kmh=round(speed_kmh, 1), road=road)
+    return run, sources
+
+
+def _sensor_grid(analysis: LogAnalysis, time_scale: float) -> _SensorGrid:
+    """SensorAccel and SensorStroke of the scenario placed by their counters on one sample-set grid."""
     acc = scenario_part(analysis.series[registry.SENSOR_ACCEL], analysis.series[registry.EMU_TRUTH])
     stroke = analysis.series[registry.SENSOR_STROKE]
     stroke = _from(stroke, acc.t_s[0] - 1e-4) if acc.t_s.size else stroke
@@ -335,28 +388,40 @@ def log_trace(analysis: LogAnalysis, truth: Truth | None = None, controller: str
     j = int(np.argmin(np.abs(acc.t_s - stroke.t_s[0]) + 1e3 * (acc.counter != stroke.counter[0])))
     istr = istr + ia[j]
     n = int(ia[-1]) + 1
-    t_grid = acc.t_s[0] + np.arange(n) * period * time_scale  # log (wall) time of each sample set
+    t_log = acc.t_s[0] + np.arange(n) * period * time_scale
     corner = _grid_fill(ia, acc.values[:, _corners(registry.SENSOR_ACCEL, registry.BODY_ACCEL)], n)
     travel = _grid_fill(istr, stroke.values[:, _corners(registry.SENSOR_STROKE, registry.STROKE)], n)
-    travel = travel - travel.mean(axis=0)
-    sources = {"corner_accel": registry.SENSOR_ACCEL, "travel": f"{registry.SENSOR_STROKE} (mean removed)"}
+    return _SensorGrid(n, period, t_log, corner, travel - travel.mean(axis=0))
 
-    controller = controller_of(analysis) if controller is None else controller
+
+def _actuation(analysis: LogAnalysis, grid: _SensorGrid, controller: str, sources: dict[str, str]
+               ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """Actual steps (DamperStatus), and for a law with a reference model its tracking error and
+    reference acceleration (ControllerDiagErr/Ref), held onto the grid."""
     status = analysis.series[registry.DAMPER_STATUS]
-    steps = _held(t_grid, status, _corners(registry.DAMPER_STATUS, registry.ACTUAL_STEP), default=float(START_STEP))
+    steps = _held(grid.t_log, status, _corners(registry.DAMPER_STATUS, registry.ACTUAL_STEP),
+                  default=float(START_STEP))
     sources["step"] = registry.DAMPER_STATUS
     err = analysis.series[registry.CONTROLLER_DIAG_ERR]
     ref = analysis.series[registry.CONTROLLER_DIAG_REF]
     with_ref = controller in HAS_REFERENCE
-    error = _held(t_grid, err, _corners(registry.CONTROLLER_DIAG_ERR, registry.TRACK_ERR)) \
+    error = _held(grid.t_log, err, _corners(registry.CONTROLLER_DIAG_ERR, registry.TRACK_ERR)) \
         if with_ref and err.t_s.size else None
-    ref_accel = _held(t_grid, ref, _corners(registry.CONTROLLER_DIAG_REF, registry.REF_ACCEL)) \
+    ref_accel = _held(grid.t_log, ref, _corners(registry.CONTROLLER_DIAG_REF, registry.REF_ACCEL)) \
         if with_ref and ref.t_s.size else None
     if error is not None:
         sources["tracking"] = registry.CONTROLLER_DIAG_ERR
-    truth_s = analysis.series[registry.EMU_TRUTH]
+    return steps, error, ref_accel
+
+
+def _body_and_tyres(analysis: LogAnalysis, grid: _SensorGrid, truth: Truth | None, sources: dict[str, str]
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Heave, roll, pitch (n, 3), dynamic tyre forces (n, 4) and static loads (4,): from the truth
+    trace when given, else body motion from EmuTruth, else from the G-sensors by geometry (no tyres)."""
+    n = grid.n
     tyre = np.zeros((n, 4))
     static = np.ones(4)
+    truth_s = analysis.series[registry.EMU_TRUTH]
     if truth is not None:
         m = min(n, truth.trace.shape[0])
         body = np.zeros((n, 3))
@@ -366,21 +431,20 @@ def log_trace(analysis: LogAnalysis, truth: Truth | None = None, controller: str
             static = truth.static_load_n
         sources["body"] = sources["tyre"] = "truth trace"
     elif truth_s.t_s.size:
-        body = _held(t_grid, truth_s, _columns(registry.EMU_TRUTH, BODY_SIGNALS))
+        body = _held(grid.t_log, truth_s, _columns(registry.EMU_TRUTH, BODY_SIGNALS))
         sources["body"] = "EmuTruth (50 Hz, held)"
     else:
         x, y = _corner_geometry()
-        body = body_from_corners(corner, x, y)
+        body = body_from_corners(grid.corner_accel, x, y)
         sources["body"] = "G-sensors by geometry"
-    if speed_kmh is None:
-        speed = truth_s.values[:, FrameCodec(registry.EMU_TRUTH).index(registry.VEHICLE_SPEED)]  # m/s
-        speed_kmh = float(np.median(speed) * 3.6) if truth_s.t_s.size else 0.0
-    run = RunTrace(
-        t_s=np.arange(n) * period, heave_mps2=body[:, 0], roll_radps2=body[:, 1], pitch_radps2=body[:, 2],
-        corner_accel_mps2=corner, ref_accel_mps2=ref_accel, travel_m=travel, tyre_force_n=tyre,
-        static_load_n=static, step=steps, error_mps2=error, controller=controller,
-        speed_kmh=round(speed_kmh, 1), road=road)
-    return run, sources
+    return body, tyre, static
+
+
+def _logged_speed_kmh(analysis: LogAnalysis) -> float:
+    """Median EmuTruth vehicle speed (km/h); 0 without EmuTruth."""
+    truth_s = analysis.series[registry.EMU_TRUTH]
+    speed = truth_s.values[:, FrameCodec(registry.EMU_TRUTH).index(registry.VEHICLE_SPEED)]  # m/s
+    return float(np.median(speed) * 3.6) if truth_s.t_s.size else 0.0
 
 
 def failsafe_spans(analysis: LogAnalysis, time_scale: float = 1.0) -> list[tuple[float, float]]:
