@@ -15,14 +15,16 @@ from affosmc.emulator.sensors import sample_sensors
 from affosmc.emulator.trace import T_ACC, T_CMD, T_ERR, T_HEAVE, T_PITCH, T_REF, T_ROLL, T_STEP, T_TRAVEL, T_TYRE
 from affosmc.firmware_model import layout as L
 from affosmc.firmware_model import step
+from affosmc.firmware_model.kernel import kernel
 
 
 @njit(cache=True)
 def closed_loop(n_samples: int, ctrl_params: np.ndarray, x: np.ndarray, p: np.ndarray, road: np.ndarray,
-                 stepper_params: np.ndarray, stepper_state: np.ndarray, sensor_params: np.ndarray,
-                 errors: np.ndarray, trace: np.ndarray) -> None:
-    ts = SENSOR_PERIOD_S
-    dt = ts / PLANT_SUBSTEPS
+                stepper_params: np.ndarray, stepper_state: np.ndarray, sensor_params: np.ndarray,
+                errors: np.ndarray, trace: np.ndarray) -> None:
+    """One run of ``n_samples`` sample sets from the states ``x``, ``stepper_state`` (advanced in place);
+    row n of ``trace`` (n_samples, N_T) is sample set n. The scratch arrays are made here, the loop is
+    ``_run`` (a kernel: no allocation, no reference counting)."""
     inputs = np.zeros((L.N_CORNERS, L.N_IN))
     state = np.zeros((L.N_CORNERS, L.N_STATE))
     out = np.zeros((L.N_CORNERS, L.N_OUT))
@@ -32,6 +34,17 @@ def closed_loop(n_samples: int, ctrl_params: np.ndarray, x: np.ndarray, p: np.nd
     st_out = np.empty(4)
     cmd = np.empty(4)
     cmd_valid = np.zeros(4)
+    _run(n_samples, ctrl_params, x, p, road, stepper_params, stepper_state, sensor_params, errors, trace,
+         (inputs, state, out, u, y, sens, st_out, cmd, cmd_valid))
+
+
+@kernel
+def _run(n_samples: int, ctrl_params: np.ndarray, x: np.ndarray, p: np.ndarray, road: np.ndarray,
+         stepper_params: np.ndarray, stepper_state: np.ndarray, sensor_params: np.ndarray,
+         errors: np.ndarray, trace: np.ndarray, scratch: tuple[np.ndarray, ...]) -> None:
+    inputs, state, out, u, y, sens, st_out, cmd, cmd_valid = scratch
+    ts = SENSOR_PERIOD_S
+    dt = ts / PLANT_SUBSTEPS
     for k in range(4):
         st_out[k] = stepper_state[k, 0]
         u[k, P.U_STEP] = st_out[k]

@@ -12,11 +12,11 @@ on the bench (bus latency well under one period) and in the simulator alike.
 """
 
 import numpy as np
-from numba import njit
 
 from affosmc.dbc import registry
 from affosmc.emulator.plant import U_STEP, plant_step
 from affosmc.emulator.stepper import stepper_step
+from affosmc.firmware_model.kernel import kernel
 
 SENSOR_PERIOD_S = registry.spec(registry.SENSOR_ACCEL).cycle_time_s  # one tick = one sample set, 2 ms
 PLANT_SUBSTEPS = 2  # plant integrated at 1 kHz
@@ -25,7 +25,7 @@ COMMAND_EVERY = round(registry.spec(registry.DAMPER_COMMAND).cycle_time_s / SENS
 START_STEP = 4  # steppers' position when a run starts
 
 
-@njit(cache=True)
+@kernel
 def hil_tick(t_s: float, dt_plant_s: float, n_sub: int, inputs: tuple[np.ndarray, np.ndarray],
              params: tuple[np.ndarray, np.ndarray, np.ndarray], state: tuple[np.ndarray, np.ndarray, np.ndarray],
              out: tuple[np.ndarray, np.ndarray]) -> None:

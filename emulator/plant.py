@@ -23,6 +23,7 @@ from affosmc.base.vehicle import load_vehicle as load_vehicle  # re-exported: th
 from affosmc.base.vehicle import nominal_corner_params as nominal_corner_params
 from affosmc.emulator.road import road_at_wheel
 from affosmc.firmware_model.damper_map import STEP_MAX, phi
+from affosmc.firmware_model.kernel import inline_kernel, kernel
 
 # ---- state vector x (N_X float64) ----
 X_Z = 0  # heave (m)
@@ -102,7 +103,7 @@ N_P = 62
 
 
 # ---- fast Table 2 map (same values as firmware_model.damper_map.phi) ----
-@njit(cache=True, inline="always")
+@inline_kernel
 def _tanh(a: float) -> float:
     """tanh (exact to rounding), cheaper than libm's for the friction term."""
     if a > 20.0:
@@ -113,7 +114,7 @@ def _tanh(a: float) -> float:
     return (e - 1.0) / (e + 1.0)
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def bump_stop_force(s_m: float, p: np.ndarray) -> float:
     """Bump-stop force at the piston (N, damper sign: rebound +) at damper stroke ``s_m``.
 
@@ -131,7 +132,7 @@ def bump_stop_force(s_m: float, p: np.ndarray) -> float:
     return 0.0
 
 
-@njit(cache=True, inline="always")
+@inline_kernel
 def ideal_semi_active_force(f_want_n: float, v_mps: float) -> float:
     """The piston force an instantaneous, continuous damper gives for a wanted force (N).
 
@@ -383,7 +384,7 @@ def make_input(step: float = 0.0) -> np.ndarray:
 # ------------------------------------------------------------------ kernels
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inline_kernel
 def _road(road: np.ndarray, t_s: float, rd: np.ndarray) -> None:
     """Road height and its time derivative under the four wheels at ``t_s`` into rd[0:4], rd[4:8]."""
     for i in range(4):
@@ -392,7 +393,7 @@ def _road(road: np.ndarray, t_s: float, rd: np.ndarray) -> None:
         rd[4 + i] = vr
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inline_kernel
 def _deriv(x: np.ndarray, u: np.ndarray, p: np.ndarray, rd: np.ndarray, dx: np.ndarray, y: np.ndarray,
            fill: bool) -> None:
     """State derivative dx of x under the road ``rd`` (``_road``); with ``fill`` also the outputs y[:N_Y]."""
@@ -483,7 +484,7 @@ def plant_deriv(t_s: float, u: np.ndarray, params: tuple[np.ndarray, np.ndarray]
     _deriv(x, u, p, rd, dx, dx, False)
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inline_kernel
 def _fill(t_s: float, x: np.ndarray, u: np.ndarray, p: np.ndarray, road: np.ndarray, y: np.ndarray,
           have_road: bool) -> None:
     """Outputs y[:N_Y] at (t_s, x, u); the derivative goes to the cache for the next step's k1."""
@@ -501,7 +502,7 @@ def _fill(t_s: float, x: np.ndarray, u: np.ndarray, p: np.ndarray, road: np.ndar
         y[_C_X + n] = x[n]
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inline_kernel
 def _cached_k1(t_s: float, x: np.ndarray, u: np.ndarray, p: np.ndarray, road: np.ndarray, y: np.ndarray,
                k1: np.ndarray) -> bool:
     """k1 from the last fill when it saw this x, p, road, active force and instant; else False.
@@ -528,7 +529,7 @@ def _cached_k1(t_s: float, x: np.ndarray, u: np.ndarray, p: np.ndarray, road: np
     return True
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def plant_outputs(t_s: float, u: np.ndarray, params: tuple[np.ndarray, np.ndarray], x: np.ndarray,
                   y: np.ndarray) -> None:
     """Outputs y[:N_Y] at (t_s, x, u) without advancing (y must have N_Y_BUF entries).
@@ -539,7 +540,7 @@ def plant_outputs(t_s: float, u: np.ndarray, params: tuple[np.ndarray, np.ndarra
     _fill(t_s, x, u, p, road, y, False)
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def plant_step(t_s: float, dt_s: float, u: np.ndarray, params: tuple[np.ndarray, np.ndarray], x: np.ndarray,
                y: np.ndarray) -> None:
     """Advance the state x in place from t_s to t_s + dt_s (classic RK4, inputs u held); fill y at the end.
@@ -581,7 +582,7 @@ def plant_step(t_s: float, dt_s: float, u: np.ndarray, params: tuple[np.ndarray,
     _fill(t_s + dt_s, x, u, p, road, y, True)
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def plant_energy(x: np.ndarray, p: np.ndarray) -> float:
     """Mechanical energy (J) about the static equilibrium (exact while all tyres touch and no
     bump stop is touched)."""

@@ -35,7 +35,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from affosmc.firmware_model.kernel import kernel
 
 R_DX = 0
 R_SPEED = 1
@@ -168,7 +169,7 @@ def make_road(kind: str, speed_mps: float, duration_s: float, seed: int, wheelba
     return _assemble(dx_m, speed_mps, wheelbase_m, s0, left * taper, right * taper)
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def road_track_height(road: np.ndarray, track: int, s_m: float) -> tuple[float, float]:
     """Height (m) and slope dz/ds of ``track`` (0 left, 1 right) at distance ``s_m``."""
     dx = road[R_DX]
@@ -185,7 +186,7 @@ def road_track_height(road: np.ndarray, track: int, s_m: float) -> tuple[float, 
     return h0 + (q - k) * (h1 - h0), (h1 - h0) / dx
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def road_at_wheel(road: np.ndarray, wheel: int, t_s: float) -> tuple[float, float]:
     """Road height (m) and its time derivative (m/s) under wheel 0..3 at time ``t_s``."""
     v = road[R_SPEED]

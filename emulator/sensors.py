@@ -25,10 +25,10 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from numba import njit
 
 from affosmc.base.vehicle import number
 from affosmc.emulator.plant import Y_ACC, Y_STROKE
+from affosmc.firmware_model.kernel import kernel
 
 SENS_ACC_NOISE = 0  # m/s^2 RMS
 SENS_ACC_BIAS = 1  # m/s^2, sigma of the per-sensor bias
@@ -76,7 +76,7 @@ def make_sensor_errors(seed: int, n_samples: int, sensor_params: np.ndarray) -> 
     return errors
 
 
-@njit(cache=True)
+@kernel
 def sample_sensors(k: int, y: np.ndarray, errors: np.ndarray, sensor_params: np.ndarray,
                    out: np.ndarray) -> None:
     """Sample set ``k`` from plant outputs ``y``: 4 accelerations then 4 strokes into ``out``."""

@@ -25,10 +25,10 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
-from numba import njit
 
 from affosmc.base.vehicle import number
 from affosmc.firmware_model.damper_map import STEP_MAX, STEP_MIN
+from affosmc.firmware_model.kernel import kernel
 
 SP_STEP_TIME_S = 0
 SP_TIMEOUT_S = 1
@@ -68,7 +68,7 @@ def make_stepper_state(t_s: float = 0.0, step: float = 4.0) -> np.ndarray:
     return st
 
 
-@njit(cache=True)
+@kernel
 def stepper_step(t_s: float, dt_s: float, inputs: tuple[np.ndarray, np.ndarray],
                  params: np.ndarray, state: np.ndarray, out: np.ndarray) -> None:
     """Advance the four steppers to time ``t_s`` (``dt_s`` is the call period, unused by the

@@ -30,9 +30,9 @@ needs a piston force f / r at piston speed ṡ.
 import math
 
 import numpy as np
-from numba import njit
 
 from .damper_map import N_STEPS, force_range, nearest_step, phi_all
+from .kernel import kernel
 from .layout import (
     IN_ACCEL_MPS2,
     IN_ACTUAL_STEP,
@@ -110,13 +110,13 @@ FUZZY_CENTRES = np.array([-1.0, -2.0 / 3.0, -1.0 / 3.0, 0.0, 1.0 / 3.0, 2.0 / 3.
 FUZZY_K_LEVELS = np.array([1.0, 2.0 / 3.0, 1.0 / 3.0, 0.0, 1.0 / 3.0, 2.0 / 3.0, 1.0])
 
 
-@njit(cache=True)
+@kernel
 def lowpass_gain(fc_hz: float, dt_s: float) -> float:
     """Gain a of the one-pole low-pass y += a (x - y) with corner fc_hz at period dt_s."""
     return 1.0 - math.exp(-TWO_PI * fc_hz * dt_s)
 
 
-@njit(cache=True)
+@kernel
 def fuzzy_gain(e: float, e_scale: float, k_min: float, k_max: float) -> float:
     """K(e): seven triangular sets on e/e_scale, weighted-average defuzzification."""
     x = e / e_scale if e_scale > 0.0 else 0.0
@@ -132,7 +132,7 @@ def fuzzy_gain(e: float, e_scale: float, k_min: float, k_max: float) -> float:
     return k_min + (k_max - k_min) * num / den
 
 
-@njit(cache=True)
+@kernel
 def osmc_target(zdot_mps: float, zddot_mps2: float, mass_kg: float, lag_s: float,
                 h: float, mu: float, delta: float) -> tuple[float, float]:
     """Sliding variable σ (6) and the OSMC target wheel force f̃ (14), N."""
@@ -140,7 +140,7 @@ def osmc_target(zdot_mps: float, zddot_mps2: float, mass_kg: float, lag_s: float
     return sigma, mu * mass_kg * lag_s * sigma / (abs(sigma) + delta)
 
 
-@njit(cache=True)
+@kernel
 def clip_semi_active(f_wheel_n: float, v_mps: float, ratio: float,
                      forces_n: np.ndarray) -> tuple[float, int]:
     """Eq. (18): the wheel force the damper can give nearest ``f_wheel_n`` and its step.
@@ -160,7 +160,7 @@ def clip_semi_active(f_wheel_n: float, v_mps: float, ratio: float,
     return ratio * f_piston, nearest_step(forces_n, f_piston)
 
 
-@njit(cache=True)
+@kernel
 def _filters(k: int, dt_s: float, accel: float, stroke: float, actual: float, p: np.ndarray,
              s: np.ndarray) -> None:
     """Advance corner k's signal chain (and the policy's estimates) by one sample."""
@@ -197,7 +197,7 @@ def _filters(k: int, dt_s: float, accel: float, stroke: float, actual: float, p:
     excitation_update(k, dt_s, s)
 
 
-@njit(cache=True)
+@kernel
 def _hold(forces_n: np.ndarray, k_new: int, k_cur: int, f_piston: float, hold_n: float) -> int:
     """Keep the present step unless the new one is at least hold_n nearer the wanted force."""
     if hold_n <= 0.0 or k_cur < 0 or k_cur >= N_STEPS:
@@ -206,7 +206,7 @@ def _hold(forces_n: np.ndarray, k_new: int, k_cur: int, f_piston: float, hold_n:
     return k_new if gain > hold_n else k_cur
 
 
-@njit(cache=True)
+@kernel
 def _corner(k: int, p: np.ndarray, s: np.ndarray, out: np.ndarray, forces: np.ndarray,
             actual: float, dt_s: float) -> None:
     """Evaluate the control law of corner k from its filtered signals."""
@@ -288,7 +288,7 @@ def _corner(k: int, p: np.ndarray, s: np.ndarray, out: np.ndarray, forces: np.nd
     out[k, OUT_FORCE_N] = f_w
 
 
-@njit(cache=True)
+@kernel
 def step(t_s: float, dt_s: float, inputs: np.ndarray, params: np.ndarray,
          state: np.ndarray, out: np.ndarray) -> None:
     """One controller step for the four corners at time ``t_s`` (sample period ``dt_s``).

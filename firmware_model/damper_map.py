@@ -15,6 +15,8 @@ Sign convention: force > 0 in rebound (extension, piston speed > 0). Units: SI
 import numpy as np
 from numba import njit
 
+from .kernel import inline_kernel, kernel
+
 KGF_TO_N = 9.80665  # N per kgf
 
 # Piston speed (m/s) and force (kgf) for levels A..E, exactly as printed in Table 2.
@@ -87,7 +89,7 @@ _N_CELLS = UNIFORM_SLOPE_N.shape[0]
 _INV_DV = 1.0 / UNIFORM_DV_MPS
 
 
-@njit(cache=True, error_model="numpy", inline="always")
+@inline_kernel
 def _cell(v_mps: float) -> tuple[int, float]:
     """Cell c and weight w so that force = F[c] + w S[c] (w leaves 0..1 past +-1 m/s: extrapolation)."""
     q = (v_mps - UNIFORM_V0_MPS) * _INV_DV
@@ -100,7 +102,7 @@ def _cell(v_mps: float) -> tuple[int, float]:
     return c, q - c
 
 
-@njit(cache=True, error_model="numpy")
+@kernel
 def phi(step: float, v_mps: float) -> float:
     """Damper force (N) at piston speed ``v_mps`` for a (possibly fractional) step 0..8."""
     s = min(max(step, 0.0), float(STEP_MAX))
@@ -114,7 +116,7 @@ def phi(step: float, v_mps: float) -> float:
     return lo + a * (hi - lo)
 
 
-@njit(cache=True)
+@kernel
 def phi_all(v_mps: float, out_n: np.ndarray) -> None:
     """Forces (N) of all nine steps at piston speed ``v_mps`` into ``out_n`` (9,)."""
     c, w = _cell(v_mps)
@@ -124,7 +126,7 @@ def phi_all(v_mps: float, out_n: np.ndarray) -> None:
         out_n[k] = f[c, k] + w * d[c, k]
 
 
-@njit(cache=True)
+@kernel
 def nearest_step(forces_n: np.ndarray, target_n: float) -> int:
     """Step whose force in ``forces_n`` is nearest ``target_n``; ties go to the softer step."""
     best = 0
@@ -145,7 +147,7 @@ def phi_inv(target_n: float, v_mps: float) -> int:
     return nearest_step(forces, target_n)
 
 
-@njit(cache=True)
+@kernel
 def force_range(forces_n: np.ndarray) -> tuple[float, float]:
     """Smallest and largest force magnitude, signed, among the nine steps (softest, hardest).
 

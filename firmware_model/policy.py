@@ -32,9 +32,9 @@ All kernels work on one corner's rows of the controller's ``params`` and ``state
 import math
 
 import numpy as np
-from numba import njit
 
 from .damper_map import N_STEPS, phi, phi_all
+from .kernel import kernel
 from .layout import (
     N_CORNERS,
     P_FIT_HEAVE,
@@ -85,7 +85,7 @@ MPC_N_MAX = 24  # longest horizon the parameters may ask for (prediction steps)
 MPC_SCRATCH = MPC_N_MAX * (N_STEPS + 1)  # state columns from S_CAND: spring force + 9 forces a step
 
 
-@njit(cache=True)
+@kernel
 def excitation_update(k: int, dt_s: float, s: np.ndarray) -> float:
     """Advance corner k's excitation estimate by one sample; returns the body-band RMS (m/s^2)."""
     x = s[k, S_ACCEL_MPS2]
@@ -98,7 +98,7 @@ def excitation_update(k: int, dt_s: float, s: np.ndarray) -> float:
     return math.sqrt(s[k, S_EXC_MS])
 
 
-@njit(cache=True)
+@kernel
 def schedule_factor(excitation: float, knee: float) -> float:
     """Gain schedule e^2 / (e^2 + knee^2); 1 when the knee is 0 (schedule off)."""
     if knee <= 0.0:
@@ -107,7 +107,7 @@ def schedule_factor(excitation: float, knee: float) -> float:
     return e2 / (e2 + knee * knee)
 
 
-@njit(cache=True)
+@kernel
 def modal_rebuild(inputs_valid: np.ndarray, p: np.ndarray, s: np.ndarray) -> None:
     """Fill S_ZDOT_FIT / S_ZDD_FIT: the modal rebuild where asked and all corners valid, else a copy.
 
@@ -129,7 +129,7 @@ def modal_rebuild(inputs_valid: np.ndarray, p: np.ndarray, s: np.ndarray) -> Non
             s[k, S_ZDOT_FIT] += g * (s[k, S_SDOT_MPS] / p[k, P_RATIO] - s[k, S_ZDOT_MPS])
 
 
-@njit(cache=True)
+@kernel
 def _modal_fit(p: np.ndarray, s: np.ndarray) -> None:
     """S_ZDOT_FIT / S_ZDD_FIT rebuilt from the rigid-body fit of the four corners, a gain per mode."""
     hv = 0.0
@@ -157,7 +157,7 @@ def _modal_fit(p: np.ndarray, s: np.ndarray) -> None:
         s[k, S_ZDD_FIT] = gh * ha + gr * y * ra - gp * x * pa
 
 
-@njit(cache=True)
+@kernel
 def predictive_step(k: int, p: np.ndarray, s: np.ndarray, x_w_m: float, sdot_mps: float,
                     sddot_mps2: float, zdot_mps: float, zddot_mps2: float, f_want_n: float, actual: int,
                     forces: np.ndarray) -> int:
@@ -236,7 +236,7 @@ def predictive_step(k: int, p: np.ndarray, s: np.ndarray, x_w_m: float, sdot_mps
     return best
 
 
-@njit(cache=True)
+@kernel
 def _predict_quarter_car(k: int, p: np.ndarray, s: np.ndarray, x_w_m: float, sdot_mps: float,
                          sddot_mps2: float, zdot_mps: float, zddot_mps2: float, f_want_n: float,
                          actual: int, cur: int) -> int:
