@@ -70,6 +70,7 @@ _C_X = _S_C + 8
 _C_DX = _C_X + N_X
 N_Y_BUF = _C_DX + N_X  # length of the y array passed to plant_step
 _T_SAME_S = 1e-9  # two times this close are the same instant (float rounding of t_s + dt_s vs n dt)
+_SMALLEST_NORMAL = 2.2250738585072014e-308  # float64: below it numbers are subnormal (slow arithmetic)
 
 # ---- parameter array p ----
 P_MS = 0  # sprung mass (kg)
@@ -579,6 +580,12 @@ def plant_step(t_s: float, dt_s: float, u: np.ndarray, params: tuple[np.ndarray,
     c = dt_s / 6.0
     for n in range(N_X):
         x[n] += c * (k1[n] + 2.0 * k2[n] + 2.0 * k3[n] + k4[n])
+    for i in range(4):
+        # A valve settling on step 0 decays towards 0 for ever and reaches subnormal numbers after
+        # a few seconds, where every operation on it is ~100x slower; below the smallest normal
+        # double it is 0 (the forces are the same to the bit: they add it to numbers >= 1e-3 N).
+        if abs(x[X_VALVE + i]) < _SMALLEST_NORMAL:
+            x[X_VALVE + i] = 0.0
     _fill(t_s + dt_s, x, u, p, road, y, True)
 
 
