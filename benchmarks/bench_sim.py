@@ -4,7 +4,12 @@
 
 Prints, in one run:
 - simulated seconds per wall second of one ``affosmc sim`` scenario (plant +
-  the daemon's default law + steppers + sensors) after JIT warm-up;
+  the daemon's default law + steppers + sensors) after JIT warm-up, the whole run
+  (road, sensor errors, the closed loop, the metrics) and the compiled closed loop alone;
+- where a run's time goes: microseconds per 2 ms sample set of each kernel in a compiled
+  loop (sensors, the four-corner controller step, the HIL tick = steppers + two RK4 plant
+  steps, the two plant steps alone) and of the work outside the loop (preparing the
+  run's arrays, the metrics), with the share of each in the whole run;
 - cold-start time of a fresh process with an empty numba cache, and of a second
   process that finds the cache (``cache=True``);
 - the same plant with passive dampers integrated by SciPy ``solve_ivp`` (RK45,
@@ -12,7 +17,11 @@ Prints, in one run:
 - the per-tick time of the four-corner step of the default law compiled, from Python and
   inside a compiled loop, against ``NUMBA_DISABLE_JIT=1``, and the ratio.
 
-Targets (README): >= 500x real time, >= 50x faster than the SciPy reference,
+Timings are CPU time of this process (``time.process_time``, the best of several repeats), so
+other processes on a shared machine slow them less than wall time; the rate of the whole run is
+also given on the wall clock.
+
+Targets: >= 1500x real time per closed-loop run (issue #9; README: >= 500x), >= 50x faster than the SciPy reference,
 controller step <= 5 us for four corners (<= 20 us with a command policy, issue #10; the
 predictive policy's step is timed too). The machine is shared: run it twice
 and read the ratios rather than single figures.
@@ -21,12 +30,14 @@ and read the ratios rather than single figures.
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import subprocess
 import sys
 import tempfile
 import textwrap
 import time
+from typing import Any
 
 import numpy as np
 
@@ -70,18 +81,127 @@ COLD_START = ("from affosmc.emulator.scenario import Scenario; from affosmc.tool
               f"simulate({DEFAULT_LAW!r}, 20.0, Scenario(duration_s=1.0, settle_s=0.2))")
 
 
-def sim_speed(duration_s: float, repeats: int = 5) -> float:
-    """Simulated seconds per wall second, median of ``repeats`` runs after a warm-up run."""
+def sim_speed(duration_s: float, repeats: int = 5) -> tuple[float, float]:
+    """Simulated seconds per second of one whole run after a warm-up run: (median wall, best CPU)."""
     from affosmc.emulator.scenario import Scenario
     from affosmc.tools.sim import simulate
 
     simulate(DEFAULT_LAW, 20.0, Scenario(duration_s=5.0))  # JIT warm-up (or cache load)
-    speeds = []
+    speeds, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         simulate(DEFAULT_LAW, 20.0, Scenario(duration_s=duration_s))
         speeds.append(duration_s / (time.perf_counter() - t0))
-    return float(np.median(speeds))
+        cpu.append(duration_s / (time.process_time() - c0))
+    return float(np.median(speeds)), max(cpu)
+
+
+BREAKDOWN_ROWS = (
+    ("sensors", "sample_sensors: 8 channels, noise, quantum"),
+    ("controller", "controller step, 4 corners"),
+    ("tick", "HIL tick: steppers + 2 RK4 plant steps (1 kHz)"),
+    ("plant", "  of which 2 plant_step (RK4, steppers held)"),
+    ("rest", "rest of the loop (inputs, trace row, commands)"),
+    ("loop", "closed loop, all of it"),
+    ("prepare", "outside: prepare_run (params, road, sensor errors)"),
+    ("metrics", "outside: finish_run (metrics of the trace)"),
+    ("run", "whole run (simulate)"),
+)
+
+
+def breakdown(duration_s: float, repeats: int = 7) -> dict[str, float]:
+    """CPU microseconds per sample set of each part of one ``simulate`` run (best of ``repeats``)."""
+    from affosmc.emulator import plant as P
+    from affosmc.emulator.closed_loop import closed_loop
+    from affosmc.emulator.hil import PLANT_SUBSTEPS, SENSOR_PERIOD_S, hil_tick
+    from affosmc.emulator.scenario import Scenario
+    from affosmc.emulator.sensors import sample_sensors
+    from affosmc.emulator.trace import N_T, T_ACC, T_STEP
+    from affosmc.firmware_model import layout as L
+    from affosmc.firmware_model import step
+    from affosmc.firmware_model.kernel import kernel
+    from affosmc.tools.sim import finish_run, prepare_run, simulate
+
+    # The timing loops are kernels too, as the closed loop is: no reference counting of their own.
+
+    @kernel
+    def sensors_loop(n: int, y: np.ndarray, errors: np.ndarray, sp: np.ndarray, out: np.ndarray) -> None:
+        for i in range(n):
+            sample_sensors(i, y, errors, sp, out)
+
+    @kernel
+    def controller_loop(trace: np.ndarray, inp: np.ndarray, p: np.ndarray, st: np.ndarray, out: np.ndarray) -> None:
+        for i in range(trace.shape[0]):  # the run's own accelerations and steps, a stroke from them
+            for k in range(4):
+                inp[k, L.IN_ACCEL_MPS2] = trace[i, T_ACC + k]
+                inp[k, L.IN_STROKE_M] = 1e-3 * trace[i, T_ACC + k]
+                inp[k, L.IN_ACTUAL_STEP] = trace[i, T_STEP + k]
+            step(i * SENSOR_PERIOD_S, SENSOR_PERIOD_S, inp, p, st, out)
+
+    @kernel
+    def tick_loop(trace: np.ndarray, p: np.ndarray, road: np.ndarray, sp: np.ndarray, x: np.ndarray,
+                  u: np.ndarray, ss: np.ndarray, y: np.ndarray, so: np.ndarray, cmd: np.ndarray,
+                  valid: np.ndarray) -> None:
+        dt = SENSOR_PERIOD_S / PLANT_SUBSTEPS
+        for i in range(trace.shape[0]):  # the run's own step commands, every second sample set
+            if i % 2 == 1:
+                for k in range(4):
+                    cmd[k] = trace[i - 1, T_STEP + k]
+                valid[:] = 1.0
+            hil_tick(i * SENSOR_PERIOD_S, dt, PLANT_SUBSTEPS, (cmd, valid), (p, road, sp), (x, u, ss), (y, so))
+
+    @kernel
+    def plant_loop(n: int, p: np.ndarray, road: np.ndarray, x: np.ndarray, u: np.ndarray, y: np.ndarray) -> None:
+        dt = SENSOR_PERIOD_S / PLANT_SUBSTEPS
+        for i in range(n * PLANT_SUBSTEPS):
+            P.plant_step(i * dt, dt, u, (p, road), x, y)
+
+    scenario = Scenario(duration_s=duration_s)
+    vehicle = P.load_vehicle()
+    run = prepare_run(DEFAULT_LAW, 20.0, scenario, vehicle)
+    n = run.n_samples
+    trace = np.zeros((n, N_T))
+    closed_loop(n, run.ctrl, run.x.copy(), run.p, run.road, run.stepper_params, run.stepper_state.copy(),
+                run.sensor_params, run.errors, trace)
+    y = P.make_output()
+    sens, so, cmd, valid = np.zeros(8), np.zeros(4), np.zeros(4), np.zeros(4)
+    inp, _, st, out = L.empty_arrays()
+    inp[:, L.IN_VALID] = 1.0
+
+    def timed(fn: Any) -> float:
+        fn()  # compile / warm
+        best = math.inf
+        for _ in range(repeats):
+            c0 = time.process_time()
+            fn()
+            best = min(best, time.process_time() - c0)
+        return best * 1e6 / n
+
+    def loop() -> None:
+        closed_loop(n, run.ctrl, run.x.copy(), run.p, run.road, run.stepper_params, run.stepper_state.copy(),
+                    run.sensor_params, run.errors, np.zeros((n, N_T)))
+
+    def controller() -> None:
+        st[:] = 0.0
+        controller_loop(trace, inp, run.ctrl, st, out)
+
+    def tick() -> None:
+        valid[:] = 0.0
+        tick_loop(trace, run.p, run.road, run.stepper_params, run.x.copy(), P.make_input(4.0),
+                  run.stepper_state.copy(), y, so, cmd, valid)
+
+    fig = {
+        "sensors": timed(lambda: sensors_loop(n, y, run.errors, run.sensor_params, sens)),
+        "controller": timed(controller),
+        "tick": timed(tick),
+        "plant": timed(lambda: plant_loop(n, run.p, run.road, run.x.copy(), P.make_input(4.0), P.make_output())),
+        "loop": timed(loop),
+        "prepare": timed(lambda: prepare_run(DEFAULT_LAW, 20.0, scenario, vehicle)),
+        "metrics": timed(lambda: finish_run(run, trace, DEFAULT_LAW, 20.0, scenario)),
+        "run": timed(lambda: simulate(DEFAULT_LAW, 20.0, scenario, vehicle)),
+    }
+    fig["rest"] = fig["loop"] - fig["sensors"] - fig["controller"] - fig["tick"]
+    return fig
 
 
 def scipy_speed(duration_s: float) -> tuple[float, float]:
@@ -135,16 +255,25 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scipy-duration", type=float, default=5.0, help="seconds for the SciPy reference")
     args = parser.parse_args(argv)
 
-    speed = sim_speed(args.duration)
+    speed, speed_cpu = sim_speed(args.duration)
+    parts = breakdown(args.duration)
     cold, warm = cold_start()
     scipy_rt, _ = scipy_speed(args.scipy_duration)
     jit_call, jit_inner = step_timing(20000, disable_jit=False)
     py_call, _ = step_timing(2000, disable_jit=True)
     mpc_call, mpc_inner = step_timing(20000, disable_jit=False, law="osmc", gains={"policy": 1.0})
 
+    period_us = 2000.0  # one sample set
     print(f"{'figure':58s} {'measured':>12s} {'target':>10s}")
-    label = f"affosmc sim, {DEFAULT_LAW}, {args.duration:g} s scenario, median of 5 (x real time)"
-    print(f"{label:58s} {speed:12.0f} {'>= 500':>10s}")
+    label = f"affosmc sim, {DEFAULT_LAW}, {args.duration:g} s run, wall, median of 5 (x real time)"
+    print(f"{label:58s} {speed:12.0f} {'>= 1500':>10s}")
+    print(f"{'  the same, CPU time, best of 5 (x real time)':58s} {speed_cpu:12.0f} {'>= 1500':>10s}")
+    label = "  the compiled closed loop alone, CPU (x real time)"
+    print(f"{label:58s} {period_us / parts['loop']:12.0f} {'>= 1500':>10s}")
+    print(f"{'where a run goes (CPU us per 2 ms sample set, share of the run)':58s}")
+    for key, text in BREAKDOWN_ROWS:
+        share = "" if key == "plant" else f"{100.0 * parts[key] / parts['run']:5.0f} %"
+        print(f"  {text:56s} {parts[key]:12.3f} {share:>10s}")
     print(f"{'cold start, empty numba cache (s)':58s} {cold:12.2f}")
     print(f"{'second process, cache=True (s)':58s} {warm:12.2f} {'':>10s}  ratio {cold / warm:.1f}x")
     print(f"{'SciPy solve_ivp RK45, same plant, passive (x real time)':58s} {scipy_rt:12.2f}")
