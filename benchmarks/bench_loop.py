@@ -40,7 +40,7 @@ def _line(name: str, value: str, target: str, ok: bool | None) -> str:
 
 
 def core_processing_us(n_sets: int = 10_000) -> tuple[float, float, float]:
-    """Bus-free: the daemon's Controller.process on the frame that completes a sample set, p50/p99/max (us).
+    """Bus-free: DaemonCore.process (the daemon's core) on the frame that completes a sample set, p50/p99/max (us).
 
     What the daemon's own code costs per sample set (supervision, firmware step, encoding),
     without the transport's send, on the same machine as the bench.
@@ -50,12 +50,12 @@ def core_processing_us(n_sets: int = 10_000) -> tuple[float, float, float]:
     import can
     import numpy as np
 
-    from affosmc.daemon.loop import controller_from_settings
+    from affosmc.daemon.loop import core_from_settings
     from affosmc.daemon.settings import parse_settings
     from affosmc.dbc import registry
     from affosmc.dbc.codec import FrameCodec
 
-    ctl = controller_from_settings(parse_settings({"bus": {"interface": "virtual", "channel": "bench"}}))
+    ctl = core_from_settings(parse_settings({"bus": {"interface": "virtual", "channel": "bench"}}))
     acc, stroke = FrameCodec(registry.SENSOR_ACCEL), FrameCodec(registry.SENSOR_STROKE)
     rng = np.random.default_rng(0)
     times = np.empty(n_sets)

@@ -29,7 +29,7 @@ import can
 import numpy as np
 
 from affosmc.daemon.diag import service
-from affosmc.daemon.loop import controller_from_settings
+from affosmc.daemon.loop import core_from_settings
 from affosmc.daemon.settings import parse_settings
 from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
@@ -59,7 +59,7 @@ def run(sets: int, rate_hz: float, seed: int) -> dict[str, float]:
     with tempfile.TemporaryDirectory() as tmp:
         settings = parse_settings({"bus": {"interface": "virtual", "channel": "x"},
                                    "diag": {"store": os.path.join(tmp, "diag.sqlite")}})
-        ctl = controller_from_settings(settings)
+        ctl = core_from_settings(settings)
         ctl.warm_up()
         svc = service.from_settings(settings, ctl, 0.0)
         acc, stro = FrameCodec(registry.SENSOR_ACCEL), FrameCodec(registry.SENSOR_STROKE)

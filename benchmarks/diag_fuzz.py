@@ -26,7 +26,7 @@ import numpy as np
 
 from affosmc.daemon.diag import service
 from affosmc.daemon.diag.description import load
-from affosmc.daemon.loop import controller_from_settings
+from affosmc.daemon.loop import core_from_settings
 from affosmc.daemon.settings import parse_settings
 from affosmc.dbc import registry
 
@@ -86,7 +86,7 @@ def main(argv: list[str] | None = None) -> int:
         settings = parse_settings({"bus": {"interface": "virtual", "channel": "fuzz"},
                                    "diag": {"store": os.path.join(tmp, "diag.sqlite"), "secret_file": secret,
                                             "security_attempts": 10, "security_delay_s": 0.0}})
-        ctl = controller_from_settings(settings)
+        ctl = core_from_settings(settings)
         svc = service.from_settings(settings, ctl, 0.0)
         params = ctl.params.copy()
         dids = [*load().dids, 0x0000, 0xF180, 0xFFFF]

@@ -4,7 +4,7 @@ Frames from ``affosmc.tools.fuzz.FrameFuzzer`` (random and structure-aware: vali
 extreme values, right ID with wrong DLC, counter walks, actuator steps out of range, remote,
 error and extended frames, objects that are no frame), interleaved with a real stream of
 good sample sets so that the corners become valid and the step runs on what gets through.
-Every frame goes through ``Controller.process`` and ``tick`` with the time advancing 0..3 ms.
+Every frame goes through ``DaemonCore.process`` and ``tick`` with the time advancing 0..3 ms.
 
 Prints frames/s, the rejects by cause, sample sets and commands, and checks: no exception,
 every DamperCommand with a good CRC and steps 0..8, every frame either accepted or counted
@@ -24,7 +24,7 @@ import time
 import can
 import numpy as np
 
-from affosmc.daemon.loop import controller_from_settings
+from affosmc.daemon.loop import core_from_settings
 from affosmc.daemon.settings import parse_settings
 from affosmc.daemon.supervision import IMPLAUSIBLE
 from affosmc.dbc import registry
@@ -41,7 +41,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--frames", type=int, default=1_000_000)
     p.add_argument("--seed", type=int, default=1)
     args = p.parse_args(argv)
-    ctl = controller_from_settings(parse_settings({"bus": {"interface": "virtual", "channel": "fuzz"}}))
+    ctl = core_from_settings(parse_settings({"bus": {"interface": "virtual", "channel": "fuzz"}}))
     ctl.warm_up()
     fuzz = FrameFuzzer(args.seed)
     rng = random.Random(args.seed + 1)

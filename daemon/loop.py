@@ -1,6 +1,6 @@
 """The controller daemon's loop: receive → supervise → firmware step → encode → send.
 
-:class:`Controller` is the core and never touches a socket: ``process(now_s, msg)`` takes one
+:class:`DaemonCore` is the core and never touches a socket: ``process(now_s, msg)`` takes one
 received frame and returns the frames to send; ``tick(now_s)`` applies timeouts and returns
 the timer-driven frames (fail-safe commands while the sensors are lost). Time is passed in,
 so a recorded log fed through it gives the same commands (``affosmc replay``).
@@ -60,7 +60,7 @@ def _message(codec: FrameCodec, data: bytes) -> can.Message:
     return can.Message(arbitration_id=codec.frame_id, data=data, is_extended_id=False, dlc=codec.dlc)
 
 
-class Controller:
+class DaemonCore:
     """The daemon's core: frames in, frames out; no I/O, time passed in."""
 
     def __init__(self, params: np.ndarray, law: str, supervision: SupervisionConfig | None = None,
@@ -273,16 +273,16 @@ class Controller:
         return out
 
 
-def controller_from_settings(settings: Mapping[str, Any]) -> Controller:
-    """A :class:`Controller` for validated daemon settings (``settings.load_settings``)."""
+def core_from_settings(settings: Mapping[str, Any]) -> DaemonCore:
+    """A :class:`DaemonCore` for validated daemon settings (``settings.load_settings``)."""
     law = settings["controller"]["law"]
     params = controller_params(settings)
     supervision = supervision_config(settings)
     if not settings.get("dbc"):
-        return Controller(params, law, supervision, settings["failsafe_step"], None)
+        return DaemonCore(params, law, supervision, settings["failsafe_step"], None)
     try:  # a user's DBC: anything wrong with it is a configuration error, not a crash
         db = registry.load_file(settings["dbc"])
-        return Controller(params, law, supervision, settings["failsafe_step"], db)
+        return DaemonCore(params, law, supervision, settings["failsafe_step"], db)
     except Exception as exc:  # cantools parse errors, missing messages/signals/attributes
         what = f"missing {exc}" if isinstance(exc, KeyError) else str(exc)
         raise ConfigError("dbc", f"{settings['dbc']}: unusable: {what}") from exc
@@ -334,7 +334,7 @@ class Stats:
             self.jitter_s.add(abs(now_s - self.last_command_s - period_s))
         self.last_command_s = now_s
 
-    def as_dict(self, ctl: Controller) -> dict[str, Any]:
+    def as_dict(self, ctl: DaemonCore) -> dict[str, Any]:
         elapsed = max(time.monotonic() - self.started_s, 1e-9)
         sup = ctl.sup
         return {
@@ -370,7 +370,7 @@ class Stats:
             "mode": ctl.current_mode().name,
         }
 
-    def line(self, ctl: Controller) -> str:
+    def line(self, ctl: DaemonCore) -> str:
         d = self.as_dict(ctl)
         rejected = ",".join(f"{k}={v}" for k, v in d["rejected"].items() if v) or "none"
         return (f"stats: mode {d['mode']} loop {d['loop_rate_hz']:.0f} Hz samples {d['samples']} "
@@ -422,7 +422,7 @@ class RunOptions:
     watchdog: Callable[[], None] | None = None  # called at watchdog_interval_s
     watchdog_interval_s: float = 0.0
     status: Callable[[str], None] | None = None  # STATUS= text on change
-    reload: Callable[[Controller], object] | None = None  # on SIGHUP, between two frames
+    reload: Callable[[DaemonCore], object] | None = None  # on SIGHUP, between two frames
     time_scale: float = 1.0  # wall seconds per controller second (slow motion when > 1)
     attachment: Attachment | None = None  # served after each frame, once that frame's command is out
     reopen: Callable[[], can.BusABC] | None = None  # opens the bus again after the link was lost
@@ -450,7 +450,7 @@ class Stop:
         signal.signal(signal.SIGHUP, self)  # default action would kill the daemon
 
 
-def _fault_summary(ctl: Controller) -> str:
+def _fault_summary(ctl: DaemonCore) -> str:
     bad = [c for c, v in zip(registry.CORNERS, ctl.sup.valid, strict=True) if v == 0.0]
     faults = "all corners ok" if not bad else ("sensors lost" if ctl.sup.sensors_lost() else
                                                  "fail-safe " + ",".join(bad))
@@ -566,7 +566,7 @@ def _shutdown(bus: can.BusABC) -> None:
         LOG.debug("bus shutdown: %s", exc)
 
 
-def _compute(link: Link, ctl: Controller, stats: Stats, now: float, age: float, t0: float) -> None:
+def _compute(link: Link, ctl: DaemonCore, stats: Stats, now: float, age: float, t0: float) -> None:
     frames = ctl.compute(now, age)
     ctl.loop_time_max_s = max(ctl.loop_time_max_s, time.perf_counter() - t0)
     for out in frames:
@@ -599,7 +599,7 @@ class _Chores:
         self.was_lost = False
         self.rejected_seen = 0
 
-    def run(self, wall: float, ctl: Controller, stats: Stats, stop: Stop) -> None:
+    def run(self, wall: float, ctl: DaemonCore, stats: Stats, stop: Stop) -> None:
         lost = self._warn(wall, ctl)
         if stop.reload_requested:
             stop.reload_requested = False
@@ -611,7 +611,7 @@ class _Chores:
             LOG.info("%s", stats.line(ctl))
             self.next_stats = wall + self.opt.stats_interval_s
 
-    def _warn(self, wall: float, ctl: Controller) -> bool:
+    def _warn(self, wall: float, ctl: DaemonCore) -> bool:
         """Rate-limited warnings of rejects, of a sensor loss and of no valid sample since start; lost?"""
         if ctl.sup.rejected_total != self.rejected_seen:
             self.rejected_seen = ctl.sup.rejected_total
@@ -631,7 +631,7 @@ class _Chores:
             self.opt.watchdog()
             self.next_watchdog = wall + self.opt.watchdog_interval_s
 
-    def _status(self, ctl: Controller, lost: bool) -> None:
+    def _status(self, ctl: DaemonCore, lost: bool) -> None:
         if self.opt.status is None:
             return
         key = (ctl.current_mode(), lost, ctl.sup.valid_mask())
@@ -643,7 +643,7 @@ class _Chores:
 class _Loop:
     """One run of the loop: receive → supervise → step → send, the timers, then the chores."""
 
-    def __init__(self, bus: can.BusABC, ctl: Controller, opt: RunOptions, stop: Stop, stats: Stats) -> None:
+    def __init__(self, bus: can.BusABC, ctl: DaemonCore, opt: RunOptions, stop: Stop, stats: Stats) -> None:
         self.ctl, self.opt, self.stop, self.stats = ctl, opt, stop, stats
         warn = RateLimitedLog(opt.warn_interval_s)
         self.link = Link(bus, warn, opt.reopen, opt.reconnect_s)
@@ -707,7 +707,7 @@ class _Loop:
             LOG.info("final fail-safe command sent: steps %d, mode SHUTDOWN", self.ctl.failsafe_step)
 
 
-def run(bus: can.BusABC, ctl: Controller, options: RunOptions | None = None, stop: Stop | None = None,
+def run(bus: can.BusABC, ctl: DaemonCore, options: RunOptions | None = None, stop: Stop | None = None,
         stats: Stats | None = None) -> Stats:
     """Own ``bus`` until ``stop`` or ``options.duration_s``; the final fail-safe command is sent.
 
@@ -731,11 +731,11 @@ def run(bus: can.BusABC, ctl: Controller, options: RunOptions | None = None, sto
     return stats
 
 
-def _rejects(ctl: Controller) -> str:
+def _rejects(ctl: DaemonCore) -> str:
     return ", ".join(f"{k} {v}" for k, v in ctl.sup.rejected.items() if v and k != FOREIGN)
 
 
-def write_stats(path: str, stats: Stats, ctl: Controller) -> None:
+def write_stats(path: str, stats: Stats, ctl: DaemonCore) -> None:
     """Write the run statistics as JSON to ``path`` (atomic replace)."""
     tmp = f"{path}.tmp{os.getpid()}"
     data = stats.as_dict(ctl)

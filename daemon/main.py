@@ -27,11 +27,11 @@ from affosmc.base.exits import EX_CONFIG, EX_UNAVAILABLE
 from affosmc.base.logs import setup_logging
 from affosmc.daemon.loop import (
     BusUnavailableError,
-    Controller,
+    DaemonCore,
     RunOptions,
     Stats,
     Stop,
-    controller_from_settings,
+    core_from_settings,
     write_stats,
 )
 from affosmc.daemon.loop import run as run_loop
@@ -73,7 +73,7 @@ def open_bus(section: Mapping[str, Any], frame_ids: tuple[int, ...]) -> can.BusA
         raise BusUnavailableError(f"cannot open {interface} bus {channel!r}: {exc}") from exc
 
 
-def start_diagnostics(settings: Mapping[str, Any], ctl: Controller, stats: Stats,
+def start_diagnostics(settings: Mapping[str, Any], ctl: DaemonCore, stats: Stats,
                       config_path: str | None) -> Any:
     """The diagnostic service (``diag`` section), or None when off or can-isotp is missing."""
     if not settings["diag"]["enabled"]:
@@ -85,15 +85,15 @@ def start_diagnostics(settings: Mapping[str, Any], ctl: Controller, stats: Stats
     return diag_service.from_settings(settings, ctl, time.monotonic(), stats, config_path, db)
 
 
-def _prepare(settings: Mapping[str, Any]) -> Controller:
-    ctl = controller_from_settings(settings)
+def _prepare(settings: Mapping[str, Any]) -> DaemonCore:
+    ctl = core_from_settings(settings)
     ctl.warm_up()
     return ctl
 
 
-def _reload_hook(reloader: Reloader, notifier: Notifier) -> Callable[[Controller], None]:
+def _reload_hook(reloader: Reloader, notifier: Notifier) -> Callable[[DaemonCore], None]:
     """SIGHUP: RELOADING=1, re-read and apply the configuration, READY=1 (systemctl reload waits for it)."""
-    def hook(ctl: Controller) -> None:
+    def hook(ctl: DaemonCore) -> None:
         notifier.reloading()
         reloader.reload(ctl)
         notifier.ready()

@@ -14,7 +14,7 @@ from collections.abc import Mapping
 from typing import Any
 
 from affosmc.base.config import ConfigError
-from affosmc.daemon.loop import Controller
+from affosmc.daemon.loop import DaemonCore
 from affosmc.daemon.settings import controller_params, load_settings
 
 LOG = logging.getLogger("affosmc.daemon")
@@ -54,7 +54,7 @@ class Reloader:
         self.path = path
         self.settings = settings
 
-    def reload(self, ctl: Controller) -> bool:
+    def reload(self, ctl: DaemonCore) -> bool:
         """True when the file was valid (whatever it changed); never raises."""
         try:
             new = load_settings(self.path)

@@ -14,7 +14,7 @@ import can
 import numpy as np
 
 from affosmc.daemon.diag import service
-from affosmc.daemon.loop import RunOptions, Stats, Stop, controller_from_settings, run
+from affosmc.daemon.loop import RunOptions, Stats, Stop, core_from_settings, run
 from affosmc.daemon.settings import parse_settings
 from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
@@ -103,7 +103,7 @@ class Rig:
         self.tmp_path = tmp_path
 
     def __enter__(self) -> Rig:
-        self.ctl = controller_from_settings(self.settings)
+        self.ctl = core_from_settings(self.settings)
         self.ctl.warm_up()
         self.stats = Stats()
         self.diag = service.from_settings(self.settings, self.ctl, time.monotonic(), self.stats)

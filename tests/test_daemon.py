@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from affosmc.base.laws import DEFAULT_LAW, law_mode
-from affosmc.daemon.loop import Controller, RunOptions, Stop, controller_from_settings, run
+from affosmc.daemon.loop import DaemonCore, RunOptions, Stop, core_from_settings, run
 from affosmc.daemon.settings import parse_settings
 from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
@@ -49,7 +49,7 @@ def sensor_frames(n: int) -> list[can.Message]:
             can.Message(arbitration_id=STR.frame_id, data=STR.encode(stroke, n % COUNTER_MODULO), is_extended_id=False)]
 
 
-def drive(ctl: Controller, n_sets: int, start: int = 0) -> list[can.Message]:
+def drive(ctl: DaemonCore, n_sets: int, start: int = 0) -> list[can.Message]:
     out: list[can.Message] = []
     for n in range(start, start + n_sets):
         now = n * PERIOD_S
@@ -76,11 +76,11 @@ def commands(frames: list[can.Message]) -> list[np.ndarray]:
 
 @pytest.fixture(scope="module")
 def warm() -> None:
-    controller_from_settings(settings()).warm_up()
+    core_from_settings(settings()).warm_up()
 
 
 def test_command_after_every_even_counter_set_and_status_at_cycle(warm: None) -> None:
-    ctl = controller_from_settings(settings(law="affosmc"))  # a law with the reference model
+    ctl = core_from_settings(settings(law="affosmc"))  # a law with the reference model
     frames = drive(ctl, 500)
     cmds = commands(frames)
     assert len(cmds) == 250  # every 4 ms
@@ -99,13 +99,13 @@ def test_command_after_every_even_counter_set_and_status_at_cycle(warm: None) ->
 
 
 def test_replay_gives_the_same_commands(warm: None) -> None:
-    a = drive(controller_from_settings(settings()), 300)
-    b = drive(controller_from_settings(settings()), 300)
+    a = drive(core_from_settings(settings()), 300)
+    b = drive(core_from_settings(settings()), 300)
     assert [(m.arbitration_id, bytes(m.data)) for m in a] == [(m.arbitration_id, bytes(m.data)) for m in b]
 
 
 def test_sensors_lost_timer_commands_fail_safe_then_recovery(warm: None) -> None:
-    ctl = controller_from_settings(settings(sensor_timeout_periods=3))
+    ctl = core_from_settings(settings(sensor_timeout_periods=3))
     drive(ctl, 100)
     assert ctl.sup.valid.all()
     t0 = 99 * PERIOD_S
@@ -125,7 +125,7 @@ def test_sensors_lost_timer_commands_fail_safe_then_recovery(warm: None) -> None
 
 
 def test_actuator_status_feeds_actual_step(warm: None) -> None:
-    ctl = controller_from_settings(settings())
+    ctl = core_from_settings(settings())
     vals = np.zeros(len(STAT.signals))
     vals[:4] = [1, 2, 3, 4]
     ctl.process(0.0, can.Message(arbitration_id=STAT.frame_id, data=STAT.encode(vals, 0), is_extended_id=False))
@@ -137,7 +137,7 @@ def test_run_on_virtual_bus(warm: None) -> None:
     channel = f"affosmc-test-{uuid.uuid4().hex}"
     daemon_bus = can.Bus(interface="virtual", channel=channel)
     feeder = can.Bus(interface="virtual", channel=channel)
-    ctl = controller_from_settings(settings(channel, sensor_timeout_periods=100))
+    ctl = core_from_settings(settings(channel, sensor_timeout_periods=100))
     stop = Stop()
     result: dict[str, object] = {}
 
@@ -199,7 +199,7 @@ def test_repeated_warnings_are_rate_limited(caplog: pytest.LogCaptureFixture) ->
 
 
 def test_bad_frame_on_the_bus_does_not_stop_commands(warm: None) -> None:
-    ctl = controller_from_settings(settings())
+    ctl = core_from_settings(settings())
     out = drive(ctl, 50)
     junk = can.Message(arbitration_id=ACC.frame_id, data=b"\xff" * 8, is_extended_id=False)
     out += ctl.process(0.1, junk)
@@ -209,7 +209,7 @@ def test_bad_frame_on_the_bus_does_not_stop_commands(warm: None) -> None:
 
 
 def test_lost_even_sample_set_still_gets_its_command(warm: None) -> None:
-    ctl = controller_from_settings(settings())
+    ctl = core_from_settings(settings())
     drive(ctl, 20)
     sent = ctl.commands_sent
     out: list[can.Message] = []
@@ -229,12 +229,12 @@ def test_stats_windows_are_bounded() -> None:
 
 
 def test_backlog_computes_once_on_the_newest_set_and_counts_the_skipped() -> None:
-    from affosmc.daemon.loop import controller_from_settings
+    from affosmc.daemon.loop import core_from_settings
     from affosmc.daemon.settings import parse_settings
     from affosmc.dbc.codec import FrameCodec
 
     acc, stroke = FrameCodec(registry.SENSOR_ACCEL), FrameCodec(registry.SENSOR_STROKE)
-    ctl = controller_from_settings(parse_settings({"bus": {"interface": "virtual", "channel": "x"},
+    ctl = core_from_settings(parse_settings({"bus": {"interface": "virtual", "channel": "x"},
                                                    "supervision": {"recover_good_samples": 1}}))
     def set_frames(n: int, a: float) -> list[can.Message]:
         return [can.Message(arbitration_id=acc.frame_id, data=acc.encode([a] * 4, n), is_extended_id=False),

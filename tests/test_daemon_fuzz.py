@@ -8,7 +8,7 @@ from __future__ import annotations
 import can
 import numpy as np
 
-from affosmc.daemon.loop import controller_from_settings
+from affosmc.daemon.loop import core_from_settings
 from affosmc.daemon.settings import parse_settings
 from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
@@ -43,7 +43,7 @@ def _random_frame(rng: np.random.Generator, n: int) -> can.Message:
 
 def test_fuzz_never_raises_never_commands_outside_0_8() -> None:
     rng = np.random.default_rng(20261212)
-    ctl = controller_from_settings(parse_settings({"bus": {"interface": "virtual", "channel": "fuzz"},
+    ctl = core_from_settings(parse_settings({"bus": {"interface": "virtual", "channel": "fuzz"},
                                                    "supervision": {"recover_good_samples": 2}}))
     commands = []
     now = 0.0

@@ -18,7 +18,7 @@ import numpy as np
 import yaml
 from test_daemon import drive, sensor_frames
 
-from affosmc.daemon.loop import controller_from_settings
+from affosmc.daemon.loop import core_from_settings
 from affosmc.daemon.reload import Reloader, changed_keys
 from affosmc.daemon.settings import load_settings
 from affosmc.dbc import registry
@@ -50,7 +50,7 @@ def test_core_runs_the_new_law_from_the_next_sample_set(tmp_path: Path) -> None:
     path = tmp_path / "d.yaml"
     _write(path, law="affosmc")
     settings = load_settings(path)
-    ctl = controller_from_settings(settings)
+    ctl = core_from_settings(settings)
     drive(ctl, 60)
     _write(path, law="passive-hard")
     assert Reloader(str(path), settings).reload(ctl)
@@ -65,7 +65,7 @@ def test_bad_file_keeps_the_running_config(tmp_path: Path) -> None:
     path = tmp_path / "d.yaml"
     _write(path)
     settings = load_settings(path)
-    ctl = controller_from_settings(settings)
+    ctl = core_from_settings(settings)
     before = ctl.params.copy()
     path.write_text(path.read_text() + "failsafe_step: 12\n")
     assert not Reloader(str(path), settings).reload(ctl)

@@ -12,7 +12,7 @@ from hypothesis import strategies as st
 
 from affosmc.daemon.diag import service
 from affosmc.daemon.diag.description import load
-from affosmc.daemon.loop import controller_from_settings
+from affosmc.daemon.loop import core_from_settings
 from affosmc.daemon.settings import parse_settings
 
 DESC = load()
@@ -24,7 +24,7 @@ def diag(tmp_path_factory: pytest.TempPathFactory) -> service.DiagService:
     settings = parse_settings({"bus": {"interface": "virtual", "channel": "unused"},
                                "diag": {"store": str(tmp / "diag.sqlite"),
                                         "secret_file": write_secret(tmp / "secret"), "security_attempts": 10}})
-    ctl = controller_from_settings(settings)
+    ctl = core_from_settings(settings)
     svc = service.from_settings(settings, ctl, 0.0)
     yield svc
     svc.close()

@@ -32,10 +32,10 @@ class FlakyBus(can.BusABC):
         return None, False
 
 
-def controller() -> L.Controller:
+def controller() -> L.DaemonCore:
     from affosmc.daemon.settings import parse_settings
 
-    return L.controller_from_settings(parse_settings({"bus": {"interface": "virtual", "channel": "x"}}))
+    return L.core_from_settings(parse_settings({"bus": {"interface": "virtual", "channel": "x"}}))
 
 
 @pytest.mark.parametrize(("code", "kind"), [(errno.ENOBUFS, L.TX_QUEUE_FULL), (errno.ENETDOWN, L.LINK_DOWN),

@@ -10,7 +10,7 @@ import pytest
 
 from affosmc.base.laws import make_params
 from affosmc.base.vehicle import controller_nominal
-from affosmc.daemon.loop import controller_from_settings
+from affosmc.daemon.loop import core_from_settings
 from affosmc.daemon.settings import parse_settings as daemon_settings
 from affosmc.daemon.supervision import SupervisionConfig
 from affosmc.dbc import registry
@@ -31,7 +31,7 @@ def _lockstep(load_kg: float, road: str, speed_kmh: float, duration_s: float) ->
         "bus": {"interface": "virtual", "channel": "unused"},
         "scenario": {"road": road, "speed_kmh": speed_kmh, "duration_s": duration_s, "seed": 5,
                      "load_kg": load_kg}}))
-    ctl = controller_from_settings(daemon_settings({"bus": {"interface": "virtual", "channel": "unused"}}))
+    ctl = core_from_settings(daemon_settings({"bus": {"interface": "virtual", "channel": "unused"}}))
     ctl.warm_up()
     strokes = []
     invalid_after_start = 0

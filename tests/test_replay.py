@@ -1,4 +1,4 @@
-"""``affosmc replay``: the committed bench log through the daemon's Controller core gives the same commands."""
+"""``affosmc replay``: the committed bench log through the daemon's core (DaemonCore) gives the same commands."""
 
 from __future__ import annotations
 

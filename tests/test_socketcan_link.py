@@ -19,7 +19,7 @@ import pytest
 
 can = pytest.importorskip("can")
 
-from affosmc.daemon.loop import BusUnavailableError, RunOptions, Stats, Stop, controller_from_settings, run  # noqa: E402
+from affosmc.daemon.loop import BusUnavailableError, RunOptions, Stats, Stop, core_from_settings, run  # noqa: E402
 from affosmc.daemon.main import open_bus  # noqa: E402
 from affosmc.daemon.settings import parse_settings  # noqa: E402
 from affosmc.dbc import registry  # noqa: E402
@@ -83,7 +83,7 @@ def test_link_bounce_is_reopened_and_a_long_loss_is_unavailable() -> None:
     bus_cfg = {"interface": "socketcan", "channel": CHANNEL, "reconnect_s": RECONNECT_S}
     settings = parse_settings({"bus": bus_cfg, "supervision": {"sensor_timeout_periods": 100,
                                                                "recover_good_samples": 3}})
-    ctl = controller_from_settings(settings)
+    ctl = core_from_settings(settings)
     ctl.warm_up()
     ids = ctl.sup.frame_ids
     bus = open_bus(bus_cfg, ids)

@@ -12,7 +12,7 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from affosmc.daemon.loop import Controller, controller_from_settings
+from affosmc.daemon.loop import DaemonCore, core_from_settings
 from affosmc.daemon.settings import parse_settings
 from affosmc.daemon.supervision import FOREIGN, IMPLAUSIBLE
 from affosmc.dbc import registry
@@ -20,17 +20,17 @@ from affosmc.dbc.codec import FrameCodec
 from affosmc.tools.fuzz import KINDS, FrameFuzzer
 
 CMD = FrameCodec(registry.DAMPER_COMMAND)
-_CTL: list[Controller] = []
+_CTL: list[DaemonCore] = []
 
 
-def _controller() -> Controller:
+def _controller() -> DaemonCore:
     if not _CTL:  # one compiled controller, its state reset per example
-        _CTL.append(controller_from_settings(parse_settings({"bus": {"interface": "virtual", "channel": "x"},
+        _CTL.append(core_from_settings(parse_settings({"bus": {"interface": "virtual", "channel": "x"},
                                                              "supervision": {"recover_good_samples": 3}})))
     return _CTL[0]
 
 
-def _frame_counted(ctl: Controller) -> int:
+def _frame_counted(ctl: DaemonCore) -> int:
     sup = ctl.sup
     return sup.rejected_total - sup.rejected[IMPLAUSIBLE] + sup.rejected[FOREIGN]
 
@@ -40,7 +40,7 @@ def _frame_counted(ctl: Controller) -> int:
        gaps=st.lists(st.sampled_from([0.0, 0.0005, 0.002, 0.01, 0.05]), min_size=1, max_size=20))
 def test_any_frames_never_raise_never_command_outside_0_8(seed: int, kinds: list[str], gaps: list[float]) -> None:
     base = _controller()
-    ctl = Controller(base.params, "affosmc", base.sup.config, base.failsafe_step)
+    ctl = DaemonCore(base.params, "affosmc", base.sup.config, base.failsafe_step)
     fuzz = FrameFuzzer(seed)
     now = 0.0
     for i, kind in enumerate(kinds):

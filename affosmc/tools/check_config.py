@@ -17,7 +17,7 @@ from typing import Any
 
 from affosmc.base.config import ConfigError, load_yaml
 from affosmc.base.exits import EX_CONFIG
-from affosmc.daemon.loop import controller_from_settings
+from affosmc.daemon.loop import core_from_settings
 from affosmc.daemon.settings import parse_settings
 from affosmc.emulator import settings as emulator_settings
 
@@ -47,7 +47,7 @@ def check(path: str) -> str:
     if kind == "emulator":
         emulator_settings.load_settings(path)
     else:
-        controller_from_settings(parse_settings(data))  # builds every codec: no bus, no JIT
+        core_from_settings(parse_settings(data))  # builds every codec: no bus, no JIT
     return kind
 
 

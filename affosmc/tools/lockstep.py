@@ -2,10 +2,10 @@
 
 The bench runs the two processes on a real bus, where every bound is at the mercy of the
 scheduler of a loaded machine. Here the same two cores — ``EmulatorCore`` (plant, sensors,
-steppers, fault injector) and the daemon's ``Controller`` (supervision, step, encoding) — meet
+steppers, fault injector) and the daemon's ``DaemonCore`` (supervision, step, encoding) — meet
 without a bus: tick n's frames (sample set n at t_n = n × 2 ms, faults applied, in a seeded
 random order so that garbage lands between the real frames as from an independent node) go
-through ``Controller.process`` at t_n + 0.3 ms, ``Controller.tick`` runs at t_n + 0.3 ms and
+through ``DaemonCore.process`` at t_n + 0.3 ms, ``DaemonCore.tick`` runs at t_n + 0.3 ms and
 t_n + 1.3 ms (the loop's 1 ms receive timeout), and the commands reach the emulator at tick
 n + 1 (as on the bench: bus latency well under one period).
 
@@ -28,7 +28,7 @@ from typing import Any
 import can
 import numpy as np
 
-from affosmc.daemon.loop import Controller, controller_from_settings
+from affosmc.daemon.loop import DaemonCore, core_from_settings
 from affosmc.daemon.settings import parse_settings as parse_daemon_settings
 from affosmc.daemon.supervision import IMPLAUSIBLE
 from affosmc.dbc import registry
@@ -92,7 +92,7 @@ class LockstepResult:
 class _Watch:
     """Independent check of what every step was computed from."""
 
-    def __init__(self, ctl: Controller) -> None:
+    def __init__(self, ctl: DaemonCore) -> None:
         sup = ctl.sup
         self.sup = sup
         self.codecs = {s.codec.frame_id: s.codec for s in (sup.accel, sup.stroke)}
@@ -151,7 +151,7 @@ def run_lockstep(faults: Sequence[Mapping[str, Any]] = (), supervision: Mapping[
     e_cfg["trace_file"] = None
     e_cfg["start_delay_s"] = 0.0
     core = EmulatorCore(parse_emulator_settings(e_cfg))
-    ctl = controller_from_settings(daemon_settings(law, supervision))
+    ctl = core_from_settings(daemon_settings(law, supervision))
     ctl.warm_up()
     cmd_codec = ctl.cmd
     step_idx = [cmd_codec.index(s) for s in registry.corner_signals(registry.TARGET_STEP)]

@@ -1,12 +1,12 @@
-"""``affosmc replay LOG``: feed a recorded log through the daemon's own ``Controller`` core, no bus.
+"""``affosmc replay LOG``: feed a recorded log through the daemon's own core (``DaemonCore``), no bus.
 
 The replay runs on the log's own timestamps, command for command. Walking the log in order,
 the frames the daemon receives (SensorAccel, SensorStroke, DamperStatus, EmuTruth, ...) are
-queued; at each logged DamperCommand the queued frames go to ``Controller.process`` one by one,
+queued; at each logged DamperCommand the queued frames go to ``DaemonCore.process`` one by one,
 at the command's logged time (when the daemon was demonstrably processing: after a stall it
 reads its backlog late, and its timeouts fire then, as they do here), until the core produces a
 command. When the queue gives none, the command was the daemon's clock's: a fail-safe command
-while the sensors are lost (``Controller.timer_command`` at the logged time), or the final
+while the sensors are lost (``DaemonCore.timer_command`` at the logged time), or the final
 SHUTDOWN. The produced command is compared byte for byte (mode, steps, counter, CRC) with the
 logged one. A mismatch is reported once, with the logged command's index, its time and the
 cause (mode, steps, counter, or no command to explain it), and the replay's counter is set to
@@ -31,7 +31,7 @@ import can
 from affosmc.base.config import ConfigError, load_yaml
 from affosmc.base.exits import EX_CONFIG, EX_USAGE
 from affosmc.base.laws import BY_MODE
-from affosmc.daemon.loop import controller_from_settings
+from affosmc.daemon.loop import core_from_settings
 from affosmc.daemon.settings import parse_settings
 from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
@@ -128,7 +128,7 @@ class _Replayer:
     """The state of one replay (see the module doc)."""
 
     def __init__(self, settings: dict[str, Any]) -> None:
-        self.ctl = controller_from_settings(settings)
+        self.ctl = core_from_settings(settings)
         self.codec = FrameCodec(registry.DAMPER_COMMAND)
         self.result = ReplayResult(law=settings["controller"]["law"])
         self.queue: deque[tuple[float, Any]] = deque()  # received frames (time, frame) not yet fed
@@ -237,7 +237,7 @@ def _content(codec: FrameCodec, data: bytes) -> tuple[int, ...] | None:
 
 
 def replay(frames: list[can.Message], settings: dict[str, Any]) -> ReplayResult:
-    """Run ``frames`` through a fresh Controller and compare its DamperCommands with the log's (module doc)."""
+    """Run ``frames`` through a fresh DaemonCore and compare its DamperCommands with the log's (module doc)."""
     rp = _Replayer(settings)
     own = daemon_frame_ids()
     t0 = float(frames[0].timestamp) if frames else 0.0

@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from affosmc.daemon.diag.description import DtcSpec
-from affosmc.daemon.loop import Controller
+from affosmc.daemon.loop import DaemonCore
 from affosmc.dbc import registry
 from affosmc.firmware_model.layout import N_CORNERS
 
@@ -37,7 +37,7 @@ class _Seen:
 class Monitors:
     """Evaluate the DTC tests of ``dtcs`` on ``ctl`` (see the module doc)."""
 
-    def __init__(self, ctl: Controller, dtcs: tuple[DtcSpec, ...], start_s: float,
+    def __init__(self, ctl: DaemonCore, dtcs: tuple[DtcSpec, ...], start_s: float,
                  follow_s: float = FOLLOW_S, grace_s: float = GRACE_S) -> None:
         self.ctl = ctl
         self.dtcs = dtcs

@@ -48,7 +48,7 @@ from affosmc.daemon.diag.server import (
     UdsServer,
 )
 from affosmc.daemon.diag.transport import IsoTpPort
-from affosmc.daemon.loop import Controller, Stats
+from affosmc.daemon.loop import DaemonCore, Stats
 from affosmc.daemon.settings import GAINS, controller_nominal, load_settings
 from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
@@ -125,7 +125,7 @@ class _Versions:
 class DiagService:
     """See the module doc."""
 
-    def __init__(self, ctl: Controller, desc: Description, config: DiagConfig, law: str,
+    def __init__(self, ctl: DaemonCore, desc: Description, config: DiagConfig, law: str,
                  nominal: Mapping[str, Any], now_s: float, stats: Stats | None = None,
                  clock: Callable[[], float] = time.time, db: Any = None) -> None:
         self.ctl = ctl
@@ -562,7 +562,7 @@ def config_from_settings(settings: Mapping[str, Any], config_path: str | None = 
                       config_path=config_path)
 
 
-def from_settings(settings: Mapping[str, Any], ctl: Controller, now_s: float, stats: Stats | None = None,
+def from_settings(settings: Mapping[str, Any], ctl: DaemonCore, now_s: float, stats: Stats | None = None,
                   config_path: str | None = None, db: Any = None) -> DiagService:
     """The diagnostic service of a daemon with validated ``settings`` and its controller."""
     from_settings_nominal = controller_nominal(dict(settings))
