@@ -136,6 +136,35 @@ def daemon_settings(law: str = "affosmc", supervision: Mapping[str, Any] | None 
     return parse_daemon_settings(cfg)
 
 
+class _CommandTally:
+    """The DamperCommands the daemon sent: logged from the start, counted from ``count_from_s``."""
+
+    def __init__(self, ctl: DaemonCore, count_from_s: float) -> None:
+        self.ctl = ctl
+        self.codec = ctl.cmd
+        self.step_idx = [self.codec.index(s) for s in registry.corner_signals(registry.TARGET_STEP)]
+        self.mode_idx = self.codec.index(registry.mode_signal(registry.DAMPER_COMMAND))
+        self.count_from_s = count_from_s
+        self.log: list[tuple[float, int, int]] = []  # time s, CtrlMode, corners valid
+
+    def add(self, res: LockstepResult, sent: Sequence[can.Message], n: int) -> None:
+        """The commands among ``sent`` in the daemon's period after tick n."""
+        for msg in sent:
+            if msg.arbitration_id != self.codec.frame_id:
+                continue
+            values, _counter, crc_ok = self.codec.decode(bytes(msg.data))
+            steps = values[self.step_idx]
+            mode = int(values[self.mode_idx])
+            valid = int(self.ctl.sup.valid.sum())
+            self.log.append((n * PERIOD_S + LATENCY_S, mode, valid))
+            if n * PERIOD_S < self.count_from_s:
+                continue
+            res.commands += 1
+            res.failsafe_mode += mode in (FAILSAFE, INIT)
+            res.corner_failsafe += valid < 4
+            res.outside_range += (not crc_ok) or bool(np.any((steps < 0) | (steps > 8)))
+
+
 def run_lockstep(faults: Sequence[Mapping[str, Any]] = (), supervision: Mapping[str, Any] | None = None,
                  speed_kmh: float = 20.0, duration_s: float = 20.0, seed: int = 1, law: str = "affosmc",
                  order_seed: int = 0, count_from_s: float = 0.5,
@@ -147,60 +176,61 @@ def run_lockstep(faults: Sequence[Mapping[str, Any]] = (), supervision: Mapping[
     daemon processed or sent it (a log that ``affosmc replay`` reads).
     """
     scenario = Scenario(duration_s=duration_s, speeds_kmh=(speed_kmh,), seed=seed)
-    e_cfg = bench.emulator_config(BUS, scenario, speed_kmh, trace_file=None, faults=faults)  # type: ignore[arg-type]
-    e_cfg["trace_file"] = None
-    e_cfg["start_delay_s"] = 0.0
-    core = EmulatorCore(parse_emulator_settings(e_cfg))
+    core = _emulator_core(scenario, speed_kmh, faults)
     ctl = core_from_settings(daemon_settings(law, supervision))
     ctl.warm_up()
-    cmd_codec = ctl.cmd
-    step_idx = [cmd_codec.index(s) for s in registry.corner_signals(registry.TARGET_STEP)]
-    mode_idx = cmd_codec.index(registry.mode_signal(registry.DAMPER_COMMAND))
     watch = _Watch(ctl)
+    commands = _CommandTally(ctl, count_from_s)
     rng = random.Random(order_seed)
     res = LockstepResult()
-    log: list[tuple[float, int, int]] = []
     received: list[can.Message] = []
     for n in range(core.n_samples):
         frames = core.tick(n, received)
-        received = []
         rng.shuffle(frames)
-        t = n * PERIOD_S + LATENCY_S
-        out: list[can.Message] = []
-        for i, msg in enumerate(frames):
-            now = t + i * 1e-6
-            msg.timestamp = now
-            if record is not None:
-                record.append(msg)
-            before_rej, before_samples = watch.rejected_frames(), ctl.sup.samples
-            sent = ctl.process(now, msg)
-            watch.fed(msg, before_rej)
-            if ctl.sup.samples != before_samples:
-                res.steps += 1
-                watch.step_ran()
-            sent += ctl.tick(now)
-            _stamp(sent, now, record)
-            out.extend(sent)
-        late = n * PERIOD_S + LATENCY_S + LOOP_TIMEOUT_S
-        sent = ctl.tick(late)
-        _stamp(sent, late, record)
+        received = _daemon_period(ctl, watch, res, frames, n, record)
+        commands.add(res, received, n)
+    _finish(res, scenario, core, ctl, watch)
+    res.command_log = np.array(commands.log) if commands.log else np.zeros((0, 3))
+    return res
+
+
+def _emulator_core(scenario: Scenario, speed_kmh: float, faults: Sequence[Mapping[str, Any]]) -> EmulatorCore:
+    """The bench's emulator settings for ``scenario`` with ``faults``: no trace file, no start delay."""
+    e_cfg = bench.emulator_config(BUS, scenario, speed_kmh, trace_file=None, faults=faults)  # type: ignore[arg-type]
+    e_cfg["trace_file"] = None
+    e_cfg["start_delay_s"] = 0.0
+    return EmulatorCore(parse_emulator_settings(e_cfg))
+
+
+def _daemon_period(ctl: DaemonCore, watch: _Watch, res: LockstepResult, frames: Sequence[can.Message], n: int,
+                   record: list[can.Message] | None) -> list[can.Message]:
+    """Tick n's frames through the daemon 1 us apart from t_n + LATENCY_S, its timers after each and
+    once more a receive timeout later; every frame it sent (to the emulator's tick n + 1)."""
+    t = n * PERIOD_S + LATENCY_S
+    out: list[can.Message] = []
+    for i, msg in enumerate(frames):
+        now = t + i * 1e-6
+        msg.timestamp = now
+        if record is not None:
+            record.append(msg)
+        before_rej, before_samples = watch.rejected_frames(), ctl.sup.samples
+        sent = ctl.process(now, msg)
+        watch.fed(msg, before_rej)
+        if ctl.sup.samples != before_samples:
+            res.steps += 1
+            watch.step_ran()
+        sent += ctl.tick(now)
+        _stamp(sent, now, record)
         out.extend(sent)
-        for msg in out:
-            if msg.arbitration_id != cmd_codec.frame_id:
-                received.append(msg)
-                continue
-            values, _counter, crc_ok = cmd_codec.decode(bytes(msg.data))
-            steps = values[step_idx]
-            mode = int(values[mode_idx])
-            valid = int(ctl.sup.valid.sum())
-            log.append((n * PERIOD_S + LATENCY_S, mode, valid))
-            received.append(msg)
-            if n * PERIOD_S < count_from_s:
-                continue
-            res.commands += 1
-            res.failsafe_mode += mode in (FAILSAFE, INIT)
-            res.corner_failsafe += valid < 4
-            res.outside_range += (not crc_ok) or bool(np.any((steps < 0) | (steps > 8)))
+    late = t + LOOP_TIMEOUT_S
+    sent = ctl.tick(late)
+    _stamp(sent, late, record)
+    out.extend(sent)
+    return out
+
+
+def _finish(res: LockstepResult, scenario: Scenario, core: EmulatorCore, ctl: DaemonCore, watch: _Watch) -> None:
+    """The run's plant heave RMS after the settle time, the daemon's rejects, the faults' count."""
     settle = min(round(scenario.settle_s / PERIOD_S), core.n_samples // 2)
     heave = core.trace[settle:, TR.T_HEAVE]
     res.heave_rms_mps2 = float(np.sqrt(np.mean(heave ** 2)))
@@ -208,5 +238,3 @@ def run_lockstep(faults: Sequence[Mapping[str, Any]] = (), supervision: Mapping[
     res.rejected = dict(ctl.sup.rejected)
     res.e2e_invalid_events = ctl.sup.invalid_events()
     res.injected = sum(f.injected for f in core.faults.faults)
-    res.command_log = np.array(log) if log else np.zeros((0, 3))
-    return res
