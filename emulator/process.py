@@ -78,13 +78,24 @@ class EmulatorCore:
 
     def __init__(self, settings: dict[str, Any], vehicle: dict[str, Any] | None = None) -> None:
         self.scenario = scenario_of(settings)
+        sc = self.scenario
+        self.speed_mps = sc.speeds_kmh[0] / 3.6
+        self.n_samples = max(1, round(sc.duration_s / PERIOD_S))
+        self.truth = bool(settings["truth"])
+        self._build_plant(settings, vehicle)
+        self._build_bus_edge(settings)
+        self.counts = Counts()
+        self.trace = np.full((self.n_samples, T.N_T), np.nan)
+        self.last_target = np.full(4, float(START_STEP))
+        self.ticks_done = 0
+
+    def _build_plant(self, settings: dict[str, Any], vehicle: dict[str, Any] | None) -> None:
+        """Plant, road, sensors and steppers of the scenario, at rest at the start step."""
+        sc = self.scenario
         vehicle = dict(vehicle) if vehicle is not None else P.load_vehicle(settings.get("vehicle"))
         step_cfg = settings["stepper"]
         vehicle["stepper"] = {**vehicle["stepper"], **{k: v for k, v in step_cfg.items()
                                                       if k in ("timeout_s", "failsafe_step") and v is not None}}
-        sc = self.scenario
-        self.speed_mps = sc.speeds_kmh[0] / 3.6
-        self.n_samples = max(1, round(sc.duration_s / PERIOD_S))
         wheelbase = float(vehicle["geometry"]["wheelbase_m"])
         self.p = P.build_plant_params(vehicle, load_kg=sc.load_kg, damper_deviation=sc.damper_deviation,
                                       friction_n=sc.friction_n)
@@ -102,7 +113,9 @@ class EmulatorCore:
         P.plant_outputs(0.0, self.u, (self.p, self.road), self.x, self.y)
         self.cmd = np.full(4, float(START_STEP))
         self.cmd_valid = np.zeros(4)
-        self.truth = bool(settings["truth"])
+
+    def _build_bus_edge(self, settings: dict[str, Any]) -> None:
+        """Codecs and signal positions of the five messages, the command checker, the fault injector."""
         self.codecs = {name: FrameCodec(name) for name in (registry.SENSOR_ACCEL, registry.SENSOR_STROKE,
                                                             registry.DAMPER_COMMAND, registry.DAMPER_STATUS,
                                                             registry.EMU_TRUTH)}
@@ -126,10 +139,6 @@ class EmulatorCore:
         self.faults = FaultInjector([fault_from_mapping(f) for f in settings["faults"]],
                                     {n: self.codecs[n] for n in (registry.SENSOR_ACCEL, registry.SENSOR_STROKE,
                                                                  registry.DAMPER_STATUS, registry.EMU_TRUTH)})
-        self.counts = Counts()
-        self.trace = np.full((self.n_samples, T.N_T), np.nan)
-        self.last_target = np.full(4, float(START_STEP))
-        self.ticks_done = 0
 
     # -- receive -------------------------------------------------------------------------------
 
