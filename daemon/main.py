@@ -54,8 +54,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", required=True, metavar="FILE", help="daemon YAML configuration")
 
 
-
-
 def open_bus(section: Mapping[str, Any], frame_ids: tuple[int, ...]) -> can.BusABC:
     """The configured python-can bus with receive filters for ``frame_ids``.
 
@@ -110,10 +108,7 @@ def run(args: argparse.Namespace) -> int:
         return EX_CONFIG
     stop = Stop()
     stop.install()
-    rt = settings["realtime"]
-    applied = realtime.apply(rt["sched_fifo_priority"], rt["cpu_affinity"], rt["lock_memory"])
-    if rt["gc_freeze"]:
-        realtime.freeze_heap()
+    applied = _apply_realtime(settings["realtime"])
     notifier = Notifier()
     stats = Stats()
     diag = start_diagnostics(settings, ctl, stats, args.config)
@@ -126,20 +121,47 @@ def run(args: argparse.Namespace) -> int:
         return EX_UNAVAILABLE
     LOG.info("running law %s on %s (%s), real-time: %s", settings["controller"]["law"],
              settings["bus"]["channel"], settings["bus"]["interface"], ", ".join(applied) or "none")
+    options = _run_options(settings, args.config, ctl, notifier, diag)
+    notifier.ready()
+    code = _serve(bus, ctl, options, stop, stats, notifier, diag)
+    LOG.info("%s", stats.line(ctl))
+    if options.stats_file:
+        try:
+            write_stats(options.stats_file, stats, ctl)
+        except OSError as exc:
+            LOG.error("cannot write run.stats_file %s: %s", options.stats_file, exc)
+    return code
+
+
+def _apply_realtime(rt: Mapping[str, Any]) -> list[str]:
+    """The ``realtime`` section's measures, as far as the system permits; the ones applied."""
+    applied = realtime.apply(rt["sched_fifo_priority"], rt["cpu_affinity"], rt["lock_memory"])
+    if rt["gc_freeze"]:
+        realtime.freeze_heap()
+    return applied
+
+
+def _run_options(settings: Mapping[str, Any], config_path: str, ctl: DaemonCore, notifier: Notifier,
+                 diag: Any) -> RunOptions:
+    """What the loop needs from the settings, the notifier (watchdog, status, reload) and diagnostics."""
     run_opts = settings["run"]
     log_opts = settings["logging"]
-    options = RunOptions(
+    return RunOptions(
         duration_s=run_opts["duration_s"], stats_interval_s=log_opts["stats_interval_s"],
         warn_interval_s=log_opts["warn_interval_s"], stats_file=run_opts["stats_file"],
         disable_gc=settings["realtime"]["gc_freeze"],
         watchdog=notifier.watchdog if notifier.watchdog_interval_s > 0 else None,
         watchdog_interval_s=notifier.watchdog_interval_s, status=notifier.status,
         time_scale=run_opts["time_scale"], attachment=diag,
-        reload=_reload_hook(Reloader(args.config, settings), notifier),
+        reload=_reload_hook(Reloader(config_path, settings), notifier),
         reopen=lambda: open_bus(settings["bus"], ctl.sup.frame_ids),
         reconnect_s=settings["bus"]["reconnect_s"],
     )
-    notifier.ready()
+
+
+def _serve(bus: can.BusABC, ctl: DaemonCore, options: RunOptions, stop: Stop, stats: Stats, notifier: Notifier,
+           diag: Any) -> int:
+    """The loop until stop; then STOPPING=1, the bus and diagnostics closed; the exit code."""
     code = 0
     try:
         run_loop(bus, ctl, options, stop, stats)
@@ -156,12 +178,6 @@ def run(args: argparse.Namespace) -> int:
         notifier.close()
         if diag is not None:
             diag.close()
-    LOG.info("%s", stats.line(ctl))
-    if options.stats_file:
-        try:
-            write_stats(options.stats_file, stats, ctl)
-        except OSError as exc:
-            LOG.error("cannot write run.stats_file %s: %s", options.stats_file, exc)
     return code
 
 
