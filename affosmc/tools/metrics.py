@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping, MutableMapping, Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 from numba import njit
@@ -250,6 +250,20 @@ def _corners(name: str, a: ArrayLikeF, n: int) -> FloatArray:
     return arr
 
 
+class _RideRecord(NamedTuple):
+    """One run's ride signals, checked: body (n,), per corner (n, corners), and the settled part."""
+
+    heave: FloatArray
+    roll: FloatArray
+    pitch: FloatArray
+    travel: FloatArray
+    tyre: FloatArray
+    steps: FloatArray
+    static: FloatArray  # (corners,) N
+    i0: int  # first sample after the settle time
+    n: int
+
+
 def ride_metrics(heave_mps2: ArrayLikeF, roll_radps2: ArrayLikeF, pitch_radps2: ArrayLikeF,
                  travel_m: ArrayLikeF, tyre_force_n: ArrayLikeF, static_load_n: ArrayLikeF,
                  step: ArrayLikeF, error_mps2: ArrayLikeF | None, fs_hz: float,
@@ -264,6 +278,41 @@ def ride_metrics(heave_mps2: ArrayLikeF, roll_radps2: ArrayLikeF, pitch_radps2: 
     touching a stop, summed over the corners) and ``comfort_event`` is True when there is one;
     without it both are None.
     """
+    r = _ride_record(heave_mps2, roll_radps2, pitch_radps2, travel_m, tyre_force_n, static_load_n, step,
+                     fs_hz, settle_s)
+    heave_wk = weight_signal(r.heave, fs_hz, "Wk")
+    roll_we = weight_signal(r.roll, fs_hz, "We")
+    pitch_we = weight_signal(r.pitch, fs_hz, "We")
+    sl = slice(r.i0, r.n)
+    tyre_ratio = np.sqrt(np.mean(r.tyre[sl] ** 2, axis=0)) / r.static
+    moved = np.sum(np.abs(np.diff(r.steps[sl], axis=0)), axis=0)  # total steps moved per corner
+    duration_s = (r.n - r.i0 - 1) / fs_hz
+    tracking: float | None = None
+    if error_mps2 is not None:
+        tracking = rms(_corners("error_mps2", error_mps2, r.n)[sl])
+    contacts = None if bump_room_m is None else bump_stop_contacts(r.travel[sl], bump_room_m)
+    return {
+        "heave_rms_mps2": rms(r.heave[sl]),
+        "roll_rms_radps2": rms(r.roll[sl]),
+        "pitch_rms_radps2": rms(r.pitch[sl]),
+        "heave_wk_rms_mps2": rms(heave_wk[sl]),
+        "roll_we_rms_radps2": rms(roll_we[sl]),
+        "pitch_we_rms_radps2": rms(pitch_we[sl]),
+        "av_mps2": vibration_total_value(rms(heave_wk[sl]), rms(roll_we[sl]), rms(pitch_we[sl])),
+        "travel_rms_mm": 1e3 * rms(r.travel[sl]),
+        "travel_max_mm": 1e3 * float(np.max(np.abs(r.travel[sl]))),
+        "tyre_load_rms_ratio": float(np.mean(tyre_ratio)),
+        "steps_per_s": float(np.mean(moved)) / duration_s,
+        "tracking_rms_mps2": tracking,
+        "bump_stop_contacts": contacts,
+        "comfort_event": None if contacts is None else contacts > 0,
+    }
+
+
+def _ride_record(heave_mps2: ArrayLikeF, roll_radps2: ArrayLikeF, pitch_radps2: ArrayLikeF,
+                 travel_m: ArrayLikeF, tyre_force_n: ArrayLikeF, static_load_n: ArrayLikeF,
+                 step: ArrayLikeF, fs_hz: float, settle_s: float) -> _RideRecord:
+    """The arrays of :func:`ride_metrics` as float64 with their shapes checked (ValueError naming one)."""
     if fs_hz <= 0.0:
         raise ValueError("fs_hz must be > 0")
     heave = np.asarray(heave_mps2, dtype=np.float64)
@@ -283,34 +332,7 @@ def ride_metrics(heave_mps2: ArrayLikeF, roll_radps2: ArrayLikeF, pitch_radps2: 
     i0 = round(settle_s * fs_hz) if settle_s > 0.0 else 0
     if i0 >= n - 1:
         raise ValueError(f"settle_s = {settle_s} s leaves fewer than two samples of {n}")
-
-    heave_wk = weight_signal(heave, fs_hz, "Wk")
-    roll_we = weight_signal(roll, fs_hz, "We")
-    pitch_we = weight_signal(pitch, fs_hz, "We")
-    sl = slice(i0, n)
-    tyre_ratio = np.sqrt(np.mean(tyre[sl] ** 2, axis=0)) / static
-    moved = np.sum(np.abs(np.diff(steps[sl], axis=0)), axis=0)  # total steps moved per corner
-    duration_s = (n - i0 - 1) / fs_hz
-    tracking: float | None = None
-    if error_mps2 is not None:
-        tracking = rms(_corners("error_mps2", error_mps2, n)[sl])
-    contacts = None if bump_room_m is None else bump_stop_contacts(travel[sl], bump_room_m)
-    return {
-        "heave_rms_mps2": rms(heave[sl]),
-        "roll_rms_radps2": rms(roll[sl]),
-        "pitch_rms_radps2": rms(pitch[sl]),
-        "heave_wk_rms_mps2": rms(heave_wk[sl]),
-        "roll_we_rms_radps2": rms(roll_we[sl]),
-        "pitch_we_rms_radps2": rms(pitch_we[sl]),
-        "av_mps2": vibration_total_value(rms(heave_wk[sl]), rms(roll_we[sl]), rms(pitch_we[sl])),
-        "travel_rms_mm": 1e3 * rms(travel[sl]),
-        "travel_max_mm": 1e3 * float(np.max(np.abs(travel[sl]))),
-        "tyre_load_rms_ratio": float(np.mean(tyre_ratio)),
-        "steps_per_s": float(np.mean(moved)) / duration_s,
-        "tracking_rms_mps2": tracking,
-        "bump_stop_contacts": contacts,
-        "comfort_event": None if contacts is None else contacts > 0,
-    }
+    return _RideRecord(heave, roll, pitch, travel, tyre, steps, static, i0, n)
 
 
 def bump_stop_contacts(travel_m: ArrayLikeF, bump_room_m: ArrayLikeF) -> int:
