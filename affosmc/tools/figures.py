@@ -111,42 +111,49 @@ def plot_response(runs: Sequence[RunTrace], out_dir: str | Path, speed_kmh: floa
     for road, group in roads.items():
         road_txt = f", road {road}" if road else ", road not recorded"
         stem = f"response_{_slug(road) + '_' if road else ''}{_speed_tag(speed_kmh)}"
-
-        fig, axes = plt.subplots(3, 1, figsize=(9, 8.5), sharex=True, constrained_layout=True)
-        for i, (ax, (field, title, ylabel, _)) in enumerate(zip(axes, _AXES, strict=True)):
-            _shade(ax, settle_s, failsafe_spans, first=i == 0)
-            for r in group:
-                ax.plot(r.t_s, getattr(r, field), lw=0.8, label=r.controller or "run")
-            ax.set_title(f"{title} response")
-            ax.set_ylabel(ylabel)
-            ax.grid(True, alpha=0.3)
-        axes[-1].set_xlabel("time [s]")
-        axes[0].legend(loc="upper right", fontsize="small", ncol=min(4, len(group)))
-        fig.suptitle(f"Response of full vehicle at {speed_kmh:g} km/h{road_txt}: time histories")
-        p = out / f"{stem}_time.{fmt}"
-        fig.savefig(p, dpi=120)
-        plt.close(fig)
-        paths.append(p)
-
-        fig, axes = plt.subplots(3, 1, figsize=(9, 8.5), sharex=True, constrained_layout=True)
-        for ax, (field, title, _, ylabel) in zip(axes, _AXES, strict=True):
-            for r in group:
-                x = np.asarray(getattr(r, field))[np.asarray(r.t_s) >= settle_s]
-                f, psd = spectrum(x, r.fs_hz)
-                ax.semilogy(f, psd, lw=0.9, label=r.controller or "run")
-            ax.set_title(f"{title} spectrum")
-            ax.set_ylabel(ylabel)
-            ax.set_xlim(0.0, RIDE_BAND_HZ)
-            ax.grid(True, which="both", alpha=0.3)
-        axes[-1].set_xlabel("frequency [Hz]")
-        axes[0].legend(loc="upper right", fontsize="small", ncol=min(4, len(group)))
-        fig.suptitle(f"Response of full vehicle at {speed_kmh:g} km/h{road_txt}: spectra "
-                     f"(Welch, Hann, {SPECTRUM_SEGMENT_S:g} s segments, after the settle time)")
-        p = out / f"{stem}_spectra.{fmt}"
-        fig.savefig(p, dpi=120)
-        plt.close(fig)
-        paths.append(p)
+        title = f"Response of full vehicle at {speed_kmh:g} km/h{road_txt}"
+        paths.append(_time_histories(plt, group, out / f"{stem}_time.{fmt}", title, settle_s, failsafe_spans))
+        paths.append(_spectra(plt, group, out / f"{stem}_spectra.{fmt}", title, settle_s))
     return paths
+
+
+def _time_histories(plt: Any, group: Sequence[RunTrace], path: Path, title: str, settle_s: float,
+                    failsafe_spans: Sequence[tuple[float, float]]) -> Path:
+    """Heave, roll and pitch over time, one line per run, settle time and fail-safe spans shaded."""
+    fig, axes = plt.subplots(3, 1, figsize=(9, 8.5), sharex=True, constrained_layout=True)
+    for i, (ax, (field, name, ylabel, _)) in enumerate(zip(axes, _AXES, strict=True)):
+        _shade(ax, settle_s, failsafe_spans, first=i == 0)
+        for r in group:
+            ax.plot(r.t_s, getattr(r, field), lw=0.8, label=r.controller or "run")
+        ax.set_title(f"{name} response")
+        ax.set_ylabel(ylabel)
+        ax.grid(True, alpha=0.3)
+    axes[-1].set_xlabel("time [s]")
+    axes[0].legend(loc="upper right", fontsize="small", ncol=min(4, len(group)))
+    fig.suptitle(f"{title}: time histories")
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def _spectra(plt: Any, group: Sequence[RunTrace], path: Path, title: str, settle_s: float) -> Path:
+    """Welch spectra of heave, roll and pitch after the settle time over the ride band, one line per run."""
+    fig, axes = plt.subplots(3, 1, figsize=(9, 8.5), sharex=True, constrained_layout=True)
+    for ax, (field, name, _, ylabel) in zip(axes, _AXES, strict=True):
+        for r in group:
+            x = np.asarray(getattr(r, field))[np.asarray(r.t_s) >= settle_s]
+            f, psd = spectrum(x, r.fs_hz)
+            ax.semilogy(f, psd, lw=0.9, label=r.controller or "run")
+        ax.set_title(f"{name} spectrum")
+        ax.set_ylabel(ylabel)
+        ax.set_xlim(0.0, RIDE_BAND_HZ)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[-1].set_xlabel("frequency [Hz]")
+    axes[0].legend(loc="upper right", fontsize="small", ncol=min(4, len(group)))
+    fig.suptitle(f"{title}: spectra (Welch, Hann, {SPECTRUM_SEGMENT_S:g} s segments, after the settle time)")
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
 
 
 def plot_reference(run: RunTrace, out_dir: str | Path, speed_kmh: float, fmt: str = "png",
