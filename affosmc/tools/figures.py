@@ -128,12 +128,7 @@ def _time_histories(plt: Any, group: Sequence[RunTrace], path: Path, title: str,
         ax.set_title(f"{name} response")
         ax.set_ylabel(ylabel)
         ax.grid(True, alpha=0.3)
-    axes[-1].set_xlabel("time [s]")
-    axes[0].legend(loc="upper right", fontsize="small", ncol=min(4, len(group)))
-    fig.suptitle(f"{title}: time histories")
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return _save(plt, fig, axes, len(group), "time [s]", f"{title}: time histories", path)
 
 
 def _spectra(plt: Any, group: Sequence[RunTrace], path: Path, title: str, settle_s: float) -> Path:
@@ -148,9 +143,15 @@ def _spectra(plt: Any, group: Sequence[RunTrace], path: Path, title: str, settle
         ax.set_ylabel(ylabel)
         ax.set_xlim(0.0, RIDE_BAND_HZ)
         ax.grid(True, which="both", alpha=0.3)
-    axes[-1].set_xlabel("frequency [Hz]")
-    axes[0].legend(loc="upper right", fontsize="small", ncol=min(4, len(group)))
-    fig.suptitle(f"{title}: spectra (Welch, Hann, {SPECTRUM_SEGMENT_S:g} s segments, after the settle time)")
+    suptitle = f"{title}: spectra (Welch, Hann, {SPECTRUM_SEGMENT_S:g} s segments, after the settle time)"
+    return _save(plt, fig, axes, len(group), "frequency [Hz]", suptitle, path)
+
+
+def _save(plt: Any, fig: Any, axes: Any, n_runs: int, xlabel: str, suptitle: str, path: Path) -> Path:
+    """A three-panel figure's x label, legend (top panel) and title; written to ``path`` and closed."""
+    axes[-1].set_xlabel(xlabel)
+    axes[0].legend(loc="upper right", fontsize="small", ncol=min(4, n_runs))
+    fig.suptitle(suptitle)
     fig.savefig(path, dpi=120)
     plt.close(fig)
     return path
