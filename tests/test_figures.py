@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from affosmc.base.laws import HAS_REFERENCE
 from affosmc.emulator.trace import RunTrace
 
 pytest.importorskip("matplotlib")
@@ -66,13 +67,14 @@ def test_plot_reference_writes_png(tmp_path: Path) -> None:
 
 def test_default_figures_draw_the_papers_four_controllers(tmp_path: Path) -> None:
     names = ("passive-soft", "passive-medium", "passive-hard", "skyhook", "sh-add", "osmc", "affosmc")
-    runs = [_trace(n, 10, 0.5 + 0.1 * i) for i, n in enumerate(names)]
+    # a reference model only where the law has one, as in a simulator run
+    runs = [_trace(n, 10, 0.5 + 0.1 * i, with_ref=n in HAS_REFERENCE) for i, n in enumerate(names)]
     paths = figures.write_plots(runs, tmp_path, fmt="svg")
     time_svg = (tmp_path / "response_iso-c_10kmh_time.svg").read_text()
     for name in figures.FIG_CONTROLLERS:
         assert f">{name}<" in time_svg
     assert ">skyhook<" not in time_svg and ">passive-medium<" not in time_svg
-    assert all(p.endswith(".svg") for p in paths)
+    assert len(paths) == 4 and all(p.endswith(".svg") for p in paths)  # time, spectra, osmc and affosmc references
     every = figures.write_plots(runs, tmp_path / "all", controllers=None, fmt="svg")
     assert ">skyhook<" in Path(every[0]).read_text()
 
