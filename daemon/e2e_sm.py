@@ -85,6 +85,15 @@ class E2EStateMachine:
     def valid(self) -> bool:
         return self.state == E2EState.VALID
 
+    def snapshot(self) -> tuple[E2EState, int, int, int, int, bytes]:
+        """The machine's state and window, for :meth:`restore` (a timeout that may be withdrawn)."""
+        return (self.state, self.ok, self.errors, self._pos, self._n, bytes(self._ring))
+
+    def restore(self, snap: tuple[E2EState, int, int, int, int, bytes]) -> None:
+        """Back to a :meth:`snapshot` (its transitions into INVALID stay counted)."""
+        self.state, self.ok, self.errors, self._pos, self._n, ring = snap
+        self._ring[:] = ring
+
     def add(self, ok: bool) -> E2EState:
         """Enter one check result; the new state."""
         c = self.config

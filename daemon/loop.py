@@ -48,12 +48,32 @@ from affosmc.firmware_model.layout import N_CORNERS
 LOG = logging.getLogger(__name__)
 
 RECV_TIMEOUT_S = 0.001  # s, longest blocking receive, so timers and signals are served
+# A bus timestamp (time.time() base, as SocketCAN and the hub stamp frames) older than this or
+# later than now is not trusted (a clock step, a hub on another host): the receive time is used.
+MAX_FRAME_AGE_S = 10.0
 NO_SENSORS_GRACE_S = 1.0  # s after start without a valid sample set before the first warning
 NO_SENSORS_MIN_INTERVAL_S = 1.0  # s, shortest repeat of that warning (logging.warn_interval_s may be 0)
 
 
 class BusUnavailableError(Exception):
     """The bus could not be opened or failed while running (exit EX_UNAVAILABLE)."""
+
+
+def frame_time(msg: Any, now_s: float, time_scale: float = 1.0, wall_s: float | None = None) -> float:
+    """When ``msg`` was on the bus, on the controller's clock: ``now_s`` minus the frame's age.
+
+    The age is ``wall_s`` (default ``time.time()``) minus the frame's bus timestamp, in controller
+    time (divided by ``time_scale``); a frame without a timestamp, or with one in the future or more
+    than ``MAX_FRAME_AGE_S`` old, is taken as received at ``now_s``. Supervision runs on these
+    times, so a daemon that stalls and then reads its backlog sees the stream as it was on the bus.
+    """
+    stamp = float(getattr(msg, "timestamp", 0.0) or 0.0)
+    if stamp <= 0.0:
+        return now_s
+    age = (time.time() if wall_s is None else wall_s) - stamp
+    if not 0.0 <= age <= MAX_FRAME_AGE_S:
+        return now_s
+    return now_s - age / time_scale
 
 
 def _message(codec: FrameCodec, data: bytes) -> can.Message:
@@ -109,7 +129,8 @@ class DaemonCore:
         self.step_override = np.full(N_CORNERS, -1.0)  # step per corner forced by a diagnostic routine, -1 = none
         self.max_data_age_s = self.sup.config.max_data_age_s  # s, no command from older data
         self.backlog_age_s = self.sup.accel.timeout_s  # s, a set this far behind with newer ones queued: a stall
-        self.samples_skipped = 0  # complete sets fed but not computed (a backlog after a stall)
+        self.samples_skipped = 0  # complete sets fed but not computed (several fed before one compute)
+        self.commands_skipped = 0  # commands not sent: their set behind a backlog with newer frames queued
         self.stale_commands = 0  # commands not sent: their data older than max_data_age_s
         self._pending_sets = 0  # sets fed since the last compute
         self._pending_delta = 0  # counter steps they advanced
@@ -214,19 +235,24 @@ class DaemonCore:
             return []
         return self.compute(now_s)
 
-    def feed(self, now_s: float, msg: Any) -> bool:
-        """Supervise one frame without computing; True when it completed a sample set (a step is due)."""
-        if not self.sup.feed(now_s, msg):
+    def feed(self, now_s: float, msg: Any, received_s: float | None = None) -> bool:
+        """Supervise one frame (on the bus at ``now_s``, read at ``received_s``) without computing.
+
+        True when it completed a sample set (a step is due).
+        """
+        if not self.sup.feed(now_s, msg, received_s):
             return False
         self._pending_sets += 1
         self._pending_delta += self.sup.set_delta
         return True
 
-    def compute(self, now_s: float, age_s: float = 0.0) -> list[can.Message]:
+    def compute(self, now_s: float, age_s: float = 0.0, behind: bool = False) -> list[can.Message]:
         """The step on the newest complete sample set and its frames; sets fed since and not computed are skipped.
 
         ``age_s``: how old that set's data is (bus timestamp to now); above ``max_data_age_s``
-        the step still runs (filters stay current) but no command is sent from it.
+        the step still runs (filters stay current) but no command is sent from it. ``behind``:
+        newer frames are already queued behind this set (the loop read a backlog): the step runs,
+        its command is not sent (``commands_skipped``), the newest set's will be.
         """
         if not self._pending_sets:
             return []
@@ -241,7 +267,9 @@ class DaemonCore:
         out: list[can.Message] = []
         every = self.command_every
         if sup.set_counter % every == 0 or delta >= every:  # a command set, or one was lost or skipped
-            if age_s > self.max_data_age_s:
+            if behind:
+                self.commands_skipped += 1
+            elif age_s > self.max_data_age_s:
                 self.stale_commands += 1
             else:
                 out.append(self.command_frame(now_s))
@@ -257,10 +285,16 @@ class DaemonCore:
         self.failsafe_commands += 1
         return self.failsafe_frame(now_s, self.current_mode())
 
-    def tick(self, now_s: float) -> list[can.Message]:
-        """Timeouts and timer-driven frames as of ``now_s`` (call at least every command period)."""
+    def tick(self, now_s: float, backlog: bool = False) -> list[can.Message]:
+        """Timeouts and timer-driven frames as of ``now_s`` (call at least every command period).
+
+        ``backlog``: frames are queued still; the timeouts are then judged by their bus times when
+        they are fed, not by ``now_s`` (a stalled daemon's clock says nothing about the bus). Else a
+        stream times out when nothing of it was read for its timeout (``Supervisor.update(local=True)``).
+        """
         sup = self.sup
-        sup.update(now_s)
+        if not backlog:
+            sup.update(now_s, local=True)
         if not sup.sensors_lost():
             return []
         out: list[can.Message] = []
@@ -346,6 +380,8 @@ class Stats:
             "commands_sent": ctl.commands_sent,
             "failsafe_commands": ctl.failsafe_commands,
             "samples_skipped": ctl.samples_skipped,
+            "commands_skipped": ctl.commands_skipped,
+            "late_timeouts": sup.late_timeouts,
             "stale_commands": ctl.stale_commands,
             "overruns": ctl.overruns,
             "latency_p50_us": self.latency_s.percentile(50) * 1e6,
@@ -566,8 +602,8 @@ def _shutdown(bus: can.BusABC) -> None:
         LOG.debug("bus shutdown: %s", exc)
 
 
-def _compute(link: Link, ctl: DaemonCore, stats: Stats, now: float, age: float, t0: float) -> None:
-    frames = ctl.compute(now, age)
+def _compute(link: Link, ctl: DaemonCore, stats: Stats, now: float, age: float, t0: float, behind: bool) -> None:
+    frames = ctl.compute(now, age, behind)
     ctl.loop_time_max_s = max(ctl.loop_time_max_s, time.perf_counter() - t0)
     for out in frames:
         link.send(out)
@@ -671,28 +707,32 @@ class _Loop:
             if msg is not None:
                 carry = link.recv(0.0)  # more queued already? then this frame is not the newest
                 self.frame(now, msg, newer_queued=carry is not None)
-            self.send_due(now)
+            self.send_due(now, backlog=carry is not None)
             self.chores.run(time.monotonic(), self.ctl, self.stats, self.stop)
 
     def frame(self, now: float, msg: can.Message, newer_queued: bool) -> None:
         """One received frame: to the attachment when it wants it, else supervised (and a step on a full set)."""
         ctl, attachment = self.ctl, self.opt.attachment
+        t_frame = frame_time(msg, now, self.opt.time_scale)  # on the bus, on the controller's clock
         if attachment is not None and attachment.wants(msg):
+            ctl.sup.update(t_frame)  # the bus time moves on with every frame
             attachment.on_frame(now, msg)
             return
         t0 = time.perf_counter()
-        if not ctl.feed(now, msg):
+        if not ctl.feed(t_frame, msg, now):
             return
         stamp = ctl.sup.set_timestamp  # bus timestamp (time.time() base); 0 when the bus gives none
         age = (time.time() - stamp) / self.opt.time_scale if stamp > 0.0 else 0.0
-        # behind by more than the sensor timeout (a stall) with newer frames queued:
-        # supervise on, compute on the newest set only
-        if not (newer_queued and age > ctl.backlog_age_s):
-            _compute(self.link, ctl, self.stats, now, age, t0)
+        # every set is stepped; one behind by more than the sensor timeout (a stall) with newer
+        # frames queued sends no command: the newest set's goes out
+        _compute(self.link, ctl, self.stats, now, age, t0, newer_queued and age > ctl.backlog_age_s)
 
-    def send_due(self, now: float) -> None:
-        """Frames due by the clock: fail-safe commands on timeouts, status cycles, the attachment's."""
-        for out in self.ctl.tick(now):
+    def send_due(self, now: float, backlog: bool = False) -> None:
+        """Frames due by the clock: fail-safe commands on timeouts, status cycles, the attachment's.
+
+        ``backlog``: frames are queued still (timeouts are then judged on their bus times).
+        """
+        for out in self.ctl.tick(now, backlog=backlog):
             self.link.send(out)
         if self.opt.attachment is not None:
             for out in self.opt.attachment.poll(now):

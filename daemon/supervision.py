@@ -118,13 +118,15 @@ class _Stream:
     max_gap: int
     values: FloatArray = field(init=False)
     counter: int = -1  # counter of the last accepted frame
-    last_ok_s: float | None = None  # time of the last accepted frame
+    last_ok_s: float | None = None  # time of the last accepted frame (on the bus)
+    received_s: float | None = None  # when the receiver read it (its own clock)
     timestamp: float = 0.0  # bus timestamp of the last accepted frame
     timed_out: bool = True
     window: WindowConfig | None = None
     accepted: int = 0  # frames accepted since start
     rejects: int = 0  # frames rejected since start (DLC, CRC, counter), for the DTC monitors
     frame: Any = None  # the last accepted frame itself (what the latest sample set was built from)
+    saved: Any = None  # (state machine snapshot, last counter) at its last timeout, while it may be withdrawn
 
     def __post_init__(self) -> None:
         self.values = np.zeros(len(self.codec.signals))
@@ -161,6 +163,10 @@ class Supervisor:
         self.samples = 0  # complete sample sets
         self.samples_missed = 0  # sample sets lost between complete sets (counter gaps)
         self.sensor_timeouts = 0  # message timeouts (SensorAccel and SensorStroke counted apart)
+        # Of those, timeouts the bus did not have: the next frame's bus time was within the timeout of
+        # the last one, it reached the daemon late (a stalled receiver, a late hub), not the sender.
+        self.late_timeouts = 0
+        self._saved_pairing: tuple[int, int, np.ndarray] | None = None  # pairing state before a timeout
         self.actuator_timeouts = 0
         self.rejected = dict.fromkeys(CAUSES, 0)
         self.error_frames = dict.fromkeys(errorframes.KINDS, 0)  # error frames by kind
@@ -219,26 +225,46 @@ class Supervisor:
 
     # --- time ---------------------------------------------------------------------------
 
-    def update(self, now_s: float) -> None:
-        """Apply timeouts as of ``now_s``."""
+    def update(self, now_s: float, local: bool = False) -> None:
+        """Apply timeouts as of ``now_s``: a bus time (a frame's) or, ``local``, the receiver's clock.
+
+        On the bus time a stream times out when its last accepted frame is older than its timeout;
+        on the receiver's clock when nothing of it was read for that long (a receiver that reads a
+        lagging backlog is not timed out by its clock, only by the gaps between the frames' bus times).
+        """
         for stream in (self.accel, self.stroke):
-            if not stream.timed_out and (stream.last_ok_s is None or now_s - stream.last_ok_s > stream.timeout_s):
-                stream.timed_out = True
-                stream.checker.reset()  # the first frame after a timeout starts a new sequence
-                stream.sm.reset()
-                self.sensor_timeouts += 1
-                self.set_counter = -1
-                self._paired_counter = -1  # the first set after the timeout pairs whatever its counter
-                self._has_good[:] = False  # nothing recent to check the rate of change against
-                self._judge_validity()
-                LOG.debug("%s timed out at %.6f s", stream.codec.name, now_s)
+            last = stream.received_s if local and stream.received_s is not None else stream.last_ok_s
+            if not stream.timed_out and (last is None or now_s - last > stream.timeout_s):
+                self._time_out(stream, now_s)
         st = self.status
-        if not st.timed_out and (st.last_ok_s is None or now_s - st.last_ok_s > st.timeout_s):
+        last = st.received_s if local and st.received_s is not None else st.last_ok_s
+        if not st.timed_out and (last is None or now_s - last > st.timeout_s):
             st.timed_out = True
             st.checker.reset()
             st.sm.reset()
             self.actuator_timeouts += 1
             self.actual_step[:] = -1.0
+
+    def _time_out(self, stream: _Stream, now_s: float) -> None:
+        stream.timed_out = True
+        stream.saved = (stream.sm.snapshot(), stream.checker.last_counter)
+        if self._saved_pairing is None:
+            self._saved_pairing = (self.set_counter, self._paired_counter, self._has_good.copy())
+        stream.checker.reset()  # the first frame after a timeout starts a new sequence
+        stream.sm.reset()
+        self.sensor_timeouts += 1
+        self.set_counter = -1
+        self._paired_counter = -1  # the first set after the timeout pairs whatever its counter
+        self._has_good[:] = False  # nothing recent to check the rate of change against
+        self._judge_validity()
+        LOG.debug("%s timed out at %.6f s", stream.codec.name, now_s)
+
+    def time_out_sensors(self, now_s: float) -> None:
+        """Time both sensor messages out at ``now_s`` as the receiver's clock would (a replay told by its
+        log that the daemon's timeout fired though the frames' bus times show no gap)."""
+        for stream in (self.accel, self.stroke):
+            if not stream.timed_out:
+                self._time_out(stream, now_s)
 
     def expire_sensors(self, now_s: float) -> None:
         """Time both sensor messages out at ``now_s`` (a replay told by its log that the daemon's timeout fired)."""
@@ -260,18 +286,18 @@ class Supervisor:
 
     # --- frames -------------------------------------------------------------------------
 
-    def feed(self, now_s: float, frame: Any) -> bool:
-        """Supervise one received frame; True when it completed a sensor sample set.
+    def feed(self, now_s: float, frame: Any, received_s: float | None = None) -> bool:
+        """Supervise one received frame (on the bus at ``now_s``, read at ``received_s``, default the same).
 
-        Never raises, whatever ``frame`` holds.
+        True when it completed a sensor sample set. Never raises, whatever ``frame`` holds.
         """
         try:
-            return self._feed(now_s, frame)
+            return self._feed(now_s, frame, now_s if received_s is None else received_s)
         except Exception:  # a frame must never stop the daemon
             self.rejected[MALFORMED] += 1
             return False
 
-    def _feed(self, now_s: float, frame: Any) -> bool:
+    def _feed(self, now_s: float, frame: Any, received_s: float) -> bool:
         self.update(now_s)
         if getattr(frame, "is_error_frame", False):
             self.rejected[FOREIGN] += 1
@@ -290,26 +316,49 @@ class Supervisor:
         if dlc != len(data):
             self._reject(stream, BAD_DLC)
             return False
+        # A frame within the timeout of the stream's last one on the bus, after the stream timed out:
+        # the timeout was the receiver's (the frames reached it late), not the bus's. Its counter is
+        # checked against the one before the timeout and, if it passes, the timeout is withdrawn.
+        late = (stream.timed_out and stream.saved is not None and stream.last_ok_s is not None
+                and now_s - stream.last_ok_s <= stream.timeout_s)
+        if late:
+            stream.checker.last_counter = stream.saved[1]
         previous = stream.checker.last_counter
         status = stream.codec.decode_checked(data, stream.checker, stream.values)
         if not status.accepted:
+            if late:
+                stream.checker.reset()
             self._reject(stream, REJECT_CAUSE.get(status, MALFORMED))
             return False
+        if late:
+            self._withdraw_timeout(stream)
         if self._per_cycle and previous is not None:  # cycles of the sender missed since its last good frame
             for _ in range((stream.checker.last_counter - previous) % COUNTER_MODULO - 1):
                 stream.sm.add(False)
+        stream.saved = None
         stream.counter = stream.checker.last_counter if stream.checker.last_counter is not None else -1
         stream.last_ok_s = now_s
+        stream.received_s = received_s
         stream.timestamp = float(getattr(frame, "timestamp", 0.0) or 0.0)
         stream.timed_out = False
         stream.accepted += 1
         stream.frame = frame
         stream.sm.add(True)
+        if not self.accel.timed_out and not self.stroke.timed_out:
+            self._saved_pairing = None
         if stream is self.status:
             self._accept_status()
             return False
         self._judge_validity()
         return self._try_pair(stream)
+
+    def _withdraw_timeout(self, stream: _Stream) -> None:
+        """The stream's last timeout was not on the bus: its state machine and the pairing as before it."""
+        stream.sm.restore(stream.saved[0])
+        self.late_timeouts += 1
+        if self._saved_pairing is not None:
+            self.set_counter, self._paired_counter, has_good = self._saved_pairing
+            self._has_good[:] = has_good
 
     def _reject(self, stream: _Stream, cause: str) -> None:
         self.rejected[cause] += 1

@@ -252,3 +252,39 @@ def test_backlog_computes_once_on_the_newest_set_and_counts_the_skipped() -> Non
         ctl.feed(0.006, m)
     assert all(m.arbitration_id != ctl.cmd.frame_id for m in ctl.compute(0.006, age_s=1.0))
     assert ctl.stale_commands == 1  # data 1 s old: no command from it
+
+
+def test_frame_time_is_the_bus_time_on_the_controllers_clock() -> None:
+    from affosmc.daemon.loop import MAX_FRAME_AGE_S, frame_time
+
+    msg = can.Message(arbitration_id=0x100, data=b"\0" * 8, timestamp=1000.0)
+    assert frame_time(msg, 50.0, wall_s=1000.03) == pytest.approx(49.97)  # read 30 ms after it was on the bus
+    assert frame_time(msg, 50.0, time_scale=3.0, wall_s=1000.03) == pytest.approx(49.99)  # slow motion
+    assert frame_time(msg, 50.0, wall_s=999.0) == 50.0  # stamped in the future: a clock step, the receive time
+    assert frame_time(msg, 50.0, wall_s=1000.0 + MAX_FRAME_AGE_S + 1) == 50.0
+    assert frame_time(can.Message(arbitration_id=0x100, timestamp=0.0), 50.0) == 50.0  # no timestamp
+
+
+def test_a_backlog_is_stepped_set_by_set_and_only_the_sets_not_behind_send() -> None:
+    from affosmc.daemon.settings import parse_settings
+    from affosmc.dbc.codec import FrameCodec
+
+    acc, stroke = FrameCodec(registry.SENSOR_ACCEL), FrameCodec(registry.SENSOR_STROKE)
+    ctl = core_from_settings(parse_settings({"bus": {"interface": "virtual", "channel": "x"},
+                                                   "supervision": {"recover_good_samples": 1}}))
+    def set_frames(n: int) -> list[can.Message]:
+        return [can.Message(arbitration_id=acc.frame_id, data=acc.encode([0.1] * 4, n % 16), is_extended_id=False),
+                can.Message(arbitration_id=stroke.frame_id, data=stroke.encode([0.01] * 4, n % 16),
+                            is_extended_id=False)]
+
+    sent = 0
+    for n in range(20):  # a stalled daemon reads 20 sets at once, 40 ms after the first was on the bus
+        now = 0.04
+        for m in set_frames(n):
+            if ctl.feed(n * 0.002, m, now):
+                age = now - n * 0.002
+                out = ctl.compute(now, age, behind=n < 19 and age > ctl.backlog_age_s)
+                sent += sum(f.arbitration_id == ctl.cmd.frame_id for f in out)
+    assert ctl.sample_index == 20 and ctl.samples_skipped == 0  # every set stepped, with its own dt
+    assert ctl.sup.sensor_timeouts == 0  # the bus times show no gap: the stall is the daemon's, not the bus's
+    assert ctl.commands_skipped > 0 and sent == 10 - ctl.commands_skipped - ctl.stale_commands

@@ -1,4 +1,9 @@
-"""``affosmc replay``: the committed bench log through the daemon's core (DaemonCore) gives the same commands."""
+"""``affosmc replay``: committed logs through the daemon's core (DaemonCore) give the same commands.
+
+The starved fixture (``tests/data/starved``) is a recording of this daemon; the bench fixture
+(``bench-affosmc-20kmh.log``, also ``affosmc inspect``'s) was recorded by the daemon before it
+supervised on the frames' bus times and serves the tests that need any bench log.
+"""
 
 from __future__ import annotations
 
@@ -15,14 +20,6 @@ from affosmc.tools.canlog import read_log
 
 DATA = Path(__file__).parent / "data"
 LOG_FILE = DATA / "bench-affosmc-20kmh.log"
-
-
-def test_committed_log_replays_with_zero_mismatches(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["replay", str(LOG_FILE), "--json"]) == 0
-    out = json.loads(capsys.readouterr().out)
-    assert out["law"] == "affosmc" and out["ok"]
-    assert out["mismatches"] == 0
-    assert out["replayed_commands"] > 800 and out["matched"] == out["replayed_commands"]
 
 
 def test_a_tampered_command_is_a_mismatch(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
@@ -91,3 +88,29 @@ def test_each_mismatch_is_reported_once_with_its_time_and_cause() -> None:
     result = replay.replay(frames, daemon_settings())
     assert [m.index for m in result.mismatches] == [50, 85]  # once each, nothing cascading after
     assert all("TargetStepRR" in m.cause and m.t_s > 0 for m in result.mismatches)
+
+
+STARVED = DATA / "starved" / "run.log.gz"
+
+
+def test_a_starved_two_process_log_replays_command_for_command(capsys: pytest.CaptureFixture[str]) -> None:
+    # recorded by benchmarks/starved_log.py --seed 4: emulator and daemon as two processes on the
+    # loopback hub, the daemon, the emulator or both stopped (SIGSTOP) for 5..80 ms again and again
+    assert main(["replay", str(STARVED), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["ok"] and out["mismatches"] == 0 and out["matched"] == out["logged_commands"] > 1500
+    assert out["clock_driven"] > 200  # fail-safe episodes: the sensor stream's gaps on the bus
+    assert out["withheld"] > 5  # sets the stalled daemon read too late to command from
+
+
+def test_a_tampered_command_in_a_starved_log_is_reported_once_with_time_and_cause() -> None:
+    frames = read_log(STARVED).frames
+    codec = FrameCodec(registry.DAMPER_COMMAND)
+    cmds = [m for m in frames if m.arbitration_id == codec.frame_id]
+    k = len(cmds) // 2
+    values, counter, _ = codec.decode(bytes(cmds[k].data))
+    values[codec.index("TargetStepFR")] = 8 - values[codec.index("TargetStepFR")]
+    cmds[k].data = bytearray(codec.encode(values, counter))
+    result = replay.replay(frames, replay.settings_for(str(STARVED.with_name("daemon.yaml")), None))
+    assert [m.index for m in result.mismatches] == [k]
+    assert "TargetStepFR" in result.mismatches[0].cause and result.mismatches[0].t_s > 0

@@ -367,3 +367,38 @@ def test_corners_read_by_signal_name() -> None:
     assert sup.accel_mps2.tolist() == pytest.approx([0.1, 0.2, 0.3, 0.4], abs=0.015)  # half an LSB
     assert sup.stroke_m.tolist() == pytest.approx([0.001, 0.002, 0.003, 0.004], abs=3e-5)
     assert sup.valid_mask() == 0b1111
+
+
+def test_a_timeout_the_bus_did_not_have_is_withdrawn() -> None:
+    # the receiver's clock times the streams out (frames reached it late); the next frames' bus
+    # times show no gap: the state machines are back as before, the counter checked across
+    sup = make(recover=25, sensor_timeout_periods=3)  # timeout 7 ms
+    n = _warm(sup, 40)
+    assert sup.accel.sm.state == S.E2EState.VALID
+    sup.update(n * PERIOD_S + 0.02, local=True)  # 20 ms without a frame read
+    assert sup.sensors_lost() and not sup.valid.any() and sup.sensor_timeouts == 2
+    assert sample_set(sup, n)  # stamped 2 ms after the last one: read late, not lost on the bus
+    assert sup.late_timeouts == 2 and sup.valid.all() and sup.set_delta == 1
+    assert sup.accel.sm.state == S.E2EState.VALID and sup.samples_missed == 0
+
+
+def test_a_gap_on_the_bus_is_not_withdrawn() -> None:
+    sup = make(recover=25, sensor_timeout_periods=3)
+    n = _warm(sup, 40)
+    sup.update(n * PERIOD_S + 0.02, local=True)
+    assert sample_set(sup, n + 10)  # 20 ms later on the bus too: the sender's gap
+    assert sup.late_timeouts == 0 and not sup.valid.any()
+    assert sup.accel.sm.state == S.E2EState.INIT  # 25 good ones again before it is used
+
+
+def test_the_receivers_clock_times_out_on_what_it_read_not_on_old_bus_times() -> None:
+    sup = make(recover=5, sensor_timeout_periods=3)  # 7 ms
+    n = _warm(sup, 10)
+    for i in range(n, n + 20):  # a backlog read 30 ms late, one set per 2 ms of the receiver's clock
+        read = i * PERIOD_S + 0.03
+        sup.feed(i * PERIOD_S, frame(ACC, [0.5] * 4, i % COUNTER_MODULO), read)
+        sup.feed(i * PERIOD_S, frame(STR, [0.01] * 4, i % COUNTER_MODULO), read)
+        sup.update(read + 0.001, local=True)
+        assert not sup.sensors_lost(), i
+    sup.update((n + 20) * PERIOD_S + 0.03 + 0.008, local=True)  # then nothing read for 8 ms
+    assert sup.sensors_lost()

@@ -1,16 +1,26 @@
 """``affosmc replay LOG``: feed a recorded log through the daemon's own core (``DaemonCore``), no bus.
 
-The replay runs on the log's own timestamps, command for command. Walking the log in order,
-the frames the daemon receives (SensorAccel, SensorStroke, DamperStatus, EmuTruth, ...) are
-queued; at each logged DamperCommand the queued frames go to ``DaemonCore.process`` one by one,
-at the command's logged time (when the daemon was demonstrably processing: after a stall it
-reads its backlog late, and its timeouts fire then, as they do here), until the core produces a
-command. When the queue gives none, the command was the daemon's clock's: a fail-safe command
-while the sensors are lost (``DaemonCore.timer_command`` at the logged time), or the final
-SHUTDOWN. The produced command is compared byte for byte (mode, steps, counter, CRC) with the
-logged one. A mismatch is reported once, with the logged command's index, its time and the
-cause (mode, steps, counter, or no command to explain it), and the replay's counter is set to
-the logged one so that one difference does not become a cascade.
+The replay runs on the log's own timestamps, command for command, byte for byte (mode, steps,
+counter, CRC). The daemon supervises every frame at its bus time (``affosmc.daemon.loop.frame_time``)
+and steps every sample set, so the sets, their validity and their steps follow from the frames
+and their timestamps alone; the replay feeds them in log order at their log times, as far as
+each logged DamperCommand asks. A logged command is explained by
+
+- the next command of the sets fed (a *candidate*): a stalled daemon withholds the commands of
+  the sets it read too late (behind a backlog, or older than ``max_data_age_s``), so a candidate
+  that was already that old when the logged command was sent is passed over; a burst of logged
+  commands with no sensor frame between them is one backlog read, answered by its newest sets;
+- else the daemon's clock: a fail-safe command while the sensors are lost (a gap on the bus
+  longer than the sensor timeout, ``DaemonCore.timer_command`` at the logged time), or SHUTDOWN.
+  When a fail-safe command has no gap on the bus before it, the daemon's clock fired while the
+  frames had not reached it yet (late delivery): the replay times the sensors out there as the
+  daemon did, and the next frame withdraws the timeout as in the daemon
+  (``Supervisor.time_out_sensors``); which of the frames stamped before it the daemon had read
+  then is not in the log, and mismatches after it say so.
+
+A mismatch is reported once, with the logged command's index, its time and the cause (mode,
+steps, counter, or no command to explain it), and the next logged command is expected with the
+counter after the logged one, so that one difference does not become a cascade.
 
 Exit status 0 when every command matches, 1 otherwise (2 for a bad invocation).
 """
@@ -35,10 +45,14 @@ from affosmc.daemon.loop import core_from_settings
 from affosmc.daemon.settings import parse_settings
 from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
+from affosmc.dbc.registry import COUNTER_MODULO
+from affosmc.firmware_model.layout import N_CORNERS
 from affosmc.tools.canlog import READABLE, NotALogError, read_log
 
 DAEMON_NODE = "AFFOSMC_ECU"
 SHOW_MISMATCHES = 10
+SEND_DELAY_S = 0.01  # s, longest daemon send -> hub stamp of a command outside a burst (loaded machine)
+LATE_TIMEOUT_SHADOW_S = 0.2  # s after a timeout the log shows only by its fail-safe command: mismatches say so
 CLOCK_MODES = (int(registry.ControllerMode.FAILSAFE), int(registry.ControllerMode.INIT),
                int(registry.ControllerMode.SHUTDOWN))  # what a clock-driven command's CtrlMode can be
 REPLAY_BUS = {"interface": "virtual", "channel": "replay"}  # never opened: the core has no bus
@@ -66,6 +80,9 @@ class ReplayResult:
     matched: int = 0
     mismatches: list[Mismatch] = field(default_factory=list)
     clock_driven: int = 0  # commands from the daemon's clock (fail-safe while the sensors were lost, SHUTDOWN)
+    withheld: int = 0  # command sets whose command is not in the log: read late (behind a backlog, too old)
+    late_timeouts: int = 0  # fail-safe commands after no gap on the bus: the daemon's clock fired, frames late
+    realigned: int = 0  # fail-safe sets passed over before a law command (the log's fail-safe was the clock's)
 
     @property
     def ok(self) -> bool:
@@ -75,6 +92,7 @@ class ReplayResult:
         return {"law": self.law, "frames_fed": self.frames_fed, "logged_commands": self.logged_commands,
                 "replayed_commands": self.replayed_commands, "matched": self.matched,
                 "mismatches": len(self.mismatches), "clock_driven": self.clock_driven,
+                "withheld": self.withheld, "late_timeouts": self.late_timeouts, "realigned": self.realigned,
                 "first_mismatches": [m.__dict__ for m in self.mismatches[:SHOW_MISMATCHES]], "ok": self.ok}
 
 
@@ -124,6 +142,14 @@ def _cause(codec: FrameCodec, logged: bytes, replayed: bytes) -> str:
     return "; ".join(parts) or "bytes differ"
 
 
+@dataclass
+class _Candidate:
+    """The command a sample set fed to the replay's core would send (mode and steps; no counter yet)."""
+
+    t_s: float  # bus time of the frame that completed the set
+    content: tuple[int, ...]
+
+
 class _Replayer:
     """The state of one replay (see the module doc)."""
 
@@ -131,98 +157,182 @@ class _Replayer:
         self.ctl = core_from_settings(settings)
         self.codec = FrameCodec(registry.DAMPER_COMMAND)
         self.result = ReplayResult(law=settings["controller"]["law"])
-        self.queue: deque[tuple[float, Any]] = deque()  # received frames (time, frame) not yet fed
-        self.started = False
-        self.last_t = 0.0  # time of the last logged command
+        self.queue: deque[tuple[float, Any]] = deque()  # received frames (bus time, frame) not yet fed
+        self.candidates: deque[_Candidate] = deque()  # commands of sets fed, not yet met in the log
+        self.counter: int | None = None  # the counter the next logged command has, when the replay is right
+        # A set whose command may have been withheld: by the time of the next logged command its
+        # data was older than the backlog rule or the age limit allows (the daemon read it late).
+        self.late_s = min(self.ctl.backlog_age_s, self.ctl.max_data_age_s)
+        self.timeout_s = self.ctl.sup.accel.timeout_s
+        self.forced_at: float | None = None  # the last timeout the log showed only by a fail-safe command
+        self.in_burst = False  # the last command met was not its burst's last
 
-    def meet(self, index: int, t: float, logged: bytes) -> None:
-        """Reproduce logged DamperCommand ``index`` (at ``t``) and compare."""
-        self.result.logged_commands += 1
-        try:
-            self._meet(index, t, logged)
-        finally:
-            self.last_t = t
+    # --- frames and commands ----------------------------------------------------------------
 
-    def _meet(self, index: int, t: float, logged: bytes) -> None:
-        ctl, codec = self.ctl, self.codec
-        if not self.started and len(logged) == codec.dlc:  # the log may start mid-run: take its counter
-            ctl.cmd_counter = logged[1] & 0x0F
-            self.started = True
+    def _encode(self, content: tuple[int, ...]) -> bytes:
+        ctl = self.ctl
+        v = ctl._cmd_values.copy()
+        v[ctl._mode_idx] = content[0]
+        for k, col in enumerate(ctl._step_idx):
+            v[col] = content[1 + k]
+        return bytes(ctl.cmd.encode(v, self.counter or 0))
+
+    def _feed_next(self) -> None:
+        """Feed the oldest queued frame at its bus time; a command it leads to becomes a candidate."""
+        t_frame, msg = self.queue.popleft()
+        self.result.frames_fed += 1
+        for out in self.ctl.process(t_frame, msg):
+            if out.arbitration_id == self.codec.frame_id:
+                content = _content(self.codec, bytes(out.data))
+                if content is not None:
+                    self.candidates.append(_Candidate(t_frame, content))
+
+    def _timer(self, t: float, mode: registry.ControllerMode | None = None) -> bytes:
+        """The daemon's clock-driven fail-safe command at ``t`` (sensors lost), or SHUTDOWN."""
+        ctl = self.ctl
+        if mode is None:
+            mode = ctl.current_mode()
+            ctl.failsafe_commands += 1
+        return self._encode((int(mode), *([ctl.failsafe_step] * N_CORNERS)))
+
+    def meet(self, index: int, t: float, logged: bytes, burst: tuple[int, float] = (1, 0.0)) -> None:
+        """Reproduce logged DamperCommand ``index`` (at bus time ``t``) and compare.
+
+        ``burst``: the commands of its burst from this one on (this one included) and the last one's time.
+        """
+        res, codec = self.result, self.codec
+        res.logged_commands += 1
+        logged_counter = logged[1] & 0x0F if len(logged) == codec.dlc else None
+        if self.counter is None:  # the log may start mid-run: take its counter
+            self.counter = logged_counter
         content = _content(codec, logged)
-        clocklike = content is not None and content[0] in CLOCK_MODES and set(content[1:]) == {ctl.failsafe_step}
-        snapshot = (copy.deepcopy(ctl), copy.copy(self.queue))
-        produced = self._from_frames(t)
-        source = "sample set"
-        got = _content(codec, produced) if produced is not None else None
-        if clocklike and got is not None and got[0] not in CLOCK_MODES:
-            # a law command where the log has a fail-safe one: the daemon's clock fired (its sensor
-            # timeout) before it read those frames, as after a stall
-            self.ctl, self.queue = snapshot
-            ctl = self.ctl
-            produced = None
-        elif content is not None and content[0] not in CLOCK_MODES and got is not None and got[0] in CLOCK_MODES:
-            # a fail-safe command where the log has a law one: the gap in the log was not the daemon's
-            # (frames the recorder lost, a late hub); it read those frames before its timeout fired
-            self.ctl, self.queue = snapshot
-            ctl = self.ctl
-            produced = self._from_frames(t, in_time=True)
-        if produced is None:
-            # silent for longer than its sensor timeout, the daemon's timeout fired when it resumed
-            stalled = t - self.last_t > ctl.sup.accel.timeout_s
-            produced = self._from_clock(t, logged, force=clocklike and stalled, soft=clocklike)
-            source = "clock"
-        self._compare(index, t, logged, produced, source)
-
-    def _compare(self, index: int, t: float, logged: bytes, produced: bytes | None, source: str) -> None:
-        res, ctl, codec = self.result, self.ctl, self.codec
+        if burst[0] > 1 and not self.in_burst:
+            self._cut_backlog(*burst)
+        self.in_burst = burst[0] > 1
+        produced, source = self._explain(t, content)
         if produced is None:
             res.mismatches.append(Mismatch(index, t, describe_command(codec, logged), "nothing",
-                                           "no frame or timer explains it (sensors not lost in the replay)"))
-            if len(logged) >= 2:
-                ctl.cmd_counter = (logged[1] + 1) & 0x0F
-            return
-        res.replayed_commands += 1
-        if produced == logged:
-            res.matched += 1
-            res.clock_driven += source == "clock"
-            return
-        res.mismatches.append(Mismatch(index, t, describe_command(codec, logged), describe_command(codec, produced),
-                                       f"{source} command differs: {_cause(codec, logged, produced)}"))
-        if len(logged) >= 2:
-            ctl.cmd_counter = (logged[1] + 1) & 0x0F
+                                           self._why("no frame or timer explains it (sensors not lost in the "
+                                                     "replay)", t)))
+        else:
+            res.replayed_commands += 1
+            if produced == logged:
+                res.matched += 1
+                res.clock_driven += source == "clock"
+            else:
+                res.mismatches.append(Mismatch(index, t, describe_command(codec, logged),
+                                               describe_command(codec, produced),
+                                               self._why(f"{source} command differs: "
+                                                         f"{_cause(codec, logged, produced)}", t)))
+        # the next logged command follows this one's counter (one difference does not cascade)
+        base = logged_counter if logged_counter is not None else self.counter
+        self.counter = None if base is None else (base + 1) % COUNTER_MODULO
 
-    def _from_frames(self, t: float, in_time: bool = False) -> bytes | None:
+    def _cut_backlog(self, n: int, t_end: float) -> None:
+        """A burst of ``n`` commands ending at ``t_end``: the daemon read a backlog and sent the newest sets'.
+
+        Every set stamped before the burst's end is fed (stopping at a sensor timeout: the clock's
+        commands come then); of the command sets pending, the oldest beyond the burst's ``n`` that were
+        late by its end (older than the backlog or age rule allows) are the withheld ones.
+        """
         sup = self.ctl.sup
-        while self.queue:
-            t_frame, msg = self.queue.popleft()
-            self.result.frames_fed += 1
-            # at its own time, never before the last command (the daemon's clock only moves on)
-            now = min(max(t_frame, self.last_t), t)
-            if in_time:  # before any sensor timeout could fire
-                due = [s.last_ok_s + s.timeout_s for s in (sup.accel, sup.stroke)
-                       if not s.timed_out and s.last_ok_s is not None]
-                now = min([now, *due])
-            for out in self.ctl.process(now, msg):
-                if out.arbitration_id == self.codec.frame_id:
-                    return bytes(out.data)
-        return None
+        while self.queue and self.queue[0][0] <= t_end and not sup.sensors_lost():
+            self._feed_next()
+        extra = len(self.candidates) - n
+        while extra > 0 and t_end - self.candidates[0].t_s > self.late_s:
+            self.candidates.popleft()
+            self.result.withheld += 1
+            extra -= 1
 
-    def _from_clock(self, t: float, logged: bytes, force: bool, soft: bool = False) -> bytes | None:
+    def _why(self, cause: str, t: float) -> str:
+        if self.forced_at is not None and t - self.forced_at < LATE_TIMEOUT_SHADOW_S:
+            cause += (f" ({1e3 * (t - self.forced_at):.1f} ms after a timeout the bus did not show: the daemon's "
+                      "clock fired while frames stamped before it had not reached it; which of them it had read "
+                      "is not in the log)")
+        return cause
+
+    def _explain(self, t: float, content: tuple[int, ...] | None) -> tuple[bytes | None, str]:
+        """The command the daemon sent at ``t``: from a sample set fed, else from its clock."""
         ctl = self.ctl
-        ctl.sup.update(t)
-        if force and not ctl.sup.sensors_lost():  # the log says the daemon's sensor timeout had fired
-            ctl.sup.expire_sensors(t)
-        if soft and not ctl.sup.sensors_lost():
-            # the daemon's sensors were lost by its own view (a frame not yet read) though not in the
-            # replay's: its fail-safe command, without touching the replay's supervision
-            ctl.steps[:] = ctl.failsafe_step
-            return bytes(ctl.failsafe_frame(t, registry.ControllerMode.FAILSAFE if ctl.ever_valid
-                                            else registry.ControllerMode.INIT).data)
-        content = _content(self.codec, logged)
         if content is not None and content[0] == int(registry.ControllerMode.SHUTDOWN):
-            return bytes(ctl.failsafe_frame(t, registry.ControllerMode.SHUTDOWN).data)
-        msg = ctl.timer_command(t)
-        return None if msg is None else bytes(msg.data)
+            return self._timer(t, registry.ControllerMode.SHUTDOWN), "clock"
+        clocklike = (content is not None and content[0] in CLOCK_MODES
+                     and set(content[1:]) == {ctl.failsafe_step})
+        if not clocklike:
+            got = self._from_sets(t, content, clocklike=False, stop_on_loss=False)
+            if got is None and ctl.sup.sensors_lost():  # the replay's answer: the clock's fail-safe command
+                return self._timer(t), "clock"
+            return got, "sample set"
+        snapshot = (copy.deepcopy(ctl), copy.copy(self.queue)) if not self.candidates else None
+        got = self._from_sets(t, content, clocklike=True, stop_on_loss=not ctl.sup.sensors_lost())
+        if got is not None:
+            return got, "sample set"
+        if ctl.sup.sensors_lost():  # lost as of the frames read (a gap between them: a stalled daemon's backlog)
+            return self._timer(t), "clock"
+        if not ctl.sup.valid.any():
+            # every corner fail-safe in the replay too: a set command of the recovery window whose set the
+            # replay met already (the log's fail-safe command before it was the clock's; same bytes)
+            return self._encode((int(ctl.current_mode()), *([ctl.failsafe_step] * N_CORNERS))), "sample set"
+        ctl.sup.update(t)
+        if ctl.sup.sensors_lost():  # a gap on the bus after the frames read: the timeout at t
+            self.candidates.clear()
+            return self._timer(t), "clock"
+        if snapshot is not None:
+            # no gap on the bus, yet the daemon's clock fired: back to the frames read before this
+            # command, feed those old enough to have reached it, and time the sensors out at t
+            self.ctl, self.queue = snapshot
+            ctl = self.ctl
+        self.candidates.clear()
+        while self.queue and self.queue[0][0] + self.timeout_s < t:
+            self._feed_next()
+        self.candidates.clear()  # sets read before the timeout: their commands withheld (late) or not sent
+        ctl.sup.update(t)
+        ctl.sup.time_out_sensors(t)  # withdrawn, as in the daemon, when the next frame shows no gap
+        self.result.late_timeouts += 1
+        self.forced_at = t
+        return self._timer(t), "clock"
+
+    def _from_sets(self, t: float, content: tuple[int, ...] | None, clocklike: bool,
+                   stop_on_loss: bool) -> bytes | None:
+        """The first command of the sets fed (feeding frames stamped before ``t`` as needed) that fits.
+
+        Candidates the daemon may have withheld (read late: behind a backlog, or too old) are passed
+        over when they differ; so are fail-safe ones before a law command (a fail-safe command of the
+        log taken for the clock's though it was a set's: same bytes, the replay a set or two behind).
+        A fresh law candidate that differs is the replay's answer (a mismatch). For a clock-like
+        command, None when no set explains it; ``stop_on_loss``: stop feeding when the sensors time
+        out (the daemon's timer then sent it).
+        """
+        ctl = self.ctl
+        passed: bytes | None = None  # the first fail-safe candidate passed over in search of a law command's set
+        while True:
+            while self.candidates:
+                cand = self.candidates[0]
+                produced = self._encode(cand.content)
+                if t - cand.t_s > self.late_s + SEND_DELAY_S:  # too old when sent: the daemon withheld it
+                    self.candidates.popleft()
+                    self.result.withheld += 1
+                    continue
+                if content is not None and cand.content == content:
+                    self.candidates.popleft()
+                    self.result.realigned += passed is not None
+                    return produced
+                if t - cand.t_s > self.late_s:  # read late by the daemon: its command withheld
+                    self.candidates.popleft()
+                    self.result.withheld += 1
+                    continue
+                if clocklike:
+                    return None
+                self.candidates.popleft()
+                if cand.content[0] in CLOCK_MODES:
+                    passed = passed or produced  # try the next set before calling it a mismatch
+                    continue
+                return produced if passed is None else passed
+            if clocklike and stop_on_loss and ctl.sup.sensors_lost():
+                return None
+            if not self.queue or self.queue[0][0] > t:
+                return passed
+            self._feed_next()
 
 
 def _content(codec: FrameCodec, data: bytes) -> tuple[int, ...] | None:
@@ -242,7 +352,10 @@ def replay(frames: list[can.Message], settings: dict[str, Any]) -> ReplayResult:
     own = daemon_frame_ids()
     t0 = float(frames[0].timestamp) if frames else 0.0
     time_scale = float(settings.get("run", {}).get("time_scale", 1.0) or 1.0)
-    index = 0
+    commands: list[tuple[float, bytes]] = []
+    sensor_ids = {rp.ctl.sup.accel.codec.frame_id, rp.ctl.sup.stroke.codec.frame_id}
+    follows: list[bool] = []  # per command: no sensor frame in the log since the command before it
+    sensor_since = True
     for msg in frames:
         if msg.is_error_frame or msg.is_remote_frame:
             continue
@@ -250,10 +363,21 @@ def replay(frames: list[can.Message], settings: dict[str, Any]) -> ReplayResult:
         # slow motion (run.time_scale) had its timeouts on the slowed clock
         t = (float(msg.timestamp) - t0) / time_scale
         if msg.arbitration_id == rp.codec.frame_id:
-            rp.meet(index, t, bytes(msg.data))
-            index += 1
+            commands.append((t, bytes(msg.data)))
+            follows.append(not sensor_since)
+            sensor_since = False
         elif msg.arbitration_id not in own:
-            rp.queue.append((t, msg))
+            rp.queue.append((t, msg))  # fed at its bus time, as far as the commands ask
+            sensor_since = sensor_since or msg.arbitration_id in sensor_ids
+    # Bursts: commands with no sensor frame between them in the log (the daemon caught up on a
+    # backlog: one command per set it read); per command, how many of its burst follow and the last time.
+    burst_end = list(range(len(commands)))
+    for i in range(len(commands) - 2, -1, -1):
+        if follows[i + 1]:
+            burst_end[i] = burst_end[i + 1]
+    for index, (t, data) in enumerate(commands):
+        end = burst_end[index]
+        rp.meet(index, t, data, burst=(end - index + 1, commands[end][0]))
     return rp.result
 
 
@@ -309,4 +433,6 @@ def run(args: argparse.Namespace) -> int:
         print(f"DamperCommand: {result.logged_commands} in the log, {result.replayed_commands} replayed, "
               f"{result.matched} match, {len(result.mismatches)} mismatch, "
               f"{result.clock_driven} clock-driven in the log -> {'OK' if result.ok else 'MISMATCH'}")
+        print(f"  sets whose command the daemon withheld (read late): {result.withheld}; timeouts the bus did "
+              f"not show (frames late to the daemon): {result.late_timeouts}")
     return 0 if result.ok else 1
