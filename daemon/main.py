@@ -71,6 +71,11 @@ def open_bus(section: Mapping[str, Any], frame_ids: tuple[int, ...]) -> can.BusA
         raise BusUnavailableError(f"cannot open {interface} bus {channel!r}: {exc}") from exc
 
 
+def frame_ids(ctl: DaemonCore, diag: Any) -> tuple[int, ...]:
+    """The IDs the bus lets through: the supervised messages and, with diagnostics on, its requests."""
+    return ctl.sup.frame_ids + (diag.frame_ids if diag is not None else ())
+
+
 def start_diagnostics(settings: Mapping[str, Any], ctl: DaemonCore, stats: Stats,
                       config_path: str | None) -> Any:
     """The diagnostic service (``diag`` section), or None when off or can-isotp is missing."""
@@ -113,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
     stats = Stats()
     diag = start_diagnostics(settings, ctl, stats, args.config)
     try:
-        bus = open_bus(settings["bus"], ctl.sup.frame_ids + (diag.frame_ids if diag is not None else ()))
+        bus = open_bus(settings["bus"], frame_ids(ctl, diag))
     except BusUnavailableError as exc:
         print(f"affosmc: bus unavailable: {exc}", file=sys.stderr)
         if diag is not None:
@@ -154,7 +159,7 @@ def _run_options(settings: Mapping[str, Any], config_path: str, ctl: DaemonCore,
         watchdog_interval_s=notifier.watchdog_interval_s, status=notifier.status,
         time_scale=run_opts["time_scale"], attachment=diag,
         reload=_reload_hook(Reloader(config_path, settings), notifier),
-        reopen=lambda: open_bus(settings["bus"], ctl.sup.frame_ids),
+        reopen=lambda: open_bus(settings["bus"], frame_ids(ctl, diag)),
         reconnect_s=settings["bus"]["reconnect_s"],
     )
 

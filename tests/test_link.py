@@ -85,3 +85,21 @@ def test_link_gone_longer_than_reconnect_s_is_unavailable() -> None:
 def test_without_reconnect_a_receive_error_is_unavailable_at_once() -> None:
     with pytest.raises(L.BusUnavailableError):
         L.run(FlakyBus(down=True), controller(), L.RunOptions(duration_s=5.0))
+
+
+def test_a_reopened_bus_lets_the_diagnostic_requests_through(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The reopened bus gets the same receive filters as the first: supervised and diagnostic IDs."""
+    from affosmc.daemon import main as M
+    from affosmc.daemon.notify import Notifier
+    from affosmc.daemon.settings import parse_settings
+
+    settings = parse_settings({"bus": {"interface": "virtual", "channel": "x"}})
+    ctl = L.core_from_settings(settings)
+    diag = type("Diag", (), {"frame_ids": (0x7E0, 0x7DF)})()
+    opened: list[tuple[int, ...]] = []
+    monkeypatch.setattr(M, "open_bus", lambda _section, ids: opened.append(ids))
+    options = M._run_options(settings, "unused.yaml", ctl, Notifier(), diag)
+    assert options.reopen is not None
+    options.reopen()
+    assert opened == [M.frame_ids(ctl, diag)] and {0x7E0, 0x7DF} <= set(opened[0])
+    assert set(ctl.sup.frame_ids) <= set(opened[0])
