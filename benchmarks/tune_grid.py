@@ -58,6 +58,13 @@ FAMILIES: dict[str, tuple[str, dict[str, float], dict[str, tuple[float, float, b
         "c_sky_nspm": (2000.0, 15000.0, True), "hold_n": (1.0, 300.0, True), "hold_rel": (0.0, 1.0, False),
         "exc_knee_mps2": (0.2, 3.0, True), "g_heave": (0.3, 2.0, True), "g_roll": (0.1, 2.0, True),
         "g_pitch": (0.3, 3.0, True), "g_ground": (0.0, 1.0, False)}),
+    "skyhook-loadground": ("skyhook", {}, {
+        "c_sky_nspm": (2000.0, 15000.0, True), "hold_n": (1.0, 300.0, True), "hold_rel": (0.0, 1.0, False),
+        "exc_knee_mps2": (0.2, 3.0, True), "g_ground": (0.0, 1.0, False), "ground_sag_m": (0.005, 0.1, True)}),
+    "skyhook-modal-loadground": ("skyhook", {"modal": 1.0}, {
+        "c_sky_nspm": (2000.0, 15000.0, True), "hold_n": (1.0, 300.0, True), "hold_rel": (0.0, 1.0, False),
+        "exc_knee_mps2": (0.2, 3.0, True), "g_heave": (0.3, 2.0, True), "g_roll": (0.1, 2.0, True),
+        "g_pitch": (0.3, 3.0, True), "g_ground": (0.0, 1.0, False), "ground_sag_m": (0.005, 0.1, True)}),
     "osmc-ground": ("osmc", {}, {
         "h_per_s": (2.0, 40.0, True), "mu": (50.0, 1000.0, True), "delta_mps2": (0.02, 2.0, True),
         "hold_n": (1.0, 300.0, True), "hold_rel": (0.0, 1.0, False), "exc_knee_mps2": (0.05, 3.0, True),

@@ -71,7 +71,8 @@ P_MPC_WHEEL = 41  # 1.0: the prediction is a quarter car (wheel and tyre, road h
 P_UNSPRUNG_KG = 42  # nominal unsprung mass of the corner (predictive policy's quarter car)
 P_TYRE_RATE_NPM = 43  # nominal tyre rate (predictive policy's quarter car)
 P_G_GROUND = 44  # groundhook term: the law's body velocity gets + this x (-wheel velocity - body velocity)
-N_PARAM = 45
+P_GROUND_SAG_M = 45  # > 0: the groundhook gain ramps in with the mean static sag of the four strokes (load)
+N_PARAM = 46
 
 POLICY_HOLD = 0
 POLICY_PREDICTIVE = 1

@@ -31,6 +31,7 @@ from .layout import (
     P_G_HEAVE,
     P_G_PITCH,
     P_G_ROLL,
+    P_GROUND_SAG_M,
     P_H_PER_S,
     P_HOLD_N,
     P_HOLD_REL,
@@ -96,6 +97,7 @@ GAIN_COLUMNS: dict[str, int] = {
     "fc_sdot_body_hz": P_FC_SDOT_BODY_HZ,
     "mpc_wheel": P_MPC_WHEEL,
     "g_ground": P_G_GROUND,
+    "ground_sag_m": P_GROUND_SAG_M,
 }
 
 DEFAULT_GAINS: dict[str, float] = {
@@ -132,6 +134,7 @@ DEFAULT_GAINS: dict[str, float] = {
     "fc_sdot_body_hz": 0.0,  # Hz, > 0: the law sees the piston speed low-passed again (body band)
     "mpc_wheel": 0.0,  # 1: predict a quarter car with wheel and tyre (road held) instead of a given s_dot
     "g_ground": 0.0,  # groundhook term: the law's velocity input + g (s_dot / r - z_dot): c_sky (z_dot - g z_dot_w)
+    "ground_sag_m": 0.0,  # m, > 0: g_ground x clip(mean static sag / this, 0, 1) (load schedule; 0: off)
 }
 
 NOMINAL_KEYS = ("mass_kg", "wheel_rate_npm", "ratio", "valve_lag_s")

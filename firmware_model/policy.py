@@ -16,7 +16,10 @@ All kernels work on one corner's rows of the controller's ``params`` and ``state
   ``g (s_dot / r - z_dot_b) = -g z_dot_w`` (the wheel velocity from the corner's body velocity
   and piston speed), so skyhook asks ``c_sky (z_dot_b - g z_dot_w)``: the hybrid
   skyhook-groundhook blend that damps the wheel's motion for road holding. Only the velocity
-  input changes (the acceleration input stays the body's).
+  input changes (the acceleration input stays the body's). With ``P_GROUND_SAG_M`` > 0 the gain
+  is scheduled by the load: g x clip(sag / P_GROUND_SAG_M, 0, 1), sag = minus the mean over the
+  four corners of the stroke's slow mean (stroke is measured from curb ride height, so a loaded
+  car sits lower: about 30 mm at 1800 kg, 45 mm at 2000 kg), so a light car keeps the pure skyhook.
 - **Predictive step scheduling** (``P_POLICY = POLICY_PREDICTIVE``): per corner, each call,
   the nominal corner body equation ``m a = -k x - r F(valve, s_dot)`` is predicted over a horizon
   that covers the stepper's travel, for the nine stepper targets; each target's step sequence is
@@ -44,6 +47,7 @@ from .layout import (
     P_G_HEAVE,
     P_G_PITCH,
     P_G_ROLL,
+    P_GROUND_SAG_M,
     P_MASS_KG,
     P_MODAL,
     P_MPC_DELAY_S,
@@ -70,6 +74,7 @@ from .layout import (
     S_EXC_MS,
     S_SDOT_MPS,
     S_STEP,
+    S_STROKE_MEAN_M,
     S_VALVE,
     S_ZDD_FIT,
     S_ZDOT_FIT,
@@ -123,8 +128,14 @@ def modal_rebuild(inputs_valid: np.ndarray, p: np.ndarray, s: np.ndarray) -> Non
         for k in range(N_CORNERS):
             s[k, S_ZDOT_FIT] = s[k, S_ZDOT_MPS]
             s[k, S_ZDD_FIT] = s[k, S_ACCEL_MPS2]
+    load = 1.0
+    if p[0, P_GROUND_SAG_M] > 0.0:
+        sag = 0.0
+        for k in range(N_CORNERS):
+            sag -= 0.25 * s[k, S_STROKE_MEAN_M]
+        load = min(max(sag / p[0, P_GROUND_SAG_M], 0.0), 1.0)
     for k in range(N_CORNERS):
-        g = p[k, P_G_GROUND]
+        g = p[k, P_G_GROUND] * load
         if g != 0.0:
             s[k, S_ZDOT_FIT] += g * (s[k, S_SDOT_MPS] / p[k, P_RATIO] - s[k, S_ZDOT_MPS])
 

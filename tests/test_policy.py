@@ -152,6 +152,27 @@ def test_groundhook_term_blends_the_body_velocity_with_minus_the_wheel_velocity(
     assert g == 0.0 or np.any(np.abs(out[:, L.OUT_ZDOT_MPS] - out_p[:, L.OUT_ZDOT_MPS]) > 1e-3)
 
 
+@pytest.mark.numerics
+@pytest.mark.parametrize(("stroke_m", "share"), [(0.0, 0.0), (-0.015, 0.5), (-0.045, 1.0)])
+def test_groundhook_load_schedule_follows_the_static_sag(stroke_m: float, share: float) -> None:
+    """With ground_sag_m the groundhook gain is g x clip(sag / ground_sag_m, 0, 1)."""
+    full = make_params("skyhook", NOMINAL, {"g_ground": 0.8 * share})
+    sched = make_params("skyhook", NOMINAL, {"g_ground": 0.8, "ground_sag_m": 0.03})
+    inp, _, st, out = L.empty_arrays()
+    st_f = st.copy()
+    out_f = out.copy()
+    for i in range(300):
+        t = i * 0.002
+        inp[:, L.IN_ACCEL_MPS2] = 2.0 * np.sin(2 * np.pi * 1.3 * t + np.arange(4))
+        inp[:, L.IN_STROKE_M] = stroke_m + 0.01 * np.sin(2 * np.pi * 9.0 * t) * (1.0 + 0.1 * np.arange(4))
+        inp[:, L.IN_VALID] = 1.0
+        inp[:, L.IN_ACTUAL_STEP] = -1.0
+        step(t, 0.002, inp, sched, st, out)
+        step(t, 0.002, inp, full, st_f, out_f)
+    # the slow mean settles near the static stroke; the share is the schedule's at that sag
+    np.testing.assert_allclose(out[:, L.OUT_ZDOT_MPS], out_f[:, L.OUT_ZDOT_MPS], rtol=0.02, atol=1e-4)
+
+
 def test_make_params_checks_policy_gains() -> None:
     with pytest.raises(ValueError, match="gains.policy"):
         make_params("osmc", NOMINAL, {"policy": 2.0})
