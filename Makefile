@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 # bus, vcan0 when present, else the loopback hub), comfort table at the end. Then the same
 # scenario offline for all controllers, including the active reference.
 bench: $(STAMP)
-	$(VENV)/bin/affosmc bench --controller passive-soft,passive-hard,osmc,affosmc --duration 20 --out bench-runs
+	$(VENV)/bin/affosmc bench --controller passive-soft,passive-hard,osmc,affosmc,skyhook-adaptive --duration 20 --out bench-runs
 	$(VENV)/bin/affosmc sim
 
 test: $(STAMP)

@@ -37,8 +37,17 @@ class Law:
         return self.passive_step is not None
 
 
-OSMC_ADAPTIVE = {"h_per_s": 33.73, "mu": 231.3, "delta_mps2": 1.793, "hold_n": 1.677, "hold_rel": 0.6074,
-                 "exc_knee_mps2": 0.2005}
+# Session 2 (docs/tuning/grid.md): each family searched by Optuna with the same budget (28 trials,
+# tuning seeds 101-104, 60 cells, benchmarks/tune_grid.py --optuna); OSMC and AFFOSMC each their own best.
+OSMC_ADAPTIVE = {"h_per_s": 3.212, "mu": 840.2, "delta_mps2": 0.7551, "hold_n": 3.868, "hold_rel": 0.1853,
+                 "exc_knee_mps2": 0.7446, "g_ground": 0.4408}
+AFFOSMC_ADAPTIVE = {"h_per_s": 13.69, "mu": 358.5, "delta_mps2": 0.6194, "hold_n": 4.615, "hold_rel": 0.2719,
+                    "exc_knee_mps2": 0.5726, "g_ground": 0.2476, "k_max_kg": 3.275, "e_scale_mps2": 0.7756,
+                    "k_min_kg": 1.466}
+# The default law: modal skyhook with the excitation schedule, the relative hold and the load-scheduled
+# groundhook term (family skyhook-modal-loadground, 30 trials, the lowest objective of every family).
+SKYHOOK_ADAPTIVE = {"modal": 1.0, "c_sky_nspm": 4036.0, "hold_n": 7.65, "hold_rel": 0.3044, "exc_knee_mps2": 1.729,
+                    "g_heave": 1.425, "g_roll": 0.9402, "g_pitch": 0.9482, "g_ground": 0.4607, "ground_sag_m": 0.02751}
 
 # Tuned gains that differ from DEFAULT_GAINS: benchmarks/tune.py, tuning seed 11 (docs/tuning/).
 LAWS: tuple[Law, ...] = (
@@ -53,14 +62,14 @@ LAWS: tuple[Law, ...] = (
     # the active reference's force, clipped to passivity, from an ideal continuous damper (the plant
     # clips it at the true piston speed: emulator.plant.ideal_semi_active_force)
     Law("ideal-semi-active", L.LAW_IDEAL_SEMI_ACTIVE, None, online=False, bound=True, gains={"c_sky_nspm": 6430.0}),
-    # Beyond the paper (issue #10): the same laws with the excitation-scheduled command policy
-    # (firmware_model/policy.py), tuned on the grid (benchmarks/tune_grid.py, tuning seeds 101 and
-    # 102; docs/tuning/grid.md). AFFOSMC gets OSMC's policy and tuning; its fuzzy gains stay the defaults.
-    Law("skyhook-adaptive", L.LAW_SKYHOOK, ControllerMode.SKYHOOK_ADAPTIVE,
-        gains={"c_sky_nspm": 6453.0, "hold_n": 6.012, "hold_rel": 0.4852, "exc_knee_mps2": 1.863}),
+    # Beyond the paper (issue #10): the same laws with the command policies of firmware_model/policy.py
+    # (excitation schedule, relative hold, modal rebuild, groundhook term), tuned on the grid
+    # (benchmarks/tune_grid.py --optuna, tuning seeds 101-104; docs/tuning/grid.md). AFFOSMC gets the
+    # same policy space and the same search budget as OSMC.
+    Law("skyhook-adaptive", L.LAW_SKYHOOK, ControllerMode.SKYHOOK_ADAPTIVE, gains=SKYHOOK_ADAPTIVE),
     Law("osmc-adaptive", L.LAW_OSMC, ControllerMode.OSMC_ADAPTIVE, has_reference=True, gains=OSMC_ADAPTIVE),
     Law("affosmc-adaptive", L.LAW_AFFOSMC, ControllerMode.AFFOSMC_ADAPTIVE, has_reference=True,
-        gains=OSMC_ADAPTIVE),
+        gains=AFFOSMC_ADAPTIVE),
 )
 BY_NAME: dict[str, Law] = {law.name: law for law in LAWS}
 BY_MODE: dict[int, Law] = {int(law.mode): law for law in LAWS if law.mode is not None}
