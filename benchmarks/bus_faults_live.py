@@ -18,7 +18,8 @@ the state machine with one entry per frame. Scenarios (faults from 1 s of the sc
 
 Measured from the log over the scenario from 1 s to its last sample set: DamperCommands in
 FAILSAFE (or INIT) mode, ControllerStatus frames with any CornerFailSafe flag, heave RMS of the
-plant (the emulator's truth, after the 2 s settle time) against the clean run of the same
+plant (the emulator's trace file, after the 2 s settle time; "clean again": the spread of two
+unfaulted runs) against the clean run of the same
 supervision, for the lost/corrupted message the time from its last good frame to the first
 FAILSAFE command and from its first good frame after the fault to the first law command,
 commands outside 0..8 or with a bad CRC, commands ``affosmc replay`` does not explain from the
@@ -48,8 +49,10 @@ import numpy as np
 from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
 from affosmc.emulator.scenario import Scenario
+from affosmc.emulator.trace import T_HEAVE
 from affosmc.tools import bench, replay
 from affosmc.tools.canlog import read_log
+from affosmc.tools.inspect import load_truth
 from affosmc.tools.lockstep import PER_FRAME, STRICT
 from affosmc.tools.transport import select_transport, stop_process
 
@@ -78,12 +81,16 @@ def scenarios() -> dict[str, tuple[list[dict[str, Any]], float | None]]:
         "sporadic CRC 5 %": ([{**f, "probability": 0.05} for f in sporadic], None),
         "SensorAccel lost 100 ms": ([{"kind": "drop", **event}], None),
         "SensorAccel corrupted 100 ms": ([{"kind": "bad_crc", **event}], None),
+        "clean again": ([], None),  # the spread of two runs without a fault on this machine
     }
+
+
+_DAEMON_CONFIG = bench.daemon_config  # the bench's own, wrapped per supervision below
 
 
 def _with_supervision(supervision: dict[str, Any] | None) -> Any:
     """``bench.daemon_config`` with ``supervision`` keys added (the bench has no option for them)."""
-    original = bench.daemon_config
+    original = _DAEMON_CONFIG
 
     def daemon_config(*args: Any, **kwargs: Any) -> dict[str, Any]:
         cfg = original(*args, **kwargs)
@@ -110,6 +117,14 @@ def _decode(frames: list[Any], name: str) -> tuple[np.ndarray, list[np.ndarray],
     return np.asarray(t), vals, np.asarray(ok, dtype=bool)
 
 
+def _truth_heave(path: Path, settle_s: float = 2.0) -> float:
+    """Heave RMS of the plant from the emulator's own trace (a forged EmuTruth frame that passes its
+    CRC by chance would corrupt the log's), after the settle time."""
+    truth = load_truth(path)
+    heave = truth.trace[truth.t_s >= settle_s, T_HEAVE]
+    return float(np.sqrt(np.mean(heave ** 2)))
+
+
 def measure(name: str, result: bench.RunResult, supervision: dict[str, Any] | None) -> dict[str, Any]:
     frames = read_log(result.log).frames
     assert result.analysis is not None
@@ -134,7 +149,7 @@ def measure(name: str, result: bench.RunResult, supervision: dict[str, Any] | No
         "commands": int(win.sum()),
         "failsafe_pct": 100.0 * float(np.isin(modes[win], FAILSAFE_MODES).mean()) if win.any() else None,
         "status_corner_failsafe_pct": 100.0 * corner_fs / max(int(st_win.sum()), 1),
-        "heave_rms_mps2": result.row.get("heave_rms_mps2"),
+        "heave_rms_mps2": _truth_heave(result.directory / "emulator-trace.npz"),
         "outside_0_8_or_bad_crc": int((~ok_cmd[win]).sum() + ((steps[win] < 0) | (steps[win] > 8)).any(axis=1).sum()),
         "sensor_timeouts": stats.get("sensor_timeouts"), "late_timeouts": stats.get("late_timeouts"),
         "invalid_events": sum(v for k, v in (stats.get("e2e_invalid_events") or {}).items()),
@@ -162,6 +177,10 @@ def measure(name: str, result: bench.RunResult, supervision: dict[str, Any] | No
     return row
 
 
+def _slug(text: str) -> str:
+    return "".join(c if c.isalnum() else "_" for c in text.replace("%", "pct")).strip("_")
+
+
 def run_config(label: str, supervision: dict[str, Any] | None, out: Path, only: list[str] | None
                ) -> dict[str, dict[str, Any]]:
     rows: dict[str, dict[str, Any]] = {}
@@ -184,7 +203,7 @@ def run_config(label: str, supervision: dict[str, Any] | None, out: Path, only: 
             t0 = time.monotonic()
             try:
                 result = bench.bench_run(transport, "affosmc", 20.0, Scenario(duration_s=DURATION_S),
-                                         out / label.replace(" ", "_") / name.replace(" ", "_").replace("%", "pct"),
+                                         out / _slug(label) / _slug(name),
                                          faults=faults, monitor=monitor)
             finally:
                 for proc in flood:
@@ -193,7 +212,7 @@ def run_config(label: str, supervision: dict[str, Any] | None, out: Path, only: 
             rows[name]["load_1min"] = load
             print(f"  {label:<16} {name:<29} load {load:4.1f}  {time.monotonic() - t0:5.1f} s", file=sys.stderr,
                   flush=True)
-    bench.daemon_config = _with_supervision(None)
+    bench.daemon_config = _DAEMON_CONFIG
     clean = rows.get("clean", {}).get("heave_rms_mps2")
     for r in rows.values():
         h = r["heave_rms_mps2"]
