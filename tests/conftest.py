@@ -10,6 +10,7 @@
 
 from __future__ import annotations
 
+import multiprocessing.resource_tracker
 import os
 import time
 import weakref
@@ -36,6 +37,11 @@ def _tracking_init(self: can.BusABC, *args: object, **kwargs: object) -> None:
 
 
 can.BusABC.__init__ = _tracking_init  # type: ignore[method-assign]
+
+# multiprocessing's resource tracker is a helper process that lives as long as the process that
+# first needs it (Dask's LocalCluster, optuna's workers): started here, before any test, it is part
+# of every test's baseline instead of a "leak" of whichever test happens to run first.
+multiprocessing.resource_tracker.ensure_running()
 
 
 def _open_buses() -> set[int]:
