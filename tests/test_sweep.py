@@ -1,4 +1,5 @@
-"""``affosmc sweep``: grid validation, equality with ``affosmc sim``, resume after a kill, an external cluster.
+"""``affosmc sweep``: grid validation, equality with ``affosmc sim``, resume after a kill, an external cluster,
+a worker killed mid-task.
 
 The grids are tiny (5 s runs): each test costs a few seconds, most of it starting Dask workers.
 """
@@ -12,7 +13,8 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager, suppress
 from typing import Any
 
 import numpy as np
@@ -22,6 +24,8 @@ import yaml
 pytest.importorskip("distributed")
 pytest.importorskip("pandas")
 
+from distributed import WorkerPlugin
+
 from affosmc import cli
 from affosmc.base.config import ConfigError
 from affosmc.base.exits import EX_CONFIG
@@ -29,6 +33,7 @@ from affosmc.base.laws import CONTROLLERS
 from affosmc.emulator.scenario import Scenario
 from affosmc.tools.metrics import METRIC_KEYS
 from affosmc.tools.sim import run_study
+from affosmc.tools.sweep import command
 from affosmc.tools.sweep.grid import load_grid, parse_grid
 from affosmc.tools.sweep.results import read_table
 
@@ -204,3 +209,100 @@ def test_a_killed_sweep_resumes_and_recomputes_none_of_its_runs(tmp_path: pathli
     assert summary["reused"] == len(stored) and summary["computed"] == total - len(stored)
     assert {p: p.stat().st_mtime_ns for p in stored} == stored  # not one stored run was written again
     assert len(table_of(out)) == total
+
+
+# --------------------------------------------------------------------------- a worker dying mid-task
+
+
+class KillWorker(WorkerPlugin):
+    """Worker plugin: SIGKILLs its own worker process when the victim task starts executing.
+
+    The victim is the first sweep task any worker starts (claimed atomically in ``victim``); it
+    kills its worker the first time it runs (``always=False``) or every time (``always=True``).
+    Every death is a line in ``deaths``. Pickled by value: the workers cannot import this test module.
+    """
+
+    name = "test-kill-worker"
+
+    def __init__(self, folder: pathlib.Path, always: bool) -> None:
+        self.victim = str(folder / "victim")
+        self.deaths = str(folder / "deaths")
+        self.always = always
+
+    def transition(self, key: Any, start: str, finish: str, **kwargs: Any) -> None:
+        if finish != "executing" or not str(key).startswith("affosmc-runs-"):
+            return
+        claim = f"{self.victim}.{os.getpid()}"
+        pathlib.Path(claim).write_text(str(key))
+        with suppress(FileExistsError):
+            os.link(claim, self.victim)  # atomic: exactly one task becomes the victim
+        os.unlink(claim)
+        if pathlib.Path(self.victim).read_text() != str(key):
+            return
+        if not self.always and os.path.exists(self.deaths):
+            return
+        fd = os.open(self.deaths, os.O_WRONLY | os.O_CREAT | os.O_APPEND)
+        os.write(fd, f"{os.getpid()} {key}\n".encode())
+        os.close(fd)
+        os.kill(os.getpid(), signal.SIGKILL)  # the worker process dies with the task executing
+
+
+@pytest.fixture(scope="module")
+def resource_tracker() -> None:
+    """multiprocessing's resource tracker, which an in-process LocalCluster starts and which lives as
+    long as this process: started here, before the tests that check they leave no child running."""
+    from multiprocessing import resource_tracker
+
+    resource_tracker.ensure_running()
+
+
+@pytest.fixture
+def killing_sweep(monkeypatch: pytest.MonkeyPatch, resource_tracker: None
+                  ) -> Iterator[Callable[[pathlib.Path, bool], None]]:
+    """``killing_sweep(folder, always)``: the sweep command's embedded cluster gets ``KillWorker`` on its workers."""
+    import cloudpickle
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    real_client = command.dask_client
+
+    def arm(folder: pathlib.Path, always: bool) -> None:
+        @contextmanager
+        def client_with_killer(scheduler: str | None = None, workers: int | None = None) -> Iterator[Any]:
+            with real_client(scheduler, workers) as (client, info):
+                client.register_plugin(KillWorker(folder, always), name=KillWorker.name)
+                yield client, info
+
+        monkeypatch.setattr(command, "dask_client", client_with_killer)
+
+    yield arm
+    cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+
+
+def test_a_worker_killed_mid_task_is_replaced_and_its_task_rerun(tmp_path: pathlib.Path, killing_sweep: Any,
+                                                                 local_sweep: pathlib.Path) -> None:
+    grid = write_grid(tmp_path / "grid.yaml", SMALL)
+    out = tmp_path / "out"
+    killing_sweep(tmp_path, False)
+    assert cli.main(["sweep", str(grid), "--out", str(out), "--workers", "2", "--batch", "2", "--no-figures"]) == 0
+    deaths = (tmp_path / "deaths").read_text().splitlines()
+    assert len(deaths) == 1, deaths  # one worker process died, with the victim task executing
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["computed"] == 10 and summary["failed"] == 0
+    assert table_of(out).equals(table_of(local_sweep))  # the rerun task gave the same rows, bit for bit
+
+
+def test_a_task_that_always_kills_its_worker_fails_and_the_sweep_exits_1(
+        tmp_path: pathlib.Path, killing_sweep: Any, capsys: pytest.CaptureFixture[str]) -> None:
+    grid = write_grid(tmp_path / "grid.yaml", SMALL)
+    out = tmp_path / "out"
+    killing_sweep(tmp_path, True)
+    assert cli.main(["sweep", str(grid), "--out", str(out), "--workers", "2", "--batch", "2", "--no-figures"]) == 1
+    deaths = (tmp_path / "deaths").read_text().splitlines()
+    assert len(deaths) == 2 and len({d.split()[0] for d in deaths}) == 2, deaths  # two worker processes, then given up
+    victim = (tmp_path / "victim").read_text()
+    assert all(d.split()[1] == victim for d in deaths)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["failed"] == 2 and summary["computed"] == 8  # the victim's batch of two runs, reported
+    assert len(table_of(out)) == 8
+    failed = [line for line in capsys.readouterr().err.splitlines() if "FAILED twice" in line]
+    assert len(failed) == 2 and all("KilledWorker" in line for line in failed), failed

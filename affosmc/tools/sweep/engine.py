@@ -9,7 +9,10 @@ plugin), never per task.
 A task is a batch of runs (``runs.compute_batch``). A task that raises is retried once; a
 worker that dies mid-task has its task rescheduled by the scheduler (the embedded cluster
 allows one such death per task). A batch that fails twice is handed to the caller's
-``on_failure``, which reports it: nothing is dropped silently.
+``on_failure``, which reports it: nothing is dropped silently. The embedded cluster hands a
+worker one task at a time (``worker-saturation: 1.0``): Dask counts a worker's death against
+every task the worker holds, so with a queued task behind the one that killed it, an innocent
+batch in the queue of two dying workers would be failed too (seen in tests/test_sweep.py).
 """
 
 from __future__ import annotations
@@ -73,7 +76,8 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
             client.close()
         return
     n = workers or os.cpu_count() or 1
-    with dask.config.set({"distributed.scheduler.allowed-failures": 1}):
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1,
+                          "distributed.scheduler.worker-saturation": 1.0}):
         # No dashboards; the scheduler's plain HTTP routes (health, metrics) on a free loopback port.
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
                                dashboard_address=None, worker_dashboard_address=None,
