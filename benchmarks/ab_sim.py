@@ -1,0 +1,115 @@
+"""A/B of the simulator's speed: another revision against this checkout, side by side in one run.
+
+    .venv/bin/python benchmarks/ab_sim.py REV [--rounds 4] [--duration 30] [--law NAME]
+
+``REV`` (a commit, a branch, ``main``) is exported with ``git archive`` into a temporary folder;
+each round runs one fresh process on REV's sources and one on this checkout's, alternately (so a
+change of the machine's load hits both), and each process times, after a warm-up run, the best
+of three ``simulate`` runs (the whole run: road, sensor errors, closed loop, metrics) and of three
+compiled closed loops alone, on CPU time (``time.process_time``). Prints every round, the best of
+each side and the ratio this / REV. The first round on a revision compiles its kernels (its own
+numba cache folder, salted by its sources), which the warm-up run absorbs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import pathlib
+import subprocess
+import sys
+import tempfile
+
+ROOT = pathlib.Path(__file__).resolve().parent.parent
+
+# Runs in the child: import affosmc from the tree TREE (its pyproject's package-dir mapping), time.
+CHILD = r'''
+import importlib.util, json, pathlib, sys, time, tomllib
+tree = pathlib.Path(TREE)
+mapping = tomllib.loads((tree / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"]
+
+class TreeFinder:
+    @classmethod
+    def find_spec(cls, name, path=None, target=None):
+        if name not in mapping:
+            return None
+        folder = tree / mapping[name]
+        return importlib.util.spec_from_file_location(name, folder / "__init__.py",
+                                                      submodule_search_locations=[str(folder)])
+
+sys.meta_path.insert(0, TreeFinder)
+import numpy as np
+import affosmc
+assert pathlib.Path(affosmc.__file__).resolve().is_relative_to(tree.resolve()), affosmc.__file__
+from affosmc.emulator.closed_loop import closed_loop
+from affosmc.emulator.scenario import Scenario
+from affosmc.emulator.trace import N_T
+from affosmc.emulator import plant as P
+from affosmc.tools.sim import prepare_run, simulate
+
+vehicle = P.load_vehicle()
+scenario = Scenario(duration_s=DURATION)
+simulate(LAW, 20.0, Scenario(duration_s=5.0), vehicle)
+best_run = best_loop = float("inf")
+for _ in range(3):
+    c0 = time.process_time()
+    simulate(LAW, 20.0, scenario, vehicle)
+    best_run = min(best_run, time.process_time() - c0)
+run = prepare_run(LAW, 20.0, scenario, vehicle)
+trace = np.zeros((run.n_samples, N_T))
+for _ in range(3):
+    x, ss = run.x.copy(), run.stepper_state.copy()
+    c0 = time.process_time()
+    closed_loop(run.n_samples, run.ctrl, x, run.p, run.road, run.stepper_params, ss, run.sensor_params,
+                run.errors, trace)
+    best_loop = min(best_loop, time.process_time() - c0)
+print(json.dumps({"run_x": DURATION / best_run, "loop_x": DURATION / best_loop}))
+'''
+
+
+def measure(tree: pathlib.Path, duration_s: float, law: str) -> dict[str, float]:
+    code = f"TREE = {str(tree)!r}\nDURATION = {duration_s!r}\nLAW = {law!r}\n" + CHILD
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}  # each tree salts its own folder
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True,
+                         cwd=tree)
+    result: dict[str, float] = json.loads(out.stdout.strip().splitlines()[-1])
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("rev", help="the revision to compare against (commit, branch)")
+    parser.add_argument("--rounds", type=int, default=4, help="alternating rounds (default 4)")
+    parser.add_argument("--duration", type=float, default=30.0, help="simulated seconds per run (default 30)")
+    parser.add_argument("--law", default="skyhook-adaptive", help="the law (default skyhook-adaptive)")
+    args = parser.parse_args(argv)
+    with tempfile.TemporaryDirectory(prefix="ab-sim-") as tmp:
+        other = pathlib.Path(tmp) / "tree"
+        other.mkdir()
+        archive = subprocess.run(["git", "-C", str(ROOT), "archive", args.rev], capture_output=True, check=True)
+        subprocess.run(["tar", "-x", "-C", str(other)], input=archive.stdout, check=True)
+        rev = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", args.rev], capture_output=True,
+                             text=True, check=True).stdout.strip()
+        here = subprocess.run(["git", "-C", str(ROOT), "describe", "--always", "--dirty"], capture_output=True,
+                              text=True, check=True).stdout.strip()
+        sides = {f"{args.rev} ({rev})": other, f"this ({here})": ROOT}
+        rows: dict[str, list[dict[str, float]]] = {name: [] for name in sides}
+        print(f"{args.law}, 20 km/h, road D, {args.duration:g} s runs; x real time on CPU time, best of 3 a process")
+        print(f"{'round':>5s}  {'side':32s} {'whole run':>10s} {'closed loop':>12s}")
+        for i in range(args.rounds):
+            for name, tree in sides.items():
+                r = measure(tree, args.duration, args.law)
+                rows[name].append(r)
+                print(f"{i + 1:5d}  {name:32s} {r['run_x']:10.0f} {r['loop_x']:12.0f}", flush=True)
+    best = {name: {k: max(r[k] for r in rs) for k in ("run_x", "loop_x")} for name, rs in rows.items()}
+    (a_name, a), (b_name, b) = best.items()
+    print(f"{'best':>5s}  {a_name:32s} {a['run_x']:10.0f} {a['loop_x']:12.0f}")
+    print(f"{'best':>5s}  {b_name:32s} {b['run_x']:10.0f} {b['loop_x']:12.0f}")
+    label = "this / " + args.rev
+    print(f"{'ratio':>5s}  {label:32s} {b['run_x'] / a['run_x']:10.2f} {b['loop_x'] / a['loop_x']:12.2f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
