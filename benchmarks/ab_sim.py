@@ -1,6 +1,6 @@
 """A/B of the simulator's speed: another revision against this checkout, side by side in one run.
 
-    .venv/bin/python benchmarks/ab_sim.py REV [--rounds 4] [--duration 30] [--law NAME]
+    .venv/bin/python benchmarks/ab_sim.py REV [--head REV2] [--rounds 4] [--duration 30] [--law NAME]
 
 ``REV`` (a commit, a branch, ``main``) is exported with ``git archive`` into a temporary folder;
 each round runs one fresh process on REV's sources and one on this checkout's, alternately (so a
@@ -8,7 +8,8 @@ change of the machine's load hits both), and each process times, after a warm-up
 of three ``simulate`` runs (the whole run: road, sensor errors, closed loop, metrics) and of three
 compiled closed loops alone, on CPU time (``time.process_time``). Prints every round, the best of
 each side and the ratio this / REV. The first round on a revision compiles its kernels (its own
-numba cache folder, salted by its sources), which the warm-up run absorbs.
+numba cache folder, salted by its sources), which the warm-up run absorbs. ``--head REV2``
+compares two revisions (both exported), so the checkout may change while it runs.
 """
 
 from __future__ import annotations
@@ -77,23 +78,36 @@ def measure(tree: pathlib.Path, duration_s: float, law: str) -> dict[str, float]
     return result
 
 
+def short(rev: str) -> str:
+    return subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", rev], capture_output=True, text=True,
+                          check=True).stdout.strip()
+
+
+def export(rev: str, folder: pathlib.Path) -> pathlib.Path:
+    """The tree of ``rev`` in ``folder`` (git archive)."""
+    folder.mkdir(parents=True)
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev], capture_output=True, check=True)
+    subprocess.run(["tar", "-x", "-C", str(folder)], input=archive.stdout, check=True)
+    return folder
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("rev", help="the revision to compare against (commit, branch)")
+    parser.add_argument("--head", help="compare against this revision instead of the checkout")
     parser.add_argument("--rounds", type=int, default=4, help="alternating rounds (default 4)")
     parser.add_argument("--duration", type=float, default=30.0, help="simulated seconds per run (default 30)")
     parser.add_argument("--law", default="skyhook-adaptive", help="the law (default skyhook-adaptive)")
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="ab-sim-") as tmp:
-        other = pathlib.Path(tmp) / "tree"
-        other.mkdir()
-        archive = subprocess.run(["git", "-C", str(ROOT), "archive", args.rev], capture_output=True, check=True)
-        subprocess.run(["tar", "-x", "-C", str(other)], input=archive.stdout, check=True)
-        rev = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", args.rev], capture_output=True,
-                             text=True, check=True).stdout.strip()
-        here = subprocess.run(["git", "-C", str(ROOT), "describe", "--always", "--dirty"], capture_output=True,
-                              text=True, check=True).stdout.strip()
-        sides = {f"{args.rev} ({rev})": other, f"this ({here})": ROOT}
+        other = export(args.rev, pathlib.Path(tmp) / "a")
+        if args.head:
+            head, head_name = export(args.head, pathlib.Path(tmp) / "b"), f"{args.head} ({short(args.head)})"
+        else:
+            head = ROOT
+            head_name = "this (" + subprocess.run(["git", "-C", str(ROOT), "describe", "--always", "--dirty"],
+                                                  capture_output=True, text=True, check=True).stdout.strip() + ")"
+        sides = {f"{args.rev} ({short(args.rev)})": other, head_name: head}
         rows: dict[str, list[dict[str, float]]] = {name: [] for name in sides}
         print(f"{args.law}, 20 km/h, road D, {args.duration:g} s runs; x real time on CPU time, best of 3 a process")
         print(f"{'round':>5s}  {'side':32s} {'whole run':>10s} {'closed loop':>12s}")
@@ -106,7 +120,7 @@ def main(argv: list[str] | None = None) -> int:
     (a_name, a), (b_name, b) = best.items()
     print(f"{'best':>5s}  {a_name:32s} {a['run_x']:10.0f} {a['loop_x']:12.0f}")
     print(f"{'best':>5s}  {b_name:32s} {b['run_x']:10.0f} {b['loop_x']:12.0f}")
-    label = "this / " + args.rev
+    label = f"{args.head or 'this'} / {args.rev}"
     print(f"{'ratio':>5s}  {label:32s} {b['run_x'] / a['run_x']:10.2f} {b['loop_x'] / a['loop_x']:12.2f}")
     return 0
 
