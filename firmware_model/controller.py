@@ -34,6 +34,16 @@ import numpy as np
 from .damper_map import N_STEPS, force_range, nearest_step, phi_all
 from .kernel import kernel
 from .layout import (
+    G_ACCEL,
+    G_BIAS,
+    G_EXC_HP,
+    G_EXC_LP,
+    G_EXC_MS,
+    G_LEAK,
+    G_SDOT_BODY,
+    G_STROKE,
+    G_VALVE,
+    G_WANT,
     IN_ACCEL_MPS2,
     IN_ACTUAL_STEP,
     IN_STROKE_M,
@@ -84,6 +94,8 @@ from .layout import (
     S_ACCEL_MPS2,
     S_EXC_MS,
     S_FORCES_N,
+    S_GAIN,
+    S_GAIN_KEY,
     S_INIT,
     S_LAST_T_S,
     S_SDDOT_MPS2,
@@ -98,7 +110,7 @@ from .layout import (
     S_ZDOT_FIT,
     S_ZDOT_MPS,
 )
-from .policy import excitation_update, modal_rebuild, predictive_step, schedule_factor
+from .policy import excitation_gains, excitation_update, modal_rebuild, predictive_step, schedule_factor
 
 TWO_PI = 2.0 * math.pi
 WANT_MEAN_S = 1.0  # time constant of the wanted force's mean square (relative hold)
@@ -161,6 +173,34 @@ def clip_semi_active(f_wheel_n: float, v_mps: float, ratio: float,
 
 
 @kernel
+def _gains(k: int, dt_s: float, p: np.ndarray, s: np.ndarray) -> None:
+    """Corner k's filter gains into S_GAIN, recomputed only when dt_s or a parameter they depend on
+    changed since the last call (a reloaded parameter takes effect at once). The same expressions as
+    computed every sample, so the same numbers to the bit."""
+    key = S_GAIN_KEY
+    if (s[k, key] == dt_s and s[k, key + 1] == p[k, P_FC_BIAS_HZ] and s[k, key + 2] == p[k, P_FC_ACCEL_HZ]
+            and s[k, key + 3] == p[k, P_FC_STROKE_HZ] and s[k, key + 4] == p[k, P_FC_SDOT_BODY_HZ]
+            and s[k, key + 5] == p[k, P_FC_LEAK_HZ] and s[k, key + 6] == p[k, P_VALVE_LAG_S]):
+        return
+    g = S_GAIN
+    s[k, g + G_BIAS] = lowpass_gain(p[k, P_FC_BIAS_HZ], dt_s)
+    s[k, g + G_ACCEL] = lowpass_gain(p[k, P_FC_ACCEL_HZ], dt_s)
+    s[k, g + G_STROKE] = lowpass_gain(p[k, P_FC_STROKE_HZ], dt_s)
+    s[k, g + G_SDOT_BODY] = lowpass_gain(p[k, P_FC_SDOT_BODY_HZ], dt_s)
+    s[k, g + G_LEAK] = math.exp(-TWO_PI * p[k, P_FC_LEAK_HZ] * dt_s)
+    s[k, g + G_VALVE] = 1.0 - math.exp(-dt_s / p[k, P_VALVE_LAG_S])
+    s[k, g + G_WANT] = 1.0 - math.exp(-dt_s / WANT_MEAN_S)
+    s[k, g + G_EXC_HP], s[k, g + G_EXC_LP], s[k, g + G_EXC_MS] = excitation_gains(dt_s)
+    s[k, key] = dt_s
+    s[k, key + 1] = p[k, P_FC_BIAS_HZ]
+    s[k, key + 2] = p[k, P_FC_ACCEL_HZ]
+    s[k, key + 3] = p[k, P_FC_STROKE_HZ]
+    s[k, key + 4] = p[k, P_FC_SDOT_BODY_HZ]
+    s[k, key + 5] = p[k, P_FC_LEAK_HZ]
+    s[k, key + 6] = p[k, P_VALVE_LAG_S]
+
+
+@kernel
 def _filters(k: int, dt_s: float, accel: float, stroke: float, actual: float, p: np.ndarray,
              s: np.ndarray) -> None:
     """Advance corner k's signal chain (and the policy's estimates) by one sample."""
@@ -176,25 +216,24 @@ def _filters(k: int, dt_s: float, accel: float, stroke: float, actual: float, p:
         s[k, S_SDOT_BODY_MPS] = 0.0
         s[k, S_VALVE] = actual if actual >= 0.0 else s[k, S_STEP]
         s[k, S_INIT] = 1.0
-    kb = lowpass_gain(p[k, P_FC_BIAS_HZ], dt_s)
+    _gains(k, dt_s, p, s)
+    g = S_GAIN
+    kb = s[k, g + G_BIAS]
     s[k, S_ACCEL_BIAS_MPS2] += kb * (accel - s[k, S_ACCEL_BIAS_MPS2])
     s[k, S_STROKE_MEAN_M] += kb * (stroke - s[k, S_STROKE_MEAN_M])
-    ka = lowpass_gain(p[k, P_FC_ACCEL_HZ], dt_s)
-    s[k, S_ACCEL_MPS2] += ka * (accel - s[k, S_ACCEL_BIAS_MPS2] - s[k, S_ACCEL_MPS2])
-    kv = lowpass_gain(p[k, P_FC_STROKE_HZ], dt_s)
+    s[k, S_ACCEL_MPS2] += s[k, g + G_ACCEL] * (accel - s[k, S_ACCEL_BIAS_MPS2] - s[k, S_ACCEL_MPS2])
+    kv = s[k, g + G_STROKE]
     v_raw = (stroke - s[k, S_STROKE_PREV_M]) / dt_s
     s[k, S_STROKE_PREV_M] = stroke
     v_old = s[k, S_SDOT_MPS]
     s[k, S_SDOT_MPS] += kv * (v_raw - s[k, S_SDOT_MPS])
     s[k, S_SDDOT_MPS2] += kv * ((s[k, S_SDOT_MPS] - v_old) / dt_s - s[k, S_SDDOT_MPS2])
     if p[k, P_FC_SDOT_BODY_HZ] > 0.0:
-        s[k, S_SDOT_BODY_MPS] += lowpass_gain(p[k, P_FC_SDOT_BODY_HZ], dt_s) * (
-            s[k, S_SDOT_MPS] - s[k, S_SDOT_BODY_MPS])
-    leak = math.exp(-TWO_PI * p[k, P_FC_LEAK_HZ] * dt_s)
-    s[k, S_ZDOT_MPS] = leak * s[k, S_ZDOT_MPS] + dt_s * s[k, S_ACCEL_MPS2]
+        s[k, S_SDOT_BODY_MPS] += s[k, g + G_SDOT_BODY] * (s[k, S_SDOT_MPS] - s[k, S_SDOT_BODY_MPS])
+    s[k, S_ZDOT_MPS] = s[k, g + G_LEAK] * s[k, S_ZDOT_MPS] + dt_s * s[k, S_ACCEL_MPS2]
     step_now = actual if actual >= 0.0 else s[k, S_STEP]
-    s[k, S_VALVE] += (1.0 - math.exp(-dt_s / p[k, P_VALVE_LAG_S])) * (step_now - s[k, S_VALVE])
-    excitation_update(k, dt_s, s)
+    s[k, S_VALVE] += s[k, g + G_VALVE] * (step_now - s[k, S_VALVE])
+    excitation_update(k, s, s[k, g + G_EXC_HP], s[k, g + G_EXC_LP], s[k, g + G_EXC_MS])
 
 
 @kernel
@@ -273,7 +312,7 @@ def _corner(k: int, p: np.ndarray, s: np.ndarray, out: np.ndarray, forces: np.nd
     want *= schedule_factor(excitation, p[k, P_EXC_KNEE_MPS2])
     f_w, step = clip_semi_active(want, v, r, forces)
     f_p = f_w / r
-    s[k, S_WANT_MS] += (1.0 - math.exp(-dt_s / WANT_MEAN_S)) * (f_p * f_p - s[k, S_WANT_MS])
+    s[k, S_WANT_MS] += s[k, S_GAIN + G_WANT] * (f_p * f_p - s[k, S_WANT_MS])
     if p[k, P_POLICY] == POLICY_PREDICTIVE:
         now = int(actual) if actual >= 0.0 else int(s[k, S_STEP])
         x_w = (s[k, S_STROKE_PREV_M] - s[k, S_STROKE_MEAN_M]) / r

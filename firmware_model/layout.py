@@ -99,7 +99,24 @@ S_WANT_MS = 25  # mean square of the wanted piston force (relative hold)
 S_ZDOT_FIT = 26  # z_dot after the modal rebuild (this call)
 S_ZDD_FIT = 27  # z_ddot after the modal rebuild (this call)
 S_CAND = 28  # scratch of the predictive policy: per prediction step the spring force and 9 forces
-N_STATE = S_CAND + 24 * 10
+# The signal chain's filter gains (exp of constants) computed once, not every sample: the sample
+# period and the parameters they were computed from (the key, compared every call), then the gains.
+S_GAIN_KEY = S_CAND + 24 * 10  # dt_s, then P_FC_BIAS_HZ, P_FC_ACCEL_HZ, P_FC_STROKE_HZ, P_FC_SDOT_BODY_HZ,
+#                               P_FC_LEAK_HZ, P_VALVE_LAG_S as they were
+N_GAIN_KEY = 7
+S_GAIN = S_GAIN_KEY + N_GAIN_KEY  # the gains, G_* below
+G_BIAS = 0  # low-pass gain of the slow means (acceleration bias, stroke mean)
+G_ACCEL = 1  # low-pass gain of the acceleration
+G_STROKE = 2  # low-pass gain of the differentiated stroke and its derivative
+G_SDOT_BODY = 3  # low-pass gain of the body-band piston speed
+G_LEAK = 4  # leak factor of the integrated velocity
+G_VALVE = 5  # gain of the valve estimate (nominal lag)
+G_WANT = 6  # gain of the wanted force's mean square
+G_EXC_HP = 7  # excitation estimate: high-pass factor
+G_EXC_LP = 8  # excitation estimate: low-pass gain
+G_EXC_MS = 9  # excitation estimate: mean-square gain
+N_GAIN = 10
+N_STATE = S_GAIN + N_GAIN
 
 # Outputs, one row per corner.
 OUT_STEP = 0  # commanded step 0..8 (integer valued)

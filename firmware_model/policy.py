@@ -91,15 +91,23 @@ MPC_SCRATCH = MPC_N_MAX * (N_STEPS + 1)  # state columns from S_CAND: spring for
 
 
 @kernel
-def excitation_update(k: int, dt_s: float, s: np.ndarray) -> float:
-    """Advance corner k's excitation estimate by one sample; returns the body-band RMS (m/s^2)."""
+def excitation_gains(dt_s: float) -> tuple[float, float, float]:
+    """The excitation estimate's filter gains at sample period ``dt_s``: high-pass factor, low-pass
+    gain, mean-square gain (the controller computes them once and keeps them in its state)."""
+    return (math.exp(-TWO_PI * EXC_HP_HZ * dt_s), 1.0 - math.exp(-TWO_PI * EXC_LP_HZ * dt_s),
+            1.0 - math.exp(-dt_s / EXC_MEAN_S))
+
+
+@kernel
+def excitation_update(k: int, s: np.ndarray, c_hp: float, k_lp: float, k_ms: float) -> float:
+    """Advance corner k's excitation estimate by one sample (gains of ``excitation_gains``); returns
+    the body-band RMS (m/s^2)."""
     x = s[k, S_ACCEL_MPS2]
-    c_hp = math.exp(-TWO_PI * EXC_HP_HZ * dt_s)
     s[k, S_EXC_HP] = c_hp * (s[k, S_EXC_HP] + x - s[k, S_EXC_HP_IN])
     s[k, S_EXC_HP_IN] = x
-    s[k, S_EXC_LP] += (1.0 - math.exp(-TWO_PI * EXC_LP_HZ * dt_s)) * (s[k, S_EXC_HP] - s[k, S_EXC_LP])
+    s[k, S_EXC_LP] += k_lp * (s[k, S_EXC_HP] - s[k, S_EXC_LP])
     b = s[k, S_EXC_LP]
-    s[k, S_EXC_MS] += (1.0 - math.exp(-dt_s / EXC_MEAN_S)) * (b * b - s[k, S_EXC_MS])
+    s[k, S_EXC_MS] += k_ms * (b * b - s[k, S_EXC_MS])
     return math.sqrt(s[k, S_EXC_MS])
 
 

@@ -207,3 +207,26 @@ def test_command_hold_trades_step_changes_for_force_error() -> None:
             prev = out[:, L.OUT_STEP].copy()
         changes[hold] = n_changes
     assert changes[400.0] < 0.5 * changes[0.0], changes
+
+
+def test_cached_filter_gains_follow_a_changed_parameter_or_period() -> None:
+    """The filter gains are computed once and kept in the state; a changed parameter (a reload)
+    or sample period recomputes them: the step equals one whose gain cache was wiped every call."""
+    p = make_params("skyhook-adaptive", NOMINAL)
+    inp, _, cached, out = L.empty_arrays()
+    fresh, out_fresh = cached.copy(), out.copy()
+    rng = np.random.default_rng(5)
+    inp[:, L.IN_VALID] = 1.0
+    for i in range(900):
+        if i == 300:
+            p[:, L.P_FC_ACCEL_HZ] *= 0.5  # a reloaded parameter
+            p[:, L.P_VALVE_LAG_S] *= 2.0
+        dt = 0.002 if i < 600 else 0.004  # a new sample period
+        inp[:, L.IN_ACCEL_MPS2] = rng.normal(0.0, 1.0, 4)
+        inp[:, L.IN_STROKE_M] = rng.normal(0.0, 0.005, 4)
+        step(i * dt, dt, inp, p, cached, out)
+        fresh[:, L.S_GAIN_KEY:L.S_GAIN_KEY + L.N_GAIN_KEY] = np.nan  # never equal: recompute
+        step(i * dt, dt, inp, p, fresh, out_fresh)
+        assert np.array_equal(out, out_fresh), i
+    assert np.all(cached[:, L.S_GAIN_KEY] == 0.004)
+    assert np.all(cached[:, L.S_GAIN_KEY + 2] == p[:, L.P_FC_ACCEL_HZ])
