@@ -67,12 +67,12 @@ def make_sensor_errors(seed: int, n_samples: int, sensor_params: np.ndarray) -> 
         raise ValueError(f"n_samples must be >= 1, got {n_samples}")
     rng = np.random.default_rng(seed)
     bias = rng.standard_normal(8)
-    noise = rng.standard_normal((n_samples, 8))
     sig_b = np.repeat([sensor_params[SENS_ACC_BIAS], sensor_params[SENS_STROKE_BIAS]], 4)
     sig_n = np.repeat([sensor_params[SENS_ACC_NOISE], sensor_params[SENS_STROKE_NOISE]], 4)
     errors = np.empty((n_samples + 1, 8))
     errors[0] = bias * sig_b
-    errors[1:] = noise * sig_n
+    rng.standard_normal(out=errors[1:])  # the draws of standard_normal((n_samples, 8)), in place
+    errors[1:] *= sig_n
     return errors
 
 

@@ -83,18 +83,25 @@ def make_trace(trace: np.ndarray, p: np.ndarray, controller: str, speed_kmh: flo
     """Wrap a recorded trace array (``n`` x ``N_T``) of plant parameters ``p`` as a RunTrace."""
     n = trace.shape[0]
     has_ref = controller in HAS_REFERENCE
+
+    def columns(first: int, count: int = 1) -> FloatArray:
+        # Contiguous copies of the columns: the metrics read each several times, and numpy is several
+        # times faster on contiguous data than on every 31st number (the same values, the same results).
+        cols = trace[:, first] if count == 1 else trace[:, first:first + count]
+        return np.ascontiguousarray(cols)
+
     return RunTrace(
         t_s=np.arange(n) * SENSOR_PERIOD_S,
-        heave_mps2=trace[:, T_HEAVE],
-        roll_radps2=trace[:, T_ROLL],
-        pitch_radps2=trace[:, T_PITCH],
-        corner_accel_mps2=trace[:, T_ACC:T_ACC + 4],
-        ref_accel_mps2=trace[:, T_REF:T_REF + 4] if has_ref else None,
-        travel_m=trace[:, T_TRAVEL:T_TRAVEL + 4],
-        tyre_force_n=trace[:, T_TYRE:T_TYRE + 4],
+        heave_mps2=columns(T_HEAVE),
+        roll_radps2=columns(T_ROLL),
+        pitch_radps2=columns(T_PITCH),
+        corner_accel_mps2=columns(T_ACC, 4),
+        ref_accel_mps2=columns(T_REF, 4) if has_ref else None,
+        travel_m=columns(T_TRAVEL, 4),
+        tyre_force_n=columns(T_TYRE, 4),
         static_load_n=p[P.P_FT_STATIC:P.P_FT_STATIC + 4].copy(),
-        step=trace[:, T_STEP:T_STEP + 4],
-        error_mps2=trace[:, T_ERR:T_ERR + 4] if has_ref else None,
+        step=columns(T_STEP, 4),
+        error_mps2=columns(T_ERR, 4) if has_ref else None,
         controller=controller,
         speed_kmh=speed_kmh,
         road=road,
