@@ -91,9 +91,10 @@ def finish_run(run: PreparedRun, trace: np.ndarray, controller: str, speed_kmh: 
 
 
 def simulate(controller: str, speed_kmh: float, scenario: Scenario,
-             vehicle: Mapping[str, Any] | None = None) -> tuple[dict[str, Any], RunTrace]:
-    """One run: the metrics row and the recorded trace."""
-    run = prepare_run(controller, speed_kmh, scenario, vehicle if vehicle is not None else P.load_vehicle())
+             vehicle: Mapping[str, Any] | None = None,
+             memo: dict[Any, np.ndarray] | None = None) -> tuple[dict[str, Any], RunTrace]:
+    """One run: the metrics row and the recorded trace (``memo`` as for ``prepare_run``)."""
+    run = prepare_run(controller, speed_kmh, scenario, vehicle if vehicle is not None else P.load_vehicle(), memo)
     trace = np.zeros((run.n_samples, N_T))
     closed_loop(run.n_samples, run.ctrl, run.x, run.p, run.road, run.stepper_params, run.stepper_state,
                 run.sensor_params, run.errors, trace)
@@ -113,10 +114,11 @@ def run_study(controllers: Sequence[str], scenario: Scenario, vehicle: Mapping[s
     rows: list[dict[str, Any]] = []
     traces: list[RunTrace] = []
     plain = replace(scenario, gains={})
+    memo: dict[Any, np.ndarray] = {}  # the road and the sensor errors of a speed, built once for all laws
     for speed in scenario.speeds_kmh:
         for name in everything:
             # The asked-for laws get the scenario's gains; a reference run only for gap_closed keeps its own.
-            row, run = simulate(name, speed, scenario if name in wanted else plain, vehicle)
+            row, run = simulate(name, speed, scenario if name in wanted else plain, vehicle, memo)
             rows.append(row)
             if keep_traces and name in wanted:
                 traces.append(run)
