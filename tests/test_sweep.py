@@ -247,18 +247,8 @@ class KillWorker(WorkerPlugin):
         os.kill(os.getpid(), signal.SIGKILL)  # the worker process dies with the task executing
 
 
-@pytest.fixture(scope="module")
-def resource_tracker() -> None:
-    """multiprocessing's resource tracker, which an in-process LocalCluster starts and which lives as
-    long as this process: started here, before the tests that check they leave no child running."""
-    from multiprocessing import resource_tracker
-
-    resource_tracker.ensure_running()
-
-
 @pytest.fixture
-def killing_sweep(monkeypatch: pytest.MonkeyPatch, resource_tracker: None
-                  ) -> Iterator[Callable[[pathlib.Path, bool], None]]:
+def killing_sweep(monkeypatch: pytest.MonkeyPatch) -> Iterator[Callable[[pathlib.Path, bool], None]]:
     """``killing_sweep(folder, always)``: the sweep command's embedded cluster gets ``KillWorker`` on its workers."""
     import cloudpickle
 

@@ -26,7 +26,7 @@ from affosmc.base.gains import load_gains_file, write_gains_file
 from affosmc.base.laws import make_params
 from affosmc.base.vehicle import controller_nominal, load_vehicle
 from affosmc.daemon.settings import controller_params, parse_settings
-from affosmc.tools.tune.command import open_storage
+from affosmc.tools.tune.command import OWNER, fail_stale_trials, open_storage
 from affosmc.tools.tune.objective import References, score
 
 GRID = {
@@ -73,6 +73,22 @@ def test_a_study_resumed_after_a_kill_continues_its_trial_count(tmp_path: pathli
     best = min((t for t in complete if t.user_attrs["feasible"]), key=lambda t: t.value)
     assert gains == pytest.approx(best.user_attrs["gains"], rel=0, abs=0)
     assert (study / "history.png").is_file() and (study / "importance.png").is_file()
+
+
+def test_running_trials_of_dead_or_no_owner_are_failed_and_live_ones_kept(tmp_path: pathlib.Path) -> None:
+    """A process killed between asking for a trial and naming itself its owner leaves an unowned one."""
+    storage = open_storage(tmp_path / "study.journal")
+    study = optuna.create_study(study_name="s", storage=storage, direction="minimize")
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    host = __import__("socket").gethostname()
+    live, gone, unowned = study.ask(), study.ask(), study.ask()
+    live.set_user_attr(OWNER, f"{host}:{os.getpid()}")
+    gone.set_user_attr(OWNER, f"{host}:{dead.pid}")
+    assert fail_stale_trials(study, storage, grace_s=0.05) == 2
+    states = {t.number: t.state for t in study.get_trials(deepcopy=False)}
+    assert states == {live.number: TrialState.RUNNING, gone.number: TrialState.FAIL,
+                      unowned.number: TrialState.FAIL}
 
 
 def test_the_gains_file_round_trips_into_the_daemon_config_and_sim(tmp_path: pathlib.Path,

@@ -98,16 +98,33 @@ def _alive(pid: int) -> bool:
     return True
 
 
-def fail_stale_trials(study: optuna.Study, storage: BaseStorage) -> int:
-    """Mark as failed the running trials of processes of this host that are gone (killed)."""
+UNOWNED_GRACE_S = 2.0  # a live process names itself a trial's owner within ms of asking for it
+
+
+def fail_stale_trials(study: optuna.Study, storage: BaseStorage, grace_s: float = UNOWNED_GRACE_S) -> int:
+    """Mark as failed the running trials of processes of this host that are gone (killed).
+
+    A process killed between asking for a trial and naming itself its owner (two writes to the
+    storage) leaves a running trial without an owner; one still without an owner ``grace_s``
+    later is failed too.
+    """
     host = socket.gethostname()
     n = 0
+    unowned = []
     for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
         owner = str(trial.user_attrs.get(OWNER, ""))
         owner_host, _, pid = owner.rpartition(":")
-        if owner_host == host and pid.isdigit() and not _alive(int(pid)):
+        if not owner:
+            unowned.append(trial._trial_id)
+        elif owner_host == host and pid.isdigit() and not _alive(int(pid)):
             storage.set_trial_state_values(trial._trial_id, state=TrialState.FAIL)
             n += 1
+    if unowned:
+        time.sleep(grace_s)
+        for trial in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
+            if trial._trial_id in unowned and not trial.user_attrs.get(OWNER):
+                storage.set_trial_state_values(trial._trial_id, state=TrialState.FAIL)
+                n += 1
     return n
 
 
