@@ -6,6 +6,8 @@ Prints, in one run:
 - simulated seconds per wall second of one ``affosmc sim`` scenario (plant +
   the daemon's default law + steppers + sensors) after JIT warm-up, the whole run
   (road, sensor errors, the closed loop, the metrics) and the compiled closed loop alone;
+  and per run of the study ``affosmc sim`` runs (every law at both speeds: the laws of a speed
+  share its road and sensor errors);
 - where a run's time goes: microseconds per 2 ms sample set of each kernel in a compiled
   loop (sensors, the four-corner controller step, the HIL tick = steppers + two RK4 plant
   steps, the two plant steps alone) and of the work outside the loop (preparing the
@@ -79,6 +81,24 @@ STEP_TIMING = textwrap.dedent(
 
 COLD_START = ("from affosmc.emulator.scenario import Scenario; from affosmc.tools.sim import simulate; "
               f"simulate({DEFAULT_LAW!r}, 20.0, Scenario(duration_s=1.0, settle_s=0.2))")
+
+
+def study_speed(duration_s: float, repeats: int = 3) -> tuple[float, int]:
+    """``affosmc sim``'s own study (every law at 10 and 20 km/h, the default scenario): simulated
+    seconds per CPU second per run, best of ``repeats``, and the number of runs. The laws of a speed
+    share its road and sensor errors (built once), as the command does."""
+    from affosmc.base.laws import CONTROLLERS
+    from affosmc.emulator.scenario import Scenario
+    from affosmc.tools.sim import run_study
+
+    scenario = Scenario(duration_s=duration_s)
+    run_study(list(CONTROLLERS), Scenario(duration_s=5.0))  # JIT warm-up (or cache load)
+    best = math.inf
+    for _ in range(repeats):
+        c0 = time.process_time()
+        rows, _ = run_study(list(CONTROLLERS), scenario)
+        best = min(best, time.process_time() - c0)
+    return len(rows) * duration_s / best, len(rows)
 
 
 def sim_speed(duration_s: float, repeats: int = 5) -> tuple[float, float]:
@@ -256,6 +276,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     speed, speed_cpu = sim_speed(args.duration)
+    study_rate, study_runs = study_speed(args.duration)
     parts = breakdown(args.duration)
     cold, warm = cold_start()
     scipy_rt, _ = scipy_speed(args.scipy_duration)
@@ -268,6 +289,8 @@ def main(argv: list[str] | None = None) -> int:
     label = f"affosmc sim, {DEFAULT_LAW}, {args.duration:g} s run, wall, median of 5 (x real time)"
     print(f"{label:58s} {speed:12.0f} {'>= 1500':>10s}")
     print(f"{'  the same, CPU time, best of 5 (x real time)':58s} {speed_cpu:12.0f} {'>= 1500':>10s}")
+    label = f"  affosmc sim's study, {study_runs} runs (all laws, 2 speeds), per run, CPU"
+    print(f"{label:58s} {study_rate:12.0f} {'>= 1500':>10s}")
     label = "  the compiled closed loop alone, CPU (x real time)"
     print(f"{label:58s} {period_us / parts['loop']:12.0f} {'>= 1500':>10s}")
     print(f"{'where a run goes (CPU us per 2 ms sample set, share of the run)':58s}")
