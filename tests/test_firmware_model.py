@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from affosmc.base.laws import make_params
+from affosmc.base.vehicle import controller_nominal, load_vehicle
 from affosmc.firmware_model import layout as L
 from affosmc.firmware_model import phi, phi_inv, step
 from affosmc.firmware_model.controller import clip_semi_active, fuzzy_gain, osmc_target
@@ -212,7 +213,7 @@ def test_command_hold_trades_step_changes_for_force_error() -> None:
 def test_cached_filter_gains_follow_a_changed_parameter_or_period() -> None:
     """The filter gains are computed once and kept in the state; a changed parameter (a reload)
     or sample period recomputes them: the step equals one whose gain cache was wiped every call."""
-    p = make_params("skyhook-adaptive", NOMINAL)
+    p = make_params("skyhook-adaptive", controller_nominal(load_vehicle()))
     inp, _, cached, out = L.empty_arrays()
     fresh, out_fresh = cached.copy(), out.copy()
     rng = np.random.default_rng(5)
