@@ -15,7 +15,6 @@ import os
 import time
 import weakref
 from collections.abc import Iterator
-from multiprocessing import resource_tracker
 from pathlib import Path
 
 import can
@@ -64,13 +63,6 @@ def _children() -> dict[int, str]:
         except (OSError, ValueError, IndexError):
             continue
     return out
-
-
-@pytest.fixture(scope="session", autouse=True)
-def _resource_tracker() -> None:
-    """multiprocessing's resource tracker, a child that the first in-process Dask LocalCluster starts
-    and that lives as long as this process: started before any test, so that it is nobody's leak."""
-    resource_tracker.ensure_running()
 
 
 @pytest.fixture(autouse=True)
