@@ -395,65 +395,69 @@ def _road(road: np.ndarray, t_s: float, rd: np.ndarray) -> None:
 
 
 @inline_kernel
-def _corner(i: int, d: float, dj: float, vz: float, vph: float, vth: float, x: np.ndarray, u: np.ndarray,
-            p: np.ndarray, rd: np.ndarray, inv_veps: float, inv_t: float
-            ) -> tuple[float, float, float, float, float, float, float, float, float, float]:
-    """Corner i of the derivative: its suspension force on the body and what the state and the outputs
-    take of it (vertical wheel acceleration, valve rate, body velocity, stroke, piston speed, dynamic
-    and static tyre force, damper force, road height). No store: the four corners are computed
-    side by side before the derivative is written."""
-    xi = p[P_X + i]
-    yi = p[P_Y + i]
-    zw = x[X_ZW + i]
-    vw = x[X_VZW + i]
-    vb = vz + yi * vph - xi * vth
-    r = p[P_R + i]
-    v = r * (vb - vw)
-    g = p[P_GAIN + i]
-    if p[P_SEMI_IDEAL] != 0.0:  # offline bound: the wanted force, inside this damper's envelope
-        fd = g * ideal_semi_active_force(u[i, U_ACTIVE_N] / (r * g), v) + p[P_FC + i] * _tanh(v * inv_veps)
-        f_act = 0.0
-    else:
-        fd = g * phi(x[X_VALVE + i], v) + p[P_FC + i] * _tanh(v * inv_veps)
-        f_act = u[i, U_ACTIVE_N]
-    stroke = r * d + p[P_STROKE0 + i]
-    fs = p[P_KS + i] * d + p[P_KARB + i] * (d - dj) + r * (fd + bump_stop_force(stroke, p)) + f_act
-    zr = rd[i]
-    fst = p[P_FT_STATIC + i]
-    ft = fst + p[P_KT + i] * (zr - zw) + p[P_CT + i] * (rd[4 + i] - vw)
-    if ft < 0.0:
-        ft = 0.0
-    aw = (fs + ft - fst) / p[P_MW + i]
-    target = min(max(u[i, U_STEP], 0.0), float(STEP_MAX))
-    dvalve = (target - x[X_VALVE + i]) * inv_t
-    return fs, aw, dvalve, vb, stroke, v, ft - fst, fst, fd, zr
-
-
-@inline_kernel
 def _deriv(x: np.ndarray, u: np.ndarray, p: np.ndarray, rd: np.ndarray, dx: np.ndarray, y: np.ndarray,
-           fill: bool, inv_veps: float, inv_t: float) -> None:
-    """State derivative dx of x under the road ``rd`` (``_road``); with ``fill`` also the outputs y[:N_Y].
-
-    ``inv_veps``, ``inv_t``: 1 / p[P_VEPS], 1 / p[P_TVALVE] (computed once a step by the caller).
-    """
+           fill: bool) -> None:
+    """State derivative dx of x under the road ``rd`` (``_road``); with ``fill`` also the outputs y[:N_Y]."""
     z = x[X_Z]
     ph = x[X_ROLL]
     th = x[X_PITCH]
     vz = x[X_VZ]
     vph = x[X_VROLL]
     vth = x[X_VPITCH]
+    inv_veps = 1.0 / p[P_VEPS]
+    inv_t = 1.0 / p[P_TVALVE]
     d0 = z + p[P_Y] * ph - p[P_X] * th - x[X_ZW]
     d1 = z + p[P_Y + 1] * ph - p[P_X + 1] * th - x[X_ZW + 1]
     d2 = z + p[P_Y + 2] * ph - p[P_X + 2] * th - x[X_ZW + 2]
     d3 = z + p[P_Y + 3] * ph - p[P_X + 3] * th - x[X_ZW + 3]
-    c0 = _corner(0, d0, d1, vz, vph, vth, x, u, p, rd, inv_veps, inv_t)
-    c1 = _corner(1, d1, d0, vz, vph, vth, x, u, p, rd, inv_veps, inv_t)
-    c2 = _corner(2, d2, d3, vz, vph, vth, x, u, p, rd, inv_veps, inv_t)
-    c3 = _corner(3, d3, d2, vz, vph, vth, x, u, p, rd, inv_veps, inv_t)
-    # body forces summed corner by corner, in corner order (the same roundings as a loop)
-    fz = 0.0 - c0[0] - c1[0] - c2[0] - c3[0]
-    mx = 0.0 - p[P_Y] * c0[0] - p[P_Y + 1] * c1[0] - p[P_Y + 2] * c2[0] - p[P_Y + 3] * c3[0]
-    my = 0.0 + p[P_X] * c0[0] + p[P_X + 1] * c1[0] + p[P_X + 2] * c2[0] + p[P_X + 3] * c3[0]
+    fz = 0.0
+    mx = 0.0
+    my = 0.0
+    for i in range(4):
+        xi = p[P_X + i]
+        yi = p[P_Y + i]
+        zw = x[X_ZW + i]
+        vw = x[X_VZW + i]
+        if i == 0:
+            d, dj = d0, d1
+        elif i == 1:
+            d, dj = d1, d0
+        elif i == 2:
+            d, dj = d2, d3
+        else:
+            d, dj = d3, d2
+        vb = vz + yi * vph - xi * vth
+        r = p[P_R + i]
+        v = r * (vb - vw)
+        g = p[P_GAIN + i]
+        if p[P_SEMI_IDEAL] != 0.0:  # offline bound: the wanted force, inside this damper's envelope
+            fd = g * ideal_semi_active_force(u[i, U_ACTIVE_N] / (r * g), v) + p[P_FC + i] * _tanh(v * inv_veps)
+            f_act = 0.0
+        else:
+            fd = g * phi(x[X_VALVE + i], v) + p[P_FC + i] * _tanh(v * inv_veps)
+            f_act = u[i, U_ACTIVE_N]
+        stroke = r * d + p[P_STROKE0 + i]
+        fs = p[P_KS + i] * d + p[P_KARB + i] * (d - dj) + r * (fd + bump_stop_force(stroke, p)) + f_act
+        zr = rd[i]
+        fst = p[P_FT_STATIC + i]
+        ft = fst + p[P_KT + i] * (zr - zw) + p[P_CT + i] * (rd[4 + i] - vw)
+        if ft < 0.0:
+            ft = 0.0
+        fz -= fs
+        mx -= yi * fs
+        my += xi * fs
+        dx[X_ZW + i] = vw
+        dx[X_VZW + i] = (fs + ft - fst) / p[P_MW + i]
+        target = min(max(u[i, U_STEP], 0.0), float(STEP_MAX))
+        dx[X_VALVE + i] = (target - x[X_VALVE + i]) * inv_t
+        if fill:
+            y[Y_VEL + i] = vb
+            y[Y_STROKE + i] = stroke
+            y[Y_PISTON_V + i] = v
+            y[Y_FTYRE_DYN + i] = ft - fst
+            y[Y_FTYRE_STATIC + i] = fst
+            y[Y_FDAMPER + i] = fd
+            y[Y_ROAD + i] = zr
     az = fz / p[P_MS]
     aph = mx / p[P_IXX]
     ath = my / p[P_IYY]
@@ -463,33 +467,12 @@ def _deriv(x: np.ndarray, u: np.ndarray, p: np.ndarray, rd: np.ndarray, dx: np.n
     dx[X_VZ] = az
     dx[X_VROLL] = aph
     dx[X_VPITCH] = ath
-    _store(0, c0, x, dx, y, fill)
-    _store(1, c1, x, dx, y, fill)
-    _store(2, c2, x, dx, y, fill)
-    _store(3, c3, x, dx, y, fill)
     if fill:
         y[Y_AZ] = az
         y[Y_AROLL] = aph
         y[Y_APITCH] = ath
         for i in range(4):
             y[Y_ACC + i] = az + p[P_Y + i] * aph - p[P_X + i] * ath
-
-
-@inline_kernel
-def _store(i: int, c: tuple[float, float, float, float, float, float, float, float, float, float], x: np.ndarray,
-           dx: np.ndarray, y: np.ndarray, fill: bool) -> None:
-    """Corner i's rows of the derivative (and of the outputs with ``fill``) from ``_corner``'s tuple."""
-    dx[X_ZW + i] = x[X_VZW + i]
-    dx[X_VZW + i] = c[1]
-    dx[X_VALVE + i] = c[2]
-    if fill:
-        y[Y_VEL + i] = c[3]
-        y[Y_STROKE + i] = c[4]
-        y[Y_PISTON_V + i] = c[5]
-        y[Y_FTYRE_DYN + i] = c[6]
-        y[Y_FTYRE_STATIC + i] = c[7]
-        y[Y_FDAMPER + i] = c[8]
-        y[Y_ROAD + i] = c[9]
 
 
 @njit(cache=True, error_model="numpy")
@@ -499,7 +482,7 @@ def plant_deriv(t_s: float, u: np.ndarray, params: tuple[np.ndarray, np.ndarray]
     p, road = params
     rd = np.empty(8)
     _road(road, t_s, rd)
-    _deriv(x, u, p, rd, dx, dx, False, 1.0 / p[P_VEPS], 1.0 / p[P_TVALVE])
+    _deriv(x, u, p, rd, dx, dx, False)
 
 
 @inline_kernel
@@ -509,7 +492,7 @@ def _fill(t_s: float, x: np.ndarray, u: np.ndarray, p: np.ndarray, road: np.ndar
     rd = y[_S_ROAD:_S_ROAD + 8]
     if not have_road:
         _road(road, t_s, rd)
-    _deriv(x, u, p, rd, y[_C_DX:_C_DX + N_X], y, True, 1.0 / p[P_VEPS], 1.0 / p[P_TVALVE])
+    _deriv(x, u, p, rd, y[_C_DX:_C_DX + N_X], y, True)
     y[_C_VALID] = 1.0
     y[_C_T] = t_s
     y[_C_P] = float(p.ctypes.data)
@@ -579,23 +562,21 @@ def plant_step(t_s: float, dt_s: float, u: np.ndarray, params: tuple[np.ndarray,
     xs = y[s + 4 * N_X:s + 5 * N_X]
     rd = y[_S_ROAD:_S_ROAD + 8]
     h2 = 0.5 * dt_s
-    inv_veps = 1.0 / p[P_VEPS]
-    inv_t = 1.0 / p[P_TVALVE]
     if not _cached_k1(t_s, x, u, p, road, y, k1):
         _road(road, t_s, rd)
-        _deriv(x, u, p, rd, k1, y, False, inv_veps, inv_t)
+        _deriv(x, u, p, rd, k1, y, False)
     y[_C_VALID] = 0.0
     for n in range(N_X):
         xs[n] = x[n] + h2 * k1[n]
     _road(road, t_s + h2, rd)
-    _deriv(xs, u, p, rd, k2, y, False, inv_veps, inv_t)
+    _deriv(xs, u, p, rd, k2, y, False)
     for n in range(N_X):
         xs[n] = x[n] + h2 * k2[n]
-    _deriv(xs, u, p, rd, k3, y, False, inv_veps, inv_t)
+    _deriv(xs, u, p, rd, k3, y, False)
     for n in range(N_X):
         xs[n] = x[n] + dt_s * k3[n]
     _road(road, t_s + dt_s, rd)
-    _deriv(xs, u, p, rd, k4, y, False, inv_veps, inv_t)
+    _deriv(xs, u, p, rd, k4, y, False)
     c = dt_s / 6.0
     for n in range(N_X):
         x[n] += c * (k1[n] + 2.0 * k2[n] + 2.0 * k3[n] + k4[n])
