@@ -37,13 +37,13 @@ class Law:
         return self.passive_step is not None
 
 
-# Session 2 (docs/tuning/grid.md): each family searched by Optuna with the same budget (28 trials,
-# tuning seeds 101-104, 60 cells, benchmarks/tune_grid.py --optuna); OSMC and AFFOSMC each their own best.
-OSMC_ADAPTIVE = {"h_per_s": 3.212, "mu": 840.2, "delta_mps2": 0.7551, "hold_n": 3.868, "hold_rel": 0.1853,
-                 "exc_knee_mps2": 0.7446, "g_ground": 0.4408}
-AFFOSMC_ADAPTIVE = {"h_per_s": 13.69, "mu": 358.5, "delta_mps2": 0.6194, "hold_n": 4.615, "hold_rel": 0.2719,
-                    "exc_knee_mps2": 0.5726, "g_ground": 0.2476, "k_max_kg": 3.275, "e_scale_mps2": 0.7756,
-                    "k_min_kg": 1.466}
+# Session 2 (docs/tuning/grid.md): each family searched by Optuna with the same budget (OSMC and AFFOSMC
+# 60 trials each, tuning seeds 101-104, 60 cells, benchmarks/tune_grid.py --optuna); each its own best.
+OSMC_ADAPTIVE = {"h_per_s": 3.896, "mu": 924.7, "delta_mps2": 0.5128, "hold_n": 3.041, "hold_rel": 0.2768,
+                 "exc_knee_mps2": 1.498, "g_ground": 0.3608}
+AFFOSMC_ADAPTIVE = {"h_per_s": 27.27, "mu": 781.4, "delta_mps2": 0.1179, "hold_n": 6.857, "hold_rel": 0.1701,
+                    "exc_knee_mps2": 0.5882, "g_ground": 0.4031, "k_max_kg": 1.415, "e_scale_mps2": 0.4524,
+                    "k_min_kg": 0.4445}
 # The default law: modal skyhook with the excitation schedule, the relative hold and the load-scheduled
 # groundhook term (family skyhook-modal-loadground, 30 trials, the lowest objective of every family).
 SKYHOOK_ADAPTIVE = {"modal": 1.0, "c_sky_nspm": 4036.0, "hold_n": 7.65, "hold_rel": 0.3044, "exc_knee_mps2": 1.729,
