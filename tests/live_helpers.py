@@ -18,7 +18,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,8 +27,10 @@ import can
 import numpy as np
 import yaml
 
+from affosmc.base import realtime
 from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
+from affosmc.tools import bench
 from affosmc.tools.canlog import write_log
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,7 +38,7 @@ PERIOD_S = 0.002  # s, sensor sample period (one emulator tick)
 EPS_S = 1e-6  # s, below the spacing of frames, above the float64 resolution of epoch timestamps
 START_TIMEOUT_S = 120.0  # s, a process's first frame (numba compiles on a cold cache)
 STOP_TIMEOUT_S = 20.0  # s, after SIGTERM
-HUB_FIFO_PRIORITY = 5  # SCHED_FIFO asked for the loopback hub (it relays every frame)
+HUB_FIFO_PRIORITY = bench.HUB_FIFO_PRIORITY  # SCHED_FIFO asked for the loopback hub (it relays every frame)
 DAEMON_FIFO_PRIORITY = 8
 EMULATOR_FIFO_PRIORITY = 10
 
@@ -198,32 +200,9 @@ def slow_motion(bound_s: float, headroom: float = 5.0, maximum: float = 20.0, fi
     return float(min(maximum, max(minimum, math.ceil(max(latency, throughput)))))
 
 
-RECORDER_FIFO_PRIORITY = 4  # a test's own recording threads: below the hub they read from
-
-
-@contextlib.contextmanager
-def fifo_while(priority: int) -> Iterator[None]:
-    """SCHED_FIFO for the calling thread (and the threads it starts) inside, where allowed."""
-    before = os.sched_getscheduler(0), os.sched_getparam(0)
-    with contextlib.suppress(OSError, AttributeError):
-        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
-    try:
-        yield
-    finally:
-        with contextlib.suppress(OSError, AttributeError):
-            os.sched_setscheduler(0, *before)
-
-
-def set_fifo(pid: int, priority: int) -> None:
-    """SCHED_FIFO for every thread of ``pid`` where allowed (root or CAP_SYS_NICE); silently left alone
-    otherwise. Every thread: a server's connection threads do the relaying, not its main thread."""
-    try:
-        tids = [int(t.name) for t in Path(f"/proc/{pid}/task").iterdir()]
-    except OSError:
-        tids = [pid]
-    for tid in tids:
-        with contextlib.suppress(OSError, AttributeError):
-            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+RECORDER_FIFO_PRIORITY = bench.RECORDER_FIFO_PRIORITY  # a test's own recording threads: below the hub
+fifo_while = realtime.fifo_while  # SCHED_FIFO for the calling thread and the threads it starts, inside
+set_fifo = realtime.set_process_fifo  # SCHED_FIFO for every thread of a process (its later threads inherit it)
 
 
 def daemon_config(bus: dict[str, Any], directory: Path, law: str = "affosmc", failsafe_step: int = 6,

@@ -14,6 +14,7 @@ import gc
 import logging
 import os
 from collections.abc import Iterable, Iterator
+from pathlib import Path
 
 LOG = logging.getLogger(__name__)
 
@@ -30,6 +31,38 @@ def set_fifo(priority: int) -> bool:
         LOG.warning("realtime.sched_fifo_priority %d refused (%s): running SCHED_OTHER", priority, exc)
         return False
     return True
+
+
+def set_process_fifo(pid: int, priority: int) -> bool:
+    """SCHED_FIFO at ``priority`` for every thread of process ``pid`` (threads it starts later inherit
+    it); False, with a warning, when refused. Every thread: a relay's connection threads do its work."""
+    try:
+        tids = [int(t.name) for t in Path(f"/proc/{pid}/task").iterdir()]
+    except OSError:
+        tids = [pid]
+    for tid in tids:
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+        except ProcessLookupError:
+            continue  # a thread that ended meanwhile
+        except (OSError, AttributeError) as exc:
+            LOG.warning("SCHED_FIFO %d for process %d refused (%s): it runs SCHED_OTHER", priority, pid, exc)
+            return False
+    return True
+
+
+@contextlib.contextmanager
+def fifo_while(priority: int) -> Iterator[bool]:
+    """SCHED_FIFO at ``priority`` for the calling thread, and the threads it starts, inside; as it was
+    afterwards. Yields whether it was applied (refused: one warning, the block runs SCHED_OTHER)."""
+    before = os.sched_getscheduler(0), os.sched_getparam(0)
+    applied = set_fifo(priority)
+    try:
+        yield applied
+    finally:
+        if applied:
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(0, *before)
 
 
 def set_affinity(cpus: Iterable[int] | None) -> bool:

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 import yaml
 
+from affosmc.base import realtime
 from affosmc.base.config import ConfigError
 from affosmc.base.exits import EX_CONFIG, EX_FAIL, EX_OK, EX_UNAVAILABLE, EX_USAGE
 from affosmc.base.laws import BOUNDS, CONTROLLERS, HAS_REFERENCE, ONLINE, PASSIVE, REFERENCE
@@ -126,6 +127,11 @@ def daemon_config(bus: dict[str, Any], controller: str, stats_file: Path, time_s
 
 
 EMULATOR_FIFO_PRIORITY = 10  # SCHED_FIFO priority asked for the emulator process
+# The loopback hub relays every frame and the recorder is one more of its clients: both real-time too,
+# below the two processes they serve, or on a 2-core machine the daemon and the emulator (FIFO) starve
+# the relay and a late frame becomes a sensor timeout, a fail-safe command.
+HUB_FIFO_PRIORITY = 5
+RECORDER_FIFO_PRIORITY = 4
 
 
 def emulator_config(bus: dict[str, Any], scenario: Scenario, speed_kmh: float, trace_file: Path,
@@ -511,7 +517,9 @@ def _bench_runs(transport: Transport, plan: _Plan) -> list[RunResult]:
                         (scenario.duration_s + PRE_ROLL_S) * plan.time_scale + RUN_OVERHEAD_S)
     results: list[RunResult] = []
     try:
-        with transport:
+        with transport, realtime.fifo_while(RECORDER_FIFO_PRIORITY):  # the recorder threads inherit it
+            if transport.server is not None:
+                realtime.set_process_fifo(transport.server.pid, HUB_FIFO_PRIORITY)
             for speed in scenario.speeds_kmh:
                 for controller in plan.controllers:
                     print(progress.start(run_name(controller, speed), scenario.duration_s), file=sys.stderr)
