@@ -100,6 +100,7 @@ class ControllerMode(enum.IntEnum):
     SKYHOOK_ADAPTIVE = 10
     OSMC_ADAPTIVE = 11
     AFFOSMC_ADAPTIVE = 12
+    CLIPPED_OPTIMAL = 13
 
 
 @dataclass(frozen=True)

@@ -16,6 +16,8 @@ Per corner (quarter car, force f > 0 in rebound pulls the body down):
 - semi-active clip (18): where f̃ ṡ <= 0 the damper cannot push that way ->
   softest step; otherwise f̃ is clamped between the softest and hardest force
   Table 2 gives at ṡ;
+- clipped-optimal: the LQR force of the full-vehicle ride model (``lqr``) on the
+  state estimated from all four corners (``policy.lqr_forces``), clipped by (18);
 - AFFOSMC: the reference model is the nominal quarter-car body equation under
   the clipped OSMC force u_O, z̈_bp = (-K_b x - u_O) / M_b with x the wheel-side
   spring deflection from the stroke; e = z̈_b - z̈_bp; the following term
@@ -50,6 +52,7 @@ from .layout import (
     IN_VALID,
     LAW_ACTIVE_SKYHOOK,
     LAW_AFFOSMC,
+    LAW_CLIPPED_OPTIMAL,
     LAW_IDEAL_SEMI_ACTIVE,
     LAW_PASSIVE,
     LAW_SH_ADD,
@@ -98,6 +101,7 @@ from .layout import (
     S_GAIN_KEY,
     S_INIT,
     S_LAST_T_S,
+    S_LQR_F_N,
     S_SDDOT_MPS2,
     S_SDOT_BODY_MPS,
     S_SDOT_MPS,
@@ -285,6 +289,8 @@ def _corner(k: int, p: np.ndarray, s: np.ndarray, out: np.ndarray, forces: np.nd
         return
     if law == LAW_SKYHOOK:
         want = p[k, P_C_SKY_NSPM] * zdot
+    elif law == LAW_CLIPPED_OPTIMAL:  # the LQR force of the four corners' state (policy.lqr_forces)
+        want = s[k, S_LQR_F_N]
     elif law == LAW_SH_ADD:
         alpha = p[k, P_ALPHA_RADPS]
         _, hi = force_range(forces)

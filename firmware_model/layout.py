@@ -16,6 +16,7 @@ LAW_OSMC = 3  # output feedback sliding mode target force, eq. (6), (14), (18)
 LAW_AFFOSMC = 4  # OSMC + fuzzy following term, eq. (16), (17)
 LAW_ACTIVE_SKYHOOK = 5  # offline reference only: ideal actuator f = c_sky * zdot_b, softest damper
 LAW_IDEAL_SEMI_ACTIVE = 6  # offline bound only: f = c_sky * zdot_b for an ideal continuous damper (plant clips)
+LAW_CLIPPED_OPTIMAL = 7  # LQR force of the full-vehicle ride model (firmware_model/lqr.py), clipped to the damper
 
 # Inputs, one row per corner.
 IN_ACCEL_MPS2 = 0  # G-sensor: body vertical acceleration above the damper, gravity removed
@@ -72,7 +73,16 @@ P_UNSPRUNG_KG = 42  # nominal unsprung mass of the corner (predictive policy's q
 P_TYRE_RATE_NPM = 43  # nominal tyre rate (predictive policy's quarter car)
 P_G_GROUND = 44  # groundhook term: the law's body velocity gets + this x (-wheel velocity - body velocity)
 P_GROUND_SAG_M = 45  # > 0: the groundhook gain ramps in with the mean static sag of the four strokes (load)
-N_PARAM = 46
+# Clipped-optimal law (LAW_CLIPPED_OPTIMAL; firmware_model/lqr.py designs, policy.lqr_forces runs):
+P_LQR_W_TYRE = 46  # cost weight on the dynamic tyre force (as k_t t / m)^2
+P_LQR_W_TRAVEL = 47  # cost weight on the spring force of the deflection (as k d / m)^2
+P_LQR_W_FORCE = 48  # cost weight on the damper force beyond the reference damper (as (f - c_ref d_dot) / m)^2
+P_LQR_C_REF_NSPM = 49  # reference damper of the force weight (N s/m at the wheel; 0: the force itself)
+P_LQR_TYRE_EST = 50  # 1.0: tyre deflection estimated from the wheel's equation; 0.0: taken as 0 (dropped)
+P_ARB_RATE_NPM = 51  # nominal anti-roll bar rate at the wheel, on the axle's deflection difference
+P_LQR_GAIN = 52  # this corner's row of the gain: f = -sum_j G[j] x_j over the 15 states of lqr.py
+N_LQR_X = 15
+N_PARAM = P_LQR_GAIN + N_LQR_X
 
 POLICY_HOLD = 0
 POLICY_PREDICTIVE = 1
@@ -116,7 +126,9 @@ G_EXC_HP = 7  # excitation estimate: high-pass factor
 G_EXC_LP = 8  # excitation estimate: low-pass gain
 G_EXC_MS = 9  # excitation estimate: mean-square gain
 N_GAIN = 10
-N_STATE = S_GAIN + N_GAIN
+S_LQR_F_N = S_GAIN + N_GAIN  # clipped-optimal: the LQR's wheel force of this corner (this call)
+S_LQR_X = S_LQR_F_N + 1  # clipped-optimal: the state estimate of this call (lqr.py order; the same in every row)
+N_STATE = S_LQR_X + N_LQR_X
 
 # Outputs, one row per corner.
 OUT_STEP = 0  # commanded step 0..8 (integer valued)
@@ -132,7 +144,8 @@ OUT_SIGMA_MPS2 = 8  # sliding variable sigma = h zdot_b + z̈_b
 OUT_EXCITATION_MPS2 = 9  # excitation estimate: body-band (0.5-3 Hz) RMS of the acceleration
 N_OUT = 10
 
-LAW_CODES = (LAW_PASSIVE, LAW_SKYHOOK, LAW_SH_ADD, LAW_OSMC, LAW_AFFOSMC, LAW_ACTIVE_SKYHOOK, LAW_IDEAL_SEMI_ACTIVE)
+LAW_CODES = (LAW_PASSIVE, LAW_SKYHOOK, LAW_SH_ADD, LAW_OSMC, LAW_AFFOSMC, LAW_ACTIVE_SKYHOOK, LAW_IDEAL_SEMI_ACTIVE,
+             LAW_CLIPPED_OPTIMAL)
 
 
 def empty_arrays() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

@@ -9,11 +9,14 @@ from collections.abc import Mapping, Sequence
 
 import numpy as np
 
+from . import lqr
 from .layout import (
+    LAW_CLIPPED_OPTIMAL,
     LAW_CODES,
     N_CORNERS,
     N_PARAM,
     P_ALPHA_RADPS,
+    P_ARB_RATE_NPM,
     P_C_SKY_NSPM,
     P_DELTA_MPS2,
     P_E_SCALE_MPS2,
@@ -38,6 +41,12 @@ from .layout import (
     P_K_MAX_KG,
     P_K_MIN_KG,
     P_LAW,
+    P_LQR_C_REF_NSPM,
+    P_LQR_GAIN,
+    P_LQR_TYRE_EST,
+    P_LQR_W_FORCE,
+    P_LQR_W_TRAVEL,
+    P_LQR_W_TYRE,
     P_MASS_KG,
     P_MODAL,
     P_MPC_DELAY_S,
@@ -98,6 +107,11 @@ GAIN_COLUMNS: dict[str, int] = {
     "mpc_wheel": P_MPC_WHEEL,
     "g_ground": P_G_GROUND,
     "ground_sag_m": P_GROUND_SAG_M,
+    "lqr_w_tyre": P_LQR_W_TYRE,
+    "lqr_w_travel": P_LQR_W_TRAVEL,
+    "lqr_w_force": P_LQR_W_FORCE,
+    "lqr_c_ref_nspm": P_LQR_C_REF_NSPM,
+    "lqr_tyre_est": P_LQR_TYRE_EST,
 }
 
 DEFAULT_GAINS: dict[str, float] = {
@@ -135,6 +149,12 @@ DEFAULT_GAINS: dict[str, float] = {
     "mpc_wheel": 0.0,  # 1: predict a quarter car with wheel and tyre (road held) instead of a given s_dot
     "g_ground": 0.0,  # groundhook term: the law's velocity input + g (s_dot / r - z_dot): c_sky (z_dot - g z_dot_w)
     "ground_sag_m": 0.0,  # m, > 0: g_ground x clip(mean static sag / this, 0, 1) (load schedule; 0: off)
+    # Clipped-optimal law (firmware_model/lqr.py): the LQR's cost weights, all on accelerations squared.
+    "lqr_w_tyre": 0.1,  # on (k_t t / m)^2, the dynamic tyre force over the corner's sprung mass
+    "lqr_w_travel": 0.01,  # on (k d / m)^2, the deflection's spring force over the corner's sprung mass
+    "lqr_w_force": 0.1,  # on ((f - c_ref d_dot) / m)^2; must be > 0 for the clipped-optimal law
+    "lqr_c_ref_nspm": 0.0,  # N s/m at the wheel: the force weight is on the departure from this damper
+    "lqr_tyre_est": 1.0,  # 1: tyre deflection from the wheel's equation, 0: taken as 0
 }
 
 NOMINAL_KEYS = ("mass_kg", "wheel_rate_npm", "ratio", "valve_lag_s")
@@ -143,6 +163,8 @@ NOMINAL_KEYS = ("mass_kg", "wheel_rate_npm", "ratio", "valve_lag_s")
 GEOMETRY_KEYS = ("x_fwd_m", "y_left_m")
 # Unsprung mass and tyre rate for the predictive policy's quarter car; optional (defaults below).
 WHEEL_KEYS = {"unsprung_mass_kg": (P_UNSPRUNG_KG, 40.0), "tyre_rate_npm": (P_TYRE_RATE_NPM, 200000.0)}
+# What the clipped-optimal law's ride model needs beyond the above (and the corner positions).
+RIDE_MODEL_KEYS = ("arb_rate_npm", "roll_inertia_kgm2", "pitch_inertia_kgm2")
 
 
 def make_params(law_code: int, nominal: Mapping[str, Sequence[float] | float],
@@ -204,4 +226,33 @@ def make_params(law_code: int, nominal: Mapping[str, Sequence[float] | float],
         raise ValueError(f"gains.mpc_n: must be an integer 1..{MPC_N_MAX}, got {merged['mpc_n']}")
     if merged["modal"] == 1.0 and not all(key in nominal for key in GEOMETRY_KEYS):
         raise ValueError("gains.modal: needs nominal.x_fwd_m and nominal.y_left_m (corner positions)")
+    if merged["lqr_tyre_est"] not in (0.0, 1.0):
+        raise ValueError(f"gains.lqr_tyre_est: must be 0 or 1, got {merged['lqr_tyre_est']}")
+    if law_code == LAW_CLIPPED_OPTIMAL:
+        _clipped_optimal(p, nominal, merged)
     return p
+
+
+def _clipped_optimal(p: np.ndarray, nominal: Mapping[str, Sequence[float] | float], gains: Mapping[str, float]) -> None:
+    """The LQR gain rows (P_LQR_GAIN) of the nominal car's ride model for the weights in ``gains``."""
+    for key in (*GEOMETRY_KEYS, *RIDE_MODEL_KEYS):
+        if key not in nominal:
+            raise ValueError(f"nominal.{key}: missing (the clipped-optimal law's ride model needs it)")
+    arb = np.broadcast_to(np.asarray(nominal["arb_rate_npm"], dtype=float), (N_CORNERS,))
+    inertia = [float(np.asarray(nominal[key], dtype=float)) for key in ("roll_inertia_kgm2", "pitch_inertia_kgm2")]
+    if not (np.all(np.isfinite(arb)) and np.all(arb >= 0.0)):
+        raise ValueError(f"nominal.arb_rate_npm: must be >= 0, got {arb.tolist()}")
+    for key, value in zip(("roll_inertia_kgm2", "pitch_inertia_kgm2"), inertia, strict=True):
+        if not (np.isfinite(value) and value > 0.0):
+            raise ValueError(f"nominal.{key}: must be positive, got {value}")
+    if gains["lqr_w_force"] <= 0.0:
+        raise ValueError("gains.lqr_w_force: must be > 0")
+    model = lqr.ride_model(p[:, P_MASS_KG], p[:, P_X_FWD_M], p[:, P_Y_LEFT_M], p[:, P_WHEEL_RATE_NPM], arb,
+                           p[:, P_UNSPRUNG_KG], p[:, P_TYRE_RATE_NPM], inertia[0], inertia[1])
+    try:
+        design = lqr.design(model, gains["lqr_w_tyre"], gains["lqr_w_travel"], gains["lqr_w_force"],
+                            gains["lqr_c_ref_nspm"])
+    except (ValueError, np.linalg.LinAlgError) as exc:
+        raise ValueError(f"gains.lqr_w_force: no LQR design for these weights ({exc})") from None
+    p[:, P_ARB_RATE_NPM] = arb
+    p[:, P_LQR_GAIN:P_LQR_GAIN + lqr.N_X] = design.gain

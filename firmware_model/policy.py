@@ -20,6 +20,17 @@ All kernels work on one corner's rows of the controller's ``params`` and ``state
   is scheduled by the load: g x clip(sag / P_GROUND_SAG_M, 0, 1), sag = minus the mean over the
   four corners of the stroke's slow mean (stroke is measured from curb ride height, so a loaded
   car sits lower: about 30 mm at 1800 kg, 45 mm at 2000 kg), so a light car keeps the pure skyhook.
+- **Clipped-optimal forces** (``LAW_CLIPPED_OPTIMAL``, ``lqr_forces``): the state of the
+  full-vehicle ride model of ``firmware_model/lqr.py`` estimated from the eight sensors, and each
+  corner's LQR force ``-G x`` (``P_LQR_GAIN``, designed offline by ``params.make_params``) for the
+  law to clip. Suspension deflections: the strokes about their slow means over the ratio; body
+  heave/roll/pitch rates: the rigid-body fit of the four corners' velocities; wheel velocities:
+  the body's velocity above the corner minus the stroke rate over the ratio; tyre deflections
+  (not measured): from the wheel's equation ``k_t t = F - m_w (z_ddot_b - s_ddot / r)`` with the
+  suspension force F of the nominal springs, anti-roll bar and the damper's force at the estimated
+  valve position (``P_LQR_TYRE_EST`` 1), or taken as 0 (0: the output-feedback approximation).
+  With a corner's input invalid the state is not known: the valid corners ask the skyhook force
+  ``c_sky z_dot`` of their own velocity.
 - **Predictive step scheduling** (``P_POLICY = POLICY_PREDICTIVE``): per corner, each call,
   the nominal corner body equation ``m a = -k x - r F(valve, s_dot)`` is predicted over a horizon
   that covers the stepper's travel, for the nine stepper targets; each target's step sequence is
@@ -39,7 +50,11 @@ import numpy as np
 from .damper_map import N_STEPS, phi, phi_all
 from .kernel import kernel
 from .layout import (
+    LAW_CLIPPED_OPTIMAL,
     N_CORNERS,
+    N_LQR_X,
+    P_ARB_RATE_NPM,
+    P_C_SKY_NSPM,
     P_FIT_HEAVE,
     P_FIT_PITCH,
     P_FIT_ROLL,
@@ -48,6 +63,9 @@ from .layout import (
     P_G_PITCH,
     P_G_ROLL,
     P_GROUND_SAG_M,
+    P_LAW,
+    P_LQR_GAIN,
+    P_LQR_TYRE_EST,
     P_MASS_KG,
     P_MODAL,
     P_MPC_DELAY_S,
@@ -72,9 +90,13 @@ from .layout import (
     S_EXC_HP_IN,
     S_EXC_LP,
     S_EXC_MS,
+    S_LQR_F_N,
+    S_LQR_X,
+    S_SDDOT_MPS2,
     S_SDOT_MPS,
     S_STEP,
     S_STROKE_MEAN_M,
+    S_STROKE_PREV_M,
     S_VALVE,
     S_ZDD_FIT,
     S_ZDOT_FIT,
@@ -124,7 +146,8 @@ def schedule_factor(excitation: float, knee: float) -> float:
 def modal_rebuild(inputs_valid: np.ndarray, p: np.ndarray, s: np.ndarray) -> None:
     """Fill S_ZDOT_FIT / S_ZDD_FIT: the modal rebuild where asked and all corners valid, else a copy.
 
-    Then the groundhook term (P_G_GROUND) on the velocity, per corner.
+    Then the groundhook term (P_G_GROUND) on the velocity, per corner; for the clipped-optimal law
+    the LQR forces (``lqr_forces``).
     """
     modal = p[0, P_MODAL] == 1.0
     for k in range(N_CORNERS):
@@ -146,6 +169,56 @@ def modal_rebuild(inputs_valid: np.ndarray, p: np.ndarray, s: np.ndarray) -> Non
         g = p[k, P_G_GROUND] * load
         if g != 0.0:
             s[k, S_ZDOT_FIT] += g * (s[k, S_SDOT_MPS] / p[k, P_RATIO] - s[k, S_ZDOT_MPS])
+    if p[0, P_LAW] == LAW_CLIPPED_OPTIMAL:
+        lqr_forces(inputs_valid, p, s)
+
+
+@kernel
+def lqr_forces(inputs_valid: np.ndarray, p: np.ndarray, s: np.ndarray) -> None:
+    """S_LQR_F_N of every corner: the LQR force of the state estimated from the eight sensors (S_LQR_X).
+
+    State order of ``firmware_model/lqr.py``: deflections d (4), tyre deflections t (4), heave,
+    roll, pitch rates (3), wheel velocities (4).
+    """
+    for k in range(N_CORNERS):
+        if inputs_valid[k] == 0.0:
+            for k2 in range(N_CORNERS):
+                s[k2, S_LQR_F_N] = p[k2, P_C_SKY_NSPM] * s[k2, S_ZDOT_MPS]
+            return
+    x = s[0, S_LQR_X:S_LQR_X + N_LQR_X]
+    hv = 0.0
+    rv = 0.0
+    pv = 0.0
+    for k in range(N_CORNERS):
+        v = s[k, S_ZDOT_MPS]
+        hv += p[k, P_FIT_HEAVE] * v
+        rv += p[k, P_FIT_ROLL] * v
+        pv += p[k, P_FIT_PITCH] * v
+    x[8] = hv
+    x[9] = rv
+    x[10] = pv
+    for k in range(N_CORNERS):
+        r = p[k, P_RATIO]
+        x[k] = (s[k, S_STROKE_PREV_M] - s[k, S_STROKE_MEAN_M]) / r
+        x[11 + k] = hv + p[k, P_Y_LEFT_M] * rv - p[k, P_X_FWD_M] * pv - s[k, S_SDOT_MPS] / r
+    for k in range(N_CORNERS):
+        t = 0.0
+        if p[k, P_LQR_TYRE_EST] == 1.0:
+            r = p[k, P_RATIO]
+            j = k ^ 1  # the same axle's other corner
+            f_susp = (p[k, P_WHEEL_RATE_NPM] * x[k] + p[k, P_ARB_RATE_NPM] * (x[k] - x[j])
+                      + r * phi(s[k, S_VALVE], s[k, S_SDOT_MPS]))
+            a_wheel = s[k, S_ACCEL_MPS2] - s[k, S_SDDOT_MPS2] / r
+            t = (f_susp - p[k, P_UNSPRUNG_KG] * a_wheel) / p[k, P_TYRE_RATE_NPM]
+        x[4 + k] = t
+    for k in range(N_CORNERS):
+        f = 0.0
+        for j in range(N_LQR_X):
+            f -= p[k, P_LQR_GAIN + j] * x[j]
+        s[k, S_LQR_F_N] = f
+    for k in range(1, N_CORNERS):
+        for j in range(N_LQR_X):
+            s[k, S_LQR_X + j] = x[j]
 
 
 @kernel

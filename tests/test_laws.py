@@ -13,7 +13,9 @@ from affosmc.firmware_model import layout as L
 from affosmc.tools import inspect, replay, sim
 
 NOMINAL = {"mass_kg": 380.0, "wheel_rate_npm": 22000.0, "ratio": 0.65, "valve_lag_s": 0.01,
-           "x_fwd_m": [1.1, 1.1, -1.63, -1.63], "y_left_m": [0.74, -0.74, 0.75, -0.75]}  # the modal laws need them
+           "x_fwd_m": [1.1, 1.1, -1.63, -1.63], "y_left_m": [0.74, -0.74, 0.75, -0.75],  # the modal laws need them
+           "arb_rate_npm": [8000.0, 8000.0, 1800.0, 1800.0], "roll_inertia_kgm2": 520.0,
+           "pitch_inertia_kgm2": 1850.0}  # the clipped-optimal law's ride model needs these too
 
 
 def test_mode_values_are_the_dbc_value_table() -> None:

@@ -49,6 +49,8 @@ AFFOSMC_ADAPTIVE = {"h_per_s": 27.27, "mu": 781.4, "delta_mps2": 0.1179, "hold_n
 SKYHOOK_ADAPTIVE = {"modal": 1.0, "c_sky_nspm": 4036.0, "hold_n": 7.65, "hold_rel": 0.3044, "exc_knee_mps2": 1.729,
                     "g_heave": 1.425, "g_roll": 0.9402, "g_pitch": 0.9482, "g_ground": 0.4607, "ground_sag_m": 0.02751}
 
+CLIPPED_OPTIMAL = {"c_sky_nspm": 4036.0, "hold_n": 7.65, "hold_rel": 0.3044, "exc_knee_mps2": 1.729}
+
 # Tuned gains that differ from DEFAULT_GAINS: benchmarks/tune.py, tuning seed 11 (docs/tuning/).
 LAWS: tuple[Law, ...] = (
     Law("passive-soft", L.LAW_PASSIVE, ControllerMode.PASSIVE_SOFT, passive_step=0),
@@ -70,6 +72,10 @@ LAWS: tuple[Law, ...] = (
     Law("osmc-adaptive", L.LAW_OSMC, ControllerMode.OSMC_ADAPTIVE, has_reference=True, gains=OSMC_ADAPTIVE),
     Law("affosmc-adaptive", L.LAW_AFFOSMC, ControllerMode.AFFOSMC_ADAPTIVE, has_reference=True,
         gains=AFFOSMC_ADAPTIVE),
+    # The classic semi-active benchmark (Tseng & Hedrick): the LQR force of the nominal full-vehicle
+    # ride model on the state estimated from the eight sensors, clipped to the damper at the present
+    # piston speed, through the same command policy (firmware_model/lqr.py, policy.lqr_forces).
+    Law("clipped-optimal", L.LAW_CLIPPED_OPTIMAL, ControllerMode.CLIPPED_OPTIMAL, gains=CLIPPED_OPTIMAL),
 )
 BY_NAME: dict[str, Law] = {law.name: law for law in LAWS}
 BY_MODE: dict[int, Law] = {int(law.mode): law for law in LAWS if law.mode is not None}

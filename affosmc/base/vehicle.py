@@ -108,10 +108,14 @@ def nominal_corner_params(vehicle: dict[str, Any]) -> dict[str, Any]:
 
     Keys: ``sprung_mass_kg`` (4), ``wheel_rate_npm`` (4, spring at the wheel),
     ``installation_ratio`` (4), ``valve_lag_s`` (float), ``unsprung_mass_kg`` (4),
-    ``tyre_rate_npm`` (4), ``x_fwd_m`` and ``y_left_m`` (4, corner positions about the sprung CG).
+    ``tyre_rate_npm`` (4), ``x_fwd_m`` and ``y_left_m`` (4, corner positions about the sprung CG),
+    ``arb_rate_npm`` (4, anti-roll bar at the wheel on the axle's deflection difference, as the plant's),
+    ``roll_inertia_kgm2`` and ``pitch_inertia_kgm2`` (the curb sprung body's).
     """
     c = curb(vehicle)
     kt = number(vehicle, "tyre.radial_stiffness_npm")
+    arb = np.array([number(vehicle, f"suspension.{end}.arb_roll_stiffness_nmprad", lo=0.0, lo_open=False)
+                    for end in ("front", "front", "rear", "rear")]) / c["t"] ** 2
     return {
         "sprung_mass_kg": c["ms_corner"].copy(),
         "wheel_rate_npm": axle(vehicle, "wheel_rate_npm"),
@@ -121,6 +125,9 @@ def nominal_corner_params(vehicle: dict[str, Any]) -> dict[str, Any]:
         "tyre_rate_npm": np.full(4, kt),
         "x_fwd_m": c["a_s"] - c["x_behind"],
         "y_left_m": c["y_left"].copy(),
+        "arb_rate_npm": arb,
+        "roll_inertia_kgm2": number(vehicle, "mass.roll_inertia_kgm2"),
+        "pitch_inertia_kgm2": number(vehicle, "mass.pitch_inertia_kgm2"),
     }
 
 
@@ -136,6 +143,9 @@ def controller_nominal(vehicle: dict[str, Any]) -> dict[str, Any]:
         "y_left_m": nom["y_left_m"],
         "unsprung_mass_kg": nom["unsprung_mass_kg"],
         "tyre_rate_npm": nom["tyre_rate_npm"],
+        "arb_rate_npm": nom["arb_rate_npm"],
+        "roll_inertia_kgm2": nom["roll_inertia_kgm2"],
+        "pitch_inertia_kgm2": nom["pitch_inertia_kgm2"],
     }
 
 
