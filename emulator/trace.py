@@ -85,10 +85,9 @@ def make_trace(trace: np.ndarray, p: np.ndarray, controller: str, speed_kmh: flo
     has_ref = controller in HAS_REFERENCE
 
     def columns(first: int, count: int = 1) -> FloatArray:
-        # Contiguous copies of the columns: the metrics read each several times, and numpy is several
-        # times faster on contiguous data than on every 31st number (the same values, the same results).
-        cols = trace[:, first] if count == 1 else trace[:, first:first + count]
-        return np.ascontiguousarray(cols)
+        # Views into the trace array: the simulator's metrics read the array itself in one compiled pass
+        # (``trace_metrics(..., recorded=trace)``); numpy on these strided views gives the same numbers.
+        return trace[:, first] if count == 1 else trace[:, first:first + count]
 
     return RunTrace(
         t_s=np.arange(n) * SENSOR_PERIOD_S,

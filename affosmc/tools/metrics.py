@@ -16,7 +16,7 @@ from numba import njit
 from numpy.typing import NDArray
 
 from affosmc.base.laws import BOUNDS, PASSIVE, REFERENCE
-from affosmc.emulator.trace import RunTrace
+from affosmc.emulator.trace import N_T, T_ERR, T_HEAVE, T_PITCH, T_ROLL, T_STEP, T_TRAVEL, T_TYRE, RunTrace
 
 FloatArray = NDArray[np.float64]
 ArrayLikeF = Any  # anything np.asarray(dtype=float) accepts
@@ -367,14 +367,292 @@ def vibration_total_value(a_wz_mps2: float, a_wroll_radps2: float, a_wpitch_radp
                      + (AV_PITCH_FACTOR_M * a_wpitch_radps2) ** 2)
 
 
-def trace_metrics(trace: RunTrace, settle_s: float = 0.0) -> dict[str, Any]:
-    """:func:`ride_metrics` of a :class:`RunTrace`, plus its ``controller``, ``speed_kmh`` and ``road``."""
+def trace_metrics(trace: RunTrace, settle_s: float = 0.0, recorded: FloatArray | None = None) -> dict[str, Any]:
+    """:func:`ride_metrics` of a :class:`RunTrace`, plus its ``controller``, ``speed_kmh`` and ``road``.
+
+    ``recorded``: the (n, N_T) trace array the RunTrace's columns were taken from (``make_trace``),
+    when the caller has it: the metrics are then computed from it in one compiled pass
+    (:func:`recorded_metrics`), the same numbers to the bit.
+    """
     out: dict[str, Any] = {"controller": trace.controller, "speed_kmh": trace.speed_kmh, "road": trace.road,
                            "bound": trace.controller in BOUNDS}
+    if recorded is not None:
+        out.update(recorded_metrics(recorded, trace.fs_hz, trace.static_load_n, trace.error_mps2 is not None,
+                                    settle_s, trace.bump_room_m))
+        return out
     out.update(ride_metrics(trace.heave_mps2, trace.roll_radps2, trace.pitch_radps2, trace.travel_m,
                             trace.tyre_force_n, trace.static_load_n, trace.step, trace.error_mps2,
                             trace.fs_hz, settle_s=settle_s, bump_room_m=trace.bump_room_m))
     return out
+
+
+# --------------------------------------------------------------------------------------------------
+# The metrics of a recorded trace array in one compiled pass
+# --------------------------------------------------------------------------------------------------
+#
+# The same numbers as ride_metrics to the bit: every sum is taken in the order numpy takes it
+# (pairwise summation over contiguous data, ``_pairwise_sum``; sequentially down each column for a
+# sum along axis 0 of an (n, 4) array), every other operation is the same IEEE operation in the
+# same order. tests/test_metrics.py compares the two on closed-loop runs.
+
+# Slots of the kernel's output array.
+_M_RMS = 0  # 3: heave, roll, pitch RMS
+_M_WRMS = 3  # 3: Wk heave, We roll, We pitch RMS
+_M_TRAVEL_RMS = 6  # m
+_M_TRAVEL_MAX = 7  # m
+_M_TYRE = 8  # mean over the corners of the tyre-load RMS ratio
+_M_MOVED = 9  # mean over the corners of the steps moved
+_M_TRACKING = 10  # m/s^2 (nan without the error columns)
+_M_CONTACTS = 11  # bump-stop contacts (-1 without the room)
+_N_M = 12
+
+
+@njit(cache=True)
+def _block_sum(a: FloatArray, lo: int, n: int) -> float:  # pragma: no cover
+    """numpy's pairwise_sum of ``a[lo:lo + n]`` for n <= 128: sequential below 8, else 8 accumulators."""
+    if n < 8:
+        res = -0.0
+        for i in range(lo, lo + n):
+            res += a[i]
+        return res
+    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
+    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
+    i = lo + 8
+    end8 = lo + n - n % 8
+    while i < end8:
+        r0 += a[i]
+        r1 += a[i + 1]
+        r2 += a[i + 2]
+        r3 += a[i + 3]
+        r4 += a[i + 4]
+        r5 += a[i + 5]
+        r6 += a[i + 6]
+        r7 += a[i + 7]
+        i += 8
+    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
+    while i < lo + n:
+        res += a[i]
+        i += 1
+    return res
+
+
+@njit(cache=True)
+def _pairwise_sum(a: FloatArray, lo: int, n: int) -> float:  # pragma: no cover
+    """``a[lo:lo + n]`` summed as numpy's ``add.reduce`` sums contiguous float64 (its pairwise_sum:
+    blocks of up to 128, split in halves at a multiple of 8 above that, the halves' sums added).
+
+    The recursion is unrolled onto a stack (numba's cache does not load recursive functions safely).
+    """
+    if n <= 128:
+        return _block_sum(a, lo, n)
+    # Depth-first: a range above 128 is split (stage 0: its left half next, stage 1: its right half),
+    # then (stage 2) its two sums on the value stack are added.
+    los = np.empty(64, dtype=np.int64)
+    ns = np.empty(64, dtype=np.int64)
+    stage = np.zeros(64, dtype=np.int64)
+    vals = np.empty(64)
+    los[0], ns[0], stage[0] = lo, n, 0
+    sp = 1
+    nv = 0
+    while sp > 0:
+        top = sp - 1
+        size = ns[top]
+        if size <= 128:
+            vals[nv] = _block_sum(a, los[top], size)
+            nv += 1
+            sp -= 1
+            continue
+        half = size // 2
+        half -= half % 8
+        if stage[top] == 0:
+            stage[top] = 1
+            los[sp], ns[sp], stage[sp] = los[top], half, 0
+            sp += 1
+        elif stage[top] == 1:
+            stage[top] = 2
+            los[sp], ns[sp], stage[sp] = los[top] + half, size - half, 0
+            sp += 1
+        else:
+            nv -= 1
+            vals[nv - 1] = vals[nv - 1] + vals[nv]
+            sp -= 1
+    return vals[0]
+
+
+@njit(cache=True)
+def _mean(a: FloatArray, n: int) -> float:  # pragma: no cover
+    """``np.mean(a[:n])`` of contiguous float64: the sum from the identity 0, then divided by n."""
+    return (0.0 + _pairwise_sum(a, 0, n)) / n
+
+
+@njit(cache=True)
+def _column_rms(x: FloatArray, i0: int, sq: FloatArray) -> float:  # pragma: no cover
+    """``rms(x[i0:])``: ``sqrt(mean(a * a))``."""
+    m = x.shape[0] - i0
+    for i in range(m):
+        v = x[i0 + i]
+        sq[i] = v * v
+    return math.sqrt(_mean(sq, m))
+
+
+@njit(cache=True)
+def _steady_state_into(sos: FloatArray, x0: float, zi: FloatArray) -> None:  # pragma: no cover
+    """``_steady_state(sos, x0)`` into ``zi`` (the same operations)."""
+    v = x0
+    for i in range(sos.shape[0]):
+        b0, b1, b2, a1, a2 = sos[i, 0], sos[i, 1], sos[i, 2], sos[i, 4], sos[i, 5]
+        g = (b0 + b1 + b2) / (1.0 + a1 + a2)
+        out = g * v
+        zi[i, 1] = b2 * v - a2 * out
+        zi[i, 0] = b1 * v - a1 * out + zi[i, 1]
+        v = out
+
+
+@njit(cache=True)
+def _weight_body(body: FloatArray, sos_wk: FloatArray, sos_we: FloatArray, w: FloatArray) -> None:  # pragma: no cover
+    """``weight_signal`` of heave (Wk), roll and pitch (We), rows of ``body`` (3, n), into ``w`` (3, n).
+
+    The three filter cascades of ``_sosfilt_kernel`` side by side in one loop: three independent
+    chains of operations (each the same operations in the same order as alone), which the processor
+    overlaps.
+    """
+    z = np.zeros((3, max(sos_wk.shape[0], sos_we.shape[0]), 2))
+    _steady_state_into(sos_wk, body[0, 0], z[0])
+    _steady_state_into(sos_we, body[1, 0], z[1])
+    _steady_state_into(sos_we, body[2, 0], z[2])
+    n_wk = sos_wk.shape[0]
+    n_we = sos_we.shape[0]
+    for k in range(body.shape[1]):
+        v0 = body[0, k]
+        v1 = body[1, k]
+        v2 = body[2, k]
+        for i in range(n_wk):
+            o = sos_wk[i, 0] * v0 + z[0, i, 0]
+            z[0, i, 0] = sos_wk[i, 1] * v0 - sos_wk[i, 4] * o + z[0, i, 1]
+            z[0, i, 1] = sos_wk[i, 2] * v0 - sos_wk[i, 5] * o
+            v0 = o
+        for i in range(n_we):
+            b0, b1, b2, a1, a2 = sos_we[i, 0], sos_we[i, 1], sos_we[i, 2], sos_we[i, 4], sos_we[i, 5]
+            o1 = b0 * v1 + z[1, i, 0]
+            o2 = b0 * v2 + z[2, i, 0]
+            z[1, i, 0] = b1 * v1 - a1 * o1 + z[1, i, 1]
+            z[2, i, 0] = b1 * v2 - a1 * o2 + z[2, i, 1]
+            z[1, i, 1] = b2 * v1 - a2 * o1
+            z[2, i, 1] = b2 * v2 - a2 * o2
+            v1 = o1
+            v2 = o2
+        w[0, k] = v0
+        w[1, k] = v1
+        w[2, k] = v2
+
+
+@njit(cache=True, error_model="numpy")
+def _recorded_kernel(trace: FloatArray, i0: int, sos_wk: FloatArray, sos_we: FloatArray, static: FloatArray,
+                     room: FloatArray, with_error: bool, out: FloatArray) -> None:  # pragma: no cover
+    """The sums of :func:`ride_metrics` from a trace array (n, N_T) into ``out`` (``_M_*`` slots).
+
+    ``static`` (4,) N; ``room`` (2, 4) m, or (0, 4) without bump-stop room. One pass over the rows
+    (the trace is row-major: a pass per column would read all of it each time) gathers the body
+    signals and the squares into contiguous arrays and keeps the per-corner sums; the pairwise sums
+    and the weighting filters then run on those.
+    """
+    n = trace.shape[0]
+    m = n - i0
+    body = np.empty((3, n))  # heave, roll, pitch
+    sq_travel = np.empty(4 * m)
+    sq_error = np.empty(4 * m if with_error else 0)
+    tyre_sq = np.zeros(4)  # axis-0 sums: sequential down each column, as numpy sums along axis 0
+    moved = np.zeros(4)
+    touching = np.zeros(4, dtype=np.bool_)
+    has_room = room.shape[0] == 2
+    top = abs(trace[i0, T_TRAVEL])  # max |travel|, nan if any is
+    contacts = 0  # onsets of a stop contact, and a corner touching at the first sample
+    for i in range(n):
+        body[0, i] = trace[i, T_HEAVE]
+        body[1, i] = trace[i, T_ROLL]
+        body[2, i] = trace[i, T_PITCH]
+        if i < i0:
+            continue
+        k = 4 * (i - i0)
+        for c in range(4):
+            v = trace[i, T_TRAVEL + c]
+            sq_travel[k + c] = v * v
+            a = abs(v)
+            if a > top or a != a:
+                top = a
+            if has_room:
+                now = v < -room[0, c] or v > room[1, c]
+                if now and (i == i0 or not touching[c]):
+                    contacts += 1
+                touching[c] = now
+            f = trace[i, T_TYRE + c]
+            tyre_sq[c] += f * f
+            if i > i0:
+                moved[c] += abs(trace[i, T_STEP + c] - trace[i - 1, T_STEP + c])
+            if with_error:
+                e = trace[i, T_ERR + c]
+                sq_error[k + c] = e * e
+    out[_M_TRAVEL_RMS] = math.sqrt(_mean(sq_travel, 4 * m))
+    out[_M_TRAVEL_MAX] = top
+    out[_M_CONTACTS] = contacts if has_room else -1
+    out[_M_TRACKING] = math.sqrt(_mean(sq_error, 4 * m)) if with_error else np.nan
+    ratio = np.empty(4)
+    for c in range(4):
+        ratio[c] = math.sqrt(tyre_sq[c] / m) / static[c]
+    out[_M_TYRE] = _mean(ratio, 4)
+    out[_M_MOVED] = _mean(moved, 4)
+    w = np.empty((3, n))
+    _weight_body(body, sos_wk, sos_we, w)
+    for j in range(3):
+        out[_M_RMS + j] = _column_rms(body[j], i0, sq_travel)
+        out[_M_WRMS + j] = _column_rms(w[j], i0, sq_travel)
+
+
+def recorded_metrics(trace: FloatArray, fs_hz: float, static_load_n: ArrayLikeF, with_error: bool,
+                     settle_s: float = 0.0, bump_room_m: ArrayLikeF | None = None) -> dict[str, Any]:
+    """:func:`ride_metrics` of a recorded trace array (n, N_T) in ``emulator.trace``'s column layout,
+    computed in one compiled pass: the same dict, every number the same to the bit.
+
+    ``with_error``: use the tracking-error columns (a law with a reference model) or give None.
+    """
+    arr = np.ascontiguousarray(trace, dtype=np.float64)
+    if arr.ndim != 2 or arr.shape[1] != N_T:
+        raise ValueError(f"trace must have shape (n, {N_T}), got {arr.shape}")
+    n = arr.shape[0]
+    if fs_hz <= 0.0:
+        raise ValueError("fs_hz must be > 0")
+    static = np.asarray(static_load_n, dtype=np.float64).reshape(-1)
+    if static.shape[0] != 4:
+        raise ValueError("static_load_n must have one entry per corner of tyre_force_n")
+    if np.any(static <= 0.0):
+        raise ValueError("static_load_n must be > 0")
+    i0 = round(settle_s * fs_hz) if settle_s > 0.0 else 0
+    if i0 >= n - 1:
+        raise ValueError(f"settle_s = {settle_s} s leaves fewer than two samples of {n}")
+    room = np.zeros((0, 4)) if bump_room_m is None else np.asarray(bump_room_m, dtype=np.float64)
+    if room.shape not in ((0, 4), (2, 4)):
+        raise ValueError(f"bump_room_m must have shape (2, 4), got {room.shape}")
+    v = np.empty(_N_M)
+    _recorded_kernel(arr, i0, weighting_sos("Wk", fs_hz), weighting_sos("We", fs_hz), static,
+                     np.ascontiguousarray(room), with_error, v)
+    heave_wk, roll_we, pitch_we = (float(v[_M_WRMS + j]) for j in range(3))
+    contacts = None if bump_room_m is None else int(v[_M_CONTACTS])
+    return {
+        "heave_rms_mps2": float(v[_M_RMS]),
+        "roll_rms_radps2": float(v[_M_RMS + 1]),
+        "pitch_rms_radps2": float(v[_M_RMS + 2]),
+        "heave_wk_rms_mps2": heave_wk,
+        "roll_we_rms_radps2": roll_we,
+        "pitch_we_rms_radps2": pitch_we,
+        "av_mps2": vibration_total_value(heave_wk, roll_we, pitch_we),
+        "travel_rms_mm": 1e3 * float(v[_M_TRAVEL_RMS]),
+        "travel_max_mm": 1e3 * float(v[_M_TRAVEL_MAX]),
+        "tyre_load_rms_ratio": float(v[_M_TYRE]),
+        "steps_per_s": float(v[_M_MOVED]) / ((n - i0 - 1) / fs_hz),
+        "tracking_rms_mps2": float(v[_M_TRACKING]) if with_error else None,
+        "bump_stop_contacts": contacts,
+        "comfort_event": None if contacts is None else contacts > 0,
+    }
 
 
 # --------------------------------------------------------------------------------------------------

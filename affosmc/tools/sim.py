@@ -87,7 +87,7 @@ def finish_run(run: PreparedRun, trace: np.ndarray, controller: str, speed_kmh: 
                scenario: Scenario) -> tuple[dict[str, Any], RunTrace]:
     """The metrics row and the RunTrace of a run's recorded trace."""
     rec = make_trace(trace, run.p, controller, speed_kmh, scenario.road)
-    return trace_metrics(rec, settle_s=scenario.settle_s), rec
+    return trace_metrics(rec, settle_s=scenario.settle_s, recorded=trace), rec
 
 
 def simulate(controller: str, speed_kmh: float, scenario: Scenario,
