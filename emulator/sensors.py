@@ -24,7 +24,9 @@ from __future__ import annotations
 
 from typing import Any
 
+import numba
 import numpy as np
+from numba import njit
 
 from affosmc.base.vehicle import number
 from affosmc.emulator.plant import Y_ACC, Y_STROKE
@@ -71,9 +73,22 @@ def make_sensor_errors(seed: int, n_samples: int, sensor_params: np.ndarray) -> 
     sig_n = np.repeat([sensor_params[SENS_ACC_NOISE], sensor_params[SENS_STROKE_NOISE]], 4)
     errors = np.empty((n_samples + 1, 8))
     errors[0] = bias * sig_b
-    rng.standard_normal(out=errors[1:])  # the draws of standard_normal((n_samples, 8)), in place
-    errors[1:] *= sig_n
+    if getattr(numba.config, "DISABLE_JIT", False):  # interpreted: numpy's loop is the fast one
+        rng.standard_normal(out=errors[1:])  # the draws of standard_normal((n_samples, 8)), in place
+        errors[1:] *= sig_n
+    else:
+        _scaled_normals(rng, sig_n, errors[1:])  # the same draws, the same products
     return errors
+
+
+@njit(cache=True)
+def _scaled_normals(rng: np.random.Generator, sigma: np.ndarray, out: np.ndarray) -> None:
+    """``out[i, j] = sigma[j] * rng.standard_normal()`` in C order: the numbers of
+    ``rng.standard_normal(out=out); out *= sigma``. numba's Generator runs numpy's ziggurat on the
+    same bit generator, without numpy's two indirect calls a draw (about 3x faster here)."""
+    for i in range(out.shape[0]):
+        for j in range(out.shape[1]):
+            out[i, j] = rng.standard_normal() * sigma[j]
 
 
 @kernel
