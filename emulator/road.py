@@ -64,16 +64,20 @@ def iso8608_psd(n_cpm: np.ndarray, road_class: str) -> np.ndarray:
 
 
 def _assemble(dx_m: float, speed_mps: float, wheelbase_m: float, s0_m: float,
-              left: np.ndarray, right: np.ndarray) -> np.ndarray:
-    n = left.size
-    road = np.zeros(R_HDR + 2 * n)
+              left: np.ndarray | None, right: np.ndarray | None, n: int = 0) -> np.ndarray:
+    """The road array of the two tracks; with ``left`` and ``right`` None, of ``n`` samples a track
+    with the tracks left for the caller to write."""
+    if left is not None and right is not None:
+        n = left.size
+    road = np.empty(R_HDR + 2 * n)
     road[R_DX] = dx_m
     road[R_SPEED] = speed_mps
     road[R_N] = n
     road[R_S0] = s0_m
     road[R_OFF:R_OFF + 4] = (0.0, 0.0, wheelbase_m, wheelbase_m)
-    road[R_HDR:R_HDR + n] = left
-    road[R_HDR + n:] = right
+    if left is not None and right is not None:
+        road[R_HDR:R_HDR + n] = left
+        road[R_HDR + n:] = right
     return road
 
 
@@ -86,22 +90,26 @@ def flat_road(speed_mps: float = 0.0, wheelbase_m: float = 2.73) -> np.ndarray:
 def _iso_tracks(n_samples: int, dx_m: float, road_class: str, rng: np.random.Generator,
                 n_min: float, n_max: float, track_m: float, coherence_decay: float
                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The left and right profiles (``n_fft`` samples each; the first ``n_samples`` are the road)."""
     n_fft = 1 << max(math.ceil(math.log2(max(n_samples, 2.0 / (n_min * dx_m)))), 4)
     k = np.arange(n_fft // 2 + 1)
     n_cpm = k / (n_fft * dx_m)
     dn = 1.0 / (n_fft * dx_m)
     band = (n_cpm >= n_min) & (n_cpm <= n_max)
-    amp = np.zeros_like(n_cpm)
-    amp[band] = np.sqrt(2.0 * iso8608_psd(n_cpm[band], road_class) * dn)  # sinusoid amplitude
-    ph1 = np.exp(2j * np.pi * rng.random(k.size))
-    ph2 = np.exp(2j * np.pi * rng.random(k.size))
-    gamma = np.exp(-coherence_decay * n_cpm * track_m)
-    c_left = amp * ph1
-    c_right = amp * (gamma * ph1 + np.sqrt(1.0 - gamma**2) * ph2)
+    u1 = rng.random(k.size)  # a phase for every bin, drawn whether or not the bin is in the band
+    u2 = rng.random(k.size)
+    # Only the band's bins carry an amplitude; outside it the spectrum is zero (no phase computed).
+    nb = n_cpm[band]
+    amp = np.sqrt(2.0 * iso8608_psd(nb, road_class) * dn)  # sinusoid amplitude
+    ph1 = np.exp(2j * np.pi * u1[band])
+    ph2 = np.exp(2j * np.pi * u2[band])
+    gamma = np.exp(-coherence_decay * nb * track_m)
     scale = n_fft / 2.0  # irfft(c)[m] = sum_k |c_k| cos(...) * 2 / n_fft
-    left = np.fft.irfft(c_left * scale, n=n_fft)[:n_samples]
-    right = np.fft.irfft(c_right * scale, n=n_fft)[:n_samples]
-    return left, right
+    spectra = np.zeros((2, k.size), dtype=np.complex128)
+    spectra[0, band] = (amp * ph1) * scale
+    spectra[1, band] = (amp * (gamma * ph1 + np.sqrt(1.0 - gamma**2) * ph2)) * scale
+    tracks = np.fft.irfft(spectra, n=n_fft, axis=-1)
+    return tracks[0], tracks[1]
 
 
 def _cosine(s: np.ndarray, start_m: float, length_m: float, height_m: float) -> np.ndarray:
@@ -165,8 +173,15 @@ def make_road(kind: str, speed_mps: float, duration_s: float, seed: int, wheelba
     rng = np.random.default_rng(seed)
     left, right = _iso_tracks(n, dx_m, k_up, rng, n_min, n_max, track_m, coherence_decay)
     u = np.clip((s - (s0 + 1.0)) / taper_m, 0.0, 1.0)
-    taper = 0.5 * (1.0 - np.cos(np.pi * u))
-    return _assemble(dx_m, speed_mps, wheelbase_m, s0, left * taper, right * taper)
+    # The taper is 1 (exactly: 0.5 (1 - cos pi)) from the first u = 1 on: the profile is copied there.
+    ramp = int(np.searchsorted(u, 1.0))
+    taper = 0.5 * (1.0 - np.cos(np.pi * u[:ramp]))
+    road = _assemble(dx_m, speed_mps, wheelbase_m, s0, None, None, n)
+    for track, profile in enumerate((left, right)):
+        first = R_HDR + track * n
+        np.multiply(profile[:ramp], taper, out=road[first:first + ramp])
+        road[first + ramp:first + n] = profile[ramp:n]
+    return road
 
 
 @kernel
