@@ -1,13 +1,14 @@
 """A/B of the simulator's speed: another revision against this checkout, side by side in one run.
 
-    .venv/bin/python benchmarks/ab_sim.py REV [--head REV2] [--rounds 4] [--duration 30] [--law NAME]
+    .venv/bin/python benchmarks/ab_sim.py REV [--head REV2] [--rounds 4] [--duration 30] [--law NAME] [--repeats 3]
 
 ``REV`` (a commit, a branch, ``main``) is exported with ``git archive`` into a temporary folder;
 each round runs one fresh process on REV's sources and one on this checkout's, alternately (so a
 change of the machine's load hits both), and each process times, after a warm-up run, the best
-of three ``simulate`` runs (the whole run: road, sensor errors, closed loop, metrics) and of three
-compiled closed loops alone, on CPU time (``time.process_time``). Prints every round, the best of
-each side and the ratio this / REV. The first round on a revision compiles its kernels (its own
+of ``--repeats`` ``simulate`` runs (the whole run: road, sensor errors, closed loop, metrics) and of
+as many compiled closed loops alone, on CPU time (``time.process_time``) and on the wall clock
+(``time.perf_counter``). Prints every round, the best of each side, the ratio this / REV and the
+load average at the start and the end. The first round on a revision compiles its kernels (its own
 numba cache folder, salted by its sources), which the warm-up run absorbs. ``--head REV2``
 compares two revisions (both exported), so the checkout may change while it runs.
 """
@@ -52,25 +53,28 @@ from affosmc.tools.sim import prepare_run, simulate
 vehicle = P.load_vehicle()
 scenario = Scenario(duration_s=DURATION)
 simulate(LAW, 20.0, Scenario(duration_s=5.0), vehicle)
-best_run = best_loop = float("inf")
-for _ in range(3):
-    c0 = time.process_time()
-    simulate(LAW, 20.0, scenario, vehicle)
-    best_run = min(best_run, time.process_time() - c0)
+best = {"run": float("inf"), "run_wall": float("inf"), "loop": float("inf"), "loop_wall": float("inf")}
+
+def timed(key, fn):
+    w0, c0 = time.perf_counter(), time.process_time()
+    fn()
+    best[key] = min(best[key], time.process_time() - c0)
+    best[key + "_wall"] = min(best[key + "_wall"], time.perf_counter() - w0)
+
+for _ in range(REPEATS):
+    timed("run", lambda: simulate(LAW, 20.0, scenario, vehicle))
 run = prepare_run(LAW, 20.0, scenario, vehicle)
 trace = np.zeros((run.n_samples, N_T))
-for _ in range(3):
+for _ in range(REPEATS):
     x, ss = run.x.copy(), run.stepper_state.copy()
-    c0 = time.process_time()
-    closed_loop(run.n_samples, run.ctrl, x, run.p, run.road, run.stepper_params, ss, run.sensor_params,
-                run.errors, trace)
-    best_loop = min(best_loop, time.process_time() - c0)
-print(json.dumps({"run_x": DURATION / best_run, "loop_x": DURATION / best_loop}))
+    timed("loop", lambda: closed_loop(run.n_samples, run.ctrl, x, run.p, run.road, run.stepper_params, ss,
+                                      run.sensor_params, run.errors, trace))
+print(json.dumps({k + "_x": DURATION / v for k, v in best.items()}))
 '''
 
 
-def measure(tree: pathlib.Path, duration_s: float, law: str) -> dict[str, float]:
-    code = f"TREE = {str(tree)!r}\nDURATION = {duration_s!r}\nLAW = {law!r}\n" + CHILD
+def measure(tree: pathlib.Path, duration_s: float, law: str, repeats: int) -> dict[str, float]:
+    code = f"TREE = {str(tree)!r}\nDURATION = {duration_s!r}\nLAW = {law!r}\nREPEATS = {repeats!r}\n" + CHILD
     env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}  # each tree salts its own folder
     out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True,
                          cwd=tree)
@@ -98,6 +102,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--rounds", type=int, default=4, help="alternating rounds (default 4)")
     parser.add_argument("--duration", type=float, default=30.0, help="simulated seconds per run (default 30)")
     parser.add_argument("--law", default="skyhook-adaptive", help="the law (default skyhook-adaptive)")
+    parser.add_argument("--repeats", type=int, default=3, help="timed runs a process, the best kept (default 3)")
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory(prefix="ab-sim-") as tmp:
         other = export(args.rev, pathlib.Path(tmp) / "a")
@@ -109,20 +114,32 @@ def main(argv: list[str] | None = None) -> int:
                                                   capture_output=True, text=True, check=True).stdout.strip() + ")"
         sides = {f"{args.rev} ({short(args.rev)})": other, head_name: head}
         rows: dict[str, list[dict[str, float]]] = {name: [] for name in sides}
-        print(f"{args.law}, 20 km/h, road D, {args.duration:g} s runs; x real time on CPU time, best of 3 a process")
-        print(f"{'round':>5s}  {'side':32s} {'whole run':>10s} {'closed loop':>12s}")
+        print(f"{args.law}, 20 km/h, road D, {args.duration:g} s runs; x real time, best of {args.repeats} a "
+              f"process on CPU time (process_time) and on the wall clock (perf_counter)")
+        print(f"load average at the start: {_load()}")
+        print(f"{'round':>5s}  {'side':32s} " + " ".join(f"{h:>10s}" for _, h in COLUMNS))
         for i in range(args.rounds):
             for name, tree in sides.items():
-                r = measure(tree, args.duration, args.law)
+                r = measure(tree, args.duration, args.law, args.repeats)
                 rows[name].append(r)
-                print(f"{i + 1:5d}  {name:32s} {r['run_x']:10.0f} {r['loop_x']:12.0f}", flush=True)
-    best = {name: {k: max(r[k] for r in rs) for k in ("run_x", "loop_x")} for name, rs in rows.items()}
+                print(f"{i + 1:5d}  {name:32s} " + " ".join(f"{r[k]:10.0f}" for k, _ in COLUMNS), flush=True)
+    best = {name: {k: max(r[k] for r in rs) for k, _ in COLUMNS} for name, rs in rows.items()}
     (a_name, a), (b_name, b) = best.items()
-    print(f"{'best':>5s}  {a_name:32s} {a['run_x']:10.0f} {a['loop_x']:12.0f}")
-    print(f"{'best':>5s}  {b_name:32s} {b['run_x']:10.0f} {b['loop_x']:12.0f}")
+    print(f"{'best':>5s}  {a_name:32s} " + " ".join(f"{a[k]:10.0f}" for k, _ in COLUMNS))
+    print(f"{'best':>5s}  {b_name:32s} " + " ".join(f"{b[k]:10.0f}" for k, _ in COLUMNS))
     label = f"{args.head or 'this'} / {args.rev}"
-    print(f"{'ratio':>5s}  {label:32s} {b['run_x'] / a['run_x']:10.2f} {b['loop_x'] / a['loop_x']:12.2f}")
+    print(f"{'ratio':>5s}  {label:32s} " + " ".join(f"{b[k] / a[k]:10.2f}" for k, _ in COLUMNS))
+    print(f"load average at the end: {_load()}")
     return 0
+
+
+# (result key, header): x real time of the whole run and of the closed loop alone, CPU and wall.
+COLUMNS = (("run_x", "run CPU"), ("run_wall_x", "run wall"), ("loop_x", "loop CPU"), ("loop_wall_x", "loop wall"))
+
+
+def _load() -> str:
+    one, five, fifteen = os.getloadavg()
+    return f"{one:.2f} {five:.2f} {fifteen:.2f} (1, 5, 15 min; {os.cpu_count()} cores)"
 
 
 if __name__ == "__main__":
