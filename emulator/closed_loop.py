@@ -23,8 +23,9 @@ def closed_loop(n_samples: int, ctrl_params: np.ndarray, x: np.ndarray, p: np.nd
                 stepper_params: np.ndarray, stepper_state: np.ndarray, sensor_params: np.ndarray,
                 errors: np.ndarray, trace: np.ndarray) -> None:
     """One run of ``n_samples`` sample sets from the states ``x``, ``stepper_state`` (advanced in place);
-    row n of ``trace`` (n_samples, N_T) is sample set n. The scratch arrays are made here, the loop is
-    ``_run`` (a kernel: no allocation, no reference counting)."""
+    row n of ``trace`` (n_samples, N_T) is sample set n, every column written (``trace`` may come from
+    ``np.empty``). The scratch arrays are made here, the loop is ``_run`` (a kernel: no allocation, no
+    reference counting)."""
     inputs = np.zeros((L.N_CORNERS, L.N_IN))
     state = np.zeros((L.N_CORNERS, L.N_STATE))
     out = np.zeros((L.N_CORNERS, L.N_OUT))

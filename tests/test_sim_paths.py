@@ -125,3 +125,12 @@ def test_recorded_metrics_refuse_what_ride_metrics_refuses() -> None:
         m.recorded_metrics(trace, 500.0, np.zeros(4), False)
     with pytest.raises(ValueError, match="shape"):
         m.recorded_metrics(trace[:, :10], 500.0, np.full(4, 3000.0), False)
+
+
+def test_closed_loop_writes_every_trace_column() -> None:
+    """simulate hands closed_loop an np.empty trace: every number of it must be written."""
+    run = prepare_run("affosmc", 20.0, Scenario(duration_s=1.0), P.load_vehicle())
+    trace = np.full((run.n_samples, N_T), np.nan)
+    closed_loop(run.n_samples, run.ctrl, run.x, run.p, run.road, run.stepper_params, run.stepper_state,
+                run.sensor_params, run.errors, trace)
+    assert not np.isnan(trace).any()

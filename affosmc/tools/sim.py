@@ -95,7 +95,7 @@ def simulate(controller: str, speed_kmh: float, scenario: Scenario,
              memo: dict[Any, np.ndarray] | None = None) -> tuple[dict[str, Any], RunTrace]:
     """One run: the metrics row and the recorded trace (``memo`` as for ``prepare_run``)."""
     run = prepare_run(controller, speed_kmh, scenario, vehicle if vehicle is not None else P.load_vehicle(), memo)
-    trace = np.zeros((run.n_samples, N_T))
+    trace = np.empty((run.n_samples, N_T))  # closed_loop writes every column of every row
     closed_loop(run.n_samples, run.ctrl, run.x, run.p, run.road, run.stepper_params, run.stepper_state,
                 run.sensor_params, run.errors, trace)
     return finish_run(run, trace, controller, speed_kmh, scenario)
