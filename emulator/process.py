@@ -21,8 +21,11 @@ does from the plant side:
 from __future__ import annotations
 
 import argparse
+import heapq
+import itertools
 import logging
 import math
+import os
 import pathlib
 import signal
 import socket
@@ -55,6 +58,9 @@ LOG = logging.getLogger(__name__)
 
 PERIOD_S = SENSOR_PERIOD_S  # one tick = one sensor sample set (2 ms)
 BUSY_WAIT_S = 0.0002  # the last 200 us before a deadline are busy-waited
+# Upper edges of the tick lateness histogram in the summary (ms); the last bin is open.
+LATENESS_BINS_MS = (0.5, 1.0, 2.0, 5.0, 10.0, 20.0, 50.0)
+WORST_STALLS = 16  # the latest stalls kept in the summary, with what the scheduler says of them
 
 
 @dataclass
@@ -324,6 +330,68 @@ class Pacing:
         return late
 
 
+class SchedProbe:
+    """Where a late tick's time went, from the kernel's per-thread ``schedstat``.
+
+    ``/proc/thread-self/schedstat`` holds the thread's time on a CPU and its time runnable but
+    waiting for one (ns). ``sample()`` reads it once a tick (one ``pread``, under a microsecond,
+    unparsed); ``explain()`` gives, for the interval since the previous sample, how long the
+    thread ran and how long it waited to run. A stall with no wait is outside this guest's
+    scheduler (a timer that fired late, a virtual CPU not running); one spent waiting is
+    contention for a CPU (another real-time task, real-time throttling). No ``/proc``: zeros.
+    """
+
+    def __init__(self, path: str = "/proc/thread-self/schedstat") -> None:
+        try:
+            self._fd: int | None = os.open(path, os.O_RDONLY)
+        except OSError:
+            self._fd = None
+        self._prev = self._now = b""
+
+    def sample(self) -> None:
+        if self._fd is not None:
+            self._prev, self._now = self._now, os.pread(self._fd, 128, 0)
+
+    def explain(self) -> tuple[float, float]:
+        """(ran_s, queued_s) between the last two samples."""
+        try:
+            a, b = self._prev.split(), self._now.split()
+            return (int(b[0]) - int(a[0])) * 1e-9, (int(b[1]) - int(a[1])) * 1e-9
+        except (IndexError, ValueError):
+            return 0.0, 0.0
+
+    def close(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)
+            self._fd = None
+
+
+@dataclass(order=True)
+class Stall:
+    """A stall: the first late tick after one on time (the ticks after it catch up), and what the
+    scheduler says of the interval before it. The sensor stream had a gap of ``late_s`` + one period,
+    ending at ``wall_time_s``."""
+
+    late_s: float
+    tick: int = 0
+    wall_time_s: float = 0.0  # time.time() when the late tick ran (to line up with the bus log)
+    ran_s: float = 0.0  # s on a CPU since the previous tick started
+    queued_s: float = 0.0  # s runnable, waiting for a CPU, since the previous tick started
+
+    def json(self) -> dict[str, Any]:
+        return {"tick": self.tick, "wall_time_s": round(self.wall_time_s, 4), "late_ms": round(self.late_s * 1e3, 3),
+                "ran_ms": round(self.ran_s * 1e3, 3), "queued_ms": round(self.queued_s * 1e3, 3)}
+
+
+def lateness_histogram(lateness_s: np.ndarray) -> dict[str, int]:
+    """Ticks per lateness bin (``LATENESS_BINS_MS``), keyed ``"<0.5"``, ``"0.5-1"`` ... ``">=50"`` (ms)."""
+    ms = np.asarray(lateness_s) * 1e3
+    edges = LATENESS_BINS_MS
+    counts = np.histogram(ms, bins=(-np.inf, *edges, np.inf))[0]
+    keys = [f"<{edges[0]:g}", *(f"{lo:g}-{hi:g}" for lo, hi in itertools.pairwise(edges)), f">={edges[-1]:g}"]
+    return {k: int(c) for k, c in zip(keys, counts, strict=True)}
+
+
 class Emulator:
     """The process: bus, pacing and the core; ``run()`` plays the scenario once."""
 
@@ -340,6 +408,7 @@ class Emulator:
         self.waited_s = 0.0
         self.started = False
         self.lateness_s = np.zeros(self.core.n_samples)  # per scenario tick, s after its deadline
+        self.stalls: list[Stall] = []  # the WORST_STALLS latest stalls of the scenario (a min-heap)
 
     def clock(self) -> float:
         """Plant time's clock: monotonic, slowed down by ``time_scale``."""
@@ -399,6 +468,10 @@ class Emulator:
     def run(self) -> None:
         core = self.core
         core.warm_up()
+        # Real-time from here on, not before: building the scenario and loading (or, on a cold
+        # cache, compiling) the kernels is seconds of CPU, and at a real-time priority that would
+        # hold a core from every ordinary task and the other real-time ones of equal priority.
+        realtime.set_fifo(self.settings.get("realtime", {}).get("sched_fifo_priority", 0))
         # Before the first frame: a full collection takes tens of milliseconds, and between the
         # pre-roll and tick 0 it was a sensor gap that tripped the controller's timeout. A tick
         # allocates no cycles: no collector pauses while the clock runs.
@@ -409,17 +482,39 @@ class Emulator:
             LOG.info("running: road %s at %g km/h for %g s (%d ticks of %g ms)", core.scenario.road,
                      core.scenario.speeds_kmh[0], core.scenario.duration_s, core.n_samples, PERIOD_S * 1e3)
             self.started = True
-            for n in range(core.n_samples):
-                if self.stop_requested:
-                    break
-                self.lateness_s[n] = self.pacing.wait_until(t0 + n * PERIOD_S, self.clock)
-                self.send(core.tick(n, drain(self.bus)))
+            probe = SchedProbe()
+            tolerance = self.pacing.tolerance_s
+            on_time = True
+            try:
+                for n in range(core.n_samples):
+                    if self.stop_requested:
+                        break
+                    late = self.lateness_s[n] = self.pacing.wait_until(t0 + n * PERIOD_S, self.clock)
+                    probe.sample()
+                    if late > tolerance and on_time:
+                        self._stall(n, late, probe)
+                    on_time = late <= tolerance
+                    self.send(core.tick(n, drain(self.bus)))
+            finally:
+                probe.close()
 
-    def _lateness_percentiles(self) -> dict[str, float]:
+    def _stall(self, n: int, late_s: float, probe: SchedProbe) -> None:
+        if len(self.stalls) == WORST_STALLS and late_s <= self.stalls[0].late_s:
+            return
+        ran, queued = probe.explain()
+        entry = Stall(late_s, n, time.time(), ran, queued)
+        if len(self.stalls) < WORST_STALLS:
+            heapq.heappush(self.stalls, entry)
+        else:
+            heapq.heapreplace(self.stalls, entry)
+
+    def _lateness_percentiles(self) -> dict[str, Any]:
         done = self.lateness_s[:self.core.ticks_done]
         if done.size == 0:
             return {}
-        return {"lateness_p50_s": float(np.percentile(done, 50)), "lateness_p99_s": float(np.percentile(done, 99))}
+        return {"lateness_p50_s": float(np.percentile(done, 50)), "lateness_p99_s": float(np.percentile(done, 99)),
+                "lateness_histogram_ms": lateness_histogram(done),
+                "stalls": [t.json() for t in sorted(self.stalls, reverse=True)]}
 
     def summary(self) -> dict[str, Any]:
         out = self.core.summary()
@@ -483,7 +578,6 @@ def open_bus(bus_cfg: dict[str, Any]) -> Any:
 
 def run_emulator(settings: dict[str, Any], bus: Any) -> dict[str, Any]:
     """Play the scenario on ``bus`` (SIGTERM/SIGINT stop it early); the summary."""
-    realtime.set_fifo(settings["realtime"]["sched_fifo_priority"])
     emu = Emulator(settings, bus)
     previous = {s: signal.signal(s, emu.request_stop) for s in (signal.SIGTERM, signal.SIGINT)}
     try:
@@ -542,5 +636,5 @@ if __name__ == "__main__":
     sys.exit(main())
 
 
-__all__ = ["Counts", "Emulator", "EmulatorCore", "Fault", "Pacing", "add_arguments",
-           "run", "run_emulator", "write_trace"]
+__all__ = ["Counts", "Emulator", "EmulatorCore", "Fault", "Pacing", "SchedProbe", "Stall", "add_arguments",
+           "lateness_histogram", "run", "run_emulator", "write_trace"]

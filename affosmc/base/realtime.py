@@ -65,6 +65,26 @@ def fifo_while(priority: int) -> Iterator[bool]:
                 os.sched_setscheduler(0, *before)
 
 
+@contextlib.contextmanager
+def ordinary_while() -> Iterator[None]:
+    """Normal scheduling (SCHED_OTHER) for the calling thread inside, as it was afterwards.
+
+    For starting a process from a real-time thread: a child inherits its parent thread's policy,
+    and a real-time start-up (imports, kernels loaded or compiled) holds a core from everything else.
+    """
+    before = os.sched_getscheduler(0), os.sched_getparam(0)
+    changed = before[0] != os.SCHED_OTHER
+    if changed:
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    try:
+        yield
+    finally:
+        if changed:
+            with contextlib.suppress(OSError):
+                os.sched_setscheduler(0, *before)
+
+
 def set_affinity(cpus: Iterable[int] | None) -> bool:
     """Run on ``cpus`` only (None or empty: leave it); False, with a warning, when refused."""
     wanted = sorted(set(cpus or ()))

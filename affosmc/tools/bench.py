@@ -18,8 +18,10 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import os
 import resource
+import shutil
 import subprocess
 import sys
 import time
@@ -35,6 +37,7 @@ from affosmc.base import realtime
 from affosmc.base.config import ConfigError
 from affosmc.base.exits import EX_CONFIG, EX_FAIL, EX_OK, EX_UNAVAILABLE, EX_USAGE
 from affosmc.base.laws import BOUNDS, CONTROLLERS, HAS_REFERENCE, ONLINE, PASSIVE, REFERENCE
+from affosmc.daemon.supervision import SupervisionConfig
 from affosmc.dbc import registry
 from affosmc.emulator.scenario import Scenario
 from affosmc.emulator.settings import parse_fault, parse_fault_option
@@ -78,6 +81,9 @@ class RunResult:
     sim_heave_rms_mps2: float | None = None
     trace: Any = None
     cpu_s: dict[str, float] = field(default_factory=dict)  # CPU s of each process over its life; "wall" s
+    time_scale: float = 1.0  # wall s per scenario s of this run
+    rig_stall: dict[str, Any] | None = None  # the emulator's own stall that explains every fail-safe command
+    repeated: RunResult | None = None  # the run this one repeats, disturbed by a stall of the emulator
 
     @property
     def log(self) -> Path:
@@ -98,6 +104,9 @@ class RunResult:
             "heave_ratio": self.heave_ratio, "exit_codes": self.exit_codes,
             "rejected": self.daemon_stats.get("rejected"),
             "commands": self.emulator_summary.get("commands"),
+            "time_scale": self.time_scale, "rig_stall": self.rig_stall,
+            "emulator_lateness_histogram_ms": self.emulator_summary.get("lateness_histogram_ms"),
+            "repeats": self.repeated.json() if self.repeated is not None else None,
         }
 
 
@@ -152,7 +161,9 @@ def _write_yaml(path: Path, data: dict[str, Any]) -> Path:
 
 
 def _spawn(subcommand: str, config: Path, log_path: Path) -> subprocess.Popen[bytes]:
-    with open(log_path, "wb") as err:
+    """``python -m affosmc SUBCOMMAND``, started at normal scheduling (each process makes itself
+    real-time once it has started up, never its imports and kernel loading)."""
+    with open(log_path, "wb") as err, realtime.ordinary_while():
         return subprocess.Popen([sys.executable, "-m", "affosmc", subcommand, "--config", str(config)],
                                 stdin=subprocess.DEVNULL, stdout=err, stderr=subprocess.STDOUT)
 
@@ -229,7 +240,7 @@ def bench_run(transport: Transport, controller: str, speed_kmh: float, scenario:
     """
     directory = out_dir / run_name(controller, speed_kmh)
     directory.mkdir(parents=True, exist_ok=True)
-    result = RunResult(controller, speed_kmh, directory, transport.kind)
+    result = RunResult(controller, speed_kmh, directory, transport.kind, time_scale=time_scale)
     stats_file = directory / "daemon-stats.json"
     trace_file = directory / "emulator-trace.npz"
     for stale in (stats_file, trace_file):
@@ -242,7 +253,9 @@ def bench_run(transport: Transport, controller: str, speed_kmh: float, scenario:
     label = "remote0" if transport.kind == REMOTE else str(transport.bus_config["channel"])
     daemon: subprocess.Popen[bytes] | None = None
     emulator: subprocess.Popen[bytes] | None = None
-    with Recorder(transport.bus_config, result.log, channel=label) as recorder:
+    with realtime.fifo_while(RECORDER_FIFO_PRIORITY):  # the recorder's thread inherits it, this one not after
+        recorder = Recorder(transport.bus_config, result.log, channel=label)
+    with recorder:
         try:
             t_start = time.monotonic()
             daemon = _spawn("daemon", d_cfg, directory / "daemon.log")
@@ -294,6 +307,56 @@ def _evaluate(result: RunResult, stats_file: Path, trace_file: Path, scenario: S
     sensors = result.analysis.series[registry.SENSOR_ACCEL].t_s
     end = min(start + scenario.duration_s * time_scale, float(sensors[-1]) if sensors.size else start)
     result.loop["failsafe_commands_in_scenario"] = failsafe_commands(result.analysis, start, end)
+    result.loop["emulator_max_lateness_ms"] = 1e3 * float(result.emulator_summary.get("max_lateness_s") or 0.0)
+    timeout_s = sensor_timeout_s(result.transport)
+    result.rig_stall = rig_stall(result.analysis, result.emulator_summary.get("stalls") or [], start, end,
+                                 timeout_s, time_scale)
+
+
+def sensor_timeout_s(transport_kind: str) -> float:
+    """The bench's daemon's sensor timeout on ``transport_kind`` (scenario s): (periods + 0.5) sample periods."""
+    periods = REMOTE_SENSOR_TIMEOUT_PERIODS if transport_kind == REMOTE else SupervisionConfig().sensor_timeout_periods
+    return (periods + 0.5) * registry.spec(registry.SENSOR_ACCEL).cycle_time_s
+
+
+# After a sensor gap the daemon sends fail-safe commands until the streams are valid again: its
+# state machines need recover_good_samples sample sets (50 ms by default); scenario s, with margin.
+RECOVERY_S = 2 * SupervisionConfig().recover_good_samples * registry.spec(registry.SENSOR_ACCEL).cycle_time_s
+
+
+def rig_stall(analysis: LogAnalysis, stalls: Sequence[dict[str, Any]], start_s: float, end_s: float,
+              timeout_s: float, time_scale: float = 1.0) -> dict[str, Any] | None:
+    """The emulator's own stall when it explains every fail-safe command of the scenario, else None.
+
+    ``stalls``: the emulator's summary ``stalls`` (its first late tick after one on time, with its
+    wall time). A stall whose sensor gap (lateness + one period) reached the daemon's sensor
+    timeout explains the fail-safe commands from the gap's start to ``RECOVERY_S`` after its end:
+    the sensors did stop, because the plant's own process did not run, so the daemon did right.
+    A fail-safe command outside every such window is the daemon's (or the bus's) and is not explained.
+    """
+    period = registry.spec(registry.SENSOR_ACCEL).cycle_time_s
+    cmd = analysis.series[registry.DAMPER_COMMAND]
+    col = registry.spec(registry.DAMPER_COMMAND).signals.index(registry.mode_signal(registry.DAMPER_COMMAND))
+    inside = (cmd.t_s >= start_s) & (cmd.t_s <= end_s) & (cmd.values[:, col] == int(registry.ControllerMode.FAILSAFE))
+    t_fs = cmd.t_s[inside]
+    if t_fs.size == 0:
+        return None
+    explained = np.zeros(t_fs.size, dtype=bool)
+    worst: dict[str, Any] | None = None
+    for s in stalls:
+        gap_s = float(s["late_ms"]) * 1e-3 + period
+        if gap_s < timeout_s:
+            continue
+        end_wall = float(s["wall_time_s"])
+        hit = (t_fs >= end_wall - gap_s * time_scale) & (t_fs <= end_wall + RECOVERY_S * time_scale)
+        if hit.any():
+            explained |= hit
+            if worst is None or s["late_ms"] > worst["late_ms"]:
+                worst = dict(s)
+    if worst is None or not explained.all():
+        return None
+    return {**worst, "gap_ms": round(float(worst["late_ms"]) + period * 1e3, 3),
+            "timeout_ms": round(timeout_s * 1e3, 3), "failsafe_commands": int(t_fs.size)}
 
 
 # --------------------------------------------------------------------------------------------------
@@ -345,9 +408,25 @@ def verdict(r: RunResult, faults_injected: bool) -> str:
     if ratio is None or abs(ratio - 1.0) > tolerance(r.controller):
         return f"DEVIATES{_why(r)}"
     n = r.loop.get("failsafe_commands_in_scenario") or 0
+    if n and not faults_injected and r.rig_stall is not None:
+        return (f"RIG STALL: the emulator itself stalled {r.rig_stall['late_ms']:.1f} ms (sensor gap above the "
+                f"daemon's {r.rig_stall['timeout_ms']:.0f} ms timeout); its {n} fail-safe commands follow it")
     if n and not faults_injected:
         return f"FAIL-SAFE: {n} fail-safe commands in the scenario without an injected fault"
     return "ok"
+
+
+def stall_note(r: RunResult) -> str | None:
+    """One line on a run repeated after a stall of the emulator (None when it was not)."""
+    first = r.repeated
+    if first is None or first.rig_stall is None:
+        return None
+    st = first.rig_stall
+    when = time.strftime("%H:%M:%S", time.localtime(float(st["wall_time_s"])))
+    return (f"{run_name(r.controller, r.speed_kmh)}: repeated in slow motion x{r.time_scale:g}: at {when} the "
+            f"emulator's tick {st['tick']} was {st['late_ms']:.1f} ms late (on a CPU {st['ran_ms']:.1f} ms, waiting "
+            f"for one {st['queued_ms']:.1f} ms), a sensor gap of {st['gap_ms']:.1f} ms > the daemon's "
+            f"{st['timeout_ms']:.0f} ms timeout, and the {st['failsafe_commands']} fail-safe commands were its answer")
 
 
 def consistency_lines(results: list[RunResult], faults_injected: bool = False) -> list[str]:
@@ -358,12 +437,13 @@ def consistency_lines(results: list[RunResult], faults_injected: bool = False) -
         out.append(f"{run_name(r.controller, r.speed_kmh):<24}{r.row.get('heave_rms_mps2', float('nan')):>12.4f}"
                    f"{r.sim_heave_rms_mps2 or float('nan'):>11.4f}{ratio or float('nan'):>8.4f}"
                    f"{lim:>7.0%}  {verdict(r, faults_injected)}")
+    out.extend(note for r in results if (note := stall_note(r)) is not None)
     return out
 
 
 def loop_lines(results: list[RunResult]) -> list[str]:
     out = [f"{'run':<24}{'p50 us':>8}{'p99 us':>8}{'max us':>8}{'jitter p99':>11}{'missed':>7}{'lost':>6}"
-           f"{'rejected':>9}{'bus %':>7}{'failsafe':>9}"]
+           f"{'rejected':>9}{'bus %':>7}{'failsafe':>9}{'emu late ms':>12}{'x':>4}"]
     for r in results:
         lp = r.loop
         rejected = sum((r.daemon_stats.get("rejected") or {}).values())
@@ -372,7 +452,8 @@ def loop_lines(results: list[RunResult]) -> list[str]:
                    f"{lp.get('latency_p99_us') or 0:>8.0f}{lp.get('latency_max_us') or 0:>8.0f}"
                    f"{lp.get('period_jitter_p99_us') or 0:>11.0f}{lp.get('samples_missed') or 0:>7}"
                    f"{lp.get('frames_lost') or 0:>6}{rejected:>9}{load or 0:>7.2f}"
-                   f"{lp.get('failsafe_commands_in_scenario') or 0:>9}")
+                   f"{lp.get('failsafe_commands_in_scenario') or 0:>9}"
+                   f"{lp.get('emulator_max_lateness_ms') or 0:>12.1f}{r.time_scale:>4g}")
     return out
 
 
@@ -517,18 +598,55 @@ def _bench_runs(transport: Transport, plan: _Plan) -> list[RunResult]:
                         (scenario.duration_s + PRE_ROLL_S) * plan.time_scale + RUN_OVERHEAD_S)
     results: list[RunResult] = []
     try:
-        with transport, realtime.fifo_while(RECORDER_FIFO_PRIORITY):  # the recorder threads inherit it
+        with transport:
             if transport.server is not None:
                 realtime.set_process_fifo(transport.server.pid, HUB_FIFO_PRIORITY)
             for speed in scenario.speeds_kmh:
                 for controller in plan.controllers:
                     print(progress.start(run_name(controller, speed), scenario.duration_s), file=sys.stderr)
-                    results.append(bench_run(transport, controller, speed, scenario, plan.out_dir, plan.faults,
-                                             time_scale=plan.time_scale))
+                    r = bench_run(transport, controller, speed, scenario, plan.out_dir, plan.faults,
+                                  time_scale=plan.time_scale)
+                    if r.rig_stall is not None and not plan.faults:
+                        r = _repeat_after_stall(transport, r, scenario, plan)
+                    results.append(r)
                     progress.done()
     except BenchError as exc:
         raise _RefusedError(EX_FAIL, str(exc)) from exc
     return results
+
+
+MAX_STALL_TIME_SCALE = 10.0  # slow motion of a run repeated after a stall of the emulator, at most
+
+
+def stall_time_scale(stall: dict[str, Any], time_scale: float) -> float:
+    """Slow motion for a repeat: the stall's sensor gap, had it been wall time, twice inside the timeout."""
+    wanted = math.ceil(2.0 * float(stall["gap_ms"]) * time_scale / float(stall["timeout_ms"]))
+    return float(min(MAX_STALL_TIME_SCALE * time_scale, max(2.0 * time_scale, wanted)))
+
+
+def _repeat_after_stall(transport: Transport, first: RunResult, scenario: Scenario, plan: _Plan) -> RunResult:
+    """The run again, in slow motion, after the emulator's own stall explained its fail-safe commands.
+
+    The machine stalled the plant (every process on it, the emulator first among them): the margin
+    it left is measured by that stall, and the repeat's time scale keeps twice that margin. The
+    first run stays in the results (``repeated``, the JSON) and its stall is printed beside the table.
+    """
+    st = first.rig_stall or {}
+    scale = stall_time_scale(st, first.time_scale)
+    name = run_name(first.controller, first.speed_kmh)
+    print(f"affosmc bench: {name}: the emulator itself was {st.get('late_ms', 0):.1f} ms late (a sensor gap above "
+          f"the daemon's {st.get('timeout_ms', 0):.0f} ms timeout; {st.get('failsafe_commands', 0)} fail-safe "
+          f"commands followed it): the machine stalled the plant, not the daemon; repeating in slow motion "
+          f"x{scale:g}", file=sys.stderr)
+    first_dir = first.directory.with_name(first.directory.name + "-stalled")
+    if first_dir.exists():
+        shutil.rmtree(first_dir)
+    first.directory.rename(first_dir)
+    first.directory = first_dir
+    again = bench_run(transport, first.controller, first.speed_kmh, scenario, plan.out_dir, plan.faults,
+                      time_scale=scale)
+    again.repeated = first
+    return again
 
 
 def _beside_the_simulator(results: list[RunResult],

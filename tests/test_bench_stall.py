@@ -1,0 +1,127 @@
+"""A stall of the emulator itself: measured by the emulator, told apart from the daemon's fail-safe by the bench."""
+
+from __future__ import annotations
+
+import os
+import time
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import pytest
+
+from affosmc.dbc import registry
+from affosmc.emulator import process as E
+from affosmc.tools import bench
+from affosmc.tools.inspect import Series
+from affosmc.tools.transport import REMOTE, SOCKETCAN
+
+FAILSAFE = int(registry.ControllerMode.FAILSAFE)
+RUNNING = int(registry.ControllerMode.SKYHOOK_ADAPTIVE)
+PERIOD_S = registry.spec(registry.SENSOR_ACCEL).cycle_time_s
+
+
+def _analysis(t_s: np.ndarray, modes: np.ndarray) -> Any:
+    """A log analysis with DamperCommands at ``t_s`` in ``modes`` (the fields rig_stall reads)."""
+    signals = registry.spec(registry.DAMPER_COMMAND).signals
+    values = np.zeros((t_s.size, len(signals)))
+    values[:, signals.index(registry.mode_signal(registry.DAMPER_COMMAND))] = modes
+    return SimpleNamespace(series={registry.DAMPER_COMMAND: Series(t_s, np.zeros(t_s.size, dtype=int), values)})
+
+
+def _commands(failsafe_from_s: float, failsafe_to_s: float, t0_s: float = 1000.0, span_s: float = 2.0) -> Any:
+    t = t0_s + np.arange(0.0, span_s, 0.004)
+    modes = np.where((t >= failsafe_from_s) & (t <= failsafe_to_s), FAILSAFE, RUNNING)
+    return _analysis(t, modes)
+
+
+def test_the_sensor_timeout_is_the_bench_daemons() -> None:
+    assert bench.sensor_timeout_s(REMOTE) == pytest.approx(10.5 * PERIOD_S)  # REMOTE_SENSOR_TIMEOUT_PERIODS
+    assert bench.sensor_timeout_s(SOCKETCAN) == pytest.approx(3.5 * PERIOD_S)  # the daemon's default
+
+
+def test_a_stall_of_the_emulator_explains_the_failsafe_commands_that_follow_it() -> None:
+    timeout = bench.sensor_timeout_s(REMOTE)
+    # the emulator's tick ran 40 ms late at t = 1001.0 (wall); the daemon timed out and recovered after it
+    log = _commands(1001.0 - 0.040 + timeout, 1001.0 + 0.05)
+    stall = {"tick": 500, "wall_time_s": 1001.0, "late_ms": 40.0, "ran_ms": 0.5, "queued_ms": 39.0}
+    found = bench.rig_stall(log, [stall], 1000.0, 1002.0, timeout)
+    assert found is not None and found["late_ms"] == 40.0 and found["failsafe_commands"] > 0
+    assert found["gap_ms"] == pytest.approx(40.0 + PERIOD_S * 1e3)
+
+
+def test_failsafe_commands_without_a_long_enough_stall_are_the_daemons() -> None:
+    timeout = bench.sensor_timeout_s(REMOTE)
+    log = _commands(1001.0, 1001.06)
+    short = {"tick": 500, "wall_time_s": 1001.05, "late_ms": 1e3 * timeout / 2, "ran_ms": 0.1, "queued_ms": 0.0}
+    assert bench.rig_stall(log, [short], 1000.0, 1002.0, timeout) is None  # the gap stayed inside the timeout
+    elsewhere = {"tick": 100, "wall_time_s": 1000.3, "late_ms": 40.0, "ran_ms": 0.1, "queued_ms": 0.0}
+    assert bench.rig_stall(log, [elsewhere], 1000.0, 1002.0, timeout) is None  # a stall, but not before these
+    assert bench.rig_stall(log, [], 1000.0, 1002.0, timeout) is None
+
+
+def test_one_unexplained_failsafe_command_makes_the_run_the_daemons() -> None:
+    timeout = bench.sensor_timeout_s(REMOTE)
+    t = 1000.0 + np.arange(0.0, 2.0, 0.004)
+    modes = np.where(((t >= 1000.99) & (t <= 1001.05)) | ((t >= 1001.5) & (t < 1001.504)), FAILSAFE, RUNNING)
+    stall = {"tick": 500, "wall_time_s": 1001.0, "late_ms": 40.0, "ran_ms": 0.5, "queued_ms": 0.0}
+    assert bench.rig_stall(_analysis(t, modes), [stall], 1000.0, 1002.0, timeout) is None
+
+
+def test_slow_motion_scales_the_window_and_the_repeat_keeps_twice_the_margin() -> None:
+    timeout = bench.sensor_timeout_s(REMOTE)
+    # x3 slow motion: a 40 ms scenario-time stall is a 120 ms wall gap before the late tick
+    log = _commands(1001.0 - 0.120 + 3 * timeout, 1001.0 + 0.15)
+    stall = {"tick": 500, "wall_time_s": 1001.0, "late_ms": 40.0, "ran_ms": 0.5, "queued_ms": 0.0}
+    found = bench.rig_stall(log, [stall], 1000.0, 1002.0, timeout, time_scale=3.0)
+    assert found is not None
+    assert bench.rig_stall(log, [stall], 1000.0, 1002.0, timeout, time_scale=1.0) is None
+    # 42 ms gap against 21 ms: x4 at least; never less than x2, never more than MAX_STALL_TIME_SCALE
+    assert bench.stall_time_scale({"gap_ms": 42.0, "timeout_ms": 21.0}, 1.0) == 4.0
+    assert bench.stall_time_scale({"gap_ms": 22.0, "timeout_ms": 21.0}, 1.0) == 3.0
+    assert bench.stall_time_scale({"gap_ms": 12.0, "timeout_ms": 21.0}, 1.0) == 2.0
+    assert bench.stall_time_scale({"gap_ms": 500.0, "timeout_ms": 21.0}, 1.0) == bench.MAX_STALL_TIME_SCALE
+
+
+def test_the_verdict_names_a_stall_of_the_emulator_and_is_not_ok() -> None:
+    r = bench.RunResult("skyhook-adaptive", 10.0, bench.Path("."), REMOTE)
+    r.row = {"heave_rms_mps2": 1.0}
+    r.sim_heave_rms_mps2 = 1.0
+    r.loop = {"failsafe_commands_in_scenario": 14}
+    assert bench.verdict(r, False).startswith("FAIL-SAFE")
+    r.rig_stall = {"late_ms": 30.0, "timeout_ms": 21.0, "gap_ms": 32.0, "tick": 9, "wall_time_s": time.time(),
+                   "ran_ms": 1.0, "queued_ms": 20.0, "failsafe_commands": 14}
+    assert bench.verdict(r, False).startswith("RIG STALL")
+    again = bench.RunResult("skyhook-adaptive", 10.0, bench.Path("."), REMOTE, time_scale=4.0, repeated=r)
+    note = bench.stall_note(again)
+    assert note is not None and "x4" in note and "30.0 ms late" in note
+    assert bench.stall_note(r) is None
+
+
+def test_lateness_histogram_bins() -> None:
+    h = E.lateness_histogram(np.array([0.0001, 0.0007, 0.003, 0.03, 0.1, 0.0005]))
+    assert h == {"<0.5": 1, "0.5-1": 2, "1-2": 0, "2-5": 1, "5-10": 0, "10-20": 0, "20-50": 1, ">=50": 1}
+    assert sum(h.values()) == 6
+
+
+@pytest.mark.skipif(not os.path.exists("/proc/thread-self/schedstat"), reason="no per-thread schedstat here")
+def test_the_sched_probe_sees_time_on_a_cpu() -> None:
+    probe = E.SchedProbe()
+    try:
+        probe.sample()
+        end = time.perf_counter() + 0.02
+        while time.perf_counter() < end:
+            pass
+        probe.sample()
+        ran, queued = probe.explain()
+    finally:
+        probe.close()
+    assert 0.015 <= ran + queued <= 1.0 and ran > 0.0 and queued >= 0.0
+
+
+def test_the_sched_probe_without_proc_gives_zeros(tmp_path: Any) -> None:
+    probe = E.SchedProbe(str(tmp_path / "missing"))
+    probe.sample()
+    probe.sample()
+    assert probe.explain() == (0.0, 0.0)
+    probe.close()
