@@ -11,11 +11,21 @@ One ``affosmc bench`` run of the daemon's default law (default 60 s, ``--duratio
 
 Run: ``.venv/bin/python benchmarks/bench_loop.py [--duration S] [--out DIR]``. Prints figures and
 targets side by side; not a test (timing figures on a shared machine vary).
+
+``--bus-free [--compare REV] [--rounds N] [--sets N]``: only the daemon core's bus-free cost per
+sample set, as the daemon runs it (heap frozen, no collector, at the daemon's bench SCHED_FIFO
+priority where permitted): p50/p99/p99.9/max of wall and of thread CPU time per set. With
+``--compare REV`` (a commit, ``main``) each round runs one fresh process on REV's sources (``git
+archive``) and one on this checkout's, alternately, with the same harness: both in one run, with
+the load average before each.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -23,6 +33,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import bench_codec
+import numpy as np
 
 from affosmc.base.laws import DEFAULT_LAW, ONLINE
 from affosmc.emulator.scenario import Scenario
@@ -30,6 +41,8 @@ from affosmc.tools import bench
 from affosmc.tools.transport import select_transport
 
 TARGET_P99_US = 300.0  # daemon processing latency p99
+TARGET_BUS_FREE_P99_US = 100.0  # the daemon's own code per sample set, bus-free (issue 10)
+ROOT = Path(__file__).resolve().parent.parent
 TARGET_MISSED = 0  # sample sets missed
 TARGET_CODEC_SPEEDUP = 5.0  # codec vs cantools + E2E
 
@@ -39,39 +52,137 @@ def _line(name: str, value: str, target: str, ok: bool | None) -> str:
     return f"{name:<42}{value:>16}  {target:<14}{verdict}"
 
 
-def core_processing_us(n_sets: int = 10_000) -> tuple[float, float, float]:
-    """Bus-free: DaemonCore.process (the daemon's core) on the frame that completes a sample set, p50/p99/max (us).
+def core_per_set(n_sets: int = 20_000, as_daemon: bool = True, fifo_priority: int = 8) -> dict[str, float]:
+    """Bus-free: ``DaemonCore.process`` (the daemon's core: supervision, firmware step, encoding) on the
+    frame that completes a sample set, p50/p99/p99.9/max of wall and of thread CPU time (us).
 
-    What the daemon's own code costs per sample set (supervision, firmware step, encoding),
-    without the transport's send, on the same machine as the bench.
+    What the daemon's own code costs per sample set, without the transport, on the same machine as
+    the bench. The frames are made beforehand (not timed); every frame goes through the core, the
+    one that completes a set is timed. ``as_daemon``: as the daemon runs it, heap frozen and
+    collector off (``realtime.gc_freeze``, its default) at SCHED_FIFO ``fifo_priority`` (the bench's
+    daemon priority) where permitted; else plain (collector on, normal scheduling).
     """
     import time
 
     import can
     import numpy as np
 
+    from affosmc.base import realtime
     from affosmc.daemon.loop import core_from_settings
     from affosmc.daemon.settings import parse_settings
     from affosmc.dbc import registry
     from affosmc.dbc.codec import FrameCodec
 
     ctl = core_from_settings(parse_settings({"bus": {"interface": "virtual", "channel": "bench"}}))
+    ctl.warm_up()
     acc, stroke = FrameCodec(registry.SENSOR_ACCEL), FrameCodec(registry.SENSOR_STROKE)
     rng = np.random.default_rng(0)
-    times = np.empty(n_sets)
-    for n in range(n_sets + 500):
+    warm = 500
+    frames = []
+    for n in range(n_sets + warm):
         t = n * acc.cycle_time_s
-        a = can.Message(arbitration_id=acc.frame_id, data=acc.encode(rng.normal(0, 1, 4), n), timestamp=t,
-                        is_extended_id=False)
-        s = can.Message(arbitration_id=stroke.frame_id, data=stroke.encode(rng.normal(0, 0.005, 4), n),
-                        timestamp=t, is_extended_id=False)
-        ctl.process(t, a)
-        t0 = time.perf_counter()
-        ctl.process(t, s)
-        if n >= 500:  # after warm-up
-            times[n - 500] = time.perf_counter() - t0
-    us = times * 1e6
-    return float(np.percentile(us, 50)), float(np.percentile(us, 99)), float(us.max())
+        frames.append((t, can.Message(arbitration_id=acc.frame_id, data=acc.encode(rng.normal(0, 1, 4), n),
+                                      timestamp=t, is_extended_id=False),
+                       can.Message(arbitration_id=stroke.frame_id, data=stroke.encode(rng.normal(0, 0.005, 4), n),
+                                   timestamp=t, is_extended_id=False)))
+    wall = np.empty(n_sets)
+    cpu = np.empty(n_sets)
+    clock, thread = time.perf_counter_ns, time.thread_time_ns
+    with realtime.fifo_while(fifo_priority if as_daemon else 0) as fifo, realtime.no_gc(as_daemon):
+        for i, (t, a, s) in enumerate(frames):
+            ctl.process(t, a)
+            c0, w0 = thread(), clock()
+            ctl.process(t, s)
+            w1, c1 = clock(), thread()
+            if i >= warm:
+                wall[i - warm] = w1 - w0
+                cpu[i - warm] = c1 - c0
+    out: dict[str, float] = {"fifo": float(fifo), "sets": float(n_sets)}
+    for name, ns in (("wall", wall), ("cpu", cpu)):
+        us = ns * 1e-3
+        out.update({f"{name}_p50_us": float(np.percentile(us, 50)), f"{name}_p99_us": float(np.percentile(us, 99)),
+                    f"{name}_p999_us": float(np.percentile(us, 99.9)), f"{name}_max_us": float(us.max())})
+    return out
+
+
+# Runs in the child: affosmc from the tree TREE (its pyproject's package-dir mapping), this harness.
+_CHILD = r'''
+import importlib.util, json, pathlib, sys, tomllib
+tree = pathlib.Path(TREE)
+mapping = tomllib.loads((tree / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"]
+
+class TreeFinder:
+    @classmethod
+    def find_spec(cls, name, path=None, target=None):
+        if name not in mapping:
+            return None
+        folder = tree / mapping[name]
+        return importlib.util.spec_from_file_location(name, folder / "__init__.py",
+                                                      submodule_search_locations=[str(folder)])
+
+sys.meta_path.insert(0, TreeFinder)
+import affosmc
+assert pathlib.Path(affosmc.__file__).resolve().is_relative_to(tree.resolve()), affosmc.__file__
+sys.path.insert(0, HARNESS)
+import bench_loop
+print(json.dumps({"daemon": bench_loop.core_per_set(SETS), "plain": bench_loop.core_per_set(SETS, as_daemon=False)}))
+'''
+
+
+def _measure_tree(tree: Path, n_sets: int) -> dict[str, dict[str, float]]:
+    code = f"TREE = {str(tree)!r}\nHARNESS = {str(Path(__file__).resolve().parent)!r}\nSETS = {n_sets!r}\n" + _CHILD
+    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}  # each tree salts its own folder
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True, cwd=tree)
+    result: dict[str, dict[str, float]] = json.loads(out.stdout.strip().splitlines()[-1])
+    return result
+
+
+def _git(*args: str) -> str:
+    return subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True, text=True, check=True).stdout.strip()
+
+
+def _export(rev: str, folder: Path) -> Path:
+    folder.mkdir(parents=True)
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev], capture_output=True, check=True)
+    subprocess.run(["tar", "-x", "-C", str(folder)], input=archive.stdout, check=True)
+    return folder
+
+
+def bus_free(compare: str | None, rounds: int, n_sets: int) -> int:
+    """``--bus-free``: the core per sample set, this checkout (and ``compare``'s, alternately)."""
+    cols = ("wall_p50_us", "wall_p99_us", "wall_p999_us", "wall_max_us", "cpu_p50_us", "cpu_p99_us", "cpu_p999_us")
+    heads = ("p50", "p99", "p99.9", "max", "cpu p50", "cpu p99", "cpu p99.9")
+    how = {"daemon": "as the daemon (FIFO 8, no collector)", "plain": "plain (collector on, SCHED_OTHER)"}
+    with tempfile.TemporaryDirectory(prefix="bench-loop-") as tmp:
+        sides: dict[str, Path] = {}
+        if compare:
+            sides[f"{compare} ({_git('rev-parse', '--short', compare)})"] = _export(compare, Path(tmp) / "a")
+        sides[f"this ({_git('describe', '--always', '--dirty')})"] = ROOT
+        print(f"daemon core per sample set, bus-free, {n_sets} sets a process; us, wall and thread CPU time")
+        print(f"{'round':>5}  {'side':28}{'mode':>7}{''.join(f'{h:>10}' for h in heads)}  load 1/5/15 min")
+        rows: dict[tuple[str, str], list[dict[str, float]]] = {(n, m): [] for n in sides for m in how}
+        for i in range(rounds):
+            for name, tree in sides.items():
+                load = "/".join(f"{x:.2f}" for x in os.getloadavg())
+                both = _measure_tree(tree, n_sets)
+                for mode, r in both.items():
+                    rows[(name, mode)].append(r)
+                    fifo = "" if mode == "plain" or r["fifo"] else " (FIFO refused)"
+                    print(f"{i + 1:>5}  {name:28}{mode:>7}{''.join(f'{r[c]:>10.1f}' for c in cols)}  {load}{fifo}",
+                          flush=True)
+    print(f"median of {rounds} rounds; target: wall p99 <= {TARGET_BUS_FREE_P99_US:g} us; modes: "
+          + "; ".join(f"{m} = {h}" for m, h in how.items()))
+    med = {key: {c: float(np.median([r[c] for r in rs])) for c in cols} for key, rs in rows.items()}
+    for (name, mode), m in med.items():
+        ok = "met" if m["wall_p99_us"] <= TARGET_BUS_FREE_P99_US else "NOT met"
+        print(f"{'med':>5}  {name:28}{mode:>7}{''.join(f'{m[c]:>10.1f}' for c in cols)}  {ok}")
+    names = list(sides)
+    if len(names) == 2:
+        for mode in how:
+            a, b = med[(names[0], mode)], med[(names[1], mode)]
+            ratios = "".join(f"{b[c] / a[c]:>10.2f}" for c in cols)
+            print(f"{'ratio':>5}  {'this / ' + str(compare):28}{mode:>7}{ratios}")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -80,7 +191,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--controller", default=DEFAULT_LAW, choices=ONLINE)
     parser.add_argument("--out", help="keep the run's files here (default: a temporary directory)")
     parser.add_argument("--ticks", type=int, default=20_000, help="codec timing calls (default 20000)")
+    parser.add_argument("--bus-free", action="store_true", help="only the core per sample set, bus-free (no bench)")
+    parser.add_argument("--compare", metavar="REV", help="with --bus-free: also REV's sources, alternately")
+    parser.add_argument("--rounds", type=int, default=3, help="with --bus-free: rounds (default 3)")
+    parser.add_argument("--sets", type=int, default=20_000, help="with --bus-free: sets a process (default 20000)")
     args = parser.parse_args(argv)
+    if args.bus_free:
+        return bus_free(args.compare, args.rounds, args.sets)
     scenario = Scenario(duration_s=args.duration, speeds_kmh=(20.0,), settle_s=min(2.0, args.duration / 4))
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(args.out or tmp)
@@ -115,11 +232,13 @@ def main(argv: list[str] | None = None) -> int:
         print(_line("bus load measured [%]", f"{r.analysis.busload_percent:.2f}" if r.analysis else "-", "<= 40",
                     bool(r.analysis and (r.analysis.busload_percent or 0) <= 40.0)))
     codec_tick, cantools_tick, e2e_tick = bench_codec.make_ticks()
-    c50, c99, cmax = core_processing_us()
-    print(_line("daemon core per sample set, bus-free p50 [us]", f"{c50:.1f}", "", None))
-    print(_line("daemon core per sample set, bus-free p99 [us]", f"{c99:.1f}", f"<= {TARGET_P99_US:.0f}",
-                c99 <= TARGET_P99_US))
-    print(_line("daemon core per sample set, bus-free max [us]", f"{cmax:.1f}", "", None))
+    for mode, core in (("as the daemon", core_per_set()), ("plain", core_per_set(as_daemon=False))):
+        p99 = core["wall_p99_us"]
+        print(_line(f"core per set, bus-free, {mode}: p50 [us]", f"{core['wall_p50_us']:.1f}", "", None))
+        print(_line(f"core per set, bus-free, {mode}: p99 [us]", f"{p99:.1f}", f"<= {TARGET_BUS_FREE_P99_US:.0f}",
+                    p99 <= TARGET_BUS_FREE_P99_US))
+        print(_line(f"core per set, bus-free, {mode}: p99.9 [us]", f"{core['wall_p999_us']:.1f}", "", None))
+        print(_line(f"core per set, bus-free, {mode}: max [us]", f"{core['wall_max_us']:.1f}", "", None))
     t_codec = bench_codec.per_tick_s(codec_tick, args.ticks)
     t_ct = bench_codec.per_tick_s(cantools_tick, args.ticks)
     t_e2e = bench_codec.per_tick_s(e2e_tick, args.ticks)

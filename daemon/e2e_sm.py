@@ -62,20 +62,27 @@ class WindowConfig:
 STRICT = WindowConfig(window=25, min_ok=25, max_errors_valid=0, max_errors_invalid=0)  # the rule before the SM
 
 
+_NODATA, _INIT, _VALID, _INVALID = E2EState.NODATA, E2EState.INIT, E2EState.VALID, E2EState.INVALID
+
+
 class E2EStateMachine:
     """The state of one stream from its check results (see the module doc)."""
 
-    __slots__ = ("_n", "_pos", "_ring", "config", "entered_invalid", "errors", "ok", "state")
+    __slots__ = ("_max_invalid", "_max_valid", "_min_ok", "_n", "_pos", "_ring", "_window", "config",
+                 "entered_invalid", "errors", "ok", "state")
 
     def __init__(self, config: WindowConfig | None = None) -> None:
         self.config = config or WindowConfig()
+        c = self.config  # frozen: its numbers kept as plain attributes for the per-frame path
+        self._window, self._min_ok = c.window, c.min_ok
+        self._max_valid, self._max_invalid = c.max_errors_valid, c.max_errors_invalid
         self._ring = bytearray(self.config.window)  # 1 = error, 0 = ok
         self.entered_invalid = 0  # transitions into INVALID (stats)
         self.reset()
 
     def reset(self) -> None:
         """Back to NODATA with an empty window (a timeout: nothing known any more)."""
-        self.state = E2EState.NODATA
+        self.state = _NODATA
         self.ok = 0
         self.errors = 0
         self._pos = 0
@@ -83,7 +90,7 @@ class E2EStateMachine:
 
     @property
     def valid(self) -> bool:
-        return self.state == E2EState.VALID
+        return self.state == _VALID
 
     def snapshot(self) -> tuple[E2EState, int, int, int, int, bytes]:
         """The machine's state and window, for :meth:`restore` (a timeout that may be withdrawn)."""
@@ -96,37 +103,37 @@ class E2EStateMachine:
 
     def add(self, ok: bool) -> E2EState:
         """Enter one check result; the new state."""
-        c = self.config
         ring = self._ring
-        if self._n == c.window:  # the oldest result leaves the window
-            if ring[self._pos]:
+        pos = self._pos
+        if self._n == self._window:  # the oldest result leaves the window
+            if ring[pos]:
                 self.errors -= 1
             else:
                 self.ok -= 1
         else:
             self._n += 1
-        ring[self._pos] = 0 if ok else 1
-        self._pos = (self._pos + 1) % c.window
         if ok:
+            ring[pos] = 0
             self.ok += 1
         else:
+            ring[pos] = 1
             self.errors += 1
+        pos += 1
+        self._pos = 0 if pos == self._window else pos
         self._transition()
         return self.state
 
     def _transition(self) -> None:
-        c = self.config
-        state = self.state
-        if state == E2EState.NODATA:
-            state = E2EState.INIT
-        recovered = self.ok >= c.min_ok and self.errors <= c.max_errors_invalid
-        if state == E2EState.VALID:
-            if self.errors > c.max_errors_valid:
-                state = E2EState.INVALID
-        elif state == E2EState.INIT and self.errors > c.max_errors_valid:
-            state = E2EState.INVALID
-        elif recovered:
-            state = E2EState.VALID
-        if state == E2EState.INVALID and self.state != E2EState.INVALID:
+        before = state = self.state
+        if state == _NODATA:
+            state = _INIT
+        if state == _VALID:
+            if self.errors > self._max_valid:
+                state = _INVALID
+        elif state == _INIT and self.errors > self._max_valid:
+            state = _INVALID
+        elif self.ok >= self._min_ok and self.errors <= self._max_invalid:  # recovered
+            state = _VALID
+        if state == _INVALID and before != _INVALID:
             self.entered_invalid += 1
         self.state = state

@@ -76,6 +76,22 @@ def frame_time(msg: Any, now_s: float, time_scale: float = 1.0, wall_s: float | 
     return now_s - age / time_scale
 
 
+_MAX_STEP_F = float(MAX_STEP)
+_FLOAT_MAX = float(np.finfo(np.float64).max)
+
+
+def _finite_into(dst: np.ndarray, src: np.ndarray) -> None:
+    """``dst[:] = np.nan_to_num(src)`` for a few values, without its allocations: NaN 0, +-inf +-max float."""
+    for k, x in enumerate(src.tolist()):
+        if x != x:
+            x = 0.0
+        elif x == math.inf:
+            x = _FLOAT_MAX
+        elif x == -math.inf:
+            x = -_FLOAT_MAX
+        dst[k] = x
+
+
 def _message(codec: FrameCodec, data: bytes) -> can.Message:
     return can.Message(arbitration_id=codec.frame_id, data=data, is_extended_id=False, dlc=codec.dlc)
 
@@ -165,16 +181,17 @@ class DaemonCore:
         self.inputs[:, L.IN_VALID] = sup.valid
         self.inputs[:, L.IN_ACTUAL_STEP] = sup.actual_step
         firmware_step(self.sample_index * self.period_s, dt_s, self.inputs, self.params, self.state, self.out)
-        for k in range(N_CORNERS):
-            s = self.out[k, L.OUT_STEP]
-            self.steps[k] = min(max(round(s), 0), MAX_STEP) if s == s else self.failsafe_step
-            if self.step_override[k] >= 0.0:
-                self.steps[k] = min(self.step_override[k], MAX_STEP)
-        if sup.valid.any():
+        override = self.step_override.tolist()
+        steps = self.steps
+        for k, s in enumerate(self.out[:, L.OUT_STEP].tolist()):
+            steps[k] = min(max(round(s), 0), MAX_STEP) if s == s else self.failsafe_step
+            if override[k] >= 0.0:
+                steps[k] = min(override[k], MAX_STEP)
+        if sup.any_valid:
             self.ever_valid = True
 
     def current_mode(self) -> registry.ControllerMode:
-        if self.sup.valid.any():
+        if self.sup.any_valid:
             return self.mode
         return registry.ControllerMode.FAILSAFE if self.ever_valid else registry.ControllerMode.INIT
 
@@ -185,9 +202,9 @@ class DaemonCore:
         """The next DamperCommand with ``steps`` (default: the last computed ones)."""
         v = self._cmd_values
         v[self._mode_idx] = int(self.current_mode() if mode is None else mode)
-        src = self.steps if steps is None else steps
-        for k in range(N_CORNERS):
-            v[self._step_idx[k]] = min(max(float(src[k]), 0.0), float(MAX_STEP))
+        src = (self.steps if steps is None else np.asarray(steps, dtype=np.float64)).tolist()
+        for i, step in zip(self._step_idx, src, strict=True):
+            v[i] = min(max(step, 0.0), _MAX_STEP_F)
         msg = _message(self.cmd, self.cmd.encode(v, self.cmd_counter))
         self.cmd_counter = (self.cmd_counter + 1) % COUNTER_MODULO
         self.commands_sent += 1
@@ -203,9 +220,10 @@ class DaemonCore:
         """ControllerStatus, ControllerDiagRef and ControllerDiagErr (Ref and Err share a counter)."""
         v = self._status_values
         v[self._st_mode] = int(self.current_mode())
-        for k in range(N_CORNERS):
-            invalid = self.sup.valid[k] == 0.0
-            v[self._st_fault[k]] = 1.0 if (invalid and self.ever_valid) or self.sup.actuator_fault[k] else 0.0
+        fault = self.sup.actuator_fault.tolist()
+        for k, ok in enumerate(self.sup.valid.tolist()):
+            invalid = ok == 0.0
+            v[self._st_fault[k]] = 1.0 if (invalid and self.ever_valid) or fault[k] else 0.0
             v[self._st_fs[k]] = 1.0 if invalid else 0.0
         v[self._st_overrun] = self.overruns % 65536
         v[self._st_reject] = self.sup.rejected_total % 65536
@@ -215,8 +233,8 @@ class DaemonCore:
             self._ref_values[:] = 0.0
             self._err_values[:] = 0.0
         else:
-            self._ref_values[:] = np.nan_to_num(self.out[:, L.OUT_REF_ACCEL_MPS2])
-            self._err_values[:] = np.nan_to_num(self.out[:, L.OUT_ERROR_MPS2])
+            _finite_into(self._ref_values, self.out[:, L.OUT_REF_ACCEL_MPS2])
+            _finite_into(self._err_values, self.out[:, L.OUT_ERROR_MPS2])
         frames = [
             _message(self.status, self.status.encode(v, self.status_counter)),
             _message(self.diag_ref, self.diag_ref.encode(self._ref_values, self.diag_counter)),

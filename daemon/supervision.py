@@ -52,6 +52,8 @@ from affosmc.firmware_model.layout import N_CORNERS
 
 LOG = logging.getLogger(__name__)
 
+_VALID = E2EState.VALID
+
 
 # Reject causes, in the order the stats print them: the E2E ones (``dbc.e2e``) and the daemon's own.
 FOREIGN = "foreign"
@@ -157,6 +159,7 @@ class Supervisor:
         self.accel_mps2 = np.zeros(N_CORNERS)
         self.stroke_m = np.zeros(N_CORNERS)
         self.valid = np.zeros(N_CORNERS)  # 1.0 / 0.0 per corner, the step's IN_VALID
+        self.any_valid = False  # valid.any(), kept with it
         self.set_counter = -1  # counter of the latest complete sample set
         self.set_delta = 1  # counter steps since the previous complete set (1 = none missed)
         self.set_timestamp = 0.0  # bus timestamp of the frame that completed the set
@@ -166,7 +169,7 @@ class Supervisor:
         # Of those, timeouts the bus did not have: the next frame's bus time was within the timeout of
         # the last one, it reached the daemon late (a stalled receiver, a late hub), not the sender.
         self.late_timeouts = 0
-        self._saved_pairing: tuple[int, int, np.ndarray] | None = None  # pairing state before a timeout
+        self._saved_pairing: tuple[int, int, list[bool]] | None = None  # pairing state before a timeout
         self.actuator_timeouts = 0
         self.rejected = dict.fromkeys(CAUSES, 0)
         self.error_frames = dict.fromkeys(errorframes.KINDS, 0)  # error frames by kind
@@ -177,10 +180,11 @@ class Supervisor:
         # Per corner: its own state machine over the plausibility of its values, the last good
         # values (held in place of an implausible one) and the sample periods since them.
         self.corner_sm = [E2EStateMachine(c.window) for _ in range(N_CORNERS)]
-        self._good_accel = np.zeros(N_CORNERS)
-        self._good_stroke = np.zeros(N_CORNERS)
-        self._since_good = np.zeros(N_CORNERS, dtype=np.int64)  # sample periods since the last good value
-        self._has_good = np.zeros(N_CORNERS, dtype=np.bool_)  # False: nothing to compare with
+        # (Python lists, not arrays: read and written one corner at a time on every sample set.)
+        self._good_accel = [0.0] * N_CORNERS
+        self._good_stroke = [0.0] * N_CORNERS
+        self._since_good = [0] * N_CORNERS  # sample periods since the last good value
+        self._has_good = [False] * N_CORNERS  # False: nothing to compare with
         # Actuators.
         a = self.status.codec
         self._act_step_idx = [a.index(s) for s in registry.corner_signals(registry.ACTUAL_STEP)]
@@ -249,13 +253,13 @@ class Supervisor:
         stream.timed_out = True
         stream.saved = (stream.sm.snapshot(), stream.checker.last_counter)
         if self._saved_pairing is None:
-            self._saved_pairing = (self.set_counter, self._paired_counter, self._has_good.copy())
+            self._saved_pairing = (self.set_counter, self._paired_counter, list(self._has_good))
         stream.checker.reset()  # the first frame after a timeout starts a new sequence
         stream.sm.reset()
         self.sensor_timeouts += 1
         self.set_counter = -1
         self._paired_counter = -1  # the first set after the timeout pairs whatever its counter
-        self._has_good[:] = False  # nothing recent to check the rate of change against
+        self._has_good[:] = [False] * N_CORNERS  # nothing recent to check the rate of change against
         self._judge_validity()
         LOG.debug("%s timed out at %.6f s", stream.codec.name, now_s)
 
@@ -279,10 +283,18 @@ class Supervisor:
     def _judge_validity(self) -> None:
         # Both sensor messages carry all four corners: a corner is valid when both are VALID
         # (and not timed out) and its own plausibility state machine is VALID.
-        messages_ok = (self.accel.sm.valid and self.stroke.sm.valid
-                       and not self.accel.timed_out and not self.stroke.timed_out)
-        for k in range(N_CORNERS):
-            self.valid[k] = 1.0 if messages_ok and self.corner_sm[k].valid else 0.0
+        a, s = self.accel, self.stroke
+        valid = self.valid
+        any_valid = False
+        if a.sm.state == _VALID and s.sm.state == _VALID and not a.timed_out and not s.timed_out:
+            for k, sm in enumerate(self.corner_sm):
+                ok = sm.state == _VALID
+                valid[k] = 1.0 if ok else 0.0
+                any_valid = any_valid or ok
+        else:
+            for k in range(N_CORNERS):
+                valid[k] = 0.0
+        self.any_valid = any_valid
 
     # --- frames -------------------------------------------------------------------------
 
@@ -401,26 +413,31 @@ class Supervisor:
 
     def _judge_corners(self) -> None:
         c = self.config
-        self.accel_mps2[:] = self.accel.values[self._accel_idx]
-        self.stroke_m[:] = self.stroke.values[self._stroke_idx]
-        for k in range(N_CORNERS):
-            a = self.accel_mps2[k]
-            s = self.stroke_m[k]
-            since = self._since_good[k] + self.set_delta
-            ok = abs(a) <= c.accel_limit_mps2 and c.stroke_min_m <= s <= c.stroke_max_m  # False for NaN too
-            if ok and self._has_good[k]:  # rate of change since the last good value, within physical limits
-                dt = since * self.sample_period_s
-                ok = (abs(a - self._good_accel[k]) <= c.accel_rate_limit_mps3 * dt
-                      and abs(s - self._good_stroke[k]) <= c.stroke_rate_limit_mps * dt)
-            self.corner_sm[k].add(ok)
+        accel = self.accel.values[self._accel_idx].tolist()
+        stroke = self.stroke.values[self._stroke_idx].tolist()
+        good_a, good_s, since_good, has_good = self._good_accel, self._good_stroke, self._since_good, self._has_good
+        a_max, s_min, s_max = c.accel_limit_mps2, c.stroke_min_m, c.stroke_max_m
+        delta, period = self.set_delta, self.sample_period_s
+        for k, sm in enumerate(self.corner_sm):
+            a = accel[k]
+            s = stroke[k]
+            since = since_good[k] + delta
+            ok = abs(a) <= a_max and s_min <= s <= s_max  # False for NaN too
+            if ok and has_good[k]:  # rate of change since the last good value, within physical limits
+                dt = since * period
+                ok = (abs(a - good_a[k]) <= c.accel_rate_limit_mps3 * dt
+                      and abs(s - good_s[k]) <= c.stroke_rate_limit_mps * dt)
+            sm.add(ok)
             if ok:
-                self._good_accel[k] = a
-                self._good_stroke[k] = s
-                self._since_good[k] = 0
-                self._has_good[k] = True
+                good_a[k] = a
+                good_s[k] = s
+                since_good[k] = 0
+                has_good[k] = True
                 continue
             self.rejected[IMPLAUSIBLE] += 1
             self.implausible[k] += 1
-            self._since_good[k] = since
-            self.accel_mps2[k] = self._good_accel[k]  # never use the value: hold the last good one
-            self.stroke_m[k] = self._good_stroke[k]
+            since_good[k] = since
+            accel[k] = good_a[k]  # never use the value: hold the last good one
+            stroke[k] = good_s[k]
+        self.accel_mps2[:] = accel
+        self.stroke_m[:] = stroke
