@@ -347,7 +347,7 @@ def step(t_s: float, dt_s: float, inputs: np.ndarray, params: np.ndarray,
         if inputs[k, IN_VALID] != 0.0:
             _filters(k, dt_s, inputs[k, IN_ACCEL_MPS2], inputs[k, IN_STROKE_M], inputs[k, IN_ACTUAL_STEP],
                      params, state)
-    modal_rebuild(inputs[:, IN_VALID], params, state)
+    modal_rebuild(inputs[:, IN_VALID], params, state, dt_s)
     for k in range(N_CORNERS):
         if inputs[k, IN_VALID] == 0.0:
             step_fs = min(max(int(params[k, P_FAILSAFE_STEP]), 0), N_STEPS - 1)

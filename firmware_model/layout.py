@@ -80,9 +80,12 @@ P_LQR_W_FORCE = 48  # cost weight on the damper force beyond the reference dampe
 P_LQR_C_REF_NSPM = 49  # reference damper of the force weight (N s/m at the wheel; 0: the force itself)
 P_LQR_TYRE_EST = 50  # 1.0: tyre deflection estimated from the wheel's equation; 0.0: taken as 0 (dropped)
 P_ARB_RATE_NPM = 51  # nominal anti-roll bar rate at the wheel, on the axle's deflection difference
-P_LQR_GAIN = 52  # this corner's row of the gain: f = -sum_j G[j] x_j over the 15 states of lqr.py
+P_LQR_WEIGHTING = 52  # 1.0: the comfort cost is a_v's weighted accelerations (Wk, We filters in the state)
+P_LQR_GAIN = 53  # this corner's row of the gain: f = -sum_j G[j] x_j over the 15 states of lqr.py ...
 N_LQR_X = 15
-N_PARAM = P_LQR_GAIN + N_LQR_X
+P_LQR_GAIN_W = P_LQR_GAIN + N_LQR_X  # ... - sum_j G_w[j] xi_j over the weighting filter's 8 states
+N_LQR_W = 8
+N_PARAM = P_LQR_GAIN_W + N_LQR_W
 
 POLICY_HOLD = 0
 POLICY_PREDICTIVE = 1
@@ -128,7 +131,9 @@ G_EXC_MS = 9  # excitation estimate: mean-square gain
 N_GAIN = 10
 S_LQR_F_N = S_GAIN + N_GAIN  # clipped-optimal: the LQR's wheel force of this corner (this call)
 S_LQR_X = S_LQR_F_N + 1  # clipped-optimal: the state estimate of this call (lqr.py order; the same in every row)
-N_STATE = S_LQR_X + N_LQR_X
+S_LQR_W = S_LQR_X + N_LQR_X  # clipped-optimal: the weighting filter's 8 states (row 0 only)
+S_LQR_W_IN = S_LQR_W + N_LQR_W  # ... the four sections' inputs at the last call (row 0 only)
+N_STATE = S_LQR_W_IN + 4
 
 # Outputs, one row per corner.
 OUT_STEP = 0  # commanded step 0..8 (integer valued)

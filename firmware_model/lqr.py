@@ -80,16 +80,17 @@ class RideModel:
 class Design:
     """An LQR design: the gain, the Riccati solution and the cost matrices it solves for."""
 
-    def __init__(self, gain: np.ndarray, gain_reduced: np.ndarray, p: np.ndarray, a: np.ndarray, b: np.ndarray,
-                 q: np.ndarray, n: np.ndarray, r: np.ndarray, residual: float) -> None:
-        self.gain = gain  # (4, 15): f = -gain @ x (total wheel-side force, c_ref part included)
-        self.gain_reduced = gain_reduced  # (4, 14): the same on the reduced state
-        # below all on the reduced state, of the model with the c_ref damper:
-        self.p = p  # (14, 14) Riccati solution
-        self.a = a  # (14, 14)
-        self.b = b  # (14, 4)
-        self.q = q  # (14, 14)
-        self.n = n  # (14, 4) cross weight
+    def __init__(self, gain: np.ndarray, gain_w: np.ndarray, gain_reduced: np.ndarray, p: np.ndarray,
+                 a: np.ndarray, b: np.ndarray, q: np.ndarray, n: np.ndarray, r: np.ndarray, residual: float) -> None:
+        self.gain = gain  # (4, 15): f = -gain @ x - gain_w @ xi (total wheel-side force, c_ref part included)
+        self.gain_w = gain_w  # (4, 8): on the comfort weighting's filter states xi (zeros without weighting)
+        self.gain_reduced = gain_reduced  # (4, nz): the same on the design state z (reduced x, then xi)
+        # below all on the design state z (14, or 22 with the weighting), with the c_ref damper:
+        self.p = p  # (nz, nz) Riccati solution
+        self.a = a
+        self.b = b  # (nz, 4)
+        self.q = q
+        self.n = n  # (nz, 4) cross weight
         self.r = r  # (4, 4)
         self.residual = residual  # relative Riccati residual (scaled coordinates)
 
@@ -149,20 +150,6 @@ def ride_model(mass_kg: np.ndarray, x_fwd_m: np.ndarray, y_left_m: np.ndarray, w
     return RideModel(a, b, e, a[vb].copy(), b[vb].copy(), k_susp, m, kt, rate, reduce, expand)
 
 
-def cost_matrices(model: RideModel, w_tyre: float, w_travel: float,
-                  w_force: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Q (15, 15), N (15, 4), R (4, 4) of J = x'Qx + 2x'Nu + u'Ru, u the force beyond the reference damper."""
-    wa = np.diag([1.0, ROLL_FACTOR**2, PITCH_FACTOR**2])
-    q = model.c_acc.T @ wa @ model.c_acc
-    n = model.c_acc.T @ wa @ model.d_acc
-    r = model.d_acc.T @ wa @ model.d_acc + w_force * np.diag(1.0 / model.mass_kg**2)
-    ct = np.zeros((N_CORNERS, N_X))
-    ct[:, X_T:X_T + 4] = np.diag(model.tyre_npm / model.mass_kg)
-    cd = (model.k_susp.diagonal() / model.mass_kg)[:, None] * np.eye(N_CORNERS, N_X, X_D)
-    q = q + w_tyre * ct.T @ ct + w_travel * cd.T @ cd
-    return q, n, r
-
-
 def _lyapunov(a: np.ndarray, q: np.ndarray) -> np.ndarray:
     """X with a' X + X a + q = 0 (Kronecker solve; small systems only)."""
     n = a.shape[0]
@@ -211,24 +198,109 @@ def solve_care(a: np.ndarray, b: np.ndarray, q: np.ndarray, n: np.ndarray, r: np
     return p
 
 
-def design(model: RideModel, w_tyre: float, w_travel: float, w_force: float, c_ref_nspm: float = 0.0) -> Design:
-    """The LQR gain of ``model`` for the weights of the module's cost (solved in scaled coordinates)."""
+def weighting_sections() -> np.ndarray:
+    """The comfort weighting's second-order sections, one row each: b2, b1, b0, a1, a0 of
+    ``(b2 s^2 + b1 s + b0) / (s^2 + a1 s + a0)``, then the channel (0 heave, 1 roll, 2 pitch).
+
+    ISO 2631-1 (as ``affosmc.tools.metrics``' analogue sections): Wk on heave (a-v transition at
+    12.5 Hz, Q 0.63, then the upward step 2.37 / 3.35 Hz, Q 0.91), We on roll and pitch (a-v
+    transition at 1 Hz, Q 0.63). The band limits (0.4 Hz high-pass, 100 Hz low-pass) are left out:
+    they change nothing in the body and wheel bands the law acts in. A section's input is the
+    channel's acceleration, or the output of the section before it on the same channel.
+    """
+    rows = []
+    for f_hz, ch in ((12.5, 0.0), (1.0, 1.0), (1.0, 2.0)):
+        w = 2.0 * np.pi * f_hz
+        rows.append([0.0, w, w * w, w / 0.63, w * w, ch])  # (1 + s/w) / (1 + s/(0.63 w) + s^2/w^2), times w^2
+        if ch == 0.0:
+            w5 = 2.0 * np.pi * 2.37
+            w6 = 2.0 * np.pi * 3.35
+            rows.append([1.0, w5 / 0.91, w5 * w5, w6 / 0.91, w6 * w6, 0.0])
+    return np.array(rows)
+
+
+N_W = 8  # weighting filter states: two a section, four sections
+
+
+def weighting_filter() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """State space (A_w (8, 8), B_w (8, 3), C_w (3, 8), D_w (3, 3)) of the three weighted channels.
+
+    Each section in controllable canonical form, states (xi_1, xi_2) with xi_1' = xi_2,
+    xi_2' = -a0 xi_1 - a1 xi_2 + u, y = (b0 - b2 a0) xi_1 + (b1 - b2 a1) xi_2 + b2 u; the heave's
+    two sections in cascade. ``policy.lqr_forces`` runs the same realisation online.
+    """
+    secs = weighting_sections()
+    a_w = np.zeros((N_W, N_W))
+    b_w = np.zeros((N_W, 3))
+    c_w = np.zeros((3, N_W))
+    d_w = np.zeros((3, 3))
+    # the input of each section as a row over (states, channel inputs): [c_in (8), d_in (3)]
+    for i, (b2, b1, b0, a1, a0, ch_f) in enumerate(secs):
+        ch = int(ch_f)
+        o = 2 * i
+        if ch == 0 and i == 1:  # second heave section: fed by the first one's output
+            c_in, d_in = c_w[0].copy(), d_w[0].copy()
+        else:
+            c_in, d_in = np.zeros(N_W), np.eye(3)[ch]
+        a_w[o, o + 1] = 1.0
+        a_w[o + 1, o] = -a0
+        a_w[o + 1, o + 1] = -a1
+        a_w[o + 1] += c_in
+        b_w[o + 1] += d_in
+        out_c = np.zeros(N_W)
+        out_c[o] = b0 - b2 * a0
+        out_c[o + 1] = b1 - b2 * a1
+        c_w[ch] = out_c + b2 * c_in
+        d_w[ch] = b2 * d_in
+    return a_w, b_w, c_w, d_w
+
+
+def design(model: RideModel, w_tyre: float, w_travel: float, w_force: float, c_ref_nspm: float = 0.0,
+           weighting: bool = False) -> Design:
+    """The LQR gain of ``model`` for the weights of the module's cost (solved in scaled coordinates).
+
+    ``weighting``: the comfort terms are the ISO 2631-1 weighted accelerations of a_v (Wk heave, We
+    roll and pitch; ``weighting_filter``), the design state grows by the filter's eight states and
+    the gain has columns for them (``Design.gain_w``); else the plain accelerations.
+    """
     if not (w_force > 0.0 and w_tyre >= 0.0 and w_travel >= 0.0 and c_ref_nspm >= 0.0):
         raise ValueError("lqr: weights must be >= 0 and the force weight > 0")
-    a = model.a + c_ref_nspm * model.b @ model.deflection_rate  # f = c_ref d_dot + u
-    q, n, r = cost_matrices(model, w_tyre, w_travel, w_force)
-    # the comfort outputs see the whole force: with f = c_ref d_dot + u, x'Qx + 2x'N f + f'R0 f, where
-    # only the acceleration part of R sees c_ref (the force weight is on u)
-    wa = np.diag([1.0, ROLL_FACTOR**2, PITCH_FACTOR**2])
-    r_acc = model.d_acc.T @ wa @ model.d_acc
-    c = c_ref_nspm * model.deflection_rate
-    q = q + n @ c + c.T @ n.T + c.T @ r_acc @ c
-    n = n + c.T @ r_acc
-    # the reduced model (14 states), then scaled to typical magnitudes for the solve
     ex, rd = model.expand, model.reduce
-    a, b, q, n, c = rd @ a @ ex, rd @ model.b, ex.T @ q @ ex, ex.T @ n, c @ ex
-    t = np.diag(_X_SCALE)
-    t_inv = np.diag(1.0 / _X_SCALE)
+    a_r, b_r, c_acc = rd @ model.a @ ex, rd @ model.b, model.c_acc @ ex
+    nr = N_X - 1
+    if weighting:
+        a_w, b_w, c_w, d_w = weighting_filter()
+        nz = nr + N_W
+        a = np.zeros((nz, nz))
+        a[:nr, :nr] = a_r
+        a[nr:, :nr] = b_w @ c_acc
+        a[nr:, nr:] = a_w
+        b = np.vstack((b_r, b_w @ model.d_acc))
+        c_c = np.hstack((d_w @ c_acc, c_w))
+        d_c = d_w @ model.d_acc
+        w_scale = np.array([1.0 / 6169.0, 1.0 / 78.5, 1.0 / 443.0, 1.0 / 21.0,
+                            0.5 / 39.5, 0.5 / 6.3, 0.5 / 39.5, 0.5 / 6.3])  # ~ acceleration / a0, / sqrt(a0)
+        scale = np.concatenate((_X_SCALE, w_scale))
+    else:
+        nz = nr
+        a, b, c_c, d_c = a_r, b_r, c_acc, model.d_acc
+        scale = _X_SCALE
+    # f = c_ref d_dot + u: the model and the comfort outputs see the whole force, the force weight u
+    c = np.zeros((N_CORNERS, nz))
+    c[:, :nr] = c_ref_nspm * model.deflection_rate @ ex
+    a = a + b @ c
+    c_c = c_c + d_c @ c
+    wa = np.diag([1.0, ROLL_FACTOR**2, PITCH_FACTOR**2])
+    q = c_c.T @ wa @ c_c
+    n = c_c.T @ wa @ d_c
+    r = d_c.T @ wa @ d_c + w_force * np.diag(1.0 / model.mass_kg**2)
+    c_t = np.zeros((N_CORNERS, nz))
+    c_t[:, :nr] = np.diag(model.tyre_npm / model.mass_kg) @ np.eye(N_CORNERS, N_X, X_T) @ ex
+    c_d = np.zeros((N_CORNERS, nz))
+    c_d[:, :nr] = np.diag(model.k_susp.diagonal() / model.mass_kg) @ np.eye(N_CORNERS, N_X, X_D) @ ex
+    q = q + w_tyre * c_t.T @ c_t + w_travel * c_d.T @ c_d
+    t = np.diag(scale)
+    t_inv = np.diag(1.0 / scale)
     su = _U_SCALE
     a_s = t_inv @ a @ t
     b_s = t_inv @ b * su
@@ -239,9 +311,10 @@ def design(model: RideModel, w_tyre: float, w_travel: float, w_force: float, c_r
     p = t_inv @ p_s @ t_inv
     res = riccati_residual(a_s, b_s, q_s, n_s, r_s, p_s)
     residual = float(np.max(np.abs(res)) / max(float(np.max(np.abs(q_s))), 1e-300))
-    g_u = np.linalg.solve(r, b.T @ p + n.T)  # u = -g_u x
-    gain = g_u - c  # f = c x + u = -(g_u - c) x
-    return Design(gain @ rd, gain, p, a, b, q, n, r, residual)
+    g_u = np.linalg.solve(r, b.T @ p + n.T)  # u = -g_u z
+    gain = g_u - c  # f = c z + u = -(g_u - c) z
+    gain_w = gain[:, nr:] if weighting else np.zeros((N_CORNERS, N_W))
+    return Design(gain[:, :nr] @ rd, gain_w, gain, p, a, b, q, n, r, residual)
 
 
 def closed_loop_cost(a: np.ndarray, b: np.ndarray, e: np.ndarray, q: np.ndarray, n: np.ndarray, r: np.ndarray,

@@ -43,10 +43,12 @@ from .layout import (
     P_LAW,
     P_LQR_C_REF_NSPM,
     P_LQR_GAIN,
+    P_LQR_GAIN_W,
     P_LQR_TYRE_EST,
     P_LQR_W_FORCE,
     P_LQR_W_TRAVEL,
     P_LQR_W_TYRE,
+    P_LQR_WEIGHTING,
     P_MASS_KG,
     P_MODAL,
     P_MPC_DELAY_S,
@@ -112,6 +114,7 @@ GAIN_COLUMNS: dict[str, int] = {
     "lqr_w_force": P_LQR_W_FORCE,
     "lqr_c_ref_nspm": P_LQR_C_REF_NSPM,
     "lqr_tyre_est": P_LQR_TYRE_EST,
+    "lqr_weighting": P_LQR_WEIGHTING,
 }
 
 DEFAULT_GAINS: dict[str, float] = {
@@ -150,11 +153,12 @@ DEFAULT_GAINS: dict[str, float] = {
     "g_ground": 0.0,  # groundhook term: the law's velocity input + g (s_dot / r - z_dot): c_sky (z_dot - g z_dot_w)
     "ground_sag_m": 0.0,  # m, > 0: g_ground x clip(mean static sag / this, 0, 1) (load schedule; 0: off)
     # Clipped-optimal law (firmware_model/lqr.py): the LQR's cost weights, all on accelerations squared.
-    "lqr_w_tyre": 0.1,  # on (k_t t / m)^2, the dynamic tyre force over the corner's sprung mass
-    "lqr_w_travel": 0.01,  # on (k d / m)^2, the deflection's spring force over the corner's sprung mass
-    "lqr_w_force": 0.1,  # on ((f - c_ref d_dot) / m)^2; must be > 0 for the clipped-optimal law
+    "lqr_w_tyre": 0.001,  # on (k_t t / m)^2, the dynamic tyre force over the corner's sprung mass
+    "lqr_w_travel": 0.0001,  # on (k d / m)^2, the deflection's spring force over the corner's sprung mass
+    "lqr_w_force": 0.01,  # on ((f - c_ref d_dot) / m)^2; must be > 0 for the clipped-optimal law
     "lqr_c_ref_nspm": 0.0,  # N s/m at the wheel: the force weight is on the departure from this damper
     "lqr_tyre_est": 1.0,  # 1: tyre deflection from the wheel's equation, 0: taken as 0
+    "lqr_weighting": 1.0,  # 1: the comfort cost on a_v's weighted accelerations (Wk heave, We roll/pitch), 0: plain
 }
 
 NOMINAL_KEYS = ("mass_kg", "wheel_rate_npm", "ratio", "valve_lag_s")
@@ -226,8 +230,9 @@ def make_params(law_code: int, nominal: Mapping[str, Sequence[float] | float],
         raise ValueError(f"gains.mpc_n: must be an integer 1..{MPC_N_MAX}, got {merged['mpc_n']}")
     if merged["modal"] == 1.0 and not all(key in nominal for key in GEOMETRY_KEYS):
         raise ValueError("gains.modal: needs nominal.x_fwd_m and nominal.y_left_m (corner positions)")
-    if merged["lqr_tyre_est"] not in (0.0, 1.0):
-        raise ValueError(f"gains.lqr_tyre_est: must be 0 or 1, got {merged['lqr_tyre_est']}")
+    for key in ("lqr_tyre_est", "lqr_weighting"):
+        if merged[key] not in (0.0, 1.0):
+            raise ValueError(f"gains.{key}: must be 0 or 1, got {merged[key]}")
     if law_code == LAW_CLIPPED_OPTIMAL:
         _clipped_optimal(p, nominal, merged)
     return p
@@ -251,8 +256,9 @@ def _clipped_optimal(p: np.ndarray, nominal: Mapping[str, Sequence[float] | floa
                            p[:, P_UNSPRUNG_KG], p[:, P_TYRE_RATE_NPM], inertia[0], inertia[1])
     try:
         design = lqr.design(model, gains["lqr_w_tyre"], gains["lqr_w_travel"], gains["lqr_w_force"],
-                            gains["lqr_c_ref_nspm"])
+                            gains["lqr_c_ref_nspm"], weighting=gains["lqr_weighting"] == 1.0)
     except (ValueError, np.linalg.LinAlgError) as exc:
         raise ValueError(f"gains.lqr_w_force: no LQR design for these weights ({exc})") from None
     p[:, P_ARB_RATE_NPM] = arb
     p[:, P_LQR_GAIN:P_LQR_GAIN + lqr.N_X] = design.gain
+    p[:, P_LQR_GAIN_W:P_LQR_GAIN_W + lqr.N_W] = design.gain_w

@@ -52,6 +52,7 @@ from .kernel import kernel
 from .layout import (
     LAW_CLIPPED_OPTIMAL,
     N_CORNERS,
+    N_LQR_W,
     N_LQR_X,
     P_ARB_RATE_NPM,
     P_C_SKY_NSPM,
@@ -65,7 +66,9 @@ from .layout import (
     P_GROUND_SAG_M,
     P_LAW,
     P_LQR_GAIN,
+    P_LQR_GAIN_W,
     P_LQR_TYRE_EST,
+    P_LQR_WEIGHTING,
     P_MASS_KG,
     P_MODAL,
     P_MPC_DELAY_S,
@@ -91,6 +94,8 @@ from .layout import (
     S_EXC_LP,
     S_EXC_MS,
     S_LQR_F_N,
+    S_LQR_W,
+    S_LQR_W_IN,
     S_LQR_X,
     S_SDDOT_MPS2,
     S_SDOT_MPS,
@@ -102,6 +107,7 @@ from .layout import (
     S_ZDOT_FIT,
     S_ZDOT_MPS,
 )
+from .lqr import weighting_sections
 
 TWO_PI = 2.0 * math.pi
 EXC_HP_HZ = 0.5  # body band of the excitation estimate, lower corner
@@ -110,6 +116,7 @@ EXC_MEAN_S = 1.0  # time constant of the mean square
 SDOT_SLOPE_TAU_S = 0.01  # the piston speed's present slope is extrapolated with this decay
 MPC_N_MAX = 24  # longest horizon the parameters may ask for (prediction steps)
 MPC_SCRATCH = MPC_N_MAX * (N_STEPS + 1)  # state columns from S_CAND: spring force + 9 forces a step
+WEIGHTING = weighting_sections()  # the clipped-optimal law's comfort weighting (lqr.weighting_filter's sections)
 
 
 @kernel
@@ -143,7 +150,7 @@ def schedule_factor(excitation: float, knee: float) -> float:
 
 
 @kernel
-def modal_rebuild(inputs_valid: np.ndarray, p: np.ndarray, s: np.ndarray) -> None:
+def modal_rebuild(inputs_valid: np.ndarray, p: np.ndarray, s: np.ndarray, dt_s: float) -> None:
     """Fill S_ZDOT_FIT / S_ZDD_FIT: the modal rebuild where asked and all corners valid, else a copy.
 
     Then the groundhook term (P_G_GROUND) on the velocity, per corner; for the clipped-optimal law
@@ -170,12 +177,53 @@ def modal_rebuild(inputs_valid: np.ndarray, p: np.ndarray, s: np.ndarray) -> Non
         if g != 0.0:
             s[k, S_ZDOT_FIT] += g * (s[k, S_SDOT_MPS] / p[k, P_RATIO] - s[k, S_ZDOT_MPS])
     if p[0, P_LAW] == LAW_CLIPPED_OPTIMAL:
-        lqr_forces(inputs_valid, p, s)
+        lqr_forces(inputs_valid, p, s, dt_s)
 
 
 @kernel
-def lqr_forces(inputs_valid: np.ndarray, p: np.ndarray, s: np.ndarray) -> None:
-    """S_LQR_F_N of every corner: the LQR force of the state estimated from the eight sensors (S_LQR_X).
+def _weighting_update(p: np.ndarray, s: np.ndarray, dt_s: float) -> None:
+    """Advance the comfort weighting's filter states (S_LQR_W) to this call: the sections of
+    ``lqr.weighting_filter`` by the trapezoidal rule (bilinear), fed by the rigid-body fit of the
+    four corners' accelerations (heave, roll, pitch)."""
+    ha = 0.0
+    ra = 0.0
+    pa = 0.0
+    for k in range(N_CORNERS):
+        a = s[k, S_ACCEL_MPS2]
+        ha += p[k, P_FIT_HEAVE] * a
+        ra += p[k, P_FIT_ROLL] * a
+        pa += p[k, P_FIT_PITCH] * a
+    h = 0.5 * dt_s
+    y_prev = 0.0  # the first heave section's output: the second one's input
+    for i in range(WEIGHTING.shape[0]):
+        b2 = WEIGHTING[i, 0]
+        b1 = WEIGHTING[i, 1]
+        b0 = WEIGHTING[i, 2]
+        a1 = WEIGHTING[i, 3]
+        a0 = WEIGHTING[i, 4]
+        ch = int(WEIGHTING[i, 5])
+        u = ha if ch == 0 else ra if ch == 1 else pa
+        if i == 1:
+            u = y_prev
+        o = S_LQR_W + 2 * i
+        x1 = s[0, o]
+        x2 = s[0, o + 1]
+        u_old = s[0, S_LQR_W_IN + i]
+        r1 = x1 + h * x2
+        r2 = -a0 * h * x1 + (1.0 - a1 * h) * x2 + h * (u_old + u)
+        det = 1.0 + a1 * h + a0 * h * h
+        x1 = ((1.0 + a1 * h) * r1 + h * r2) / det
+        x2 = (-a0 * h * r1 + r2) / det
+        s[0, o] = x1
+        s[0, o + 1] = x2
+        s[0, S_LQR_W_IN + i] = u
+        y_prev = (b0 - b2 * a0) * x1 + (b1 - b2 * a1) * x2 + b2 * u
+
+
+@kernel
+def lqr_forces(inputs_valid: np.ndarray, p: np.ndarray, s: np.ndarray, dt_s: float) -> None:
+    """S_LQR_F_N of every corner: the LQR force of the state estimated from the eight sensors (S_LQR_X)
+    and, with P_LQR_WEIGHTING, of the comfort weighting's filter states (S_LQR_W).
 
     State order of ``firmware_model/lqr.py``: deflections d (4), tyre deflections t (4), heave,
     roll, pitch rates (3), wheel velocities (4).
@@ -211,10 +259,16 @@ def lqr_forces(inputs_valid: np.ndarray, p: np.ndarray, s: np.ndarray) -> None:
             a_wheel = s[k, S_ACCEL_MPS2] - s[k, S_SDDOT_MPS2] / r
             t = (f_susp - p[k, P_UNSPRUNG_KG] * a_wheel) / p[k, P_TYRE_RATE_NPM]
         x[4 + k] = t
+    weighted = p[0, P_LQR_WEIGHTING] == 1.0
+    if weighted:
+        _weighting_update(p, s, dt_s)
     for k in range(N_CORNERS):
         f = 0.0
         for j in range(N_LQR_X):
             f -= p[k, P_LQR_GAIN + j] * x[j]
+        if weighted:
+            for j in range(N_LQR_W):
+                f -= p[k, P_LQR_GAIN_W + j] * s[0, S_LQR_W + j]
         s[k, S_LQR_F_N] = f
     for k in range(1, N_CORNERS):
         for j in range(N_LQR_X):

@@ -8,9 +8,11 @@ from affosmc.base.vehicle import controller_nominal
 from affosmc.emulator.plant import load_vehicle
 from affosmc.firmware_model import layout as L
 from affosmc.firmware_model import lqr, step
+from affosmc.tools.metrics import WeightingParams, weighting_response
 from affosmc.tools.sim import Scenario, simulate
 
-WEIGHTS = [(0.1, 0.01, 0.1, 0.0), (1.0, 0.1, 0.01, 0.0), (0.01, 0.001, 1.0, 1500.0), (0.0, 0.0, 0.05, 0.0)]
+WEIGHTS = [(0.1, 0.01, 0.1, 0.0), (1.0, 0.1, 0.01, 0.0), (0.01, 0.001, 1.0, 1500.0), (0.0, 0.0, 0.05, 0.0),
+           (0.001, 0.0001, 0.01, 0.0)]
 C_SOFT_NSPM = 0.65**2 * 42.4 * 9.80665 / 0.1  # passive soft (Table 2, level A at 0.1 m/s) at the wheel
 C_HARD_NSPM = 0.65**2 * 89.2 * 9.80665 / 0.1  # passive hard (level E)
 
@@ -26,17 +28,60 @@ def _model() -> lqr.RideModel:
 
 
 @pytest.mark.numerics
+@pytest.mark.parametrize("weighting", [False, True])
 @pytest.mark.parametrize("weights", WEIGHTS)
-def test_riccati_solution_satisfies_the_equation_and_stabilises(weights: tuple[float, ...]) -> None:
+def test_riccati_solution_satisfies_the_equation_and_stabilises(weights: tuple[float, ...], weighting: bool) -> None:
     model = _model()
-    d = lqr.design(model, *weights)
+    d = lqr.design(model, *weights, weighting=weighting)
     res = lqr.riccati_residual(d.a, d.b, d.q, d.n, d.r, d.p)
     assert np.max(np.abs(res)) <= 1e-8 * np.max(np.abs(d.q)), np.max(np.abs(res))
     assert d.residual < 1e-9
     np.testing.assert_allclose(d.p, d.p.T, rtol=0, atol=1e-12 * np.max(np.abs(d.p)))
     assert np.min(np.linalg.eigvalsh(d.p)) > -1e-9 * np.max(np.abs(d.p)), "P is positive semi-definite"
     assert np.max(np.linalg.eigvals(d.a - d.b @ d.gain_reduced).real) < -0.1, "the closed loop is stable"
-    np.testing.assert_allclose(d.gain, d.gain_reduced @ model.reduce)
+    np.testing.assert_allclose(d.gain, d.gain_reduced[:, :lqr.N_X - 1] @ model.reduce)
+    assert np.any(d.gain_w != 0.0) == weighting
+
+
+@pytest.mark.numerics
+def test_weighting_filter_is_iso_2631_wk_and_we() -> None:
+    """The design's comfort filter is a_v's: Wk on heave, We on roll and pitch (no band limits)."""
+    a, b, c, d = lqr.weighting_filter()
+    wk = WeightingParams("Wk", 1e-9, 1e9, 12.5, 12.5, 0.63, 2.37, 0.91, 3.35, 0.91)
+    we = WeightingParams("We", 1e-9, 1e9, 1.0, 1.0, 0.63)
+    for f in (0.5, 1.0, 2.0, 5.0, 8.0, 12.0, 30.0):
+        h = c @ np.linalg.solve(2j * np.pi * f * np.eye(lqr.N_W) - a, b) + d
+        np.testing.assert_allclose(np.diag(h), [weighting_response(wk, f)[0], *[weighting_response(we, f)[0]] * 2],
+                                   rtol=1e-6)  # the reference's band limits at 1e-9 / 1e9 Hz: not quite 1
+        assert np.max(np.abs(h - np.diag(np.diag(h)))) == 0.0  # the channels do not mix
+
+
+@pytest.mark.numerics
+@pytest.mark.parametrize(("channel", "f_hz"), [(0, 5.0), (0, 1.0), (1, 1.0), (2, 3.0)])
+def test_the_step_runs_the_weighting_filter(channel: int, f_hz: float) -> None:
+    """A rigid heave / roll / pitch sine through the step: the filter's output has the weighting's gain."""
+    nominal = _nominal()
+    p = make_params("clipped-optimal", nominal)
+    x = np.asarray(nominal["x_fwd_m"])
+    y = np.asarray(nominal["y_left_m"])
+    shape = (np.ones(4), y, -x)[channel]
+    _, _, c_w, _ = lqr.weighting_filter()
+    inp, _, st, out = L.empty_arrays()
+    seen = []
+    dt = 0.002
+    for i in range(int(6.0 / dt)):
+        t = i * dt
+        inp[:, L.IN_ACCEL_MPS2] = shape * np.sin(2 * np.pi * f_hz * t)
+        inp[:, L.IN_STROKE_M] = 0.0
+        inp[:, L.IN_VALID] = 1.0
+        inp[:, L.IN_ACTUAL_STEP] = 0.0
+        step(t, dt, inp, p, st, out)
+        if t > 4.0:
+            seen.append(c_w[channel] @ st[0, L.S_LQR_W:L.S_LQR_W + lqr.N_W])
+    gain = (np.max(seen) - np.min(seen)) / 2.0
+    ref = abs(weighting_response("Wk" if channel == 0 else "We", f_hz)[0])
+    lowpass = 1.0 / abs(1.0 + 1j * f_hz / 30.0)  # the acceleration's 30 Hz low-pass before the filter
+    assert gain == pytest.approx(ref * lowpass, rel=0.03), (gain, ref)
 
 
 @pytest.mark.numerics
@@ -50,18 +95,21 @@ def test_the_reduced_state_loses_only_the_uncontrollable_warp() -> None:
 
 
 @pytest.mark.numerics
-@pytest.mark.parametrize("weights", WEIGHTS[:3])
-def test_unclipped_lqr_beats_passive_dampers_in_its_cost(weights: tuple[float, ...]) -> None:
+@pytest.mark.parametrize("weighting", [False, True])
+@pytest.mark.parametrize("weights", [WEIGHTS[0], WEIGHTS[1], WEIGHTS[4]])
+def test_unclipped_lqr_beats_passive_dampers_in_its_cost(weights: tuple[float, ...], weighting: bool) -> None:
     """On the linear model (road velocity white), the LQR's cost is below passive soft's and hard's,
     and equals trace(P E E'), the optimal cost the Riccati solution predicts."""
     model = _model()
     w_tyre, w_travel, w_force, _ = weights
-    d = lqr.design(model, w_tyre, w_travel, w_force)
-    e = model.reduce @ model.e
+    d = lqr.design(model, w_tyre, w_travel, w_force, weighting=weighting)
+    e = np.zeros((d.a.shape[0], 4))
+    e[:lqr.N_X - 1] = model.reduce @ model.e
     j_lqr = lqr.closed_loop_cost(d.a, d.b, e, d.q, d.n, d.r, d.gain_reduced)
     assert j_lqr == pytest.approx(float(np.trace(d.p @ e @ e.T)), rel=1e-6)
     for c in (C_SOFT_NSPM, C_HARD_NSPM):
-        passive = -c * model.deflection_rate @ model.expand  # f = c d_dot
+        passive = np.zeros_like(d.gain_reduced)
+        passive[:, :lqr.N_X - 1] = -c * model.deflection_rate @ model.expand  # f = c d_dot
         j_passive = lqr.closed_loop_cost(d.a, d.b, e, d.q, d.n, d.r, passive)
         assert j_lqr < 0.9 * j_passive, (j_lqr, j_passive)
 
@@ -74,9 +122,10 @@ def test_lqr_with_no_force_weight_is_rejected() -> None:
 
 def test_make_params_designs_the_gain_and_rejects_bad_weights() -> None:
     nominal = _nominal()
-    p = make_params("clipped-optimal", nominal, {"lqr_w_tyre": 0.3, "lqr_w_force": 0.2})
-    d = lqr.design(_model(), 0.3, 0.01, 0.2)
+    p = make_params("clipped-optimal", nominal, {"lqr_w_tyre": 0.3, "lqr_w_force": 0.2, "lqr_w_travel": 0.01})
+    d = lqr.design(_model(), 0.3, 0.01, 0.2, weighting=True)
     np.testing.assert_allclose(p[:, L.P_LQR_GAIN:L.P_LQR_GAIN + lqr.N_X], d.gain, rtol=1e-9)
+    np.testing.assert_allclose(p[:, L.P_LQR_GAIN_W:L.P_LQR_GAIN_W + lqr.N_W], d.gain_w, rtol=1e-9)
     assert p[0, L.P_LQR_W_TYRE] == 0.3 and int(p[0, L.P_LAW]) == L.LAW_CLIPPED_OPTIMAL
     assert np.all(make_params("skyhook", nominal)[:, L.P_LQR_GAIN:] == 0.0), "other laws carry no LQR gain"
     with pytest.raises(ValueError, match="gains.lqr_w_force"):
@@ -85,6 +134,8 @@ def test_make_params_designs_the_gain_and_rejects_bad_weights() -> None:
         make_params("clipped-optimal", nominal, {"lqr_w_tyre": -1.0})
     with pytest.raises(ValueError, match="gains.lqr_tyre_est"):
         make_params("clipped-optimal", nominal, {"lqr_tyre_est": 0.5})
+    with pytest.raises(ValueError, match="gains.lqr_weighting"):
+        make_params("clipped-optimal", nominal, {"lqr_weighting": 2.0})
     with pytest.raises(ValueError, match="nominal.roll_inertia_kgm2"):
         make_params("clipped-optimal", {k: v for k, v in nominal.items() if k != "roll_inertia_kgm2"})
 
@@ -114,7 +165,8 @@ def _drive(gains: dict[str, float], n: int = 1500, seed: int = 7) -> tuple[np.nd
 
 
 @pytest.mark.numerics
-@pytest.mark.parametrize("gains", [{}, {"lqr_tyre_est": 0.0}, {"hold_n": 0.0, "hold_rel": 0.0, "exc_knee_mps2": 0.0},
+@pytest.mark.parametrize("gains", [{}, {"lqr_tyre_est": 0.0}, {"lqr_weighting": 0.0},
+                                   {"hold_n": 0.0, "hold_rel": 0.0, "exc_knee_mps2": 0.0},
                                    {"lqr_w_force": 0.01, "lqr_c_ref_nspm": 2000.0}])
 def test_commands_in_range_and_passive(gains: dict[str, float]) -> None:
     steps, power, wanted = _drive(gains)
