@@ -21,18 +21,28 @@ RUNNING = int(registry.ControllerMode.SKYHOOK_ADAPTIVE)
 PERIOD_S = registry.spec(registry.SENSOR_ACCEL).cycle_time_s
 
 
-def _analysis(t_s: np.ndarray, modes: np.ndarray) -> Any:
-    """A log analysis with DamperCommands at ``t_s`` in ``modes`` (the fields rig_stall reads)."""
+def _series(t_s: np.ndarray, n_signals: int = 1) -> Series:
+    return Series(t_s, np.zeros(t_s.size, dtype=int), np.zeros((t_s.size, n_signals)))
+
+
+def _analysis(t_s: np.ndarray, modes: np.ndarray, sensor_gap: tuple[float, float] | None = None) -> Any:
+    """A log analysis with DamperCommands at ``t_s`` in ``modes`` and sensor frames every 2 ms from its
+    start to its end, none inside ``sensor_gap`` (the fields rig_stall reads)."""
     signals = registry.spec(registry.DAMPER_COMMAND).signals
-    values = np.zeros((t_s.size, len(signals)))
-    values[:, signals.index(registry.mode_signal(registry.DAMPER_COMMAND))] = modes
-    return SimpleNamespace(series={registry.DAMPER_COMMAND: Series(t_s, np.zeros(t_s.size, dtype=int), values)})
+    cmd = _series(t_s, len(signals))
+    cmd.values[:, signals.index(registry.mode_signal(registry.DAMPER_COMMAND))] = modes
+    sensors = t_s[0] + np.arange(0.0, t_s[-1] - t_s[0], PERIOD_S)
+    if sensor_gap is not None:
+        sensors = sensors[(sensors <= sensor_gap[0]) | (sensors >= sensor_gap[1])]
+    return SimpleNamespace(series={registry.DAMPER_COMMAND: cmd, registry.SENSOR_ACCEL: _series(sensors),
+                                   registry.SENSOR_STROKE: _series(sensors)})
 
 
-def _commands(failsafe_from_s: float, failsafe_to_s: float, t0_s: float = 1000.0, span_s: float = 2.0) -> Any:
+def _commands(failsafe_from_s: float, failsafe_to_s: float, t0_s: float = 1000.0, span_s: float = 2.0,
+              sensor_gap: tuple[float, float] | None = None) -> Any:
     t = t0_s + np.arange(0.0, span_s, 0.004)
     modes = np.where((t >= failsafe_from_s) & (t <= failsafe_to_s), FAILSAFE, RUNNING)
-    return _analysis(t, modes)
+    return _analysis(t, modes, sensor_gap)
 
 
 def test_the_sensor_timeout_is_the_bench_daemons() -> None:
@@ -47,7 +57,18 @@ def test_a_stall_of_the_emulator_explains_the_failsafe_commands_that_follow_it()
     stall = {"tick": 500, "wall_time_s": 1001.0, "late_ms": 40.0, "ran_ms": 0.5, "queued_ms": 39.0}
     found = bench.rig_stall(log, [stall], 1000.0, 1002.0, timeout)
     assert found is not None and found["late_ms"] == 40.0 and found["failsafe_commands"] > 0
-    assert found["gap_ms"] == pytest.approx(40.0 + PERIOD_S * 1e3)
+    assert found["gap_ms"] == pytest.approx(40.0 + PERIOD_S * 1e3) and found["by"] == "emulator"
+
+
+def test_a_gap_on_the_bus_with_the_emulator_on_time_is_the_hubs() -> None:
+    timeout = bench.sensor_timeout_s(REMOTE)
+    gap = (1000.95, 1001.02)  # 70 ms without sensor frames in the log; the emulator reported no stall
+    log = _commands(gap[0] + timeout, gap[1] + 0.05, sensor_gap=gap)
+    found = bench.rig_stall(log, [], 1000.0, 1002.0, timeout)
+    assert found is not None and found["by"] == "bus" and found["gap_ms"] >= 70.0
+    assert "hub" in bench._whose(found)
+    short = (1000.99, 1001.005)  # 15 ms: inside the timeout, explains nothing
+    assert bench.rig_stall(_commands(1001.0, 1001.05, sensor_gap=short), [], 1000.0, 1002.0, timeout) is None
 
 
 def test_failsafe_commands_without_a_long_enough_stall_are_the_daemons() -> None:
@@ -76,10 +97,9 @@ def test_slow_motion_scales_the_window_and_the_repeat_keeps_twice_the_margin() -
     found = bench.rig_stall(log, [stall], 1000.0, 1002.0, timeout, time_scale=3.0)
     assert found is not None
     assert bench.rig_stall(log, [stall], 1000.0, 1002.0, timeout, time_scale=1.0) is None
-    # 42 ms gap against 21 ms: x4 at least; never less than x2, never more than MAX_STALL_TIME_SCALE
-    assert bench.stall_time_scale({"gap_ms": 42.0, "timeout_ms": 21.0}, 1.0) == 4.0
-    assert bench.stall_time_scale({"gap_ms": 22.0, "timeout_ms": 21.0}, 1.0) == 3.0
-    assert bench.stall_time_scale({"gap_ms": 12.0, "timeout_ms": 21.0}, 1.0) == 2.0
+    # 52 ms gap against 21 ms: x5 (twice the margin); never less than x3, never more than MAX_STALL_TIME_SCALE
+    assert bench.stall_time_scale({"gap_ms": 52.0, "timeout_ms": 21.0}, 1.0) == 5.0
+    assert bench.stall_time_scale({"gap_ms": 22.0, "timeout_ms": 21.0}, 1.0) == bench.MIN_STALL_TIME_SCALE
     assert bench.stall_time_scale({"gap_ms": 500.0, "timeout_ms": 21.0}, 1.0) == bench.MAX_STALL_TIME_SCALE
 
 
@@ -90,12 +110,31 @@ def test_the_verdict_names_a_stall_of_the_emulator_and_is_not_ok() -> None:
     r.loop = {"failsafe_commands_in_scenario": 14}
     assert bench.verdict(r, False).startswith("FAIL-SAFE")
     r.rig_stall = {"late_ms": 30.0, "timeout_ms": 21.0, "gap_ms": 32.0, "tick": 9, "wall_time_s": time.time(),
-                   "ran_ms": 1.0, "queued_ms": 20.0, "failsafe_commands": 14}
+                   "ran_ms": 1.0, "queued_ms": 20.0, "failsafe_commands": 14, "by": "emulator"}
     assert bench.verdict(r, False).startswith("RIG STALL")
+    r.loop["foreign_realtime"] = ["pid 42 -m affosmc emulator (FIFO 10)"]
     again = bench.RunResult("skyhook-adaptive", 10.0, bench.Path("."), REMOTE, time_scale=4.0, repeated=r)
     note = bench.stall_note(again)
-    assert note is not None and "x4" in note and "30.0 ms late" in note
+    assert note is not None and "x4" in note and "30.0 ms late" in note and "pid 42" in note
     assert bench.stall_note(r) is None
+
+
+def test_other_real_time_processes_are_found(tmp_path: Any) -> None:
+    from affosmc.base import realtime
+
+    def proc(pid: int, policy: int, prio: int, cmdline: bytes) -> None:
+        d = tmp_path / str(pid)
+        d.mkdir()
+        fields = ["S"] + ["0"] * 36 + [str(prio), str(policy)] + ["0"] * 10  # stat fields 3.. (40: prio, 41: policy)
+        (d / "stat").write_text(f"{pid} (python) " + " ".join(fields))
+        (d / "cmdline").write_bytes(cmdline)
+
+    proc(10, os.SCHED_FIFO, 10, b"/usr/bin/python\0-m\0affosmc\0emulator\0--config\0x.yaml\0")
+    proc(11, os.SCHED_OTHER, 0, b"/usr/bin/python\0-m\0pytest\0")
+    proc(12, os.SCHED_FIFO, 99, b"")  # a kernel thread
+    proc(13, os.SCHED_FIFO, 8, b"/usr/bin/python\0-m\0affosmc\0daemon\0")
+    found = realtime.realtime_processes(exclude={13}, proc=tmp_path)
+    assert found == {10: "-m affosmc emulator (FIFO 10)"}
 
 
 def test_lateness_histogram_bins() -> None:

@@ -85,6 +85,36 @@ def ordinary_while() -> Iterator[None]:
                 os.sched_setscheduler(0, *before)
 
 
+def realtime_processes(exclude: Iterable[int] = (), proc: Path = Path("/proc")) -> dict[int, str]:
+    """User processes whose main thread is SCHED_FIFO or SCHED_RR, but ``exclude``: pid -> "name (FIFO n)".
+
+    What else competes for the real-time share of the CPUs (another bench, another test's daemon);
+    kernel threads (no command line) are left out. Empty where ``/proc`` is not there.
+    """
+    skip = set(exclude)
+    found: dict[int, str] = {}
+    try:
+        entries = [e for e in proc.iterdir() if e.name.isdigit() and int(e.name) not in skip]
+    except OSError:
+        return found
+    for entry in entries:
+        try:
+            stat = (entry / "stat").read_text()
+            fields = stat.rsplit(")", 1)[1].split()
+            policy, priority = int(fields[38]), int(fields[37])  # stat fields 41 and 40
+            if policy not in (os.SCHED_FIFO, os.SCHED_RR):
+                continue
+            args = (entry / "cmdline").read_bytes().split(b"\0")
+        except (OSError, IndexError, ValueError):
+            continue
+        if not args or not args[0]:
+            continue  # a kernel thread
+        words = [a.decode(errors="replace") for a in args if a]
+        name = " ".join(words[1:4] if len(words) > 1 and "python" in words[0] else words[:3])
+        found[int(entry.name)] = f"{name} ({'FIFO' if policy == os.SCHED_FIFO else 'RR'} {priority})"
+    return found
+
+
 def set_affinity(cpus: Iterable[int] | None) -> bool:
     """Run on ``cpus`` only (None or empty: leave it); False, with a warning, when refused."""
     wanted = sorted(set(cpus or ()))

@@ -253,6 +253,14 @@ def bench_run(transport: Transport, controller: str, speed_kmh: float, scenario:
     label = "remote0" if transport.kind == REMOTE else str(transport.bus_config["channel"])
     daemon: subprocess.Popen[bytes] | None = None
     emulator: subprocess.Popen[bytes] | None = None
+    others: dict[int, str] = {}  # other real-time processes seen on the machine while the emulator ran
+    ours = {os.getpid(), transport.server.pid if transport.server is not None else 0}
+
+    def watch(pids: dict[str, int]) -> None:
+        others.update(realtime.realtime_processes({*ours, *pids.values()}))
+        if monitor is not None:
+            monitor(pids)
+
     with realtime.fifo_while(RECORDER_FIFO_PRIORITY):  # the recorder's thread inherits it, this one not after
         recorder = Recorder(transport.bus_config, result.log, channel=label)
     with recorder:
@@ -266,7 +274,7 @@ def bench_run(transport: Transport, controller: str, speed_kmh: float, scenario:
             try:
                 result.exit_codes["emulator"] = _wait_emulator(
                     emulator, {"daemon": daemon.pid, "emulator": emulator.pid},
-                    (scenario.duration_s + PRE_ROLL_S) * time_scale + EMULATOR_GRACE_S, monitor)
+                    (scenario.duration_s + PRE_ROLL_S) * time_scale + EMULATOR_GRACE_S, watch)
             except subprocess.TimeoutExpired:
                 raise BenchError(f"emulator still running {EMULATOR_GRACE_S:g} s after the scenario") from None
             cpu1 = _children_cpu_s()
@@ -282,6 +290,7 @@ def bench_run(transport: Transport, controller: str, speed_kmh: float, scenario:
         if code != 0:
             raise BenchError(f"{name} exited with status {code}: {_tail(directory / f'{name}.log')}")
     _evaluate(result, stats_file, trace_file, scenario, time_scale)
+    result.loop["foreign_realtime"] = [f"pid {pid} {what}" for pid, what in sorted(others.items())]
     return result
 
 
@@ -324,15 +333,29 @@ def sensor_timeout_s(transport_kind: str) -> float:
 RECOVERY_S = 2 * SupervisionConfig().recover_good_samples * registry.spec(registry.SENSOR_ACCEL).cycle_time_s
 
 
+def _bus_gaps(analysis: LogAnalysis, start_s: float, end_s: float, min_gap_s: float) -> list[tuple[float, float]]:
+    """(start, end) log times of the sensor streams' gaps of at least ``min_gap_s`` inside the scenario."""
+    gaps: list[tuple[float, float]] = []
+    for name in (registry.SENSOR_ACCEL, registry.SENSOR_STROKE):
+        t = analysis.series[name].t_s
+        t = t[(t >= start_s - min_gap_s) & (t <= end_s)]
+        wide = np.nonzero(np.diff(t) >= min_gap_s)[0]
+        gaps.extend((float(t[i]), float(t[i + 1])) for i in wide)
+    return gaps
+
+
 def rig_stall(analysis: LogAnalysis, stalls: Sequence[dict[str, Any]], start_s: float, end_s: float,
               timeout_s: float, time_scale: float = 1.0) -> dict[str, Any] | None:
-    """The emulator's own stall when it explains every fail-safe command of the scenario, else None.
+    """What explains every fail-safe command of the scenario, when the rig does, else None.
 
-    ``stalls``: the emulator's summary ``stalls`` (its first late tick after one on time, with its
-    wall time). A stall whose sensor gap (lateness + one period) reached the daemon's sensor
-    timeout explains the fail-safe commands from the gap's start to ``RECOVERY_S`` after its end:
-    the sensors did stop, because the plant's own process did not run, so the daemon did right.
-    A fail-safe command outside every such window is the daemon's (or the bus's) and is not explained.
+    The rig is the emulator and the bus (the loopback hub, which stamps each frame as it takes it).
+    Two records of a sensor gap at least the daemon's sensor timeout long (``timeout_s`` scenario s):
+    the emulator's own ``stalls`` (summary: its first late tick after one on time, lateness + one
+    period of gap, ending at its wall time) and the gaps between the sensor frames' bus timestamps
+    in the log. Either explains the fail-safe commands from the gap's start to ``RECOVERY_S`` after
+    its end: the sensors were off the bus, so the daemon did right. A fail-safe command outside every
+    such window is the daemon's and is not explained. The result names the longest gap and, when the
+    emulator was late for it, the emulator's stall (``late_ms``, ``ran_ms``, ``queued_ms``, ``tick``).
     """
     period = registry.spec(registry.SENSOR_ACCEL).cycle_time_s
     cmd = analysis.series[registry.DAMPER_COMMAND]
@@ -341,22 +364,32 @@ def rig_stall(analysis: LogAnalysis, stalls: Sequence[dict[str, Any]], start_s: 
     t_fs = cmd.t_s[inside]
     if t_fs.size == 0:
         return None
+    windows: list[tuple[float, float, dict[str, Any] | None]] = []  # wall start, end, the emulator's stall
+    for st in stalls:
+        gap_s = (float(st["late_ms"]) * 1e-3 + period) * time_scale
+        if gap_s >= timeout_s * time_scale:
+            windows.append((float(st["wall_time_s"]) - gap_s, float(st["wall_time_s"]), dict(st)))
+    windows += [(t0, t1, None) for t0, t1 in _bus_gaps(analysis, start_s, end_s, timeout_s * time_scale)]
     explained = np.zeros(t_fs.size, dtype=bool)
-    worst: dict[str, Any] | None = None
-    for s in stalls:
-        gap_s = float(s["late_ms"]) * 1e-3 + period
-        if gap_s < timeout_s:
-            continue
-        end_wall = float(s["wall_time_s"])
-        hit = (t_fs >= end_wall - gap_s * time_scale) & (t_fs <= end_wall + RECOVERY_S * time_scale)
+    longest: tuple[float, float, dict[str, Any] | None] | None = None
+    for w in windows:
+        hit = (t_fs >= w[0]) & (t_fs <= w[1] + RECOVERY_S * time_scale)
         if hit.any():
             explained |= hit
-            if worst is None or s["late_ms"] > worst["late_ms"]:
-                worst = dict(s)
-    if worst is None or not explained.all():
+            if longest is None or w[1] - w[0] > longest[1] - longest[0]:
+                longest = w
+    if longest is None or not explained.all():
         return None
-    return {**worst, "gap_ms": round(float(worst["late_ms"]) + period * 1e3, 3),
-            "timeout_ms": round(timeout_s * 1e3, 3), "failsafe_commands": int(t_fs.size)}
+    t0, t1, emu = longest
+    if emu is None:  # a gap on the bus: was the emulator late inside it? (the longest of its stalls that were)
+        inside_gap = [st for st in stalls if t0 <= float(st["wall_time_s"]) <= t1 + period * time_scale]
+        emu = dict(max(inside_gap, key=lambda st: float(st["late_ms"]))) if inside_gap else None
+    out: dict[str, Any] = {"gap_ms": round((t1 - t0) / time_scale * 1e3, 3), "wall_time_s": round(t1, 4),
+                           "timeout_ms": round(timeout_s * 1e3, 3), "failsafe_commands": int(t_fs.size),
+                           "late_ms": 0.0, "ran_ms": 0.0, "queued_ms": 0.0, "tick": None, "by": "bus"}
+    if emu is not None:
+        out.update({k: emu[k] for k in ("late_ms", "ran_ms", "queued_ms", "tick")}, by="emulator")
+    return out
 
 
 # --------------------------------------------------------------------------------------------------
@@ -409,24 +442,33 @@ def verdict(r: RunResult, faults_injected: bool) -> str:
         return f"DEVIATES{_why(r)}"
     n = r.loop.get("failsafe_commands_in_scenario") or 0
     if n and not faults_injected and r.rig_stall is not None:
-        return (f"RIG STALL: the emulator itself stalled {r.rig_stall['late_ms']:.1f} ms (sensor gap above the "
-                f"daemon's {r.rig_stall['timeout_ms']:.0f} ms timeout); its {n} fail-safe commands follow it")
+        return (f"RIG STALL: a {r.rig_stall['gap_ms']:.0f} ms sensor gap on the bus (the daemon's timeout "
+                f"{r.rig_stall['timeout_ms']:.0f} ms; {_whose(r.rig_stall)}); its {n} fail-safe commands follow it")
     if n and not faults_injected:
         return f"FAIL-SAFE: {n} fail-safe commands in the scenario without an injected fault"
     return "ok"
 
 
+def _whose(st: dict[str, Any]) -> str:
+    if st.get("by") == "emulator":
+        return (f"the emulator's tick {st['tick']} {st['late_ms']:.1f} ms late: on a CPU {st['ran_ms']:.1f} ms, "
+                f"waiting for one {st['queued_ms']:.1f} ms")
+    return "the emulator on time: the hub held the frames"
+
+
 def stall_note(r: RunResult) -> str | None:
-    """One line on a run repeated after a stall of the emulator (None when it was not)."""
+    """One line on a run repeated after a stall of the rig (None when it was not)."""
     first = r.repeated
     if first is None or first.rig_stall is None:
         return None
     st = first.rig_stall
     when = time.strftime("%H:%M:%S", time.localtime(float(st["wall_time_s"])))
-    return (f"{run_name(r.controller, r.speed_kmh)}: repeated in slow motion x{r.time_scale:g}: at {when} the "
-            f"emulator's tick {st['tick']} was {st['late_ms']:.1f} ms late (on a CPU {st['ran_ms']:.1f} ms, waiting "
-            f"for one {st['queued_ms']:.1f} ms), a sensor gap of {st['gap_ms']:.1f} ms > the daemon's "
-            f"{st['timeout_ms']:.0f} ms timeout, and the {st['failsafe_commands']} fail-safe commands were its answer")
+    others = first.loop.get("foreign_realtime") or []
+    busy = (f"; other real-time processes on the machine during it: {', '.join(others)}" if others
+            else "; no other real-time process seen on the machine")
+    return (f"{run_name(r.controller, r.speed_kmh)}: repeated in slow motion x{r.time_scale:g}: at {when} a "
+            f"{st['gap_ms']:.1f} ms sensor gap on the bus ({_whose(st)}) > the daemon's {st['timeout_ms']:.0f} ms "
+            f"timeout, and the {st['failsafe_commands']} fail-safe commands were its answer{busy}")
 
 
 def consistency_lines(results: list[RunResult], faults_injected: bool = False) -> list[str]:
@@ -443,7 +485,7 @@ def consistency_lines(results: list[RunResult], faults_injected: bool = False) -
 
 def loop_lines(results: list[RunResult]) -> list[str]:
     out = [f"{'run':<24}{'p50 us':>8}{'p99 us':>8}{'max us':>8}{'jitter p99':>11}{'missed':>7}{'lost':>6}"
-           f"{'rejected':>9}{'bus %':>7}{'failsafe':>9}{'emu late ms':>12}{'x':>4}"]
+           f"{'rejected':>9}{'bus %':>7}{'failsafe':>9}{'emu late ms':>12}{'x':>4}{'other rt':>9}"]
     for r in results:
         lp = r.loop
         rejected = sum((r.daemon_stats.get("rejected") or {}).values())
@@ -453,7 +495,8 @@ def loop_lines(results: list[RunResult]) -> list[str]:
                    f"{lp.get('period_jitter_p99_us') or 0:>11.0f}{lp.get('samples_missed') or 0:>7}"
                    f"{lp.get('frames_lost') or 0:>6}{rejected:>9}{load or 0:>7.2f}"
                    f"{lp.get('failsafe_commands_in_scenario') or 0:>9}"
-                   f"{lp.get('emulator_max_lateness_ms') or 0:>12.1f}{r.time_scale:>4g}")
+                   f"{lp.get('emulator_max_lateness_ms') or 0:>12.1f}{r.time_scale:>4g}"
+                   f"{len(lp.get('foreign_realtime') or []):>9}")
     return out
 
 
@@ -615,28 +658,30 @@ def _bench_runs(transport: Transport, plan: _Plan) -> list[RunResult]:
     return results
 
 
-MAX_STALL_TIME_SCALE = 10.0  # slow motion of a run repeated after a stall of the emulator, at most
+MAX_STALL_TIME_SCALE = 10.0  # slow motion of a run repeated after a stall of the rig, at most
+MIN_STALL_TIME_SCALE = 3.0  # and at least (the bench test's minimum)
 
 
 def stall_time_scale(stall: dict[str, Any], time_scale: float) -> float:
     """Slow motion for a repeat: the stall's sensor gap, had it been wall time, twice inside the timeout."""
     wanted = math.ceil(2.0 * float(stall["gap_ms"]) * time_scale / float(stall["timeout_ms"]))
-    return float(min(MAX_STALL_TIME_SCALE * time_scale, max(2.0 * time_scale, wanted)))
+    return float(min(MAX_STALL_TIME_SCALE * time_scale, max(MIN_STALL_TIME_SCALE * time_scale, wanted)))
 
 
 def _repeat_after_stall(transport: Transport, first: RunResult, scenario: Scenario, plan: _Plan) -> RunResult:
-    """The run again, in slow motion, after the emulator's own stall explained its fail-safe commands.
+    """The run again, in slow motion, after a stall of the rig explained its fail-safe commands.
 
-    The machine stalled the plant (every process on it, the emulator first among them): the margin
-    it left is measured by that stall, and the repeat's time scale keeps twice that margin. The
-    first run stays in the results (``repeated``, the JSON) and its stall is printed beside the table.
+    The machine stalled the plant or the bus (their processes did not run): the margin it left is
+    measured by that stall, and the repeat's time scale keeps twice that margin (at least x3, as
+    the bench test). The first run stays in the results (``repeated``, the JSON) and its stall is
+    printed beside the table.
     """
     st = first.rig_stall or {}
     scale = stall_time_scale(st, first.time_scale)
     name = run_name(first.controller, first.speed_kmh)
-    print(f"affosmc bench: {name}: the emulator itself was {st.get('late_ms', 0):.1f} ms late (a sensor gap above "
+    print(f"affosmc bench: {name}: a {st.get('gap_ms', 0):.1f} ms sensor gap on the bus ({_whose(st)}), above "
           f"the daemon's {st.get('timeout_ms', 0):.0f} ms timeout; {st.get('failsafe_commands', 0)} fail-safe "
-          f"commands followed it): the machine stalled the plant, not the daemon; repeating in slow motion "
+          f"commands followed it: the machine stalled the rig, not the daemon; repeating in slow motion "
           f"x{scale:g}", file=sys.stderr)
     first_dir = first.directory.with_name(first.directory.name + "-stalled")
     if first_dir.exists():
