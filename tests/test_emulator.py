@@ -287,6 +287,7 @@ def virtual_buses() -> Iterator[tuple[dict[str, Any], Any, Any, Any]]:
         bus.shutdown()
 
 
+@pytest.mark.live  # the emulator in real time, answered by a thread within the stepper timeout
 def test_live_on_virtual_bus(virtual_buses: tuple[dict[str, Any], Any, Any, Any]) -> None:
     settings, emu_bus, daemon_bus, log_bus = virtual_buses
     daemon = MiniDaemon(daemon_bus, 8.0)
@@ -366,17 +367,21 @@ def test_two_processes_over_the_loopback_hub(tmp_path: pathlib.Path, hub: T.Tran
     """Emulator process and a responder thread over the hub: no stepper command timeout, ever.
 
     The stepper's timeout (50 ms of plant time) is the bound; on a loaded machine the run goes in
-    slow motion (``H.slow_motion``) so the responder's scheduling never reaches it.
+    slow motion (``H.slow_motion``) so the responder's scheduling never reaches it. The emulator,
+    the hub and the responder run SCHED_FIFO, as in the bench (the responder below the hub, as its
+    recorder), so ordinary load on the machine does not stall them.
     """
     trace = tmp_path / "remote.npz"
-    time_scale = H.slow_motion(STEPPER_TIMEOUT_S)
+    time_scale = H.slow_motion(STEPPER_TIMEOUT_S, fifo_priority=H.RECORDER_FIFO_PRIORITY)
     cfg = tmp_path / "emu.yaml"
     cfg.write_text(f"bus: {{interface: remote, channel: '{hub.bus_config['channel']}'}}\n"
                    f"scenario: {{duration_s: 1.0, road: B}}\nwait_for_daemon: true\nwait_timeout_s: 60\n"
-                   f"time_scale: {time_scale}\ntrace_file: {trace}\n")
+                   f"time_scale: {time_scale}\ntrace_file: {trace}\n"
+                   f"realtime: {{sched_fifo_priority: {H.EMULATOR_FIFO_PRIORITY}}}\n")
     bus = hub.open_bus()
     daemon = MiniDaemon(bus, 0.0)
-    daemon.start()
+    with H.fifo_while(H.RECORDER_FIFO_PRIORITY):  # the responder thread inherits it
+        daemon.start()
     proc = subprocess.Popen([sys.executable, "-m", "affosmc", "emulator", "--config", str(cfg)],
                             stderr=subprocess.PIPE, text=True)
     try:
