@@ -150,7 +150,7 @@ def dask_cluster(tmp_path: pathlib.Path) -> Iterator[str]:
     procs = [subprocess.Popen([sys.executable, "-m", "dask", "scheduler", "--host", "127.0.0.1", "--port", "0",
                                "--no-dashboard", "--dashboard-address", "127.0.0.1:0",
                                "--scheduler-file", str(sched_file)],
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)]
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)]
     try:
         deadline = time.monotonic() + 30.0
         while not sched_file.exists() and time.monotonic() < deadline:
@@ -159,20 +159,21 @@ def dask_cluster(tmp_path: pathlib.Path) -> Iterator[str]:
         for _ in range(2):
             procs.append(subprocess.Popen([sys.executable, "-m", "dask", "worker", "--scheduler-file", str(sched_file),
                                            "--nthreads", "1", "--nworkers", "1", "--host", "127.0.0.1",
-                                           "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL))
+                                           "--no-dashboard"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                          start_new_session=True))
         from distributed import Client
 
         with Client(address, timeout="30s") as client:
             client.wait_for_workers(2, timeout=60)
         yield address
     finally:
+        # SIGKILL to each process group (a worker's nanny and its worker process): nothing of the
+        # cluster is asserted after the test, and a graceful close of nannies and scheduler took ~8 s
         for p in reversed(procs):
-            p.terminate()
+            with suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGKILL)
         for p in procs:
-            try:
-                p.wait(timeout=20)
-            except subprocess.TimeoutExpired:
-                p.kill()
+            p.wait(timeout=20)
 
 
 def test_an_external_scheduler_gives_the_same_table(tmp_path: pathlib.Path, dask_cluster: str,
