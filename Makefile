@@ -20,12 +20,16 @@ bench: $(STAMP)
 	$(VENV)/bin/affosmc bench --controller passive-soft,passive-hard,osmc,affosmc,skyhook-adaptive --duration 20 --out bench-runs
 	$(VENV)/bin/affosmc sim
 
+# The tiers of docs/testing.md: the deterministic ones on both cores (pytest-xdist), the numerics
+# once more without JIT, then the live tier (real processes against real-time bounds) on its
+# own, never beside other tests. `pytest` alone runs every tier in one process.
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
 	$(PY) tools/lint_imports.py
-	$(VENV)/bin/pytest -q
-	NUMBA_DISABLE_JIT=1 $(VENV)/bin/pytest -q -m numerics
+	$(VENV)/bin/pytest -q -m "not live" -n 2 --dist loadgroup
+	NUMBA_DISABLE_JIT=1 $(VENV)/bin/pytest -q -m numerics -n 2
+	$(VENV)/bin/pytest -q -m live
 
 # The socketcan tier: pytest -m socketcan inside a QEMU VM with a real vcan0 (docs/vcan-vm.md).
 # numba kernels are compiled on the host for a generic CPU into a cache inside the shared

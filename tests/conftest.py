@@ -1,5 +1,11 @@
-"""Shared fixtures of the test suite (tiers: docs/testing.md).
+"""Shared fixtures and hooks of the test suite (tiers: docs/testing.md).
 
+- the ``live`` tier: every test using the ``hub`` fixture is marked ``live`` (besides the files
+  and tests marked by hand), so `make test` runs it on its own after the parallel tiers;
+- under pytest-xdist (``-n``): the tests of a module that share a module- or class-scoped fixture
+  go to one worker (``--dist loadgroup``), and the numba kernels are compiled once, before the
+  workers start, when the cache holds none for these sources;
+- SIGINT is delivered normally to the tests' child processes, however pytest was started;
 - ``warm_step``: the compiled firmware step and the offline closed loop, compiled once per session;
 - ``codecs``: a FrameCodec for every E2E-protected DBC message;
 - ``free_port``: a loopback TCP port nobody listens on;
@@ -12,6 +18,7 @@ from __future__ import annotations
 
 import multiprocessing.resource_tracker
 import os
+import signal
 import time
 import weakref
 from collections.abc import Iterator
@@ -42,6 +49,58 @@ can.BusABC.__init__ = _tracking_init  # type: ignore[method-assign]
 # first needs it (Dask's LocalCluster, optuna's workers): started here, before any test, it is part
 # of every test's baseline instead of a "leak" of whichever test happens to run first.
 multiprocessing.resource_tracker.ensure_running()
+
+
+# A process started in the background by a non-interactive shell (CI scripts, `cmd &`) inherits
+# SIGINT ignored, and so would every child a test starts: python-can-remote's hub would then
+# never stop on the SIGINT of test_daemon_remote's "hub goes away". A handled signal is reset to
+# its default in a child at exec, so the tests' processes see SIGINT as from a terminal.
+if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    if getattr(config.option, "numprocesses", None) and not hasattr(config, "workerinput"):
+        _compile_kernels_once()
+
+
+def _compile_kernels_once() -> None:
+    """On a cold numba cache, compile the kernels here once instead of in every xdist worker.
+
+    Runs in the xdist controller before it starts the workers; the workers (and the processes the
+    tests start) then load them from the cache. Nothing to do when the cache folder of these
+    sources (``affosmc._point_numba_cache``) holds compiled kernels already or numba is disabled.
+    """
+    from numba import config as numba_config
+
+    from affosmc.tools.bench import kernels_cached
+
+    if numba_config.DISABLE_JIT or kernels_cached():
+        return
+    from affosmc.daemon.loop import core_from_settings
+    from affosmc.daemon.settings import parse_settings as daemon_settings
+    from affosmc.emulator.process import EmulatorCore
+    from affosmc.emulator.settings import parse_settings as emulator_settings
+
+    bus = {"interface": "virtual", "channel": "warm-up"}
+    simulate("affosmc", 20.0, Scenario(duration_s=0.1, settle_s=0.0))  # the closed loop, metrics, road
+    core_from_settings(daemon_settings({"bus": bus})).warm_up()  # the daemon's firmware step
+    EmulatorCore(emulator_settings({"bus": bus})).warm_up()  # the emulator's tick, stepper, sensors
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    xdist = config.pluginmanager.hasplugin("xdist")
+    for item in items:
+        if "hub" in getattr(item, "fixturenames", ()):
+            item.add_marker(pytest.mark.live)  # two processes over the loopback hub: real time
+        if not xdist:
+            continue
+        defs = getattr(item, "_fixtureinfo", None)
+        shared = defs is not None and any(
+            fd.scope in ("module", "class") and fd.baseid.endswith(".py")
+            for fds in defs.name2fixturedefs.values() for fd in fds)
+        if shared:  # one worker computes the module's shared fixture once
+            item.add_marker(pytest.mark.xdist_group(item.nodeid.split("::")[0]))
 
 
 def _open_buses() -> set[int]:

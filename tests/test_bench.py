@@ -43,6 +43,7 @@ def runs(tmp_path_factory: pytest.TempPathFactory, time_scale: float) -> dict[st
 
 
 @pytest.mark.slow
+@pytest.mark.live
 def test_frames_exchanged_none_rejected(runs: dict[str, bench.RunResult]) -> None:
     for name, r in runs.items():
         assert r.exit_codes == {"emulator": 0, "daemon": 0}, name
@@ -57,12 +58,14 @@ def test_frames_exchanged_none_rejected(runs: dict[str, bench.RunResult]) -> Non
 
 
 @pytest.mark.slow
+@pytest.mark.live
 def test_commands_are_applied(runs: dict[str, bench.RunResult]) -> None:
     assert runs["affosmc"].row["steps_per_s"] > 5.0  # actual steps (DamperStatus) move
     assert set(runs["passive-soft"].trace.step[-100:].ravel()) == {0.0}  # soft = step 0 at the end
 
 
 @pytest.mark.slow
+@pytest.mark.live
 def test_json_keys(runs: dict[str, bench.RunResult], time_scale: float) -> None:
     d = runs["affosmc"].json()
     assert d["transport"] == "remote"
@@ -74,6 +77,7 @@ def test_json_keys(runs: dict[str, bench.RunResult], time_scale: float) -> None:
 
 
 @pytest.mark.slow
+@pytest.mark.live
 def test_passive_heave_matches_the_simulator(runs: dict[str, bench.RunResult]) -> None:
     """A correctness check of the bench: same physics, same seed, same timing as ``affosmc sim``."""
     r = runs["passive-soft"]

@@ -22,6 +22,8 @@ import pytest
 can = pytest.importorskip("can")
 pytest.importorskip("can_remote")
 
+pytestmark = pytest.mark.live  # the daemon process and the hub in real time
+
 from affosmc.base.exits import EX_UNAVAILABLE  # noqa: E402
 from affosmc.base.laws import DEFAULT_LAW, law_mode  # noqa: E402
 from affosmc.dbc import registry  # noqa: E402

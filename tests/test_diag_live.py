@@ -23,7 +23,7 @@ from affosmc.dbc import registry
 from affosmc.tools.diag import tester
 from affosmc.tools.transport import Transport, start_remote_server
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.live]
 DESC = load()
 
 

@@ -23,6 +23,8 @@ from affosmc.dbc import registry
 from affosmc.firmware_model.params import GAIN_COLUMNS
 from affosmc.tools.diag import tester
 
+pytestmark = pytest.mark.live  # the daemon loop in real time against udsoncan's 50 ms P2 timeout
+
 DESC = load()
 GAINS_DID = DESC.did("calibration_gains").id
 VERSION_DID = DESC.did("calibration_version").id

@@ -27,7 +27,7 @@ from affosmc.tools.transport import Transport
 
 pytest.importorskip("can_remote")
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.live]
 
 CMD, STATUS, DSTATUS = registry.DAMPER_COMMAND, registry.CONTROLLER_STATUS, registry.DAMPER_STATUS
 ACC, STR = registry.SENSOR_ACCEL, registry.SENSOR_STROKE

@@ -78,6 +78,7 @@ def _start(tmp_path: pathlib.Path, cfg: pathlib.Path, sock_path: str) -> subproc
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+@pytest.mark.live  # watchdog pings timed against WATCHDOG_USEC
 def test_daemon_ready_watchdog_status_stopping_and_sigterm(tmp_path: pathlib.Path) -> None:
     sock_path = str(tmp_path / "notify.sock")
     sock = _listen(sock_path)
@@ -107,6 +108,7 @@ def test_daemon_ready_watchdog_status_stopping_and_sigterm(tmp_path: pathlib.Pat
     assert stats["samples"] == 0 and stats["failsafe_commands"] > 0 and stats["commands_sent"] > 0
 
 
+@pytest.mark.live  # a daemon process in real time
 def test_duration_stops_with_exit_0(tmp_path: pathlib.Path) -> None:
     sock_path = str(tmp_path / "notify.sock")
     sock = _listen(sock_path)
