@@ -4,14 +4,18 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy import signal
 
 from affosmc.emulator import road as R
+
+# scipy.signal is imported where it is used: importing it costs ~1 s of CPU, paid by every pytest
+# process that collects this file (each xdist worker, the live tier's run) while few run it.
 
 WB = 2.73
 
 
 def _octave_ratios(h: np.ndarray, dx: float, road_class: str) -> list[float]:
+    from scipy import signal
+
     n, g = signal.welch(h, fs=1.0 / dx, nperseg=2**14)
     # one-sided density in m^2/(cycles/m) = m^3, like G_d
     ratios = []
@@ -40,6 +44,8 @@ def test_classes_differ_by_factor_four():
 
 @pytest.mark.numerics
 def test_left_right_coherence_falls_with_frequency():
+    from scipy import signal
+
     road = R.make_road("C", 20.0, 60.0, seed=2, wheelbase_m=WB)
     s, left, right = R.road_tracks(road)
     keep = s > WB + 12.0
