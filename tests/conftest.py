@@ -68,20 +68,30 @@ def _compile_kernels_once() -> None:
     """On a cold numba cache, compile the kernels here once instead of in every xdist worker.
 
     Runs in the xdist controller before it starts the workers; the workers (and the processes the
-    tests start) then load them from the cache. Nothing to do when the cache folder of these
-    sources (``affosmc._point_numba_cache``) holds compiled kernels already or numba is disabled.
+    tests start) then load them from the cache. Nothing to do when numba is disabled or the cache
+    holds the three big kernels of this checkout already (numba keeps one folder per source
+    directory, so another checkout's entries do not count).
     """
     from numba import config as numba_config
 
-    from affosmc.tools.bench import kernels_cached
-
-    if numba_config.DISABLE_JIT or kernels_cached():
+    if numba_config.DISABLE_JIT:
         return
     from affosmc.daemon.loop import core_from_settings
     from affosmc.daemon.settings import parse_settings as daemon_settings
+    from affosmc.emulator.closed_loop import closed_loop
+    from affosmc.emulator.hil import hil_tick
     from affosmc.emulator.process import EmulatorCore
     from affosmc.emulator.settings import parse_settings as emulator_settings
+    from affosmc.firmware_model import step
 
+    def cached(kernel: object) -> bool:
+        try:
+            return Path(kernel._cache._cache_file._index_path).is_file()  # type: ignore[attr-defined]
+        except AttributeError:  # numba's private layout moved: compile (or load) them anyway
+            return False
+
+    if all(cached(k) for k in (closed_loop, hil_tick, step)):
+        return
     bus = {"interface": "virtual", "channel": "warm-up"}
     simulate("affosmc", 20.0, Scenario(duration_s=0.1, settle_s=0.0))  # the closed loop, metrics, road
     core_from_settings(daemon_settings({"bus": bus})).warm_up()  # the daemon's firmware step
