@@ -22,8 +22,6 @@ import pytest
 can = pytest.importorskip("can")
 pytest.importorskip("can_remote")
 
-pytestmark = pytest.mark.live  # the daemon process and the hub in real time
-
 from affosmc.base.exits import EX_UNAVAILABLE  # noqa: E402
 from affosmc.base.laws import DEFAULT_LAW, law_mode  # noqa: E402
 from affosmc.dbc import registry  # noqa: E402
@@ -82,6 +80,7 @@ def wait_for_command(bus: can.BusABC, proc: subprocess.Popen[str], timeout_s: fl
     pytest.fail(f"no DamperCommand from the daemon (exit {proc.poll()})")
 
 
+@pytest.mark.live  # the daemon process and the hub in real time
 def test_two_processes_commands_and_sigterm_fail_safe(tmp_path: pathlib.Path) -> None:
     with hub() as (_server, url):
         proc = start_daemon(tmp_path, url)
@@ -124,6 +123,7 @@ def test_bus_missing_at_start_exits_69(tmp_path: pathlib.Path) -> None:
     assert "Traceback" not in err
 
 
+@pytest.mark.live  # the daemon process and the hub in real time
 def test_bus_lost_while_running_exits_69(tmp_path: pathlib.Path) -> None:
     with hub() as (server, url):
         proc = start_daemon(tmp_path, url)

@@ -23,8 +23,6 @@ from affosmc.dbc import registry
 from affosmc.firmware_model.params import GAIN_COLUMNS
 from affosmc.tools.diag import tester
 
-pytestmark = pytest.mark.live  # the daemon loop in real time against udsoncan's 50 ms P2 timeout
-
 DESC = load()
 GAINS_DID = DESC.did("calibration_gains").id
 VERSION_DID = DESC.did("calibration_version").id
@@ -59,6 +57,7 @@ def _wait(cond: object, timeout_s: float = 10.0) -> None:
         time.sleep(0.02)
 
 
+@pytest.mark.live  # the daemon loop in real time against udsoncan's 50 ms P2 timeout
 def test_services_nrcs_calibration_and_dtcs(tmp_path: Path) -> None:
     with Rig(tmp_path) as rig:
         rig.wait_valid()
@@ -139,6 +138,7 @@ def test_services_nrcs_calibration_and_dtcs(tmp_path: Path) -> None:
         assert not rig2.diag.dtcs.records[0xD10187].status & CDTC
 
 
+@pytest.mark.live  # the daemon loop in real time against udsoncan's 50 ms P2 timeout
 def test_wrong_keys_lock_out_and_the_lockout_survives_a_restart(tmp_path: Path) -> None:
     diag = {"security_attempts": 2, "security_delay_s": 30.0}
     with Rig(tmp_path, diag=diag) as rig, tester.open_client(rig.tester_bus(), b"wrong secret") as c:
@@ -153,6 +153,7 @@ def test_wrong_keys_lock_out_and_the_lockout_survives_a_restart(tmp_path: Path) 
         assert _nrc(c.send_key, 1, b"\x00" * 32) == 0x37
 
 
+@pytest.mark.live  # the daemon loop in real time against udsoncan's 50 ms P2 timeout
 def test_attempts_count_across_restarts_and_a_good_key_resets_them(tmp_path: Path) -> None:
     diag = {"security_attempts": 2, "security_delay_s": 0.5}
     with Rig(tmp_path, diag=diag) as rig, tester.open_client(rig.tester_bus(), b"wrong") as c:
@@ -169,12 +170,14 @@ def test_attempts_count_across_restarts_and_a_good_key_resets_them(tmp_path: Pat
         assert rig.diag.store is not None and rig.diag.store.load().failed_attempts[1] == 0
 
 
+@pytest.mark.live  # the daemon loop in real time against udsoncan's 50 ms P2 timeout
 def test_no_secret_no_unlock(tmp_path: Path) -> None:
     with Rig(tmp_path, secret=False) as rig, tester.open_client(rig.tester_bus(), SECRET) as c:
         c.change_session(SESSION_EXTENDED)
         assert _nrc(c.request_seed, 1) == 0x22
 
 
+@pytest.mark.live  # the daemon loop in real time against udsoncan's 50 ms P2 timeout
 def test_functional_requests_are_answered_and_unsupported_ones_are_silent(tmp_path: Path) -> None:
     ids = registry.diag_ids()
     with Rig(tmp_path) as rig:
