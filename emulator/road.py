@@ -92,20 +92,23 @@ def _iso_tracks(n_samples: int, dx_m: float, road_class: str, rng: np.random.Gen
                 ) -> tuple[np.ndarray, np.ndarray]:
     """The left and right profiles (``n_fft`` samples each; the first ``n_samples`` are the road)."""
     n_fft = 1 << max(math.ceil(math.log2(max(n_samples, 2.0 / (n_min * dx_m)))), 4)
-    k = np.arange(n_fft // 2 + 1)
-    n_cpm = k / (n_fft * dx_m)
+    n_bins = n_fft // 2 + 1
+    n_cpm = np.arange(n_bins) / (n_fft * dx_m)
     dn = 1.0 / (n_fft * dx_m)
-    band = (n_cpm >= n_min) & (n_cpm <= n_max)
-    u1 = rng.random(k.size)  # a phase for every bin, drawn whether or not the bin is in the band
-    u2 = rng.random(k.size)
-    # Only the band's bins carry an amplitude; outside it the spectrum is zero (no phase computed).
+    # The band [n_min, n_max] is one run of bins (n_cpm rises); only its bins carry an amplitude,
+    # the spectrum is zero elsewhere (no phase computed there).
+    inside = np.flatnonzero((n_cpm >= n_min) & (n_cpm <= n_max))
+    band = slice(int(inside[0]), int(inside[-1]) + 1) if inside.size else slice(0, 0)
+    phases = rng.random(2 * n_bins)  # a phase for every bin of each track, in the band or not
+    u1 = phases[:n_bins]
+    u2 = phases[n_bins:]
     nb = n_cpm[band]
     amp = np.sqrt(2.0 * iso8608_psd(nb, road_class) * dn)  # sinusoid amplitude
     ph1 = np.exp(2j * np.pi * u1[band])
     ph2 = np.exp(2j * np.pi * u2[band])
     gamma = np.exp(-coherence_decay * nb * track_m)
     scale = n_fft / 2.0  # irfft(c)[m] = sum_k |c_k| cos(...) * 2 / n_fft
-    spectra = np.zeros((2, k.size), dtype=np.complex128)
+    spectra = np.zeros((2, n_bins), dtype=np.complex128)
     spectra[0, band] = (amp * ph1) * scale
     spectra[1, band] = (amp * (gamma * ph1 + np.sqrt(1.0 - gamma**2) * ph2)) * scale
     tracks = np.fft.irfft(spectra, n=n_fft, axis=-1)
@@ -156,8 +159,8 @@ def make_road(kind: str, speed_mps: float, duration_s: float, seed: int, wheelba
         return flat_road(speed_mps, wheelbase_m)
     s0 = wheelbase_m
     n = math.ceil((s0 + speed_mps * duration_s + 2.0) / dx_m) + 2
-    s = np.arange(n) * dx_m
     if k.lower() in ("bump", "pothole"):
+        s = np.arange(n) * dx_m
         if speed_mps <= 0.0:
             raise ValueError("road: bump/pothole need speed_mps > 0")
         start = s0 + speed_mps * event_time_s
@@ -172,8 +175,12 @@ def make_road(kind: str, speed_mps: float, duration_s: float, seed: int, wheelba
         return _assemble(dx_m, speed_mps, wheelbase_m, s0, left, right)
     rng = np.random.default_rng(seed)
     left, right = _iso_tracks(n, dx_m, k_up, rng, n_min, n_max, track_m, coherence_decay)
-    u = np.clip((s - (s0 + 1.0)) / taper_m, 0.0, 1.0)
-    # The taper is 1 (exactly: 0.5 (1 - cos pi)) from the first u = 1 on: the profile is copied there.
+    # The start taper is 1 (exactly: 0.5 (1 - cos pi)) from the first u = 1 on, where the profile is
+    # copied; u (rising with s) is computed up to there only.
+    ramp = min(n, math.ceil((s0 + 1.0 + taper_m) / dx_m) + 2)
+    u = np.clip((np.arange(ramp) * dx_m - (s0 + 1.0)) / taper_m, 0.0, 1.0)
+    if ramp < n and u[-1] < 1.0:  # rounding kept u below 1 up to here: the whole profile then
+        u = np.clip((np.arange(n) * dx_m - (s0 + 1.0)) / taper_m, 0.0, 1.0)
     ramp = int(np.searchsorted(u, 1.0))
     taper = 0.5 * (1.0 - np.cos(np.pi * u[:ramp]))
     road = _assemble(dx_m, speed_mps, wheelbase_m, s0, None, None, n)
