@@ -124,6 +124,8 @@ BREAKDOWN_ROWS = (
     ("rest", "rest of the loop (inputs, trace row, commands)"),
     ("loop", "closed loop, all of it"),
     ("prepare", "outside: prepare_run (params, road, sensor errors)"),
+    ("road", "  of which the road (ISO 8608 synthesis)"),
+    ("noise", "  of which the sensor errors (biases and noise)"),
     ("metrics", "outside: finish_run (metrics of the trace)"),
     ("run", "whole run (simulate)"),
 )
@@ -134,8 +136,9 @@ def breakdown(duration_s: float, repeats: int = 7) -> dict[str, float]:
     from affosmc.emulator import plant as P
     from affosmc.emulator.closed_loop import closed_loop
     from affosmc.emulator.hil import PLANT_SUBSTEPS, SENSOR_PERIOD_S, hil_tick
+    from affosmc.emulator.road import scenario_road
     from affosmc.emulator.scenario import Scenario
-    from affosmc.emulator.sensors import sample_sensors
+    from affosmc.emulator.sensors import make_sensor_errors, sample_sensors
     from affosmc.emulator.trace import N_T, T_ACC, T_STEP
     from affosmc.firmware_model import layout as L
     from affosmc.firmware_model import step
@@ -217,6 +220,9 @@ def breakdown(duration_s: float, repeats: int = 7) -> dict[str, float]:
         "plant": timed(lambda: plant_loop(n, run.p, run.road, run.x.copy(), P.make_input(4.0), P.make_output())),
         "loop": timed(loop),
         "prepare": timed(lambda: prepare_run(DEFAULT_LAW, 20.0, scenario, vehicle)),
+        "road": timed(lambda: scenario_road(scenario.road, 20.0 / 3.6, scenario.duration_s, scenario.seed,
+                                            float(vehicle["geometry"]["wheelbase_m"]), scenario.settle_s)),
+        "noise": timed(lambda: make_sensor_errors(scenario.seed, n, run.sensor_params)),
         "metrics": timed(lambda: finish_run(run, trace, DEFAULT_LAW, 20.0, scenario)),
         "run": timed(lambda: simulate(DEFAULT_LAW, 20.0, scenario, vehicle)),
     }
@@ -269,12 +275,18 @@ def cold_start() -> tuple[float, float]:
     return times[0], times[1]
 
 
+def _load() -> str:
+    one, five, fifteen = os.getloadavg()
+    return f"{one:.2f} {five:.2f} {fifteen:.2f} (1, 5, 15 min; {os.cpu_count()} cores)"
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--duration", type=float, default=60.0, help="simulated seconds (default 60)")
     parser.add_argument("--scipy-duration", type=float, default=5.0, help="seconds for the SciPy reference")
     args = parser.parse_args(argv)
 
+    print(f"load average at the start: {_load()}", flush=True)
     speed, speed_cpu = sim_speed(args.duration)
     study_rate, study_runs = study_speed(args.duration)
     parts = breakdown(args.duration)
@@ -285,6 +297,7 @@ def main(argv: list[str] | None = None) -> int:
     mpc_call, mpc_inner = step_timing(20000, disable_jit=False, law="osmc", gains={"policy": 1.0})
 
     period_us = 2000.0  # one sample set
+    print(f"load average at the end: {_load()}")
     print(f"{'figure':58s} {'measured':>12s} {'target':>10s}")
     label = f"affosmc sim, {DEFAULT_LAW}, {args.duration:g} s run, wall, median of 5 (x real time)"
     print(f"{label:58s} {speed:12.0f} {'>= 1500':>10s}")
@@ -295,7 +308,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"{label:58s} {period_us / parts['loop']:12.0f} {'>= 1500':>10s}")
     print(f"{'where a run goes (CPU us per 2 ms sample set, share of the run)':58s}")
     for key, text in BREAKDOWN_ROWS:
-        share = "" if key == "plant" else f"{100.0 * parts[key] / parts['run']:5.0f} %"
+        share = "" if key in ("plant", "road", "noise") else f"{100.0 * parts[key] / parts['run']:5.0f} %"
         print(f"  {text:56s} {parts[key]:12.3f} {share:>10s}")
     print(f"{'cold start, empty numba cache (s)':58s} {cold:12.2f}")
     print(f"{'second process, cache=True (s)':58s} {warm:12.2f} {'':>10s}  ratio {cold / warm:.1f}x")

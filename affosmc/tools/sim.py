@@ -55,20 +55,32 @@ def prepare_run(controller: str, speed_kmh: float, scenario: Scenario, vehicle: 
                 memo: dict[Any, np.ndarray] | None = None) -> PreparedRun:
     """Parameters, road, sensor errors and initial states of one run (the sweep prepares runs here too).
 
-    ``memo``: a dict the caller keeps over runs of one vehicle; the road and the sensor errors of a
-    seed are built once there and shared (read-only arrays: the same numbers as building them anew).
+    ``memo``: a dict the caller keeps over runs of one vehicle; the parameter arrays of a law and of
+    a plant, and the road and the sensor errors of a seed, are built once there (the same numbers as
+    building them anew). The road and the errors are shared read-only; every run gets its own copy of
+    the parameter arrays.
     """
     vehicle = dict(vehicle)
-    ctrl = make_params(controller, controller_nominal(vehicle), scenario.gains)
-    p = P.build_plant_params(vehicle, load_kg=scenario.load_kg, damper_deviation=scenario.damper_deviation,
-                             friction_n=scenario.friction_n)
-    if controller == IDEAL_SEMI_ACTIVE:
-        p[P.P_SEMI_IDEAL] = 1.0  # the plant's dampers become ideal continuous ones
+    memo = {} if memo is None else memo
+    ctrl_key = ("ctrl", controller, tuple(sorted(scenario.gains.items())))
+    if ctrl_key not in memo:
+        memo[ctrl_key] = make_params(controller, controller_nominal(vehicle), scenario.gains)
+    ideal = controller == IDEAL_SEMI_ACTIVE
+    plant_key = ("plant", repr((scenario.load_kg, scenario.damper_deviation, scenario.friction_n)), ideal)
+    if plant_key not in memo:
+        p = P.build_plant_params(vehicle, load_kg=scenario.load_kg, damper_deviation=scenario.damper_deviation,
+                                 friction_n=scenario.friction_n)
+        if ideal:
+            p[P.P_SEMI_IDEAL] = 1.0  # the plant's dampers become ideal continuous ones
+        memo[plant_key] = p
+    if ("sensors",) not in memo:
+        memo[("sensors",)] = build_sensor_params(vehicle)
+        memo[("steppers",)] = build_stepper_params(vehicle)
+    ctrl, p = memo[ctrl_key].copy(), memo[plant_key].copy()
+    sensor_params, stepper_params = memo[("sensors",)].copy(), memo[("steppers",)].copy()
     speed_mps = speed_kmh / 3.6
     wheelbase = float(vehicle["geometry"]["wheelbase_m"])
     n = round(scenario.duration_s / SENSOR_PERIOD_S)
-    sensor_params = build_sensor_params(vehicle)
-    memo = {} if memo is None else memo
     road_key = ("road", scenario.road, speed_mps, scenario.duration_s, scenario.seed, wheelbase, scenario.settle_s)
     if road_key not in memo:
         memo[road_key] = scenario_road(scenario.road, speed_mps, scenario.duration_s, scenario.seed, wheelbase,
@@ -77,7 +89,6 @@ def prepare_run(controller: str, speed_kmh: float, scenario: Scenario, vehicle: 
     if errors_key not in memo:
         memo[errors_key] = make_sensor_errors(scenario.seed, n, sensor_params)
     road, errors = memo[road_key], memo[errors_key]
-    stepper_params = build_stepper_params(vehicle)
     stepper_state = make_stepper_state(0.0, START_STEP)
     x = P.make_state(START_STEP)
     return PreparedRun(n, ctrl, x, p, road, stepper_params, stepper_state, sensor_params, errors)
