@@ -1,6 +1,6 @@
 """The simulator's work outside the closed loop: the road, the sensor errors and the metrics of a run
-are computed the fast way (band-only phases, compiled draws, one compiled pass over the trace); each
-is compared here, bit for bit, with the plain numpy computation it replaces."""
+are computed the fast way (band-only phases, compiled draws, one compiled pass over the trace before
+numpy's sums); each is compared here, bit for bit, with the plain numpy computation it replaces."""
 
 from __future__ import annotations
 
@@ -63,15 +63,6 @@ def test_sensor_errors_equal_numpys_draws(seed: int, n: int) -> None:
     bias = rng.standard_normal(8) * np.repeat([sp[1], sp[4]], 4)
     noise = rng.standard_normal((n, 8)) * np.repeat([sp[0], sp[3]], 4)
     assert _bits(make_sensor_errors(seed, n, sp)) == _bits(np.vstack([bias, noise]))
-
-
-def test_pairwise_sum_is_numpys() -> None:
-    rng = np.random.default_rng(3)
-    for n in [*range(1, 300), 1000, 1023, 4097, 15000, 60004, 240016]:
-        a = rng.standard_normal(n) ** 2 * 10.0 ** rng.uniform(-3, 3)
-        assert 0.0 + m._pairwise_sum(a, 0, n) == np.add.reduce(a), n
-        lo = n // 3
-        assert 0.0 + m._pairwise_sum(a, lo, n - lo) == np.add.reduce(a[lo:]), n
 
 
 def _run(law: str, scenario: Scenario, kmh: float) -> np.ndarray:

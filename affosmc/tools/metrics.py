@@ -11,6 +11,7 @@ from collections.abc import Iterable, Mapping, MutableMapping, Sequence
 from dataclasses import dataclass
 from typing import Any, NamedTuple
 
+import numba
 import numpy as np
 from numba import njit
 from numpy.typing import NDArray
@@ -372,11 +373,12 @@ def trace_metrics(trace: RunTrace, settle_s: float = 0.0, recorded: FloatArray |
 
     ``recorded``: the (n, N_T) trace array the RunTrace's columns were taken from (``make_trace``),
     when the caller has it: the metrics are then computed from it in one compiled pass
-    (:func:`recorded_metrics`), the same numbers to the bit.
+    (:func:`recorded_metrics`), the same numbers to the bit (with the JIT disabled numpy's vector
+    operations are the faster way, and are taken).
     """
     out: dict[str, Any] = {"controller": trace.controller, "speed_kmh": trace.speed_kmh, "road": trace.road,
                            "bound": trace.controller in BOUNDS}
-    if recorded is not None:
+    if recorded is not None and not getattr(numba.config, "DISABLE_JIT", False):
         out.update(recorded_metrics(recorded, trace.fs_hz, trace.static_load_n, trace.error_mps2 is not None,
                                     settle_s, trace.bump_room_m))
         return out
@@ -387,231 +389,115 @@ def trace_metrics(trace: RunTrace, settle_s: float = 0.0, recorded: FloatArray |
 
 
 # --------------------------------------------------------------------------------------------------
-# The metrics of a recorded trace array in one compiled pass
+# The metrics of a recorded trace array: one compiled pass, numpy's sums
 # --------------------------------------------------------------------------------------------------
 #
-# The same numbers as ride_metrics to the bit: every sum is taken in the order numpy takes it
-# (pairwise summation over contiguous data, ``_pairwise_sum``; sequentially down each column for a
-# sum along axis 0 of an (n, 4) array), every other operation is the same IEEE operation in the
-# same order. tests/test_metrics.py compares the two on closed-loop runs.
+# The same numbers as ride_metrics to the bit. The compiled pass gathers the squares of the body
+# signals, of their weighted versions, of the travel and of the tracking errors, each into a
+# contiguous array laid out as numpy lays out ``a * a`` of the same slice; their means are numpy's
+# own (``np.mean``: its pairwise summation, by construction). The per-corner sums along axis 0
+# (tyre-force squares, step changes) are taken in the pass, in numpy's order for an axis-0 sum of a
+# row-major (m, 4) array: from 0, row after row. The max |travel| and the bump-stop contacts keep no
+# order. tests/test_sim_paths.py compares the two on closed-loop runs.
 
-# Slots of the kernel's output array.
-_M_RMS = 0  # 3: heave, roll, pitch RMS
-_M_WRMS = 3  # 3: Wk heave, We roll, We pitch RMS
-_M_TRAVEL_RMS = 6  # m
-_M_TRAVEL_MAX = 7  # m
-_M_TYRE = 8  # mean over the corners of the tyre-load RMS ratio
-_M_MOVED = 9  # mean over the corners of the steps moved
-_M_TRACKING = 10  # m/s^2 (nan without the error columns)
-_M_CONTACTS = 11  # bump-stop contacts (-1 without the room)
-_N_M = 12
-
-
-@njit(cache=True)
-def _block_sum(a: FloatArray, lo: int, n: int) -> float:  # pragma: no cover
-    """numpy's pairwise_sum of ``a[lo:lo + n]`` for n <= 128: sequential below 8, else 8 accumulators."""
-    if n < 8:
-        res = -0.0
-        for i in range(lo, lo + n):
-            res += a[i]
-        return res
-    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
-    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
-    i = lo + 8
-    end8 = lo + n - n % 8
-    while i < end8:
-        r0 += a[i]
-        r1 += a[i + 1]
-        r2 += a[i + 2]
-        r3 += a[i + 3]
-        r4 += a[i + 4]
-        r5 += a[i + 5]
-        r6 += a[i + 6]
-        r7 += a[i + 7]
-        i += 8
-    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while i < lo + n:
-        res += a[i]
-        i += 1
-    return res
-
-
-@njit(cache=True)
-def _pairwise_sum(a: FloatArray, lo: int, n: int) -> float:  # pragma: no cover
-    """``a[lo:lo + n]`` summed as numpy's ``add.reduce`` sums contiguous float64 (its pairwise_sum:
-    blocks of up to 128, split in halves at a multiple of 8 above that, the halves' sums added).
-
-    The recursion is unrolled onto a stack (numba's cache does not load recursive functions safely).
-    """
-    if n <= 128:
-        return _block_sum(a, lo, n)
-    # Depth-first: a range above 128 is split (stage 0: its left half next, stage 1: its right half),
-    # then (stage 2) its two sums on the value stack are added.
-    los = np.empty(64, dtype=np.int64)
-    ns = np.empty(64, dtype=np.int64)
-    stage = np.zeros(64, dtype=np.int64)
-    vals = np.empty(64)
-    los[0], ns[0], stage[0] = lo, n, 0
-    sp = 1
-    nv = 0
-    while sp > 0:
-        top = sp - 1
-        size = ns[top]
-        if size <= 128:
-            vals[nv] = _block_sum(a, los[top], size)
-            nv += 1
-            sp -= 1
-            continue
-        half = size // 2
-        half -= half % 8
-        if stage[top] == 0:
-            stage[top] = 1
-            los[sp], ns[sp], stage[sp] = los[top], half, 0
-            sp += 1
-        elif stage[top] == 1:
-            stage[top] = 2
-            los[sp], ns[sp], stage[sp] = los[top] + half, size - half, 0
-            sp += 1
-        else:
-            nv -= 1
-            vals[nv - 1] = vals[nv - 1] + vals[nv]
-            sp -= 1
-    return vals[0]
-
-
-@njit(cache=True)
-def _mean(a: FloatArray, n: int) -> float:  # pragma: no cover
-    """``np.mean(a[:n])`` of contiguous float64: the sum from the identity 0, then divided by n."""
-    return (0.0 + _pairwise_sum(a, 0, n)) / n
-
-
-@njit(cache=True)
-def _column_rms(x: FloatArray, i0: int, sq: FloatArray) -> float:  # pragma: no cover
-    """``rms(x[i0:])``: ``sqrt(mean(a * a))``."""
-    m = x.shape[0] - i0
-    for i in range(m):
-        v = x[i0 + i]
-        sq[i] = v * v
-    return math.sqrt(_mean(sq, m))
-
-
-@njit(cache=True)
-def _steady_state_into(sos: FloatArray, x0: float, zi: FloatArray) -> None:  # pragma: no cover
-    """``_steady_state(sos, x0)`` into ``zi`` (the same operations)."""
-    v = x0
-    for i in range(sos.shape[0]):
-        b0, b1, b2, a1, a2 = sos[i, 0], sos[i, 1], sos[i, 2], sos[i, 4], sos[i, 5]
-        g = (b0 + b1 + b2) / (1.0 + a1 + a2)
-        out = g * v
-        zi[i, 1] = b2 * v - a2 * out
-        zi[i, 0] = b1 * v - a1 * out + zi[i, 1]
-        v = out
-
-
-@njit(cache=True)
-def _weight_body(body: FloatArray, sos_wk: FloatArray, sos_we: FloatArray, w: FloatArray) -> None:  # pragma: no cover
-    """``weight_signal`` of heave (Wk), roll and pitch (We), rows of ``body`` (3, n), into ``w`` (3, n).
-
-    The three filter cascades of ``_sosfilt_kernel`` side by side in one loop: three independent
-    chains of operations (each the same operations in the same order as alone), which the processor
-    overlaps.
-    """
-    z = np.zeros((3, max(sos_wk.shape[0], sos_we.shape[0]), 2))
-    _steady_state_into(sos_wk, body[0, 0], z[0])
-    _steady_state_into(sos_we, body[1, 0], z[1])
-    _steady_state_into(sos_we, body[2, 0], z[2])
-    n_wk = sos_wk.shape[0]
-    n_we = sos_we.shape[0]
-    for k in range(body.shape[1]):
-        v0 = body[0, k]
-        v1 = body[1, k]
-        v2 = body[2, k]
-        for i in range(n_wk):
-            o = sos_wk[i, 0] * v0 + z[0, i, 0]
-            z[0, i, 0] = sos_wk[i, 1] * v0 - sos_wk[i, 4] * o + z[0, i, 1]
-            z[0, i, 1] = sos_wk[i, 2] * v0 - sos_wk[i, 5] * o
-            v0 = o
-        for i in range(n_we):
-            b0, b1, b2, a1, a2 = sos_we[i, 0], sos_we[i, 1], sos_we[i, 2], sos_we[i, 4], sos_we[i, 5]
-            o1 = b0 * v1 + z[1, i, 0]
-            o2 = b0 * v2 + z[2, i, 0]
-            z[1, i, 0] = b1 * v1 - a1 * o1 + z[1, i, 1]
-            z[2, i, 0] = b1 * v2 - a1 * o2 + z[2, i, 1]
-            z[1, i, 1] = b2 * v1 - a2 * o1
-            z[2, i, 1] = b2 * v2 - a2 * o2
-            v1 = o1
-            v2 = o2
-        w[0, k] = v0
-        w[1, k] = v1
-        w[2, k] = v2
+_G_WEIGHTED = 3  # rows of the body squares: heave, roll, pitch, then Wk heave, We roll, We pitch
+_F_TOP = 0  # slots of ``found``: max |travel| (nan if any is)
+_F_CONTACTS = 1  # bump-stop contacts (-1 without the room)
+_F_TYRE = 2  # 4: sum over the samples of the tyre force squared, per corner
+_F_MOVED = 6  # 4: sum of |step change|, per corner
+_N_F = 10
 
 
 @njit(cache=True, error_model="numpy")
-def _recorded_kernel(trace: FloatArray, i0: int, sos_wk: FloatArray, sos_we: FloatArray, static: FloatArray,
-                     room: FloatArray, with_error: bool, out: FloatArray) -> None:  # pragma: no cover
-    """The sums of :func:`ride_metrics` from a trace array (n, N_T) into ``out`` (``_M_*`` slots).
+def _gather(trace: FloatArray, i0: int, sos_wk: FloatArray, sos_we: FloatArray, room: FloatArray,
+            with_error: bool, body_sq: FloatArray, travel_sq: FloatArray, error_sq: FloatArray,
+            found: FloatArray) -> None:  # pragma: no cover
+    """From a trace array (n, N_T), after sample i0 (m = n - i0 samples): the squares ``body_sq``
+    (6, m), ``travel_sq`` and ``error_sq`` (4m, row order), and ``found`` (``_F_*``; the contacts are
+    onsets, and a corner touching at the first sample; ``room`` is (2, 4) m or (0, 4)).
 
-    ``static`` (4,) N; ``room`` (2, 4) m, or (0, 4) without bump-stop room. One pass over the rows
-    (the trace is row-major: a pass per column would read all of it each time) gathers the body
-    signals and the squares into contiguous arrays and keeps the per-corner sums; the pairwise sums
-    and the weighting filters then run on those.
+    The weighting filters run over the whole record from the steady state of its first sample
+    (``weight_signal``): ``_sosfilt_kernel``'s cascades, the three side by side in one loop (three
+    independent chains of the same operations in the same order, which the processor overlaps).
     """
     n = trace.shape[0]
-    m = n - i0
-    body = np.empty((3, n))  # heave, roll, pitch
-    sq_travel = np.empty(4 * m)
-    sq_error = np.empty(4 * m if with_error else 0)
-    tyre_sq = np.zeros(4)  # axis-0 sums: sequential down each column, as numpy sums along axis 0
-    moved = np.zeros(4)
-    touching = np.zeros(4, dtype=np.bool_)
+    z = np.zeros((3, max(sos_wk.shape[0], sos_we.shape[0]), 2))  # filter states: Wk heave, We roll, We pitch
+    for j in range(3):  # _steady_state of the first sample
+        sos = sos_wk if j == 0 else sos_we
+        v = trace[0, T_HEAVE + j]
+        for i in range(sos.shape[0]):
+            b0, b1, b2, a1, a2 = sos[i, 0], sos[i, 1], sos[i, 2], sos[i, 4], sos[i, 5]
+            g = (b0 + b1 + b2) / (1.0 + a1 + a2)
+            o = g * v
+            z[j, i, 1] = b2 * v - a2 * o
+            z[j, i, 0] = b1 * v - a1 * o + z[j, i, 1]
+            v = o
     has_room = room.shape[0] == 2
-    top = abs(trace[i0, T_TRAVEL])  # max |travel|, nan if any is
-    contacts = 0  # onsets of a stop contact, and a corner touching at the first sample
-    for i in range(n):
-        body[0, i] = trace[i, T_HEAVE]
-        body[1, i] = trace[i, T_ROLL]
-        body[2, i] = trace[i, T_PITCH]
-        if i < i0:
+    touching = np.zeros(4)  # 1.0: the corner touched a stop at the previous sample
+    tyre = np.zeros(4)
+    moved = np.zeros(4)
+    top = abs(trace[i0, T_TRAVEL])
+    contacts = 0
+    for k in range(n):
+        v0 = trace[k, T_HEAVE]
+        v1 = trace[k, T_ROLL]
+        v2 = trace[k, T_PITCH]
+        w0 = v0
+        for i in range(sos_wk.shape[0]):
+            o = sos_wk[i, 0] * w0 + z[0, i, 0]
+            z[0, i, 0] = sos_wk[i, 1] * w0 - sos_wk[i, 4] * o + z[0, i, 1]
+            z[0, i, 1] = sos_wk[i, 2] * w0 - sos_wk[i, 5] * o
+            w0 = o
+        w1 = v1
+        w2 = v2
+        for i in range(sos_we.shape[0]):
+            b0, b1, b2, a1, a2 = sos_we[i, 0], sos_we[i, 1], sos_we[i, 2], sos_we[i, 4], sos_we[i, 5]
+            o1 = b0 * w1 + z[1, i, 0]
+            o2 = b0 * w2 + z[2, i, 0]
+            z[1, i, 0] = b1 * w1 - a1 * o1 + z[1, i, 1]
+            z[2, i, 0] = b1 * w2 - a1 * o2 + z[2, i, 1]
+            z[1, i, 1] = b2 * w1 - a2 * o1
+            z[2, i, 1] = b2 * w2 - a2 * o2
+            w1 = o1
+            w2 = o2
+        if k < i0:
             continue
-        k = 4 * (i - i0)
+        r = k - i0
+        body_sq[0, r] = v0 * v0
+        body_sq[1, r] = v1 * v1
+        body_sq[2, r] = v2 * v2
+        body_sq[_G_WEIGHTED, r] = w0 * w0
+        body_sq[_G_WEIGHTED + 1, r] = w1 * w1
+        body_sq[_G_WEIGHTED + 2, r] = w2 * w2
         for c in range(4):
-            v = trace[i, T_TRAVEL + c]
-            sq_travel[k + c] = v * v
+            v = trace[k, T_TRAVEL + c]
+            travel_sq[4 * r + c] = v * v
             a = abs(v)
             if a > top or a != a:
                 top = a
             if has_room:
                 now = v < -room[0, c] or v > room[1, c]
-                if now and (i == i0 or not touching[c]):
+                if now and (r == 0 or touching[c] == 0.0):
                     contacts += 1
-                touching[c] = now
-            f = trace[i, T_TYRE + c]
-            tyre_sq[c] += f * f
-            if i > i0:
-                moved[c] += abs(trace[i, T_STEP + c] - trace[i - 1, T_STEP + c])
+                touching[c] = 1.0 if now else 0.0
+            f = trace[k, T_TYRE + c]
+            tyre[c] += f * f
+            if r > 0:
+                moved[c] += abs(trace[k, T_STEP + c] - trace[k - 1, T_STEP + c])
             if with_error:
-                e = trace[i, T_ERR + c]
-                sq_error[k + c] = e * e
-    out[_M_TRAVEL_RMS] = math.sqrt(_mean(sq_travel, 4 * m))
-    out[_M_TRAVEL_MAX] = top
-    out[_M_CONTACTS] = contacts if has_room else -1
-    out[_M_TRACKING] = math.sqrt(_mean(sq_error, 4 * m)) if with_error else np.nan
-    ratio = np.empty(4)
+                e = trace[k, T_ERR + c]
+                error_sq[4 * r + c] = e * e
+    found[_F_TOP] = top
+    found[_F_CONTACTS] = contacts if has_room else -1
     for c in range(4):
-        ratio[c] = math.sqrt(tyre_sq[c] / m) / static[c]
-    out[_M_TYRE] = _mean(ratio, 4)
-    out[_M_MOVED] = _mean(moved, 4)
-    w = np.empty((3, n))
-    _weight_body(body, sos_wk, sos_we, w)
-    for j in range(3):
-        out[_M_RMS + j] = _column_rms(body[j], i0, sq_travel)
-        out[_M_WRMS + j] = _column_rms(w[j], i0, sq_travel)
+        found[_F_TYRE + c] = tyre[c]
+        found[_F_MOVED + c] = moved[c]
 
 
 def recorded_metrics(trace: FloatArray, fs_hz: float, static_load_n: ArrayLikeF, with_error: bool,
                      settle_s: float = 0.0, bump_room_m: ArrayLikeF | None = None) -> dict[str, Any]:
     """:func:`ride_metrics` of a recorded trace array (n, N_T) in ``emulator.trace``'s column layout,
-    computed in one compiled pass: the same dict, every number the same to the bit.
+    computed from one compiled pass over it: the same dict, every number the same to the bit.
 
     ``with_error``: use the tracking-error columns (a law with a reference model) or give None.
     """
@@ -629,27 +515,33 @@ def recorded_metrics(trace: FloatArray, fs_hz: float, static_load_n: ArrayLikeF,
     i0 = round(settle_s * fs_hz) if settle_s > 0.0 else 0
     if i0 >= n - 1:
         raise ValueError(f"settle_s = {settle_s} s leaves fewer than two samples of {n}")
-    room = np.zeros((0, 4)) if bump_room_m is None else np.asarray(bump_room_m, dtype=np.float64)
+    room = np.zeros((0, 4)) if bump_room_m is None else np.ascontiguousarray(bump_room_m, dtype=np.float64)
     if room.shape not in ((0, 4), (2, 4)):
         raise ValueError(f"bump_room_m must have shape (2, 4), got {room.shape}")
-    v = np.empty(_N_M)
-    _recorded_kernel(arr, i0, weighting_sos("Wk", fs_hz), weighting_sos("We", fs_hz), static,
-                     np.ascontiguousarray(room), with_error, v)
-    heave_wk, roll_we, pitch_we = (float(v[_M_WRMS + j]) for j in range(3))
-    contacts = None if bump_room_m is None else int(v[_M_CONTACTS])
+    m = n - i0
+    body_sq = np.empty((6, m))
+    travel_sq = np.empty(4 * m)
+    error_sq = np.empty(4 * m if with_error else 0)
+    found = np.empty(_N_F)
+    _gather(arr, i0, weighting_sos("Wk", fs_hz), weighting_sos("We", fs_hz), room, with_error, body_sq,
+            travel_sq, error_sq, found)
+    rms_of = [float(np.sqrt(np.mean(row))) for row in body_sq]  # rms(): sqrt(mean(a * a))
+    heave_wk, roll_we, pitch_we = rms_of[_G_WEIGHTED:_G_WEIGHTED + 3]
+    tyre_ratio = np.sqrt(found[_F_TYRE:_F_TYRE + 4] / m) / static  # np.mean(axis=0): the sum over m
+    contacts = None if bump_room_m is None else int(found[_F_CONTACTS])
     return {
-        "heave_rms_mps2": float(v[_M_RMS]),
-        "roll_rms_radps2": float(v[_M_RMS + 1]),
-        "pitch_rms_radps2": float(v[_M_RMS + 2]),
+        "heave_rms_mps2": rms_of[0],
+        "roll_rms_radps2": rms_of[1],
+        "pitch_rms_radps2": rms_of[2],
         "heave_wk_rms_mps2": heave_wk,
         "roll_we_rms_radps2": roll_we,
         "pitch_we_rms_radps2": pitch_we,
         "av_mps2": vibration_total_value(heave_wk, roll_we, pitch_we),
-        "travel_rms_mm": 1e3 * float(v[_M_TRAVEL_RMS]),
-        "travel_max_mm": 1e3 * float(v[_M_TRAVEL_MAX]),
-        "tyre_load_rms_ratio": float(v[_M_TYRE]),
-        "steps_per_s": float(v[_M_MOVED]) / ((n - i0 - 1) / fs_hz),
-        "tracking_rms_mps2": float(v[_M_TRACKING]) if with_error else None,
+        "travel_rms_mm": 1e3 * float(np.sqrt(np.mean(travel_sq))),
+        "travel_max_mm": 1e3 * float(found[_F_TOP]),
+        "tyre_load_rms_ratio": float(np.mean(tyre_ratio)),
+        "steps_per_s": float(np.mean(found[_F_MOVED:_F_MOVED + 4])) / ((n - i0 - 1) / fs_hz),
+        "tracking_rms_mps2": float(np.sqrt(np.mean(error_sq))) if with_error else None,
         "bump_stop_contacts": contacts,
         "comfort_event": None if contacts is None else contacts > 0,
     }
