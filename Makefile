@@ -27,8 +27,8 @@ test: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
 	$(PY) tools/lint_imports.py
-	$(VENV)/bin/pytest -q -m "not live" -n 2 --dist loadgroup
-	NUMBA_DISABLE_JIT=1 $(VENV)/bin/pytest -q -m numerics -n 2
+	$(VENV)/bin/pytest -q -m "not live" -n 2 --dist loadgroup --no-loadscope-reorder
+	NUMBA_DISABLE_JIT=1 $(VENV)/bin/pytest -q -m numerics -n 2 --dist loadgroup --no-loadscope-reorder
 	$(VENV)/bin/pytest -q -m live
 
 # The socketcan tier: pytest -m socketcan inside a QEMU VM with a real vcan0 (docs/vcan-vm.md).

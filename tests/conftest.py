@@ -2,9 +2,9 @@
 
 - the ``live`` tier: every test using the ``hub`` fixture is marked ``live`` (besides the files
   and tests marked by hand), so `make test` runs it on its own after the parallel tiers;
-- under pytest-xdist (``-n``): the tests of a module that share a module- or class-scoped fixture
-  go to one worker (``--dist loadgroup``), and the numba kernels are compiled once, before the
-  workers start, when the cache holds none for these sources;
+- under pytest-xdist (``-n``): the ``slow`` tests are handed out first, the tests of a module that
+  share a module- or class-scoped fixture go to one worker (``--dist loadgroup``), and the numba
+  kernels are compiled once, before the workers start, when the cache holds none for these sources;
 - SIGINT is delivered normally to the tests' child processes, however pytest was started;
 - ``warm_step``: the compiled firmware step and the offline closed loop, compiled once per session;
 - ``codecs``: a FrameCodec for every E2E-protected DBC message;
@@ -100,6 +100,11 @@ def _compile_kernels_once() -> None:
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     xdist = config.pluginmanager.hasplugin("xdist")
+    if hasattr(config, "workerinput"):  # an xdist worker: its collection is the order of the work
+        # the slow tests first, the short ones then fill the workers' ends: no worker starts a
+        # long test while the other has run out of work (a stable sort: the same on every worker;
+        # make test keeps it with --no-loadscope-reorder)
+        items.sort(key=lambda item: item.get_closest_marker("slow") is None)
     for item in items:
         if "hub" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.live)  # two processes over the loopback hub: real time

@@ -120,6 +120,7 @@ def local_sweep(tmp_path_factory: pytest.TempPathFactory) -> pathlib.Path:
     return out
 
 
+@pytest.mark.slow  # Dask workers start
 def test_a_two_worker_sweep_equals_affosmc_sim_bit_for_bit(local_sweep: pathlib.Path) -> None:
     table = table_of(local_sweep)
     laws = {"osmc", "passive-soft", "passive-medium", "passive-hard", "active-skyhook"}
@@ -176,6 +177,7 @@ def dask_cluster(tmp_path: pathlib.Path) -> Iterator[str]:
             p.wait(timeout=20)
 
 
+@pytest.mark.slow  # Dask workers start
 def test_an_external_scheduler_gives_the_same_table(tmp_path: pathlib.Path, dask_cluster: str,
                                                     local_sweep: pathlib.Path) -> None:
     grid = write_grid(tmp_path / "grid.yaml", SMALL)
@@ -188,6 +190,7 @@ def test_an_external_scheduler_gives_the_same_table(tmp_path: pathlib.Path, dask
     assert a.equals(b)
 
 
+@pytest.mark.slow  # Dask workers start
 def test_a_killed_sweep_resumes_and_recomputes_none_of_its_runs(tmp_path: pathlib.Path) -> None:
     grid = write_grid(tmp_path / "grid.yaml", {**SMALL, "speeds_kmh": [10, 20, 30], "seeds": [1, 2, 3, 4]})
     total = 3 * 4 * 5
@@ -269,6 +272,7 @@ def killing_sweep(monkeypatch: pytest.MonkeyPatch) -> Iterator[Callable[[pathlib
     cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
 
 
+@pytest.mark.slow  # Dask workers start
 def test_a_worker_killed_mid_task_is_replaced_and_its_task_rerun(tmp_path: pathlib.Path, killing_sweep: Any,
                                                                  local_sweep: pathlib.Path) -> None:
     grid = write_grid(tmp_path / "grid.yaml", SMALL)
@@ -282,6 +286,7 @@ def test_a_worker_killed_mid_task_is_replaced_and_its_task_rerun(tmp_path: pathl
     assert table_of(out).equals(table_of(local_sweep))  # the rerun task gave the same rows, bit for bit
 
 
+@pytest.mark.slow  # Dask workers start
 def test_a_task_that_always_kills_its_worker_fails_and_the_sweep_exits_1(
         tmp_path: pathlib.Path, killing_sweep: Any, capsys: pytest.CaptureFixture[str]) -> None:
     grid = write_grid(tmp_path / "grid.yaml", SMALL)

@@ -40,6 +40,7 @@ def trials_of(study_dir: pathlib.Path) -> list[optuna.trial.FrozenTrial]:
     return optuna.load_study(study_name="skyhook", storage=storage).get_trials(deepcopy=False)
 
 
+@pytest.mark.slow  # two studies on Dask, one of them in a process killed after three trials
 def test_a_study_resumed_after_a_kill_continues_its_trial_count(tmp_path: pathlib.Path) -> None:
     grid = tmp_path / "grid.yaml"
     grid.write_text(yaml.safe_dump(GRID))
