@@ -13,6 +13,7 @@ passive's, and the verdicts of the targets:
 - ``travel``: travel max <= passive soft's; ``tyre``: tyre-load RMS <= 1.05 x best passive's.
 
     python benchmarks/grid_verdict.py --seeds 1-8 skyhook skyhook-adaptive --out docs/tuning/grid-eval.md
+    python benchmarks/grid_verdict.py --from-json eval.json --classes   # the gap clause by cell class
 """
 
 from __future__ import annotations
@@ -91,10 +92,43 @@ def gap_table(name: str, s: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def gap_classes(summaries: dict[str, dict[str, Any]]) -> str:
+    """The gap clause by cell class (road x plant, and speed) for several laws side by side: mean
+    gap_closed_av of each law, of ideal-semi-active (the bound) and what the clause asks, and the
+    cells met per law (roads C-E at 10-60 km/h only)."""
+    names = list(summaries)
+    first = summaries[names[0]]["cells"]
+    gap_cells = [i for i, c in enumerate(first) if verdicts(c)["gap"] is not None]
+    out = []
+    for title, key in (("road x plant", lambda c: f"{c['road']} {c['plant']}"),
+                       ("speed", lambda c: f"{c['speed']:.0f} km/h")):
+        classes: dict[str, list[int]] = {}
+        for i in gap_cells:
+            classes.setdefault(key(first[i]), []).append(i)
+        head = " | ".join(f"{n} gap_av | met" for n in names)
+        out += [f"#### gap_closed_av clause by {title}", "",
+                f"| class | cells | ideal-semi-active | asked | {head} |",
+                "|---|---|---|---|" + "---|---|" * len(names)]
+        for label, idx in classes.items():
+            bound = sum(first[i]["gap_bound"] for i in idx) / len(idx)
+            asked = sum(gap_limit(first[i]) for i in idx) / len(idx)
+            row = []
+            for n in names:
+                cells = summaries[n]["cells"]
+                gap = sum(cells[i]["gap_av"] for i in idx) / len(idx)
+                met = sum(cells[i]["gap_av"] >= gap_limit(cells[i]) for i in idx)
+                row.append(f"{gap:.3f} | {met}/{len(idx)}")
+            out.append(f"| {label} | {len(idx)} | {bound:.3f} | {asked:.3f} | {' | '.join(row)} |")
+        out.append("")
+    return "\n".join(out)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("laws", nargs="*", help="law or law=JSON-gains")
     ap.add_argument("--from-json", metavar="FILE", help="tables of the summaries of an earlier --json, no runs")
+    ap.add_argument("--classes", action="store_true",
+                    help="with --from-json: the gap clause by cell class, every law of the file side by side")
     ap.add_argument("--seeds", default="1-8")
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--workers", type=int, default=2)
@@ -102,7 +136,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", help="write the summaries as JSON here")
     args = ap.parse_args(argv)
     if args.from_json:
-        for spec, s in json.loads(Path(args.from_json).read_text()).items():
+        loaded = json.loads(Path(args.from_json).read_text())
+        if args.classes:
+            print(gap_classes(loaded))
+            return 0
+        for spec, s in loaded.items():
             print(table(spec, s) + "\n" + gap_table(spec, s), flush=True)
         return 0
     seeds = G.parse_seeds(args.seeds)

@@ -151,11 +151,20 @@ def ride_model(mass_kg: np.ndarray, x_fwd_m: np.ndarray, y_left_m: np.ndarray, w
 
 
 def _lyapunov(a: np.ndarray, q: np.ndarray) -> np.ndarray:
-    """X with a' X + X a + q = 0 (Kronecker solve; small systems only)."""
-    n = a.shape[0]
-    eye = np.eye(n)
-    big = np.kron(eye, a.T) + np.kron(a.T, eye)
-    x = np.linalg.solve(big, -q.reshape(-1)).reshape(n, n)
+    """X with a' X + X a + q = 0, a stable: in the eigenvector basis of a (a = V L V^-1) the equation is
+    diagonal, X~_ij = -Q~_ij / (l_i + l_j) with Q~ = V' q V; the Kronecker form (n^2 unknowns) when a
+    is too far from normal for that."""
+    lam, v = np.linalg.eig(a)
+    if np.linalg.cond(v) < 1e8:
+        qt = v.T @ q @ v
+        xt = -qt / (lam[:, None] + lam[None, :])
+        v_inv = np.linalg.inv(v)
+        x = np.real(v_inv.T @ xt @ v_inv)
+    else:
+        n = a.shape[0]
+        eye = np.eye(n)
+        big = np.kron(eye, a.T) + np.kron(a.T, eye)
+        x = np.linalg.solve(big, -q.reshape(-1)).reshape(n, n)
     return 0.5 * (x + x.T)
 
 

@@ -238,6 +238,11 @@ def make_params(law_code: int, nominal: Mapping[str, Sequence[float] | float],
     return p
 
 
+# The LQR gains designed so far, by everything the design depends on (a simulation study builds the same
+# parameters for every run; a design is ~10 ms, a 20 s run of the simulator ~20 ms).
+_DESIGNS: dict[tuple[object, ...], np.ndarray] = {}
+
+
 def _clipped_optimal(p: np.ndarray, nominal: Mapping[str, Sequence[float] | float], gains: Mapping[str, float]) -> None:
     """The LQR gain rows (P_LQR_GAIN) of the nominal car's ride model for the weights in ``gains``."""
     for key in (*GEOMETRY_KEYS, *RIDE_MODEL_KEYS):
@@ -252,13 +257,20 @@ def _clipped_optimal(p: np.ndarray, nominal: Mapping[str, Sequence[float] | floa
             raise ValueError(f"nominal.{key}: must be positive, got {value}")
     if gains["lqr_w_force"] <= 0.0:
         raise ValueError("gains.lqr_w_force: must be > 0")
-    model = lqr.ride_model(p[:, P_MASS_KG], p[:, P_X_FWD_M], p[:, P_Y_LEFT_M], p[:, P_WHEEL_RATE_NPM], arb,
-                           p[:, P_UNSPRUNG_KG], p[:, P_TYRE_RATE_NPM], inertia[0], inertia[1])
-    try:
-        design = lqr.design(model, gains["lqr_w_tyre"], gains["lqr_w_travel"], gains["lqr_w_force"],
-                            gains["lqr_c_ref_nspm"], weighting=gains["lqr_weighting"] == 1.0)
-    except (ValueError, np.linalg.LinAlgError) as exc:
-        raise ValueError(f"gains.lqr_w_force: no LQR design for these weights ({exc})") from None
+    columns = (P_MASS_KG, P_X_FWD_M, P_Y_LEFT_M, P_WHEEL_RATE_NPM, P_UNSPRUNG_KG, P_TYRE_RATE_NPM)
+    weights = (gains["lqr_w_tyre"], gains["lqr_w_travel"], gains["lqr_w_force"], gains["lqr_c_ref_nspm"],
+               gains["lqr_weighting"])
+    design_key = (p[:, columns].tobytes(), arb.tobytes(), *inertia, *weights)
+    if design_key not in _DESIGNS:
+        model = lqr.ride_model(p[:, P_MASS_KG], p[:, P_X_FWD_M], p[:, P_Y_LEFT_M], p[:, P_WHEEL_RATE_NPM], arb,
+                               p[:, P_UNSPRUNG_KG], p[:, P_TYRE_RATE_NPM], inertia[0], inertia[1])
+        try:
+            design = lqr.design(model, *weights[:4], weighting=weights[4] == 1.0)
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            raise ValueError(f"gains.lqr_w_force: no LQR design for these weights ({exc})") from None
+        if len(_DESIGNS) >= 64:
+            _DESIGNS.pop(next(iter(_DESIGNS)))
+        _DESIGNS[design_key] = np.hstack((design.gain, design.gain_w))
     p[:, P_ARB_RATE_NPM] = arb
-    p[:, P_LQR_GAIN:P_LQR_GAIN + lqr.N_X] = design.gain
-    p[:, P_LQR_GAIN_W:P_LQR_GAIN_W + lqr.N_W] = design.gain_w
+    p[:, P_LQR_GAIN:P_LQR_GAIN + lqr.N_X] = _DESIGNS[design_key][:, :lqr.N_X]
+    p[:, P_LQR_GAIN_W:P_LQR_GAIN_W + lqr.N_W] = _DESIGNS[design_key][:, lqr.N_X:]
