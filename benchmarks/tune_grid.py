@@ -80,6 +80,11 @@ FAMILIES: dict[str, tuple[str, dict[str, float], dict[str, tuple[float, float, b
         "lqr_w_tyre": (1e-5, 0.03, True), "lqr_w_travel": (1e-6, 0.01, True), "lqr_w_force": (3e-4, 0.3, True),
         "lqr_c_ref_nspm": (0.0, 2500.0, False), "hold_n": (1.0, 300.0, True), "hold_rel": (0.0, 1.0, False),
         "exc_knee_mps2": (0.2, 3.0, True)}),
+    # the first study's best sat at the travel weight's upper limit: the same with wider weight ranges
+    "clipped-optimal-wide": ("clipped-optimal", {"lqr_tyre_est": 1.0, "lqr_weighting": 1.0}, {
+        "lqr_w_tyre": (1e-4, 0.3, True), "lqr_w_travel": (1e-4, 0.3, True), "lqr_w_force": (1e-3, 0.3, True),
+        "lqr_c_ref_nspm": (0.0, 4000.0, False), "hold_n": (1.0, 300.0, True), "hold_rel": (0.0, 1.0, False),
+        "exc_knee_mps2": (0.5, 4.0, True)}),
 }
 FRACTIONS = {"k_min_frac": ("k_min_kg", "k_max_kg")}  # searched name -> (gain, the gain it is a fraction of)
 
