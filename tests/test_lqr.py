@@ -122,13 +122,14 @@ def test_lqr_with_no_force_weight_is_rejected() -> None:
 
 def test_make_params_designs_the_gain_and_rejects_bad_weights() -> None:
     nominal = _nominal()
-    p = make_params("clipped-optimal", nominal, {"lqr_w_tyre": 0.3, "lqr_w_force": 0.2, "lqr_w_travel": 0.01})
-    d = lqr.design(_model(), 0.3, 0.01, 0.2, weighting=True)
+    weights = {"lqr_w_tyre": 0.3, "lqr_w_force": 0.2, "lqr_w_travel": 0.01, "lqr_c_ref_nspm": 500.0}
+    p = make_params("clipped-optimal", nominal, weights)
+    d = lqr.design(_model(), 0.3, 0.01, 0.2, 500.0, weighting=True)
     np.testing.assert_allclose(p[:, L.P_LQR_GAIN:L.P_LQR_GAIN + lqr.N_X], d.gain, rtol=1e-9)
     np.testing.assert_allclose(p[:, L.P_LQR_GAIN_W:L.P_LQR_GAIN_W + lqr.N_W], d.gain_w, rtol=1e-9)
-    again = make_params("clipped-optimal", nominal, {"lqr_w_tyre": 0.3, "lqr_w_force": 0.2, "lqr_w_travel": 0.01})
+    again = make_params("clipped-optimal", nominal, weights)
     np.testing.assert_array_equal(again, p)  # the design memo gives the same gains
-    other = make_params("clipped-optimal", nominal, {"lqr_w_tyre": 0.3, "lqr_w_force": 0.1, "lqr_w_travel": 0.01})
+    other = make_params("clipped-optimal", nominal, {**weights, "lqr_w_force": 0.1})
     assert np.max(np.abs(other[:, L.P_LQR_GAIN:] - p[:, L.P_LQR_GAIN:])) > 1.0  # ... and a new one for new weights
     assert p[0, L.P_LQR_W_TYRE] == 0.3 and int(p[0, L.P_LAW]) == L.LAW_CLIPPED_OPTIMAL
     assert np.all(make_params("skyhook", nominal)[:, L.P_LQR_GAIN:] == 0.0), "other laws carry no LQR gain"

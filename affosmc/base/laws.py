@@ -49,7 +49,7 @@ AFFOSMC_ADAPTIVE = {"h_per_s": 27.27, "mu": 781.4, "delta_mps2": 0.1179, "hold_n
 SKYHOOK_ADAPTIVE = {"modal": 1.0, "c_sky_nspm": 4036.0, "hold_n": 7.65, "hold_rel": 0.3044, "exc_knee_mps2": 1.729,
                     "g_heave": 1.425, "g_roll": 0.9402, "g_pitch": 0.9482, "g_ground": 0.4607, "ground_sag_m": 0.02751}
 
-# The clipped-optimal law: the best of its Optuna searches (tuning seeds 101-104, 60 cells; 120 trials,
+# The clipped-optimal law: the best of its Optuna searches (tuning seeds 101-104, 60 cells; 141 trials,
 # docs/tuning/clipped-optimal.md); c_sky is its fallback while a corner's input is invalid.
 CLIPPED_OPTIMAL = {"lqr_w_tyre": 0.008199, "lqr_w_travel": 0.01373, "lqr_w_force": 0.01157, "lqr_c_ref_nspm": 1649.0,
                    "hold_n": 48.09, "hold_rel": 0.3017, "exc_knee_mps2": 1.997, "c_sky_nspm": 4036.0}
