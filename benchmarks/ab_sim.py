@@ -16,34 +16,16 @@ compares two revisions (both exported), so the checkout may change while it runs
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import pathlib
-import subprocess
 import sys
 import tempfile
 
-ROOT = pathlib.Path(__file__).resolve().parent.parent
+from other_tree import ROOT, export, git, run_child
 
-# Runs in the child: import affosmc from the tree TREE (its pyproject's package-dir mapping), time.
+# Runs in the child on the tree TREE (other_tree.IMPORT_TREE first): the best of REPEATS runs.
 CHILD = r'''
-import importlib.util, json, pathlib, sys, time, tomllib
-tree = pathlib.Path(TREE)
-mapping = tomllib.loads((tree / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"]
-
-class TreeFinder:
-    @classmethod
-    def find_spec(cls, name, path=None, target=None):
-        if name not in mapping:
-            return None
-        folder = tree / mapping[name]
-        return importlib.util.spec_from_file_location(name, folder / "__init__.py",
-                                                      submodule_search_locations=[str(folder)])
-
-sys.meta_path.insert(0, TreeFinder)
 import numpy as np
-import affosmc
-assert pathlib.Path(affosmc.__file__).resolve().is_relative_to(tree.resolve()), affosmc.__file__
 from affosmc.emulator.closed_loop import closed_loop
 from affosmc.emulator.scenario import Scenario
 from affosmc.emulator.trace import N_T
@@ -74,25 +56,12 @@ print(json.dumps({k + "_x": DURATION / v for k, v in best.items()}))
 
 
 def measure(tree: pathlib.Path, duration_s: float, law: str, repeats: int) -> dict[str, float]:
-    code = f"TREE = {str(tree)!r}\nDURATION = {duration_s!r}\nLAW = {law!r}\nREPEATS = {repeats!r}\n" + CHILD
-    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}  # each tree salts its own folder
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True,
-                         cwd=tree)
-    result: dict[str, float] = json.loads(out.stdout.strip().splitlines()[-1])
+    result: dict[str, float] = run_child(tree, CHILD, DURATION=duration_s, LAW=law, REPEATS=repeats)
     return result
 
 
 def short(rev: str) -> str:
-    return subprocess.run(["git", "-C", str(ROOT), "rev-parse", "--short", rev], capture_output=True, text=True,
-                          check=True).stdout.strip()
-
-
-def export(rev: str, folder: pathlib.Path) -> pathlib.Path:
-    """The tree of ``rev`` in ``folder`` (git archive)."""
-    folder.mkdir(parents=True)
-    archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev], capture_output=True, check=True)
-    subprocess.run(["tar", "-x", "-C", str(folder)], input=archive.stdout, check=True)
-    return folder
+    return git("rev-parse", "--short", rev)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -110,8 +79,7 @@ def main(argv: list[str] | None = None) -> int:
             head, head_name = export(args.head, pathlib.Path(tmp) / "b"), f"{args.head} ({short(args.head)})"
         else:
             head = ROOT
-            head_name = "this (" + subprocess.run(["git", "-C", str(ROOT), "describe", "--always", "--dirty"],
-                                                  capture_output=True, text=True, check=True).stdout.strip() + ")"
+            head_name = f"this ({git('describe', '--always', '--dirty')})"
         sides = {f"{args.rev} ({short(args.rev)})": other, head_name: head}
         rows: dict[str, list[dict[str, float]]] = {name: [] for name in sides}
         print(f"{args.law}, 20 km/h, road D, {args.duration:g} s runs; x real time, best of {args.repeats} a "

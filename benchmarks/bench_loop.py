@@ -23,9 +23,7 @@ the load average before each.
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -34,6 +32,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import bench_codec
 import numpy as np
+from other_tree import ROOT, export, git, run_child
 
 from affosmc.base.laws import DEFAULT_LAW, ONLINE
 from affosmc.emulator.scenario import Scenario
@@ -42,7 +41,7 @@ from affosmc.tools.transport import select_transport
 
 TARGET_P99_US = 300.0  # daemon processing latency p99
 TARGET_BUS_FREE_P99_US = 100.0  # the daemon's own code per sample set, bus-free (issue 10)
-ROOT = Path(__file__).resolve().parent.parent
+
 TARGET_MISSED = 0  # sample sets missed
 TARGET_CODEC_SPEEDUP = 5.0  # codec vs cantools + E2E
 
@@ -105,24 +104,8 @@ def core_per_set(n_sets: int = 20_000, as_daemon: bool = True, fifo_priority: in
     return out
 
 
-# Runs in the child: affosmc from the tree TREE (its pyproject's package-dir mapping), this harness.
+# Runs in the child on the tree TREE (other_tree.IMPORT_TREE first), with this harness.
 _CHILD = r'''
-import importlib.util, json, pathlib, sys, tomllib
-tree = pathlib.Path(TREE)
-mapping = tomllib.loads((tree / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"]
-
-class TreeFinder:
-    @classmethod
-    def find_spec(cls, name, path=None, target=None):
-        if name not in mapping:
-            return None
-        folder = tree / mapping[name]
-        return importlib.util.spec_from_file_location(name, folder / "__init__.py",
-                                                      submodule_search_locations=[str(folder)])
-
-sys.meta_path.insert(0, TreeFinder)
-import affosmc
-assert pathlib.Path(affosmc.__file__).resolve().is_relative_to(tree.resolve()), affosmc.__file__
 sys.path.insert(0, HARNESS)
 import bench_loop
 print(json.dumps({"daemon": bench_loop.core_per_set(SETS), "plain": bench_loop.core_per_set(SETS, as_daemon=False)}))
@@ -130,22 +113,9 @@ print(json.dumps({"daemon": bench_loop.core_per_set(SETS), "plain": bench_loop.c
 
 
 def _measure_tree(tree: Path, n_sets: int) -> dict[str, dict[str, float]]:
-    code = f"TREE = {str(tree)!r}\nHARNESS = {str(Path(__file__).resolve().parent)!r}\nSETS = {n_sets!r}\n" + _CHILD
-    env = {k: v for k, v in os.environ.items() if k != "NUMBA_CACHE_DIR"}  # each tree salts its own folder
-    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, check=True, cwd=tree)
-    result: dict[str, dict[str, float]] = json.loads(out.stdout.strip().splitlines()[-1])
+    result: dict[str, dict[str, float]] = run_child(tree, _CHILD, HARNESS=str(Path(__file__).resolve().parent),
+                                                    SETS=n_sets)
     return result
-
-
-def _git(*args: str) -> str:
-    return subprocess.run(["git", "-C", str(ROOT), *args], capture_output=True, text=True, check=True).stdout.strip()
-
-
-def _export(rev: str, folder: Path) -> Path:
-    folder.mkdir(parents=True)
-    archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev], capture_output=True, check=True)
-    subprocess.run(["tar", "-x", "-C", str(folder)], input=archive.stdout, check=True)
-    return folder
 
 
 def bus_free(compare: str | None, rounds: int, n_sets: int) -> int:
@@ -156,8 +126,8 @@ def bus_free(compare: str | None, rounds: int, n_sets: int) -> int:
     with tempfile.TemporaryDirectory(prefix="bench-loop-") as tmp:
         sides: dict[str, Path] = {}
         if compare:
-            sides[f"{compare} ({_git('rev-parse', '--short', compare)})"] = _export(compare, Path(tmp) / "a")
-        sides[f"this ({_git('describe', '--always', '--dirty')})"] = ROOT
+            sides[f"{compare} ({git('rev-parse', '--short', compare)})"] = export(compare, Path(tmp) / "a")
+        sides[f"this ({git('describe', '--always', '--dirty')})"] = ROOT
         print(f"daemon core per sample set, bus-free, {n_sets} sets a process; us, wall and thread CPU time")
         print(f"{'round':>5}  {'side':28}{'mode':>7}{''.join(f'{h:>10}' for h in heads)}  load 1/5/15 min")
         rows: dict[tuple[str, str], list[dict[str, float]]] = {(n, m): [] for n in sides for m in how}
