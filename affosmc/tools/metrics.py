@@ -325,15 +325,23 @@ def _ride_record(heave_mps2: ArrayLikeF, roll_radps2: ArrayLikeF, pitch_radps2: 
     travel = _corners("travel_m", travel_m, n)
     tyre = _corners("tyre_force_n", tyre_force_n, n)
     steps = _corners("step", step, n)
+    static, i0 = _static_and_start(static_load_n, tyre.shape[1], settle_s, fs_hz, n)
+    return _RideRecord(heave, roll, pitch, travel, tyre, steps, static, i0, n)
+
+
+def _static_and_start(static_load_n: ArrayLikeF, n_corners: int, settle_s: float, fs_hz: float,
+                      n: int) -> tuple[FloatArray, int]:
+    """The static tyre loads (N, one per corner, > 0) and the first sample after ``settle_s``
+    (at least two samples left of ``n``); ValueError naming the argument."""
     static = np.asarray(static_load_n, dtype=np.float64).reshape(-1)
-    if static.shape[0] != tyre.shape[1]:
+    if static.shape[0] != n_corners:
         raise ValueError("static_load_n must have one entry per corner of tyre_force_n")
     if np.any(static <= 0.0):
         raise ValueError("static_load_n must be > 0")
     i0 = round(settle_s * fs_hz) if settle_s > 0.0 else 0
     if i0 >= n - 1:
         raise ValueError(f"settle_s = {settle_s} s leaves fewer than two samples of {n}")
-    return _RideRecord(heave, roll, pitch, travel, tyre, steps, static, i0, n)
+    return static, i0
 
 
 def bump_stop_contacts(travel_m: ArrayLikeF, bump_room_m: ArrayLikeF) -> int:
@@ -507,14 +515,7 @@ def recorded_metrics(trace: FloatArray, fs_hz: float, static_load_n: ArrayLikeF,
     n = arr.shape[0]
     if fs_hz <= 0.0:
         raise ValueError("fs_hz must be > 0")
-    static = np.asarray(static_load_n, dtype=np.float64).reshape(-1)
-    if static.shape[0] != 4:
-        raise ValueError("static_load_n must have one entry per corner of tyre_force_n")
-    if np.any(static <= 0.0):
-        raise ValueError("static_load_n must be > 0")
-    i0 = round(settle_s * fs_hz) if settle_s > 0.0 else 0
-    if i0 >= n - 1:
-        raise ValueError(f"settle_s = {settle_s} s leaves fewer than two samples of {n}")
+    static, i0 = _static_and_start(static_load_n, 4, settle_s, fs_hz, n)
     room = np.zeros((0, 4)) if bump_room_m is None else np.ascontiguousarray(bump_room_m, dtype=np.float64)
     if room.shape not in ((0, 4), (2, 4)):
         raise ValueError(f"bump_room_m must have shape (2, 4), got {room.shape}")
