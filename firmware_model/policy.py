@@ -48,7 +48,7 @@ import math
 import numpy as np
 
 from .damper_map import N_STEPS, phi, phi_all
-from .kernel import kernel
+from .kernel import inline_kernel, kernel
 from .layout import (
     LAW_CLIPPED_OPTIMAL,
     N_CORNERS,
@@ -180,19 +180,27 @@ def modal_rebuild(inputs_valid: np.ndarray, p: np.ndarray, s: np.ndarray, dt_s: 
         lqr_forces(inputs_valid, p, s, dt_s)
 
 
+@inline_kernel
+def _rigid_fit(p: np.ndarray, s: np.ndarray, col: int) -> tuple[float, float, float]:
+    """The body's heave, roll and pitch (rigid-body least-squares fit) of the four corners' state
+    column ``col`` (an acceleration or a velocity)."""
+    heave = 0.0
+    roll = 0.0
+    pitch = 0.0
+    for k in range(N_CORNERS):
+        v = s[k, col]
+        heave += p[k, P_FIT_HEAVE] * v
+        roll += p[k, P_FIT_ROLL] * v
+        pitch += p[k, P_FIT_PITCH] * v
+    return heave, roll, pitch
+
+
 @kernel
 def _weighting_update(p: np.ndarray, s: np.ndarray, dt_s: float) -> None:
     """Advance the comfort weighting's filter states (S_LQR_W) to this call: the sections of
     ``lqr.weighting_filter`` by the trapezoidal rule (bilinear), fed by the rigid-body fit of the
     four corners' accelerations (heave, roll, pitch)."""
-    ha = 0.0
-    ra = 0.0
-    pa = 0.0
-    for k in range(N_CORNERS):
-        a = s[k, S_ACCEL_MPS2]
-        ha += p[k, P_FIT_HEAVE] * a
-        ra += p[k, P_FIT_ROLL] * a
-        pa += p[k, P_FIT_PITCH] * a
+    ha, ra, pa = _rigid_fit(p, s, S_ACCEL_MPS2)
     h = 0.5 * dt_s
     y_prev = 0.0  # the first heave section's output: the second one's input
     for i in range(WEIGHTING.shape[0]):
@@ -234,14 +242,7 @@ def lqr_forces(inputs_valid: np.ndarray, p: np.ndarray, s: np.ndarray, dt_s: flo
                 s[k2, S_LQR_F_N] = p[k2, P_C_SKY_NSPM] * s[k2, S_ZDOT_MPS]
             return
     x = s[0, S_LQR_X:S_LQR_X + N_LQR_X]
-    hv = 0.0
-    rv = 0.0
-    pv = 0.0
-    for k in range(N_CORNERS):
-        v = s[k, S_ZDOT_MPS]
-        hv += p[k, P_FIT_HEAVE] * v
-        rv += p[k, P_FIT_ROLL] * v
-        pv += p[k, P_FIT_PITCH] * v
+    hv, rv, pv = _rigid_fit(p, s, S_ZDOT_MPS)
     x[8] = hv
     x[9] = rv
     x[10] = pv
