@@ -43,6 +43,8 @@ COMMAND_PERIOD_S = 0.004  # s
 RECV_TIMEOUT_S = 0.001  # s, the daemon's longest blocking receive
 STATUS_PERIOD_S = 0.020  # s, ControllerStatus cycle
 MARGIN_S = 0.020  # s added to every bus-time bound: scheduling on a loaded 2-core machine
+# s, the hub's stamp against the daemon's receive: a gap this near the timeout may count or not
+JITTER_S = 2 * H.PERIOD_S
 # Documented bound of the first fail-safe command after the last good sensor frame (21 + 4 + 1 ms).
 FAILSAFE_BOUND_S = SENSOR_TIMEOUT_S + COMMAND_PERIOD_S + RECV_TIMEOUT_S
 
@@ -70,6 +72,11 @@ def _stop_daemon(daemon: Any, tmp_path: Path) -> dict[str, Any]:
     assert code == 0, log
     assert "Traceback" not in log, log
     return H.read_json(tmp_path / "daemon-stats.json")
+
+
+def _gaps(t_s: np.ndarray, longer_s: float) -> int:
+    """Gaps longer than ``longer_s`` between consecutive frames of one stream (the hub's stamps)."""
+    return int(np.sum(np.diff(t_s) > longer_s))
 
 
 def _law_commands_after(cmd: H.Decoded, after_s: float) -> float | None:
@@ -170,8 +177,13 @@ def test_drop_sensor_accel(hub: Transport, capture: H.Capture, tmp_path: Path) -
     _assert_recovery(msgs, t_back)
     ds = H.decode(msgs, DSTATUS)
     assert np.all(ds.corners(registry.ACT_FAIL_SAFE) == 0)  # the actuators never went without commands
-    # the drop (SensorAccel), then both messages at the emulator's end; nothing else
-    assert stats["sensor_timeouts"] == 3 and stats["rejected"]["bad_crc"] == 0
+    # the drop (SensorAccel), then both messages at the emulator's end; nothing else but a stall of the
+    # rig that the hub's own stamps show (a gap longer than the timeout in a stream: one timeout each)
+    low, high = (2 + _gaps(acc_t, SENSOR_TIMEOUT_S + d) + _gaps(str_t, SENSOR_TIMEOUT_S + d)
+                 for d in (JITTER_S, -JITTER_S))
+    assert low >= 3  # the drop itself
+    assert low <= stats["sensor_timeouts"] <= high, (stats["sensor_timeouts"], low, high)
+    assert stats["rejected"]["bad_crc"] == 0
 
 
 def test_daemon_killed_actuators_fail_safe(hub: Transport, capture: H.Capture, tmp_path: Path) -> None:
