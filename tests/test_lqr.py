@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from step_drive import drive
 
 from affosmc.base.laws import make_params
 from affosmc.base.vehicle import controller_nominal
@@ -146,27 +147,8 @@ def test_make_params_designs_the_gain_and_rejects_bad_weights() -> None:
 
 
 def _drive(gains: dict[str, float], n: int = 1500, seed: int = 7) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Random-ish inputs through the step; the actuator follows the command one step a call."""
-    p = make_params("clipped-optimal", _nominal(), gains)
-    inp, _, st, out = L.empty_arrays()
-    rng = np.random.default_rng(seed)
-    steps = np.empty((n, 4))
-    power = np.empty((n, 4))
-    wanted = np.empty((n, 4))
-    actual = np.full(4, 4.0)
-    for i in range(n):
-        t = i * 0.002
-        inp[:, L.IN_ACCEL_MPS2] = 2.0 * np.sin(2 * np.pi * 1.3 * t + np.arange(4)) + rng.normal(0, 0.5, 4)
-        inp[:, L.IN_STROKE_M] = (0.02 * np.sin(2 * np.pi * 1.3 * t + 1.0 + np.arange(4))
-                                 + 0.005 * np.sin(2 * np.pi * 11.0 * t) + rng.normal(0, 2e-4, 4))
-        inp[:, L.IN_VALID] = 1.0 if i < n - 100 else np.array([1.0, 0.0, 1.0, 1.0])
-        inp[:, L.IN_ACTUAL_STEP] = actual
-        step(t, 0.002, inp, p, st, out)
-        steps[i] = out[:, L.OUT_STEP]
-        power[i] = out[:, L.OUT_FORCE_N] * out[:, L.OUT_SDOT_MPS]
-        wanted[i] = st[:, L.S_LQR_F_N]
-        actual += np.clip(out[:, L.OUT_STEP] - actual, -1.0, 1.0)
-    return steps, power, wanted
+    """The step's commands, power and wanted LQR forces; corner 1's samples lost for the last 100 calls."""
+    return drive(make_params("clipped-optimal", _nominal(), gains), n, seed, lost_tail=100, state_col=L.S_LQR_F_N)
 
 
 @pytest.mark.numerics

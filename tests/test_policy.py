@@ -6,6 +6,7 @@ import math
 import numpy as np
 import pytest
 from numba import njit
+from step_drive import drive
 
 from affosmc.base.laws import DEFAULT_LAW, LAWS, law_mode, make_params
 from affosmc.base.vehicle import controller_nominal
@@ -39,24 +40,8 @@ POLICIES = {
 
 
 def _drive(law: str, gains: dict[str, float], n: int = 1500, seed: int = 7) -> tuple[np.ndarray, ...]:
-    """Random-ish inputs through the step; the actuator follows the command one step a call."""
-    p = make_params(law, NOMINAL, gains)
-    inp, _, st, out = L.empty_arrays()
-    rng = np.random.default_rng(seed)
-    steps = np.empty((n, 4))
-    power = np.empty((n, 4))
-    actual = np.full(4, 4.0)
-    for i in range(n):
-        t = i * 0.002
-        inp[:, L.IN_ACCEL_MPS2] = 2.0 * np.sin(2 * np.pi * 1.3 * t + np.arange(4)) + rng.normal(0, 0.5, 4)
-        inp[:, L.IN_STROKE_M] = (0.02 * np.sin(2 * np.pi * 1.3 * t + 1.0 + np.arange(4))
-                                 + 0.005 * np.sin(2 * np.pi * 11.0 * t) + rng.normal(0, 2e-4, 4))
-        inp[:, L.IN_VALID] = 1.0
-        inp[:, L.IN_ACTUAL_STEP] = actual
-        step(t, 0.002, inp, p, st, out)
-        steps[i] = out[:, L.OUT_STEP]
-        power[i] = out[:, L.OUT_FORCE_N] * out[:, L.OUT_SDOT_MPS]
-        actual += np.clip(out[:, L.OUT_STEP] - actual, -1.0, 1.0)
+    """The step's commands and power for ``law`` with ``gains`` (step_drive.drive)."""
+    steps, power, _ = drive(make_params(law, NOMINAL, gains), n, seed)
     return steps, power
 
 
