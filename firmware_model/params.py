@@ -5,6 +5,7 @@ friction): the model error the paper's AFFOSMC is meant to absorb lives in the
 plant, never here.
 """
 
+import math
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -185,41 +186,39 @@ def make_params(law_code: int, nominal: Mapping[str, Sequence[float] | float],
     if not 0 <= passive_step <= 8:
         raise ValueError(f"controller: passive step must be 0..8, got {passive_step}")
     merged = {**DEFAULT_GAINS, **(gains or {})}
-    p = np.zeros((N_CORNERS, N_PARAM))
-    p[:, P_LAW] = law_code
-    p[:, P_PASSIVE_STEP] = passive_step
+    # The columns are checked and collected as Python floats, then written in two assignments: the
+    # scalar row (law, passive step, gains) to all corners, the per-corner columns over it (the two
+    # sets of columns are disjoint, see _CORNER_COLUMNS). The same numbers as column by column.
+    row = [0.0] * N_PARAM
+    row[P_LAW] = law_code
+    row[P_PASSIVE_STEP] = passive_step
+    corner_cols: list[int] = []
+    corner_vals: list[list[float]] = []
     for key, col in zip(NOMINAL_KEYS, (P_MASS_KG, P_WHEEL_RATE_NPM, P_RATIO, P_VALVE_LAG_S), strict=True):
         if key not in nominal:
             raise ValueError(f"nominal.{key}: missing")
-        per_corner = np.broadcast_to(np.asarray(nominal[key], dtype=float), (N_CORNERS,))
-        if not np.all(np.isfinite(per_corner)) or np.any(per_corner <= 0.0):
-            raise ValueError(f"nominal.{key}: must be positive, got {per_corner.tolist()}")
-        p[:, col] = per_corner
+        corner_cols.append(col)
+        corner_vals.append(_positive(key, nominal[key]))
     for key, (col, default) in WHEEL_KEYS.items():
-        value = np.broadcast_to(np.asarray(nominal.get(key, default), dtype=float), (N_CORNERS,))
-        if not np.all(np.isfinite(value)) or np.any(value <= 0.0):
-            raise ValueError(f"nominal.{key}: must be positive, got {value.tolist()}")
-        p[:, col] = value
+        corner_cols.append(col)
+        corner_vals.append(_positive(key, nominal.get(key, default)))
     if all(key in nominal for key in GEOMETRY_KEYS):
-        x_fwd = np.broadcast_to(np.asarray(nominal["x_fwd_m"], dtype=float), (N_CORNERS,))
-        y_left = np.broadcast_to(np.asarray(nominal["y_left_m"], dtype=float), (N_CORNERS,))
-        if not (np.all(np.isfinite(x_fwd)) and np.all(np.isfinite(y_left))):
+        x_fwd = _per_corner(nominal["x_fwd_m"])
+        y_left = _per_corner(nominal["y_left_m"])
+        if not all(math.isfinite(v) for v in (*x_fwd, *y_left)):
             raise ValueError("nominal.x_fwd_m/y_left_m: must be finite")
-        fit = rigid_body_fit(x_fwd, y_left)
-        p[:, P_X_FWD_M] = x_fwd
-        p[:, P_Y_LEFT_M] = y_left
-        p[:, P_FIT_HEAVE] = fit[0]
-        p[:, P_FIT_ROLL] = fit[1]
-        p[:, P_FIT_PITCH] = fit[2]
+        fit = rigid_body_fit(np.array(x_fwd), np.array(y_left))
+        corner_cols += (P_X_FWD_M, P_Y_LEFT_M, P_FIT_HEAVE, P_FIT_ROLL, P_FIT_PITCH)
+        corner_vals += (x_fwd, y_left, fit[0].tolist(), fit[1].tolist(), fit[2].tolist())
     for key, raw in merged.items():
         if key not in GAIN_COLUMNS:
             raise ValueError(f"gains.{key}: unknown gain; one of {', '.join(GAIN_COLUMNS)}")
         gain = float(raw)
-        if not np.isfinite(gain) or gain < 0.0:
+        if not math.isfinite(gain) or gain < 0.0:
             raise ValueError(f"gains.{key}: must be a finite number >= 0, got {gain}")
-        p[:, GAIN_COLUMNS[key]] = gain
-    if not 0 <= p[0, P_FAILSAFE_STEP] <= 8:
-        raise ValueError(f"gains.failsafe_step: must be 0..8, got {p[0, P_FAILSAFE_STEP]}")
+        row[GAIN_COLUMNS[key]] = gain
+    if not 0 <= row[P_FAILSAFE_STEP] <= 8:
+        raise ValueError(f"gains.failsafe_step: must be 0..8, got {row[P_FAILSAFE_STEP]}")
     for key in ("fc_stroke_hz", "fc_accel_hz", "e_scale_mps2", "delta_mps2", "mpc_dt_s", "step_time_s"):
         if merged[key] <= 0.0:
             raise ValueError(f"gains.{key}: must be > 0")
@@ -233,9 +232,36 @@ def make_params(law_code: int, nominal: Mapping[str, Sequence[float] | float],
     for key in ("lqr_tyre_est", "lqr_weighting"):
         if merged[key] not in (0.0, 1.0):
             raise ValueError(f"gains.{key}: must be 0 or 1, got {merged[key]}")
+    p = np.empty((N_CORNERS, N_PARAM))
+    p[:] = row
+    p[:, corner_cols] = np.array(corner_vals).T
     if law_code == LAW_CLIPPED_OPTIMAL:
         _clipped_optimal(p, nominal, merged)
     return p
+
+
+# Columns make_params writes per corner; none of them is a gain's column.
+_CORNER_COLUMNS = (P_MASS_KG, P_WHEEL_RATE_NPM, P_RATIO, P_VALVE_LAG_S, *(col for col, _ in WHEEL_KEYS.values()),
+                   P_X_FWD_M, P_Y_LEFT_M, P_FIT_HEAVE, P_FIT_ROLL, P_FIT_PITCH)
+if set(_CORNER_COLUMNS) & {*GAIN_COLUMNS.values(), P_LAW, P_PASSIVE_STEP}:
+    raise ImportError("firmware_model.params: a gain column is also a per-corner column")
+
+
+def _per_corner(value: Sequence[float] | float) -> list[float]:
+    """The four corners' values of a nominal entry (one value or four): ``np.broadcast_to(value, 4)``."""
+    if isinstance(value, (float, int)):
+        return [float(value)] * N_CORNERS
+    if isinstance(value, np.ndarray) and value.shape == (N_CORNERS,) and value.dtype == np.float64:
+        return value.tolist()
+    return np.broadcast_to(np.asarray(value, dtype=float), (N_CORNERS,)).tolist()
+
+
+def _positive(key: str, value: Sequence[float] | float) -> list[float]:
+    """``_per_corner`` of ``nominal.<key>``, each finite and > 0 (ValueError naming the key)."""
+    values = _per_corner(value)
+    if not all(math.isfinite(v) and v > 0.0 for v in values):
+        raise ValueError(f"nominal.{key}: must be positive, got {values}")
+    return values
 
 
 # The LQR gains designed so far, by everything the design depends on (a simulation study builds the same
