@@ -117,6 +117,7 @@ from .layout import (
 from .policy import excitation_gains, excitation_update, modal_rebuild, predictive_step, schedule_factor
 
 TWO_PI = 2.0 * math.pi
+_SMALLEST_NORMAL = 2.2250738585072014e-308  # float64: below it numbers are subnormal (slow arithmetic)
 WANT_MEAN_S = 1.0  # time constant of the wanted force's mean square (relative hold)
 
 # Fuzzy sets NB, NM, NS, ZE, PS, PM, PB on e / e_scale (Fig. 7): triangles centred
@@ -237,6 +238,13 @@ def _filters(k: int, dt_s: float, accel: float, stroke: float, actual: float, p:
     s[k, S_ZDOT_MPS] = s[k, g + G_LEAK] * s[k, S_ZDOT_MPS] + dt_s * s[k, S_ACCEL_MPS2]
     step_now = actual if actual >= 0.0 else s[k, S_STEP]
     s[k, S_VALVE] += s[k, g + G_VALVE] * (step_now - s[k, S_VALVE])
+    if abs(s[k, S_VALVE]) < _SMALLEST_NORMAL:
+        # An estimate settling on step 0 decays for ever and reaches subnormal numbers after a few
+        # seconds, where each multiplication on it takes ~100x longer (the default law sits on step 0
+        # a third of the time: ~20 % of the step's time went there). Below the smallest normal double
+        # it is 0; the Table 2 force of such a valve is the same to the bit (its fraction times a force
+        # difference vanishes beside the step's own force).
+        s[k, S_VALVE] = 0.0
     excitation_update(k, s, s[k, g + G_EXC_HP], s[k, g + G_EXC_LP], s[k, g + G_EXC_MS])
 
 
