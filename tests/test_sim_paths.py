@@ -99,6 +99,18 @@ def test_recorded_metrics_equal_numpys(law: str, road: str, kmh: float, settle_s
         assert fast["bump_stop_contacts"] > 0  # the contact count is exercised, not only zero
 
 
+def test_recorded_metrics_fall_back_to_ride_metrics_for_other_cascades(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A weighting with another number of biquads than the compiled pass is written for goes to numpy."""
+    run = prepare_run("osmc", 20.0, Scenario(road="E", duration_s=6.0), P.load_vehicle())
+    trace = np.empty((run.n_samples, N_T))
+    closed_loop(run.n_samples, run.ctrl, run.x, run.p, run.road, run.stepper_params, run.stepper_state,
+                run.sensor_params, run.errors, trace)
+    args = (trace, 500.0, run.p[P.P_FT_STATIC:P.P_FT_STATIC + 4], True, 2.0, P.bump_room(run.p))
+    compiled = m.recorded_metrics(*args)
+    monkeypatch.setattr(m, "_WK_SECTIONS", 5)
+    assert m.recorded_metrics(*args) == compiled
+
+
 def test_recorded_metrics_with_nan_and_stops_touching_at_the_start() -> None:
     trace, p = _run("osmc", Scenario(road="D", duration_s=5.0), 20.0)
     trace[:, T_TRAVEL + 2] = 1.0  # a corner on the rebound stop from the first sample

@@ -416,6 +416,24 @@ _F_MOVED = 6  # 4: sum of |step change|, per corner
 _N_F = 10
 
 
+_WK_SECTIONS = 4  # biquads of weighting_sos("Wk", fs) and of weighting_sos("We", fs), any fs
+_WE_SECTIONS = 3
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _section(c: tuple[float, float, float, float, float], w: float, z0: float,
+             z1: float) -> tuple[float, float, float]:  # pragma: no cover
+    """One biquad step of ``_sosfilt_kernel`` (``c`` = b0, b1, b2, a1, a2) on its state ``z0``, ``z1``
+    held in registers: the output and the new state, the same operations in the same order."""
+    o = c[0] * w + z0
+    return o, c[1] * w - c[3] * o + z1, c[2] * w - c[4] * o
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _coefficients(sos: FloatArray, i: int) -> tuple[float, float, float, float, float]:  # pragma: no cover
+    return sos[i, 0], sos[i, 1], sos[i, 2], sos[i, 4], sos[i, 5]
+
+
 @njit(cache=True, error_model="numpy")
 def _gather(trace: FloatArray, i0: int, sos_wk: FloatArray, sos_we: FloatArray, room: FloatArray,
             with_error: bool, body_sq: FloatArray, travel_sq: FloatArray, error_sq: FloatArray,
@@ -425,8 +443,10 @@ def _gather(trace: FloatArray, i0: int, sos_wk: FloatArray, sos_we: FloatArray, 
     onsets, and a corner touching at the first sample; ``room`` is (2, 4) m or (0, 4)).
 
     The weighting filters run over the whole record from the steady state of its first sample
-    (``weight_signal``): ``_sosfilt_kernel``'s cascades, the three side by side in one loop (three
-    independent chains of the same operations in the same order, which the processor overlaps).
+    (``weight_signal``): ``_sosfilt_kernel``'s cascades (Wk: ``_WK_SECTIONS`` biquads, We:
+    ``_WE_SECTIONS``), the three side by side in one loop with their coefficients and states in
+    local variables (three independent chains of the same operations in the same order, which the
+    processor overlaps; states in arrays would go through memory every sample).
     """
     n = trace.shape[0]
     z = np.zeros((3, max(sos_wk.shape[0], sos_we.shape[0]), 2))  # filter states: Wk heave, We roll, We pitch
@@ -440,6 +460,13 @@ def _gather(trace: FloatArray, i0: int, sos_wk: FloatArray, sos_we: FloatArray, 
             z[j, i, 1] = b2 * v - a2 * o
             z[j, i, 0] = b1 * v - a1 * o + z[j, i, 1]
             v = o
+    k0, k1, k2, k3 = (_coefficients(sos_wk, 0), _coefficients(sos_wk, 1), _coefficients(sos_wk, 2),
+                      _coefficients(sos_wk, 3))
+    e0, e1, e2 = _coefficients(sos_we, 0), _coefficients(sos_we, 1), _coefficients(sos_we, 2)
+    h00, h01, h10, h11, h20, h21, h30, h31 = (z[0, 0, 0], z[0, 0, 1], z[0, 1, 0], z[0, 1, 1], z[0, 2, 0],
+                                              z[0, 2, 1], z[0, 3, 0], z[0, 3, 1])
+    r00, r01, r10, r11, r20, r21 = z[1, 0, 0], z[1, 0, 1], z[1, 1, 0], z[1, 1, 1], z[1, 2, 0], z[1, 2, 1]
+    p00, p01, p10, p11, p20, p21 = z[2, 0, 0], z[2, 0, 1], z[2, 1, 0], z[2, 1, 1], z[2, 2, 0], z[2, 2, 1]
     has_room = room.shape[0] == 2
     touching = np.zeros(4)  # 1.0: the corner touched a stop at the previous sample
     tyre = np.zeros(4)
@@ -450,24 +477,16 @@ def _gather(trace: FloatArray, i0: int, sos_wk: FloatArray, sos_we: FloatArray, 
         v0 = trace[k, T_HEAVE]
         v1 = trace[k, T_ROLL]
         v2 = trace[k, T_PITCH]
-        w0 = v0
-        for i in range(sos_wk.shape[0]):
-            o = sos_wk[i, 0] * w0 + z[0, i, 0]
-            z[0, i, 0] = sos_wk[i, 1] * w0 - sos_wk[i, 4] * o + z[0, i, 1]
-            z[0, i, 1] = sos_wk[i, 2] * w0 - sos_wk[i, 5] * o
-            w0 = o
-        w1 = v1
-        w2 = v2
-        for i in range(sos_we.shape[0]):
-            b0, b1, b2, a1, a2 = sos_we[i, 0], sos_we[i, 1], sos_we[i, 2], sos_we[i, 4], sos_we[i, 5]
-            o1 = b0 * w1 + z[1, i, 0]
-            o2 = b0 * w2 + z[2, i, 0]
-            z[1, i, 0] = b1 * w1 - a1 * o1 + z[1, i, 1]
-            z[2, i, 0] = b1 * w2 - a1 * o2 + z[2, i, 1]
-            z[1, i, 1] = b2 * w1 - a2 * o1
-            z[2, i, 1] = b2 * w2 - a2 * o2
-            w1 = o1
-            w2 = o2
+        w0, h00, h01 = _section(k0, v0, h00, h01)
+        w0, h10, h11 = _section(k1, w0, h10, h11)
+        w0, h20, h21 = _section(k2, w0, h20, h21)
+        w0, h30, h31 = _section(k3, w0, h30, h31)
+        w1, r00, r01 = _section(e0, v1, r00, r01)
+        w2, p00, p01 = _section(e0, v2, p00, p01)
+        w1, r10, r11 = _section(e1, w1, r10, r11)
+        w2, p10, p11 = _section(e1, w2, p10, p11)
+        w1, r20, r21 = _section(e2, w1, r20, r21)
+        w2, p20, p21 = _section(e2, w2, p20, p21)
         if k < i0:
             continue
         r = k - i0
@@ -524,8 +543,13 @@ def recorded_metrics(trace: FloatArray, fs_hz: float, static_load_n: ArrayLikeF,
     travel_sq = np.empty(4 * m)
     error_sq = np.empty(4 * m if with_error else 0)
     found = np.empty(_N_F)
-    _gather(arr, i0, weighting_sos("Wk", fs_hz), weighting_sos("We", fs_hz), room, with_error, body_sq,
-            travel_sq, error_sq, found)
+    sos_wk, sos_we = weighting_sos("Wk", fs_hz), weighting_sos("We", fs_hz)
+    if sos_wk.shape[0] != _WK_SECTIONS or sos_we.shape[0] != _WE_SECTIONS:  # not the cascades of _gather
+        return ride_metrics(arr[:, T_HEAVE], arr[:, T_ROLL], arr[:, T_PITCH], arr[:, T_TRAVEL:T_TRAVEL + 4],
+                            arr[:, T_TYRE:T_TYRE + 4], static_load_n, arr[:, T_STEP:T_STEP + 4],
+                            arr[:, T_ERR:T_ERR + 4] if with_error else None, fs_hz, settle_s=settle_s,
+                            bump_room_m=bump_room_m)
+    _gather(arr, i0, sos_wk, sos_we, room, with_error, body_sq, travel_sq, error_sq, found)
     rms_of = [float(np.sqrt(np.mean(row))) for row in body_sq]  # rms(): sqrt(mean(a * a))
     heave_wk, roll_we, pitch_we = rms_of[_G_WEIGHTED:_G_WEIGHTED + 3]
     tyre_ratio = np.sqrt(found[_F_TYRE:_F_TYRE + 4] / m) / static  # np.mean(axis=0): the sum over m
