@@ -18,7 +18,7 @@ from typing import Any, NamedTuple
 import numpy as np
 from numba import njit
 
-from affosmc.base.vehicle import GRAVITY_MPS2, axle, curb, number, per_corner
+from affosmc.base.vehicle import GRAVITY_MPS2, arb_rates, axle, curb, number, per_corner
 from affosmc.base.vehicle import load_vehicle as load_vehicle  # re-exported: the plant's users load the car here
 from affosmc.base.vehicle import nominal_corner_params as nominal_corner_params
 from affosmc.emulator.road import road_at_wheel
@@ -233,7 +233,7 @@ def build_plant_params(vehicle: dict[str, Any], load_kg: float | None = None,
     inertia0 = (number(vehicle, "mass.roll_inertia_kgm2"), number(vehicle, "mass.pitch_inertia_kgm2"),
                 number(vehicle, "geometry.sprung_cg_height_m"))
     load = _load(vehicle, m_tot - c["m"])
-    springs = _springs(vehicle, c["t"])
+    springs = _springs(vehicle)
     damper = _damper(vehicle, damper_deviation, friction_n)
     ft_static, stroke0 = _static_load(c, load, springs)
     body = _loaded_body(c, inertia0, load)
@@ -257,15 +257,12 @@ def _load(vehicle: dict[str, Any], m_load: float) -> _Load:
                  number(vehicle, "load.radius_of_gyration_y_m", lo=0.0, lo_open=False))
 
 
-def _springs(vehicle: dict[str, Any], track_m: float) -> _Springs:
+def _springs(vehicle: dict[str, Any]) -> _Springs:
     ks = axle(vehicle, "wheel_rate_npm")
     r = axle(vehicle, "installation_ratio")
     if np.any(r > 1.5):
         raise ValueError("vehicle: key 'suspension.*.installation_ratio' must be <= 1.5")
-    karb = np.array([
-        number(vehicle, "suspension.front.arb_roll_stiffness_nmprad", lo=0.0, lo_open=False),
-        number(vehicle, "suspension.rear.arb_roll_stiffness_nmprad", lo=0.0, lo_open=False),
-    ]).repeat(2) / track_m ** 2
+    karb = np.array(arb_rates(vehicle))
     kt = np.full(4, number(vehicle, "tyre.radial_stiffness_npm"))
     ct = np.full(4, number(vehicle, "tyre.radial_damping_nspm", lo=0.0, lo_open=False))
     return _Springs(ks, r, karb, kt, ct)

@@ -89,13 +89,20 @@ def curb(vehicle: dict[str, Any]) -> dict[str, Any]:
     ff = number(vehicle, "geometry.front_weight_fraction", hi=0.9)
     mwf = number(vehicle, "mass.unsprung_front_kg")
     mwr = number(vehicle, "mass.unsprung_rear_kg")
-    mw = np.array([mwf, mwf, mwr, mwr])
-    ft_static = m * GRAVITY_MPS2 * np.array([ff, ff, 1.0 - ff, 1.0 - ff]) / 2.0
-    ms_corner = ft_static / GRAVITY_MPS2 - mw
-    if np.any(ms_corner <= 0.0):
+    # Per axle in Python floats (the same operations as on the per-corner arrays, without numpy's
+    # overhead for four elements): static tyre load and sprung mass of one corner.
+    weight = m * GRAVITY_MPS2
+    ft_front = weight * ff / 2.0
+    ft_rear = weight * (1.0 - ff) / 2.0
+    ms_front = ft_front / GRAVITY_MPS2 - mwf
+    ms_rear = ft_rear / GRAVITY_MPS2 - mwr
+    if ms_front <= 0.0 or ms_rear <= 0.0:
         raise ValueError("vehicle: key 'mass.unsprung_front_kg'/'mass.unsprung_rear_kg' exceeds the corner load")
-    ms = float(ms_corner.sum())
-    a_s = float((ms_corner[2] + ms_corner[3]) * wb / ms)  # sprung CG behind the front axle
+    mw = np.array([mwf, mwf, mwr, mwr])
+    ft_static = np.array([ft_front, ft_front, ft_rear, ft_rear])
+    ms_corner = np.array([ms_front, ms_front, ms_rear, ms_rear])
+    ms = float(ms_corner.sum())  # numpy's summation order
+    a_s = (ms_rear + ms_rear) * wb / ms  # sprung CG behind the front axle
     x_behind = np.array([0.0, 0.0, wb, wb])
     y_left = np.array([tf / 2, -tf / 2, tr / 2, -tr / 2])
     return {"m": m, "wb": wb, "mw": mw, "ft_static": ft_static, "ms_corner": ms_corner, "ms": ms,
@@ -114,8 +121,7 @@ def nominal_corner_params(vehicle: dict[str, Any]) -> dict[str, Any]:
     """
     c = curb(vehicle)
     kt = number(vehicle, "tyre.radial_stiffness_npm")
-    arb = np.array([number(vehicle, f"suspension.{end}.arb_roll_stiffness_nmprad", lo=0.0, lo_open=False)
-                    for end in ("front", "front", "rear", "rear")]) / c["t"] ** 2
+    arb = np.array(arb_rates(vehicle))
     return {
         "sprung_mass_kg": c["ms_corner"].copy(),
         "wheel_rate_npm": axle(vehicle, "wheel_rate_npm"),
@@ -129,6 +135,17 @@ def nominal_corner_params(vehicle: dict[str, Any]) -> dict[str, Any]:
         "roll_inertia_kgm2": number(vehicle, "mass.roll_inertia_kgm2"),
         "pitch_inertia_kgm2": number(vehicle, "mass.pitch_inertia_kgm2"),
     }
+
+
+def arb_rates(vehicle: dict[str, Any]) -> list[float]:
+    """The anti-roll bars as rates at the wheel (N/m on the axle's deflection difference), per corner:
+    roll stiffness (N m/rad) / track^2."""
+    rates = []
+    for end in ("front", "rear"):
+        roll = number(vehicle, f"suspension.{end}.arb_roll_stiffness_nmprad", lo=0.0, lo_open=False)
+        track = number(vehicle, f"geometry.track_{end}_m")
+        rates += [roll / (track * track)] * 2
+    return rates
 
 
 def controller_nominal(vehicle: dict[str, Any]) -> dict[str, Any]:
