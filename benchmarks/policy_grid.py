@@ -142,18 +142,20 @@ def evaluate(law: str, gains: dict[str, float], grid: list[tuple[str, float, str
             "worst_av": float(np.max(av)), "penalties": pen, "cells": per_cell}
 
 
-def targets_j(per_cell: Sequence[dict[str, Any]]) -> float:
+def targets_j(per_cell: Sequence[dict[str, Any]], margin: float = 0.0) -> float:
     """The robust objective with the issue's per-cell constraints as penalties (lower is better).
 
         J_t = mean_c a_v + 2 max(0, worst_c a_v - 1) + 2 sum_c max(0, a_v - 1)
               + 5 sum_c [max(0, worst part - 1.02) + max(0, tyre - 1.05) + max(0, travel - 1)]
 
     (every ratio to the cell's best passive setting; travel to passive soft's). A cell 1 % beyond
-    a constraint costs as much as 5 % of the mean a_v ratio: the constraints dominate.
+    a constraint costs as much as 5 % of the mean a_v ratio: the constraints dominate. ``margin``
+    tightens the part and tyre limits by that much (1.02 - margin, 1.05 - margin), so a draw that
+    just meets them on the tuning seeds is not taken for one that meets them on other seeds.
     """
     av = np.array([c["av"] for c in per_cell])
-    excess = sum(max(0.0, max(c[k] for k in ("heave", "roll", "pitch", "wk")) - 1.02)
-                 + max(0.0, c["tyre"] - 1.05) + max(0.0, c["travel"] - 1.0) for c in per_cell)
+    excess = sum(max(0.0, max(c[k] for k in ("heave", "roll", "pitch", "wk")) - (1.02 - margin))
+                 + max(0.0, c["tyre"] - (1.05 - margin)) + max(0.0, c["travel"] - 1.0) for c in per_cell)
     return float(np.mean(av) + 2.0 * max(0.0, float(np.max(av)) - 1.0) + 2.0 * float(np.sum(np.maximum(av - 1.0, 0.0)))
                  + 5.0 * excess)
 

@@ -80,6 +80,12 @@ FAMILIES: dict[str, tuple[str, dict[str, float], dict[str, tuple[float, float, b
         "lqr_w_tyre": (1e-5, 0.03, True), "lqr_w_travel": (1e-6, 0.01, True), "lqr_w_force": (3e-4, 0.3, True),
         "lqr_c_ref_nspm": (0.0, 2500.0, False), "hold_n": (1.0, 300.0, True), "hold_rel": (0.0, 1.0, False),
         "exc_knee_mps2": (0.2, 3.0, True)}),
+    # Session 4: the default law with the dead zone (exc_floor) and the load/excitation-scheduled
+    # road-holding guard (a step floor), the modal and groundhook gains searched near the default's.
+    "skyhook-guard": ("skyhook-adaptive", {}, {
+        "exc_floor_mps2": (0.0, 1.2, False), "guard_step": (0.0, 8.0, False), "guard_exc_mps2": (0.1, 4.0, True),
+        "guard_span_mps2": (0.0, 3.0, False), "guard_sag_m": (0.02, 0.08, False), "g_roll": (0.7, 1.5, False),
+        "g_pitch": (0.7, 1.3, False), "g_ground": (0.3, 1.0, False)}),
     # the first study's best sat at the travel weight's upper limit: the same with wider weight ranges
     "clipped-optimal-wide": ("clipped-optimal", {"lqr_tyre_est": 1.0, "lqr_weighting": 1.0}, {
         "lqr_w_tyre": (1e-4, 0.3, True), "lqr_w_travel": (1e-4, 0.3, True), "lqr_w_force": (1e-3, 0.3, True),
@@ -129,12 +135,15 @@ def run_optuna(args: argparse.Namespace, law: str, fixed: dict[str, float],
         gains = to_gains(fixed, searched)
         t0 = time.perf_counter()
         s = G.evaluate(law, gains, grid, seeds, args.duration, pool)
-        study.tell(trial, s["J_targets"])
+        jt = G.targets_j(s["cells"], args.margin) if args.margin else s["J_targets"]
+        study.tell(trial, jt)
         row = record_row(args.family, law, gains, s, seeds, args.duration)
         row["trial"] = trial.number
+        if args.margin:
+            row["J_margin"] = jt
         rec.write(json.dumps(row) + "\n")
         rec.flush()
-        print(f"{trial.number:3d} Jt={s['J_targets']:.4f} mean={s['mean_av']:.4f} worst={s['worst_av']:.4f} "
+        print(f"{trial.number:3d} Jt={jt:.4f} mean={s['mean_av']:.4f} worst={s['worst_av']:.4f} "
               f"({time.perf_counter() - t0:.0f} s) {json.dumps(gains)}", flush=True)
     best = study.best_trial
     return float(best.value if best.value is not None else math.inf), to_gains(fixed, dict(best.params))
@@ -165,6 +174,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--startup", type=int, default=8, help="--optuna: random trials before TPE")
     ap.add_argument("--plants", default=",".join(G.TUNING_PLANTS))
     ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--margin", type=float, default=0.0,
+                    help="--optuna: score by targets_j with the part/tyre limits tightened by this much")
     args = ap.parse_args(argv)
     seeds = G.parse_seeds(args.seeds)
     if set(seeds) & set(range(1, 9)):

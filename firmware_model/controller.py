@@ -72,6 +72,7 @@ from .layout import (
     P_C_SKY_NSPM,
     P_DELTA_MPS2,
     P_E_SCALE_MPS2,
+    P_EXC_FLOOR_MPS2,
     P_EXC_KNEE_MPS2,
     P_FAILSAFE_STEP,
     P_FC_ACCEL_HZ,
@@ -79,6 +80,9 @@ from .layout import (
     P_FC_LEAK_HZ,
     P_FC_SDOT_BODY_HZ,
     P_FC_STROKE_HZ,
+    P_GUARD_EXC_MPS2,
+    P_GUARD_SPAN_MPS2,
+    P_GUARD_STEP,
     P_H_PER_S,
     P_HOLD_N,
     P_HOLD_REL,
@@ -99,6 +103,7 @@ from .layout import (
     S_FORCES_N,
     S_GAIN,
     S_GAIN_KEY,
+    S_GUARD_LOAD,
     S_INIT,
     S_LAST_T_S,
     S_LQR_F_N,
@@ -114,7 +119,7 @@ from .layout import (
     S_ZDOT_FIT,
     S_ZDOT_MPS,
 )
-from .policy import excitation_gains, excitation_update, modal_rebuild, predictive_step, schedule_factor
+from .policy import excitation_gains, excitation_update, guard_floor, modal_rebuild, predictive_step, schedule_factor
 
 TWO_PI = 2.0 * math.pi
 _SMALLEST_NORMAL = 2.2250738585072014e-308  # float64: below it numbers are subnormal (slow arithmetic)
@@ -323,7 +328,7 @@ def _corner(k: int, p: np.ndarray, s: np.ndarray, out: np.ndarray, forces: np.nd
         if law == LAW_AFFOSMC:
             gain = fuzzy_gain(e, p[k, P_E_SCALE_MPS2], p[k, P_K_MIN_KG], p[k, P_K_MAX_KG])
             want = u_o + gain * e
-    want *= schedule_factor(excitation, p[k, P_EXC_KNEE_MPS2])
+    want *= schedule_factor(excitation, p[k, P_EXC_KNEE_MPS2], p[k, P_EXC_FLOOR_MPS2])
     f_w, step = clip_semi_active(want, v, r, forces)
     f_p = f_w / r
     s[k, S_WANT_MS] += s[k, S_GAIN + G_WANT] * (f_p * f_p - s[k, S_WANT_MS])
@@ -337,6 +342,11 @@ def _corner(k: int, p: np.ndarray, s: np.ndarray, out: np.ndarray, forces: np.nd
     else:
         hold = p[k, P_HOLD_N] + p[k, P_HOLD_REL] * math.sqrt(s[k, S_WANT_MS])
         step = _hold(forces, step, int(s[k, S_STEP]), f_p, hold)
+    floor = guard_floor(excitation, s[k, S_GUARD_LOAD], p[k, P_GUARD_STEP], p[k, P_GUARD_EXC_MPS2],
+                        p[k, P_GUARD_SPAN_MPS2])
+    if step < floor:  # the road-holding guard (policy.guard_floor): a real damper force, still passive
+        step = floor
+        f_w = r * forces[step]
     out[k, OUT_STEP] = step
     out[k, OUT_FORCE_N] = f_w
 

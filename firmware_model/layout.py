@@ -85,7 +85,13 @@ P_LQR_GAIN = 53  # this corner's row of the gain: f = -sum_j G[j] x_j over the 1
 N_LQR_X = 15
 P_LQR_GAIN_W = P_LQR_GAIN + N_LQR_X  # ... - sum_j G_w[j] xi_j over the weighting filter's 8 states
 N_LQR_W = 8
-N_PARAM = P_LQR_GAIN_W + N_LQR_W
+# Road-holding guard and dead zone (firmware_model/policy.py, issue #10):
+P_EXC_FLOOR_MPS2 = P_LQR_GAIN_W + N_LQR_W  # dead zone: the schedule is 0 below this e, full at 1.25 x it (0: off)
+P_GUARD_STEP = P_EXC_FLOOR_MPS2 + 1  # road-holding guard: the most it raises the step floor (0: off)
+P_GUARD_EXC_MPS2 = P_EXC_FLOOR_MPS2 + 2  # ... from this body-band excitation e on ...
+P_GUARD_SPAN_MPS2 = P_EXC_FLOOR_MPS2 + 3  # ... to the full floor at e + this
+P_GUARD_SAG_M = P_EXC_FLOOR_MPS2 + 4  # ... times clip(mean static sag / this, 0, 1) (the load; 0: no load factor)
+N_PARAM = P_EXC_FLOOR_MPS2 + 5
 
 POLICY_HOLD = 0
 POLICY_PREDICTIVE = 1
@@ -133,7 +139,8 @@ S_LQR_F_N = S_GAIN + N_GAIN  # clipped-optimal: the LQR's wheel force of this co
 S_LQR_X = S_LQR_F_N + 1  # clipped-optimal: the state estimate of this call (lqr.py order; the same in every row)
 S_LQR_W = S_LQR_X + N_LQR_X  # clipped-optimal: the weighting filter's 8 states (row 0 only)
 S_LQR_W_IN = S_LQR_W + N_LQR_W  # ... the four sections' inputs at the last call (row 0 only)
-N_STATE = S_LQR_W_IN + 4
+S_GUARD_LOAD = S_LQR_W_IN + 4  # road-holding guard: its load factor 0..1 (this call)
+N_STATE = S_GUARD_LOAD + 1
 
 # Outputs, one row per corner.
 OUT_STEP = 0  # commanded step 0..8 (integer valued)

@@ -21,6 +21,7 @@ from .layout import (
     P_C_SKY_NSPM,
     P_DELTA_MPS2,
     P_E_SCALE_MPS2,
+    P_EXC_FLOOR_MPS2,
     P_EXC_KNEE_MPS2,
     P_FAILSAFE_STEP,
     P_FC_ACCEL_HZ,
@@ -36,6 +37,10 @@ from .layout import (
     P_G_PITCH,
     P_G_ROLL,
     P_GROUND_SAG_M,
+    P_GUARD_EXC_MPS2,
+    P_GUARD_SAG_M,
+    P_GUARD_SPAN_MPS2,
+    P_GUARD_STEP,
     P_H_PER_S,
     P_HOLD_N,
     P_HOLD_REL,
@@ -116,6 +121,11 @@ GAIN_COLUMNS: dict[str, int] = {
     "lqr_c_ref_nspm": P_LQR_C_REF_NSPM,
     "lqr_tyre_est": P_LQR_TYRE_EST,
     "lqr_weighting": P_LQR_WEIGHTING,
+    "exc_floor_mps2": P_EXC_FLOOR_MPS2,
+    "guard_step": P_GUARD_STEP,
+    "guard_exc_mps2": P_GUARD_EXC_MPS2,
+    "guard_span_mps2": P_GUARD_SPAN_MPS2,
+    "guard_sag_m": P_GUARD_SAG_M,
 }
 
 DEFAULT_GAINS: dict[str, float] = {
@@ -160,6 +170,12 @@ DEFAULT_GAINS: dict[str, float] = {
     "lqr_c_ref_nspm": 0.0,  # N s/m at the wheel: the force weight is on the departure from this damper
     "lqr_tyre_est": 1.0,  # 1: tyre deflection from the wheel's equation, 0: taken as 0
     "lqr_weighting": 1.0,  # 1: the comfort cost on a_v's weighted accelerations (Wk heave, We roll/pitch), 0: plain
+    # Dead zone and road-holding guard (firmware_model/policy.py); off by default.
+    "exc_floor_mps2": 0.0,  # m/s^2, dead zone: below this e the law asks nothing (soft), back in full at 1.25 x it
+    "guard_step": 0.0,  # steps, the most the road-holding guard raises the step floor (0: off)
+    "guard_exc_mps2": 0.0,  # m/s^2, body-band excitation where the guard's floor starts ...
+    "guard_span_mps2": 0.0,  # m/s^2, ... and the span over which it ramps to guard_step (0: a step)
+    "guard_sag_m": 0.0,  # m, > 0: the floor x clip(mean static sag / this, 0, 1) (the load; 0: no load factor)
 }
 
 NOMINAL_KEYS = ("mass_kg", "wheel_rate_npm", "ratio", "valve_lag_s")
@@ -217,6 +233,8 @@ def make_params(law_code: int, nominal: Mapping[str, Sequence[float] | float],
         if not math.isfinite(gain) or gain < 0.0:
             raise ValueError(f"gains.{key}: must be a finite number >= 0, got {gain}")
         row[GAIN_COLUMNS[key]] = gain
+    if not 0 <= row[P_GUARD_STEP] <= 8:
+        raise ValueError(f"gains.guard_step: must be 0..8, got {row[P_GUARD_STEP]}")
     if not 0 <= row[P_FAILSAFE_STEP] <= 8:
         raise ValueError(f"gains.failsafe_step: must be 0..8, got {row[P_FAILSAFE_STEP]}")
     for key in ("fc_stroke_hz", "fc_accel_hz", "e_scale_mps2", "delta_mps2", "mpc_dt_s", "step_time_s"):

@@ -20,6 +20,14 @@ All kernels work on one corner's rows of the controller's ``params`` and ``state
   is scheduled by the load: g x clip(sag / P_GROUND_SAG_M, 0, 1), sag = minus the mean over the
   four corners of the stroke's slow mean (stroke is measured from curb ride height, so a loaded
   car sits lower: about 30 mm at 1800 kg, 45 mm at 2000 kg), so a light car keeps the pure skyhook.
+- **Dead zone** (``P_EXC_FLOOR_MPS2``): the schedule is gated off below this excitation (ramping
+  back in up to 1.25 x it), so on a smooth road the law asks no force and the damper stays on soft
+  (where nothing can be won, do no harm).
+- **Road-holding guard** (``P_GUARD_STEP``, ``guard_floor``): a floor under the commanded step,
+  ``P_GUARD_STEP`` x the load factor clip(sag / ``P_GUARD_SAG_M``, 0, 1) (``S_GUARD_LOAD``, the same
+  sag as the groundhook's schedule) x a ramp of the body-band excitation from ``P_GUARD_EXC_MPS2``
+  over ``P_GUARD_SPAN_MPS2``: a loaded car on a rough road, where a hard passive damper holds the
+  road best, keeps at least that much damping. Every step is a real damper force: passive.
 - **Clipped-optimal forces** (``LAW_CLIPPED_OPTIMAL``, ``lqr_forces``): the state of the
   full-vehicle ride model of ``firmware_model/lqr.py`` estimated from the eight sensors, and each
   corner's LQR force ``-G x`` (``P_LQR_GAIN``, designed offline by ``params.make_params``) for the
@@ -64,6 +72,7 @@ from .layout import (
     P_G_PITCH,
     P_G_ROLL,
     P_GROUND_SAG_M,
+    P_GUARD_SAG_M,
     P_LAW,
     P_LQR_GAIN,
     P_LQR_GAIN_W,
@@ -93,6 +102,7 @@ from .layout import (
     S_EXC_HP_IN,
     S_EXC_LP,
     S_EXC_MS,
+    S_GUARD_LOAD,
     S_LQR_F_N,
     S_LQR_W,
     S_LQR_W_IN,
@@ -141,12 +151,33 @@ def excitation_update(k: int, s: np.ndarray, c_hp: float, k_lp: float, k_ms: flo
 
 
 @kernel
-def schedule_factor(excitation: float, knee: float) -> float:
-    """Gain schedule e^2 / (e^2 + knee^2); 1 when the knee is 0 (schedule off)."""
+def schedule_factor(excitation: float, knee: float, floor: float) -> float:
+    """Gain schedule e^2 / (e^2 + knee^2) of the excitation e, times a gate that is 0 below ``floor``
+    and ramps to 1 at 1.25 x ``floor`` (a dead zone: below it the law asks nothing, so the damper
+    stays on soft; above it the schedule is unchanged); 1 when the knee is 0 (schedule off)."""
     if knee <= 0.0:
         return 1.0
     e2 = excitation * excitation
-    return e2 / (e2 + knee * knee)
+    factor = e2 / (e2 + knee * knee)
+    if floor > 0.0:
+        factor *= min(max((excitation - floor) / (0.25 * floor), 0.0), 1.0)
+    return factor
+
+
+@kernel
+def guard_floor(excitation: float, load: float, max_step: float, exc0: float, span: float) -> int:
+    """The road-holding guard's step floor: max_step x load x ramp(excitation), rounded to a step.
+
+    The ramp is 0 below ``exc0`` and 1 from ``exc0 + span`` on (a step at ``exc0`` when the span is 0):
+    a loaded car on a rough road gets a minimum of damping (wheel control) the law cannot go below.
+    """
+    if max_step <= 0.0:
+        return 0
+    if span > 0.0:
+        ramp = min(max((excitation - exc0) / span, 0.0), 1.0)
+    else:
+        ramp = 1.0 if excitation >= exc0 else 0.0
+    return min(int(max_step * load * ramp + 0.5), N_STEPS - 1)
 
 
 @kernel
@@ -166,12 +197,17 @@ def modal_rebuild(inputs_valid: np.ndarray, p: np.ndarray, s: np.ndarray, dt_s: 
         for k in range(N_CORNERS):
             s[k, S_ZDOT_FIT] = s[k, S_ZDOT_MPS]
             s[k, S_ZDD_FIT] = s[k, S_ACCEL_MPS2]
+    sag = 0.0
+    for k in range(N_CORNERS):
+        sag -= 0.25 * s[k, S_STROKE_MEAN_M]
     load = 1.0
     if p[0, P_GROUND_SAG_M] > 0.0:
-        sag = 0.0
-        for k in range(N_CORNERS):
-            sag -= 0.25 * s[k, S_STROKE_MEAN_M]
         load = min(max(sag / p[0, P_GROUND_SAG_M], 0.0), 1.0)
+    guard_load = 1.0
+    if p[0, P_GUARD_SAG_M] > 0.0:
+        guard_load = min(max(sag / p[0, P_GUARD_SAG_M], 0.0), 1.0)
+    for k in range(N_CORNERS):
+        s[k, S_GUARD_LOAD] = guard_load
     for k in range(N_CORNERS):
         g = p[k, P_G_GROUND] * load
         if g != 0.0:

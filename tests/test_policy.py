@@ -16,7 +16,7 @@ from affosmc.emulator.plant import load_vehicle
 from affosmc.emulator.stepper import stepper_step
 from affosmc.firmware_model import layout as L
 from affosmc.firmware_model import phi, step
-from affosmc.firmware_model.policy import rigid_body_fit, schedule_factor
+from affosmc.firmware_model.policy import guard_floor, rigid_body_fit, schedule_factor
 from affosmc.tools.sim import Scenario, simulate
 
 NOMINAL = {
@@ -36,6 +36,8 @@ POLICIES = {
     "body-band": {"fc_sdot_body_hz": 4.0},
     "groundhook": {"g_ground": 0.6, "hold_n": 50.0},
     "modal-groundhook": {"modal": 1.0, "g_heave": 0.5, "g_ground": 0.5},
+    "dead-zone": {"exc_knee_mps2": 0.3, "exc_floor_mps2": 0.2},
+    "guard": {"guard_step": 5.0, "guard_exc_mps2": 0.1, "guard_span_mps2": 0.5},
 }
 
 
@@ -65,9 +67,9 @@ def test_policy_runs_reproduce_exactly() -> None:
 
 @pytest.mark.numerics
 def test_schedule_and_rigid_body_fit() -> None:
-    assert schedule_factor(1.0, 0.0) == 1.0
-    assert schedule_factor(0.0, 0.3) == 0.0
-    assert schedule_factor(0.3, 0.3) == pytest.approx(0.5)
+    assert schedule_factor(1.0, 0.0, 0.0) == 1.0
+    assert schedule_factor(0.0, 0.3, 0.0) == 0.0
+    assert schedule_factor(0.3, 0.3, 0.0) == pytest.approx(0.5)
     x = np.array(NOMINAL["x_fwd_m"])
     y = np.array(NOMINAL["y_left_m"])
     fit = rigid_body_fit(x, y)
@@ -158,9 +160,51 @@ def test_groundhook_load_schedule_follows_the_static_sag(stroke_m: float, share:
     np.testing.assert_allclose(out[:, L.OUT_ZDOT_MPS], out_f[:, L.OUT_ZDOT_MPS], rtol=0.02, atol=1e-4)
 
 
+@pytest.mark.numerics
+def test_dead_zone_and_guard_floor() -> None:
+    """The dead zone gates the schedule off below its floor; the guard's floor ramps with e and load."""
+    assert schedule_factor(0.2, 0.3, 0.25) == 0.0
+    assert schedule_factor(0.3, 0.3, 0.2) == pytest.approx(0.5)  # above 1.25 x the floor: unchanged
+    assert schedule_factor(0.275, 0.0 + 0.3, 0.25) == pytest.approx(0.4 * 0.275**2 / (0.275**2 + 0.09))
+    assert schedule_factor(0.1, 0.0, 0.25) == 1.0  # knee 0: the schedule is off, so is its dead zone
+    assert guard_floor(5.0, 1.0, 0.0, 0.0, 0.0) == 0  # off
+    assert guard_floor(0.9, 1.0, 6.0, 1.0, 2.0) == 0  # below its start
+    assert guard_floor(2.0, 1.0, 6.0, 1.0, 2.0) == 3  # half way up the ramp
+    assert guard_floor(2.0, 0.5, 6.0, 1.0, 2.0) == 2  # 1.5 rounds to 2: half the load
+    assert guard_floor(9.0, 1.0, 6.0, 1.0, 2.0) == 6  # the whole floor
+    assert guard_floor(1.0, 1.0, 6.0, 1.0, 0.0) == 6  # span 0: a step at the start
+    assert guard_floor(9.0, 1.0, 8.0, 0.0, 1.0) == 8
+
+
+@pytest.mark.numerics
+@pytest.mark.parametrize(("stroke_m", "floor"), [(0.0, 0), (-0.0225, 3), (-0.06, 6)])
+def test_guard_floor_follows_the_static_sag(stroke_m: float, floor: int) -> None:
+    """With guard_sag_m the floor is guard_step x clip(sag / guard_sag_m, 0, 1) (excitation ramp full):
+    no command goes below it once the stroke's slow mean has settled at the static sag; passive still."""
+    p = make_params("skyhook", NOMINAL, {"guard_step": 6.0, "guard_exc_mps2": 0.0, "guard_span_mps2": 0.0,
+                                         "guard_sag_m": 0.045, "hold_n": 0.0})
+    inp, _, st, out = L.empty_arrays()
+    steps = []
+    for i in range(400):
+        t = i * 0.002
+        inp[:, L.IN_ACCEL_MPS2] = 2.0 * np.sin(2 * np.pi * 1.3 * t + np.arange(4))
+        inp[:, L.IN_STROKE_M] = stroke_m + 0.01 * np.sin(2 * np.pi * 9.0 * t) * (1.0 + 0.1 * np.arange(4))
+        inp[:, L.IN_VALID] = 1.0
+        inp[:, L.IN_ACTUAL_STEP] = -1.0
+        step(t, 0.002, inp, p, st, out)
+        assert np.all(out[:, L.OUT_FORCE_N] * out[:, L.OUT_SDOT_MPS] >= 0.0)
+        steps.append(out[:, L.OUT_STEP].copy())
+    np.testing.assert_allclose(st[:, L.S_GUARD_LOAD], min(-stroke_m / 0.045, 1.0), rtol=0.02, atol=1e-3)
+    late = np.array(steps[200:])
+    assert late.min() == floor
+    assert late.max() > floor  # the law still commands above the floor
+
+
 def test_make_params_checks_policy_gains() -> None:
     with pytest.raises(ValueError, match="gains.policy"):
         make_params("osmc", NOMINAL, {"policy": 2.0})
+    with pytest.raises(ValueError, match="gains.guard_step"):
+        make_params("skyhook", NOMINAL, {"guard_step": 9.0})
     with pytest.raises(ValueError, match="gains.mpc_n"):
         make_params("osmc", NOMINAL, {"mpc_n": 100.0})
     with pytest.raises(ValueError, match="gains.modal"):
