@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 import policy_grid as G
+from grid_verdict import verdicts
 
 # family -> (law, fixed gains, searched gains: name -> (low, high, log-scale))
 FAMILIES: dict[str, tuple[str, dict[str, float], dict[str, tuple[float, float, bool]]]] = {
@@ -126,6 +127,16 @@ def run_optuna(args: argparse.Namespace, law: str, fixed: dict[str, float],
     study = optuna.create_study(study_name=args.family, storage=storage, load_if_exists=True, sampler=sampler)
     for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):
         storage.set_trial_state_values(t._trial_id, TrialState.FAIL)  # left running by a killed run
+    if args.warm and not study.trials:  # earlier draws of this family, scored by this study's objective
+        dists: dict[str, optuna.distributions.BaseDistribution] = {
+            name: optuna.distributions.FloatDistribution(lo, hi, log=log) for name, (lo, hi, log) in space.items()}
+        for line in Path(args.warm).read_text().splitlines():
+            row = json.loads(line)
+            params = {k: v for k, v in row["gains"].items() if k in space}
+            if row["family"] != args.family or len(params) != len(space) or row["seeds"] != seeds:
+                continue
+            study.add_trial(optuna.trial.create_trial(params=params, distributions=dists,
+                                                      value=objective(args, row["cells"], row["J_targets"])))
     if args.start and not study.trials:
         study.enqueue_trial({k: v for k, v in json.loads(args.start).items() if k in space})
     while len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))) < args.trials:
@@ -135,11 +146,11 @@ def run_optuna(args: argparse.Namespace, law: str, fixed: dict[str, float],
         gains = to_gains(fixed, searched)
         t0 = time.perf_counter()
         s = G.evaluate(law, gains, grid, seeds, args.duration, pool)
-        jt = G.targets_j(s["cells"], args.margin) if args.margin else s["J_targets"]
+        jt = objective(args, s["cells"], s["J_targets"])
         study.tell(trial, jt)
         row = record_row(args.family, law, gains, s, seeds, args.duration)
         row["trial"] = trial.number
-        if args.margin:
+        if args.margin or args.miss_weight:
             row["J_margin"] = jt
         rec.write(json.dumps(row) + "\n")
         rec.flush()
@@ -147,6 +158,17 @@ def run_optuna(args: argparse.Namespace, law: str, fixed: dict[str, float],
               f"({time.perf_counter() - t0:.0f} s) {json.dumps(gains)}", flush=True)
     best = study.best_trial
     return float(best.value if best.value is not None else math.inf), to_gains(fixed, dict(best.params))
+
+
+def objective(args: argparse.Namespace, per_cell: list[dict[str, Any]], j_targets: float) -> float:
+    """The Optuna study's score: targets_j (with --margin), + --miss-weight x the cells missing a target."""
+    jt = G.targets_j(per_cell, args.margin) if args.margin else j_targets
+    return jt + args.miss_weight * cells_missing(per_cell) if args.miss_weight else jt
+
+
+def cells_missing(per_cell: list[dict[str, Any]]) -> int:
+    """(cell, target) pairs missing a_v (within the seed spread), parts, travel or tyre (grid_verdict)."""
+    return sum(1 for c in per_cell for k, ok in verdicts(c).items() if k != "gap" and ok is False)
 
 
 def draw(space: dict[str, tuple[float, float, bool]], rng: np.random.Generator) -> dict[str, float]:
@@ -176,6 +198,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--margin", type=float, default=0.0,
                     help="--optuna: score by targets_j with the part/tyre limits tightened by this much")
+    ap.add_argument("--warm", metavar="RECORD",
+                    help="--optuna, new study: add this record's draws of the family (same seeds) as trials first")
+    ap.add_argument("--miss-weight", type=float, default=0.0,
+                    help="--optuna: + this x the number of (cell, target) misses by grid_verdict's rules")
     args = ap.parse_args(argv)
     seeds = G.parse_seeds(args.seeds)
     if set(seeds) & set(range(1, 9)):

@@ -16,4 +16,4 @@ plants:
   light-strong: {load_kg: 1410.0, damper_deviation: 0.10, friction_n: 50.0}
 seeds: [1, 2, 3, 4, 5, 6, 7, 8]
 tuning_seeds: [101, 102, 103, 104, 105, 106, 107, 108]
-laws: [skyhook, sh-add, osmc, affosmc, ideal-semi-active]
+laws: [skyhook-adaptive, clipped-optimal, osmc-adaptive, affosmc-adaptive, active-skyhook, ideal-semi-active]
