@@ -99,13 +99,11 @@ def _iso_tracks(n_samples: int, dx_m: float, road_class: str, rng: np.random.Gen
     # the spectrum is zero elsewhere (no phase computed there).
     inside = np.flatnonzero((n_cpm >= n_min) & (n_cpm <= n_max))
     band = slice(int(inside[0]), int(inside[-1]) + 1) if inside.size else slice(0, 0)
-    phases = rng.random(2 * n_bins)  # a phase for every bin of each track, in the band or not
-    u1 = phases[:n_bins]
-    u2 = phases[n_bins:]
+    u1, u2 = _band_phases(rng, n_bins, band)
     nb = n_cpm[band]
     amp = np.sqrt(2.0 * iso8608_psd(nb, road_class) * dn)  # sinusoid amplitude
-    ph1 = np.exp(2j * np.pi * u1[band])
-    ph2 = np.exp(2j * np.pi * u2[band])
+    ph1 = np.exp(2j * np.pi * u1)
+    ph2 = np.exp(2j * np.pi * u2)
     gamma = np.exp(-coherence_decay * nb * track_m)
     scale = n_fft / 2.0  # irfft(c)[m] = sum_k |c_k| cos(...) * 2 / n_fft
     spectra = np.zeros((2, n_bins), dtype=np.complex128)
@@ -113,6 +111,24 @@ def _iso_tracks(n_samples: int, dx_m: float, road_class: str, rng: np.random.Gen
     spectra[1, band] = (amp * (gamma * ph1 + np.sqrt(1.0 - gamma**2) * ph2)) * scale
     tracks = np.fft.irfft(spectra, n=n_fft, axis=-1)
     return tracks[0], tracks[1]
+
+
+def _band_phases(rng: np.random.Generator, n_bins: int, band: slice) -> tuple[np.ndarray, np.ndarray]:
+    """The uniform draws of the band's bins of each track, out of a draw for every bin of both tracks
+    (``rng.random(2 * n_bins)``: track 1's bins, then track 2's). Only the band's are made: PCG64 (the
+    generator of ``default_rng``) skips the others by advancing its state, one step a double, so the
+    numbers are the same and the generator ends where drawing them all would leave it."""
+    bits = rng.bit_generator
+    if not isinstance(bits, np.random.PCG64):
+        phases = rng.random(2 * n_bins)
+        return phases[:n_bins][band], phases[n_bins:][band]
+    lo, hi = band.start, band.stop
+    bits.advance(lo)
+    u1 = rng.random(hi - lo)
+    bits.advance(n_bins - hi + lo)
+    u2 = rng.random(hi - lo)
+    bits.advance(n_bins - hi)
+    return u1, u2
 
 
 def _cosine(s: np.ndarray, start_m: float, length_m: float, height_m: float) -> np.ndarray:

@@ -56,6 +56,20 @@ def test_iso_road_equals_the_whole_spectrum_computation(kind: str, kmh: float, d
     assert _bits(road) == _bits(_reference_road(kind, kmh / 3.6, duration_s, seed))
 
 
+@pytest.mark.parametrize("bit_generator", [np.random.PCG64, np.random.MT19937])
+@pytest.mark.parametrize(("n_bins", "band"), [(16385, slice(4, 3277)), (9, slice(0, 0)), (9, slice(0, 9)),
+                                              (100, slice(99, 100)), (33, slice(0, 1))])
+def test_band_phases_are_the_band_of_every_draw(bit_generator: type, n_bins: int, band: slice) -> None:
+    """The road's band-only phases: the same numbers as drawing a phase for every bin of both tracks,
+    and the generator left where those draws leave it."""
+    every = np.random.Generator(bit_generator(3))
+    phases = every.random(2 * n_bins)
+    rng = np.random.Generator(bit_generator(3))
+    u1, u2 = R._band_phases(rng, n_bins, band)
+    assert _bits(u1) == _bits(phases[:n_bins][band]) and _bits(u2) == _bits(phases[n_bins:][band])
+    assert _bits(rng.random(7)) == _bits(every.random(7))
+
+
 @pytest.mark.parametrize(("seed", "n"), [(0, 1), (1, 7), (5, 15000), (2**32 - 1, 30001)])
 def test_sensor_errors_equal_numpys_draws(seed: int, n: int) -> None:
     sp = build_sensor_params(P.load_vehicle())
