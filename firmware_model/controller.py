@@ -34,7 +34,7 @@ import math
 import numpy as np
 
 from .damper_map import N_STEPS, force_range, nearest_step, phi_all
-from .kernel import kernel
+from .kernel import inline_kernel, kernel
 from .layout import (
     G_ACCEL,
     G_BIAS,
@@ -162,7 +162,7 @@ def osmc_target(zdot_mps: float, zddot_mps2: float, mass_kg: float, lag_s: float
     return sigma, mu * mass_kg * lag_s * sigma / (abs(sigma) + delta)
 
 
-@kernel
+@inline_kernel
 def clip_semi_active(f_wheel_n: float, v_mps: float, ratio: float,
                      forces_n: np.ndarray) -> tuple[float, int]:
     """Eq. (18): the wheel force the damper can give nearest ``f_wheel_n`` and its step.
