@@ -182,7 +182,7 @@ def clip_semi_active(f_wheel_n: float, v_mps: float, ratio: float,
     return ratio * f_piston, nearest_step(forces_n, f_piston)
 
 
-@kernel
+@inline_kernel
 def _gains(k: int, dt_s: float, p: np.ndarray, s: np.ndarray) -> None:
     """Corner k's filter gains into S_GAIN, recomputed only when dt_s or a parameter they depend on
     changed since the last call (a reloaded parameter takes effect at once). The same expressions as
@@ -210,7 +210,7 @@ def _gains(k: int, dt_s: float, p: np.ndarray, s: np.ndarray) -> None:
     s[k, key + 6] = p[k, P_VALVE_LAG_S]
 
 
-@kernel
+@inline_kernel
 def _filters(k: int, dt_s: float, accel: float, stroke: float, actual: float, p: np.ndarray,
              s: np.ndarray) -> None:
     """Advance corner k's signal chain (and the policy's estimates) by one sample."""
@@ -253,7 +253,7 @@ def _filters(k: int, dt_s: float, accel: float, stroke: float, actual: float, p:
     excitation_update(k, s, s[k, g + G_EXC_HP], s[k, g + G_EXC_LP], s[k, g + G_EXC_MS])
 
 
-@kernel
+@inline_kernel
 def _hold(forces_n: np.ndarray, k_new: int, k_cur: int, f_piston: float, hold_n: float) -> int:
     """Keep the present step unless the new one is at least hold_n nearer the wanted force."""
     if hold_n <= 0.0 or k_cur < 0 or k_cur >= N_STEPS:
@@ -262,7 +262,7 @@ def _hold(forces_n: np.ndarray, k_new: int, k_cur: int, f_piston: float, hold_n:
     return k_new if gain > hold_n else k_cur
 
 
-@kernel
+@inline_kernel
 def _corner(k: int, p: np.ndarray, s: np.ndarray, out: np.ndarray, forces: np.ndarray,
             actual: float, dt_s: float) -> None:
     """Evaluate the control law of corner k from its filtered signals."""
