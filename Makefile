@@ -23,13 +23,20 @@ bench: $(STAMP)
 # The tiers of docs/testing.md: the deterministic ones on both cores (pytest-xdist), the numerics
 # once more without JIT, then the live tier (real processes against real-time bounds) on its
 # own, never beside other tests. `pytest` alone runs every tier in one process.
+# Python's bytecode cache on for the test runs, whatever the shell says (PYTHONDONTWRITEBYTECODE
+# set): without it every pytest process rewrites the assertions of every test module again
+# (~1.5 s of CPU per process) and every process a test starts compiles the project's sources.
+PYTEST := PYTHONDONTWRITEBYTECODE= $(VENV)/bin/pytest
+# The files that hold numerics tests (the marker is written in each): the run without JIT collects
+# only these instead of importing every module of the suite (Dask, matplotlib, optuna) per worker.
+NUMERICS_FILES := $(shell grep -lw numerics tests/test_*.py)
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
 	$(PY) tools/lint_imports.py
-	$(VENV)/bin/pytest -q -m "not live" -n 2 --dist loadgroup --no-loadscope-reorder
-	NUMBA_DISABLE_JIT=1 $(VENV)/bin/pytest -q -m numerics -n 2 --dist loadgroup --no-loadscope-reorder
-	$(VENV)/bin/pytest -q -m live
+	$(PYTEST) -q -m "not live" -n 2 --dist loadgroup --no-loadscope-reorder
+	NUMBA_DISABLE_JIT=1 $(PYTEST) -q -m numerics -n 2 --dist loadgroup --no-loadscope-reorder $(NUMERICS_FILES)
+	$(PYTEST) -q -m live
 
 # The socketcan tier: pytest -m socketcan inside a QEMU VM with a real vcan0 (docs/vcan-vm.md).
 # numba kernels are compiled on the host for a generic CPU into a cache inside the shared
