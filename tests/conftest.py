@@ -122,18 +122,37 @@ def _open_buses() -> set[int]:
     return {id(bus) for bus in list(_BUSES) if not getattr(bus, "_is_shutdown", False)}
 
 
+def _child_pids() -> list[str]:
+    """PIDs whose parent is this process: the kernel's list per thread (``/proc/self/task/*/children``),
+    read in microseconds, or where the kernel has none of those files a scan of every ``/proc/PID``
+    (~2 ms on a busy machine, twice per test)."""
+    tasks = list(Path("/proc/self/task").iterdir())
+    try:
+        return [pid for task in tasks for pid in (task / "children").read_text().split()]
+    except FileNotFoundError:
+        pass
+    me = str(os.getpid())
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+            except OSError:
+                continue
+            if stat[stat.rindex(")") + 2:].split()[1:2] == [me]:
+                pids.append(entry.name)
+    return pids
+
+
 def _children() -> dict[int, str]:
     """Living (not zombie) child processes of this process: pid -> command line."""
-    me = str(os.getpid())
     out: dict[int, str] = {}
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
+    for pid in _child_pids():
+        entry = Path("/proc") / pid
         try:
             stat = (entry / "stat").read_text()
-            fields = stat[stat.rindex(")") + 2:].split()
-            if fields[1] == me and fields[0] != "Z":
-                out[int(entry.name)] = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            if stat[stat.rindex(")") + 2:].split()[0] != "Z":
+                out[int(pid)] = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
         except (OSError, ValueError, IndexError):
             continue
     return out
