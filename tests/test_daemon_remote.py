@@ -62,9 +62,10 @@ def hub() -> Iterator[tuple[subprocess.Popen[bytes], str]]:
             proc.wait(10)
 
 
-def start_daemon(tmp_path: pathlib.Path, url: str) -> subprocess.Popen[str]:
+def start_daemon(tmp_path: pathlib.Path, url: str, reconnect_s: float | None = None) -> subprocess.Popen[str]:
     cfg = tmp_path / "daemon.yaml"
-    cfg.write_text(f"bus: {{interface: remote, channel: '{url}'}}\nfailsafe_step: {FAILSAFE_STEP}\n"
+    reconnect = "" if reconnect_s is None else f", reconnect_s: {reconnect_s}"
+    cfg.write_text(f"bus: {{interface: remote, channel: '{url}'{reconnect}}}\nfailsafe_step: {FAILSAFE_STEP}\n"
                    "supervision: {sensor_timeout_periods: 50, recover_good_samples: 5}\n")
     env = {k: v for k, v in os.environ.items() if k != "NOTIFY_SOCKET"}
     return subprocess.Popen([sys.executable, "-m", "affosmc", "daemon", "--config", str(cfg)], cwd=ROOT, env=env,
@@ -126,7 +127,8 @@ def test_bus_missing_at_start_exits_69(tmp_path: pathlib.Path) -> None:
 @pytest.mark.live  # the daemon process and the hub in real time
 def test_bus_lost_while_running_exits_69(tmp_path: pathlib.Path) -> None:
     with hub() as (server, url):
-        proc = start_daemon(tmp_path, url)
+        # reopened every 0.1 s for 0.5 s (the default 2 s only makes the test longer): exit 69 after
+        proc = start_daemon(tmp_path, url, reconnect_s=0.5)
         bus = can.Bus(interface="remote", channel=url)
         try:
             wait_for_command(bus, proc)

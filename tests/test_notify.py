@@ -108,7 +108,8 @@ def test_daemon_ready_watchdog_status_stopping_and_sigterm(tmp_path: pathlib.Pat
     assert stats["samples"] == 0 and stats["failsafe_commands"] > 0 and stats["commands_sent"] > 0
 
 
-@pytest.mark.live  # a daemon process in real time
+# Not live: no bound on the daemon's timing is asserted (its run ends by its own duration_s), so it
+# runs in parallel with the other deterministic tests.
 def test_duration_stops_with_exit_0(tmp_path: pathlib.Path) -> None:
     sock_path = str(tmp_path / "notify.sock")
     sock = _listen(sock_path)
