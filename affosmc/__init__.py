@@ -6,7 +6,10 @@ kernel that calls kernels of other files (the controller step calls the damper
 map; the closed loop calls the step and the plant) would otherwise keep
 running stale code after one of those files changed. ``NUMBA_CACHE_DIR``, when
 set (as the systemd unit does), is the base folder; else ``$XDG_CACHE_HOME`` or
-``~/.cache``/affosmc/numba.
+``~/.cache``/affosmc/numba. numba reads ``NUMBA_CACHE_DIR`` once, when it is imported, and each
+cached kernel takes the folder when it is defined: when numba came first (a notebook, a script
+that imports numba before affosmc), its configuration is pointed too, before any kernel of the
+project is defined.
 """
 
 import hashlib
@@ -36,16 +39,18 @@ def _sources_hash() -> str:
 
 
 def _point_numba_cache() -> None:
-    if "numba" in sys.modules or os.environ.get("AFFOSMC_NUMBA_CACHE_SALT") == "0":
-        return  # numba has read its configuration already, or the user opted out
+    if os.environ.get("AFFOSMC_NUMBA_CACHE_SALT") == "0":
+        return  # the user opted out
     salt = _sources_hash()
     base = os.environ.get("NUMBA_CACHE_DIR")
-    if base and os.path.basename(os.path.normpath(base)) == salt:
-        return  # a parent process pointed it already (the bench's children)
-    if not base:
-        xdg = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-        base = os.path.join(xdg, "affosmc", "numba")
-    os.environ["NUMBA_CACHE_DIR"] = os.path.join(base, salt)
+    if not base or os.path.basename(os.path.normpath(base)) != salt:  # else a parent pointed it (bench)
+        if not base:
+            xdg = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+            base = os.path.join(xdg, "affosmc", "numba")
+        os.environ["NUMBA_CACHE_DIR"] = os.path.join(base, salt)
+    numba = sys.modules.get("numba")
+    if numba is not None:  # imported first: it has read the environment already
+        numba.config.CACHE_DIR = os.environ["NUMBA_CACHE_DIR"]
 
 
 _point_numba_cache()
