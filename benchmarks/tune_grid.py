@@ -87,6 +87,11 @@ FAMILIES: dict[str, tuple[str, dict[str, float], dict[str, tuple[float, float, b
         "exc_floor_mps2": (0.0, 1.2, False), "guard_step": (0.0, 8.0, False), "guard_exc_mps2": (0.1, 4.0, True),
         "guard_span_mps2": (0.0, 3.0, False), "guard_sag_m": (0.02, 0.08, False), "g_roll": (0.7, 1.5, False),
         "g_pitch": (0.7, 1.3, False), "g_ground": (0.3, 1.0, False)}),
+    # The guard on the preview speed estimate: road class e^2 / v, or speed x excitation.
+    "skyhook-preview": ("skyhook-adaptive", {"preview": 1.0}, {
+        "guard_step": (0.0, 8.0, False), "guard_class": (0.05, 1.5, True), "guard_class_span": (0.0, 0.5, False),
+        "guard_speed_mps": (8.0, 25.0, False), "guard_speed_span_mps": (0.0, 10.0, False),
+        "guard_exc_mps2": (0.3, 3.0, True), "guard_span_mps2": (0.0, 3.0, False), "guard_sag_m": (0.03, 0.08, False)}),
     # the first study's best sat at the travel weight's upper limit: the same with wider weight ranges
     "clipped-optimal-wide": ("clipped-optimal", {"lqr_tyre_est": 1.0, "lqr_weighting": 1.0}, {
         "lqr_w_tyre": (1e-4, 0.3, True), "lqr_w_travel": (1e-4, 0.3, True), "lqr_w_force": (1e-3, 0.3, True),

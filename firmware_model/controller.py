@@ -80,8 +80,12 @@ from .layout import (
     P_FC_LEAK_HZ,
     P_FC_SDOT_BODY_HZ,
     P_FC_STROKE_HZ,
+    P_GUARD_CLASS,
+    P_GUARD_CLASS_SPAN,
     P_GUARD_EXC_MPS2,
     P_GUARD_SPAN_MPS2,
+    P_GUARD_SPEED_MPS,
+    P_GUARD_SPEED_SPAN_MPS,
     P_GUARD_STEP,
     P_H_PER_S,
     P_HOLD_N,
@@ -107,6 +111,7 @@ from .layout import (
     S_INIT,
     S_LAST_T_S,
     S_LQR_F_N,
+    S_PV_SPEED_MPS,
     S_SDDOT_MPS2,
     S_SDOT_BODY_MPS,
     S_SDOT_MPS,
@@ -343,7 +348,8 @@ def _corner(k: int, p: np.ndarray, s: np.ndarray, out: np.ndarray, forces: np.nd
         hold = p[k, P_HOLD_N] + p[k, P_HOLD_REL] * math.sqrt(s[k, S_WANT_MS])
         step = _hold(forces, step, int(s[k, S_STEP]), f_p, hold)
     floor = guard_floor(excitation, s[k, S_GUARD_LOAD], p[k, P_GUARD_STEP], p[k, P_GUARD_EXC_MPS2],
-                        p[k, P_GUARD_SPAN_MPS2])
+                        p[k, P_GUARD_SPAN_MPS2], s[k, S_PV_SPEED_MPS], p[k, P_GUARD_CLASS],
+                        p[k, P_GUARD_CLASS_SPAN], p[k, P_GUARD_SPEED_MPS], p[k, P_GUARD_SPEED_SPAN_MPS])
     if step < floor:  # the road-holding guard (policy.guard_floor): a real damper force, still passive
         step = floor
         f_w = r * forces[step]

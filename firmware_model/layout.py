@@ -91,7 +91,20 @@ P_GUARD_STEP = P_EXC_FLOOR_MPS2 + 1  # road-holding guard: the most it raises th
 P_GUARD_EXC_MPS2 = P_EXC_FLOOR_MPS2 + 2  # ... from this body-band excitation e on ...
 P_GUARD_SPAN_MPS2 = P_EXC_FLOOR_MPS2 + 3  # ... to the full floor at e + this
 P_GUARD_SAG_M = P_EXC_FLOOR_MPS2 + 4  # ... times clip(mean static sag / this, 0, 1) (the load; 0: no load factor)
-N_PARAM = P_EXC_FLOOR_MPS2 + 5
+# Preview speed estimate (the front-to-rear delay of the stroke rate; policy.preview_speed) and the
+# guard's schedule on it:
+P_PREVIEW = P_EXC_FLOOR_MPS2 + 5  # 1.0: estimate the speed from the wheelbase delay (S_PV_SPEED_MPS)
+P_GUARD_CLASS = P_EXC_FLOOR_MPS2 + 6  # > 0: the guard's excitation ramp is replaced by max(class ramp, speed ramp x
+#                                        excitation ramp); road class e^2 / speed (m/s^3) from this ...
+P_GUARD_CLASS_SPAN = P_EXC_FLOOR_MPS2 + 7  # ... over this span to full
+P_GUARD_SPEED_MPS = P_EXC_FLOOR_MPS2 + 8  # speed ramp from this ...
+P_GUARD_SPEED_SPAN_MPS = P_EXC_FLOOR_MPS2 + 9  # ... over this span to full
+N_PARAM = P_EXC_FLOOR_MPS2 + 10
+PV_DECIMATE = 4  # the preview estimate works on every 4th sample set
+PV_LAG_MIN = 10  # shortest lag, decimated samples (80 ms at 2 ms: 123 km/h on a 2.73 m wheelbase)
+N_PV_LAG = 150  # lags PV_LAG_MIN .. PV_LAG_MIN + N_PV_LAG - 1 (to 1.27 s at 2 ms: 7.7 km/h)
+N_PV_BUF = PV_LAG_MIN + N_PV_LAG  # ring buffer of the front stroke rates (decimated)
+PV_MEAN_S = 4.0  # time constant of the correlations' running means
 
 POLICY_HOLD = 0
 POLICY_PREDICTIVE = 1
@@ -140,7 +153,12 @@ S_LQR_X = S_LQR_F_N + 1  # clipped-optimal: the state estimate of this call (lqr
 S_LQR_W = S_LQR_X + N_LQR_X  # clipped-optimal: the weighting filter's 8 states (row 0 only)
 S_LQR_W_IN = S_LQR_W + N_LQR_W  # ... the four sections' inputs at the last call (row 0 only)
 S_GUARD_LOAD = S_LQR_W_IN + 4  # road-holding guard: its load factor 0..1 (this call)
-N_STATE = S_GUARD_LOAD + 1
+S_PV_SPEED_MPS = S_GUARD_LOAD + 1  # preview speed estimate (every row; 0 until known)
+S_PV_COUNT = S_GUARD_LOAD + 2  # row 0: sample sets since the last decimated one; row 1: decimated samples so far
+S_PV_HEAD = S_GUARD_LOAD + 3  # row 0: ring buffer index of the newest front sample
+S_PV_BUF = S_GUARD_LOAD + 4  # N_PV_BUF columns: row 0 the front-left stroke rate, row 1 the front-right
+S_PV_CORR = S_PV_BUF + N_PV_BUF  # N_PV_LAG columns, row 0: running mean of rear x front at each lag
+N_STATE = S_PV_CORR + N_PV_LAG
 
 # Outputs, one row per corner.
 OUT_STEP = 0  # commanded step 0..8 (integer valued)

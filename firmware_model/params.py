@@ -37,9 +37,13 @@ from .layout import (
     P_G_PITCH,
     P_G_ROLL,
     P_GROUND_SAG_M,
+    P_GUARD_CLASS,
+    P_GUARD_CLASS_SPAN,
     P_GUARD_EXC_MPS2,
     P_GUARD_SAG_M,
     P_GUARD_SPAN_MPS2,
+    P_GUARD_SPEED_MPS,
+    P_GUARD_SPEED_SPAN_MPS,
     P_GUARD_STEP,
     P_H_PER_S,
     P_HOLD_N,
@@ -68,6 +72,7 @@ from .layout import (
     P_MU,
     P_PASSIVE_STEP,
     P_POLICY,
+    P_PREVIEW,
     P_RATIO,
     P_STEP_TIME_S,
     P_TYRE_RATE_NPM,
@@ -126,6 +131,11 @@ GAIN_COLUMNS: dict[str, int] = {
     "guard_exc_mps2": P_GUARD_EXC_MPS2,
     "guard_span_mps2": P_GUARD_SPAN_MPS2,
     "guard_sag_m": P_GUARD_SAG_M,
+    "preview": P_PREVIEW,
+    "guard_class": P_GUARD_CLASS,
+    "guard_class_span": P_GUARD_CLASS_SPAN,
+    "guard_speed_mps": P_GUARD_SPEED_MPS,
+    "guard_speed_span_mps": P_GUARD_SPEED_SPAN_MPS,
 }
 
 DEFAULT_GAINS: dict[str, float] = {
@@ -176,6 +186,11 @@ DEFAULT_GAINS: dict[str, float] = {
     "guard_exc_mps2": 0.0,  # m/s^2, body-band excitation where the guard's floor starts ...
     "guard_span_mps2": 0.0,  # m/s^2, ... and the span over which it ramps to guard_step (0: a step)
     "guard_sag_m": 0.0,  # m, > 0: the floor x clip(mean static sag / this, 0, 1) (the load; 0: no load factor)
+    "preview": 0.0,  # 1: estimate the speed from the front-to-rear delay of the stroke rate (needs x_fwd_m)
+    "guard_class": 0.0,  # m/s^3, > 0: the guard ramps on the road class e^2 / speed from this (needs preview) ...
+    "guard_class_span": 0.0,  # m/s^3, ... over this span; or on the speed (with the excitation ramp):
+    "guard_speed_mps": 0.0,  # m/s, the speed ramp's start ...
+    "guard_speed_span_mps": 0.0,  # m/s, ... and span
 }
 
 NOMINAL_KEYS = ("mass_kg", "wheel_rate_npm", "ratio", "valve_lag_s")
@@ -240,13 +255,17 @@ def make_params(law_code: int, nominal: Mapping[str, Sequence[float] | float],
     for key in ("fc_stroke_hz", "fc_accel_hz", "e_scale_mps2", "delta_mps2", "mpc_dt_s", "step_time_s"):
         if merged[key] <= 0.0:
             raise ValueError(f"gains.{key}: must be > 0")
-    for key in ("policy", "modal", "mpc_wheel"):
+    for key in ("policy", "modal", "mpc_wheel", "preview"):
         if merged[key] not in (0.0, 1.0):
             raise ValueError(f"gains.{key}: must be 0 or 1, got {merged[key]}")
     if merged["mpc_n"] != round(merged["mpc_n"]) or not 1 <= merged["mpc_n"] <= MPC_N_MAX:
         raise ValueError(f"gains.mpc_n: must be an integer 1..{MPC_N_MAX}, got {merged['mpc_n']}")
     if merged["modal"] == 1.0 and not all(key in nominal for key in GEOMETRY_KEYS):
         raise ValueError("gains.modal: needs nominal.x_fwd_m and nominal.y_left_m (corner positions)")
+    if merged["preview"] == 1.0 and not all(key in nominal for key in GEOMETRY_KEYS):
+        raise ValueError("gains.preview: needs nominal.x_fwd_m and nominal.y_left_m (corner positions)")
+    if merged["guard_class"] > 0.0 and merged["preview"] != 1.0:
+        raise ValueError("gains.guard_class: needs gains.preview 1 (the speed estimate)")
     for key in ("lqr_tyre_est", "lqr_weighting"):
         if merged[key] not in (0.0, 1.0):
             raise ValueError(f"gains.{key}: must be 0 or 1, got {merged[key]}")

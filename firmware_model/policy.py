@@ -28,6 +28,12 @@ All kernels work on one corner's rows of the controller's ``params`` and ``state
   sag as the groundhook's schedule) x a ramp of the body-band excitation from ``P_GUARD_EXC_MPS2``
   over ``P_GUARD_SPAN_MPS2``: a loaded car on a rough road, where a hard passive damper holds the
   road best, keeps at least that much damping. Every step is a real damper force: passive.
+- **Preview speed estimate** (``P_PREVIEW``, ``preview_speed``): the rear wheels run on the front
+  wheels' tracks a wheelbase later, so the rear stroke rate correlates with the front's at the lag
+  wheelbase / speed; the lag of the largest running correlation (decimated by PV_DECIMATE) gives the
+  speed. With ``P_GUARD_CLASS`` > 0 the guard's ramp uses it: the road class e^2 / speed, or the
+  speed with the excitation (a loaded car wants hard on a rough road at any speed, and on a medium
+  one only fast).
 - **Clipped-optimal forces** (``LAW_CLIPPED_OPTIMAL``, ``lqr_forces``): the state of the
   full-vehicle ride model of ``firmware_model/lqr.py`` estimated from the eight sensors, and each
   corner's LQR force ``-G x`` (``P_LQR_GAIN``, designed offline by ``params.make_params``) for the
@@ -62,6 +68,8 @@ from .layout import (
     N_CORNERS,
     N_LQR_W,
     N_LQR_X,
+    N_PV_BUF,
+    N_PV_LAG,
     P_ARB_RATE_NPM,
     P_C_SKY_NSPM,
     P_FIT_HEAVE,
@@ -88,6 +96,7 @@ from .layout import (
     P_MPC_W_FORCE,
     P_MPC_W_SWITCH,
     P_MPC_WHEEL,
+    P_PREVIEW,
     P_RATIO,
     P_STEP_TIME_S,
     P_TYRE_RATE_NPM,
@@ -96,6 +105,9 @@ from .layout import (
     P_WHEEL_RATE_NPM,
     P_X_FWD_M,
     P_Y_LEFT_M,
+    PV_DECIMATE,
+    PV_LAG_MIN,
+    PV_MEAN_S,
     S_ACCEL_MPS2,
     S_CAND,
     S_EXC_HP,
@@ -107,6 +119,11 @@ from .layout import (
     S_LQR_W,
     S_LQR_W_IN,
     S_LQR_X,
+    S_PV_BUF,
+    S_PV_CORR,
+    S_PV_COUNT,
+    S_PV_HEAD,
+    S_PV_SPEED_MPS,
     S_SDDOT_MPS2,
     S_SDOT_MPS,
     S_STEP,
@@ -165,19 +182,72 @@ def schedule_factor(excitation: float, knee: float, floor: float) -> float:
 
 
 @kernel
-def guard_floor(excitation: float, load: float, max_step: float, exc0: float, span: float) -> int:
-    """The road-holding guard's step floor: max_step x load x ramp(excitation), rounded to a step.
+def ramp(x: float, x0: float, span: float) -> float:
+    """0 below ``x0``, 1 from ``x0 + span`` on, linear between (a step at ``x0`` when the span is 0)."""
+    if span > 0.0:
+        return min(max((x - x0) / span, 0.0), 1.0)
+    return 1.0 if x >= x0 else 0.0
 
-    The ramp is 0 below ``exc0`` and 1 from ``exc0 + span`` on (a step at ``exc0`` when the span is 0):
-    a loaded car on a rough road gets a minimum of damping (wheel control) the law cannot go below.
+
+@kernel
+def guard_floor(excitation: float, load: float, max_step: float, exc0: float, span: float, speed_mps: float,
+                class0: float, class_span: float, v0_mps: float, v_span_mps: float) -> int:
+    """The road-holding guard's step floor: max_step x load x a ramp, rounded to a step.
+
+    The ramp is that of the excitation (0 below ``exc0``, 1 from ``exc0 + span`` on): a loaded car on
+    a rough road gets a minimum of damping (wheel control) the law cannot go below. With ``class0`` > 0
+    it is max(ramp of the road class e^2 / speed from ``class0``, ramp of the speed from ``v0_mps`` x
+    the excitation's ramp), on the preview speed estimate (0 while it is unknown: no floor).
     """
     if max_step <= 0.0:
         return 0
-    if span > 0.0:
-        ramp = min(max((excitation - exc0) / span, 0.0), 1.0)
-    else:
-        ramp = 1.0 if excitation >= exc0 else 0.0
-    return min(int(max_step * load * ramp + 0.5), N_STEPS - 1)
+    r = ramp(excitation, exc0, span)
+    if class0 > 0.0:
+        if speed_mps <= 0.0:
+            return 0
+        road_class = excitation * excitation / speed_mps
+        r = max(ramp(road_class, class0, class_span), ramp(speed_mps, v0_mps, v_span_mps) * r)
+    return min(int(max_step * load * r + 0.5), N_STEPS - 1)
+
+
+@kernel
+def preview_speed(p: np.ndarray, s: np.ndarray, dt_s: float) -> None:
+    """The speed from the wheelbase delay: every PV_DECIMATE-th call, the front stroke rates go into a
+    ring buffer and the rear ones are correlated with them at N_PV_LAG lags (running means, PV_MEAN_S);
+    the lag of the largest correlation gives the speed (wheelbase / lag) in S_PV_SPEED_MPS (every row;
+    0 until PV_MEAN_S of samples are in)."""
+    s[0, S_PV_COUNT] += 1.0
+    if s[0, S_PV_COUNT] < PV_DECIMATE:
+        return
+    s[0, S_PV_COUNT] = 0.0
+    head = int(s[0, S_PV_HEAD]) + 1
+    if head >= N_PV_BUF:
+        head = 0
+    s[0, S_PV_HEAD] = head
+    s[0, S_PV_BUF + head] = s[0, S_SDOT_MPS]
+    s[1, S_PV_BUF + head] = s[1, S_SDOT_MPS]
+    rl = s[2, S_SDOT_MPS]
+    rr = s[3, S_SDOT_MPS]
+    dt_dec = PV_DECIMATE * dt_s
+    k = 1.0 - math.exp(-dt_dec / PV_MEAN_S)
+    best = 0
+    best_c = -1.0e300
+    for j in range(N_PV_LAG):
+        i = head - PV_LAG_MIN - j
+        if i < 0:
+            i += N_PV_BUF
+        c = s[0, S_PV_CORR + j]
+        c += k * (rl * s[0, S_PV_BUF + i] + rr * s[1, S_PV_BUF + i] - c)
+        s[0, S_PV_CORR + j] = c
+        if c > best_c:
+            best_c = c
+            best = j
+    s[1, S_PV_COUNT] += 1.0
+    speed = 0.0
+    if s[1, S_PV_COUNT] * dt_dec >= PV_MEAN_S:
+        speed = (p[0, P_X_FWD_M] - p[2, P_X_FWD_M]) / ((PV_LAG_MIN + best) * dt_dec)
+    for kk in range(N_CORNERS):
+        s[kk, S_PV_SPEED_MPS] = speed
 
 
 @kernel
@@ -187,10 +257,11 @@ def modal_rebuild(inputs_valid: np.ndarray, p: np.ndarray, s: np.ndarray, dt_s: 
     Then the groundhook term (P_G_GROUND) on the velocity, per corner; for the clipped-optimal law
     the LQR forces (``lqr_forces``).
     """
-    modal = p[0, P_MODAL] == 1.0
+    valid_all = True
     for k in range(N_CORNERS):
         if inputs_valid[k] == 0.0:
-            modal = False
+            valid_all = False
+    modal = p[0, P_MODAL] == 1.0 and valid_all
     if modal:
         _modal_fit(p, s)
     else:
@@ -208,6 +279,8 @@ def modal_rebuild(inputs_valid: np.ndarray, p: np.ndarray, s: np.ndarray, dt_s: 
         guard_load = min(max(sag / p[0, P_GUARD_SAG_M], 0.0), 1.0)
     for k in range(N_CORNERS):
         s[k, S_GUARD_LOAD] = guard_load
+    if p[0, P_PREVIEW] == 1.0 and valid_all:
+        preview_speed(p, s, dt_s)
     for k in range(N_CORNERS):
         g = p[k, P_G_GROUND] * load
         if g != 0.0:

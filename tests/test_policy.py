@@ -38,6 +38,8 @@ POLICIES = {
     "modal-groundhook": {"modal": 1.0, "g_heave": 0.5, "g_ground": 0.5},
     "dead-zone": {"exc_knee_mps2": 0.3, "exc_floor_mps2": 0.2},
     "guard": {"guard_step": 5.0, "guard_exc_mps2": 0.1, "guard_span_mps2": 0.5},
+    "preview-guard": {"preview": 1.0, "guard_step": 6.0, "guard_class": 0.01, "guard_class_span": 0.05,
+                      "guard_speed_mps": 5.0, "guard_exc_mps2": 0.1},
 }
 
 
@@ -167,13 +169,19 @@ def test_dead_zone_and_guard_floor() -> None:
     assert schedule_factor(0.3, 0.3, 0.2) == pytest.approx(0.5)  # above 1.25 x the floor: unchanged
     assert schedule_factor(0.275, 0.0 + 0.3, 0.25) == pytest.approx(0.4 * 0.275**2 / (0.275**2 + 0.09))
     assert schedule_factor(0.1, 0.0, 0.25) == 1.0  # knee 0: the schedule is off, so is its dead zone
-    assert guard_floor(5.0, 1.0, 0.0, 0.0, 0.0) == 0  # off
-    assert guard_floor(0.9, 1.0, 6.0, 1.0, 2.0) == 0  # below its start
-    assert guard_floor(2.0, 1.0, 6.0, 1.0, 2.0) == 3  # half way up the ramp
-    assert guard_floor(2.0, 0.5, 6.0, 1.0, 2.0) == 2  # 1.5 rounds to 2: half the load
-    assert guard_floor(9.0, 1.0, 6.0, 1.0, 2.0) == 6  # the whole floor
-    assert guard_floor(1.0, 1.0, 6.0, 1.0, 0.0) == 6  # span 0: a step at the start
-    assert guard_floor(9.0, 1.0, 8.0, 0.0, 1.0) == 8
+    assert guard_floor(5.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0) == 0  # off
+    assert guard_floor(0.9, 1.0, 6.0, 1.0, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0) == 0  # below its start
+    assert guard_floor(2.0, 1.0, 6.0, 1.0, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0) == 3  # half way up the ramp
+    assert guard_floor(2.0, 0.5, 6.0, 1.0, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0) == 2  # 1.5 rounds to 2: half the load
+    assert guard_floor(9.0, 1.0, 6.0, 1.0, 2.0, 0.0, 0.0, 0.0, 0.0, 0.0) == 6  # the whole floor
+    assert guard_floor(1.0, 1.0, 6.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0) == 6  # span 0: a step at the start
+    assert guard_floor(9.0, 1.0, 8.0, 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0) == 8
+    # on the preview speed: the road class e^2 / v, or the speed with the excitation's ramp
+    assert guard_floor(2.0, 1.0, 8.0, 1.0, 1.0, 0.0, 0.3, 0.1, 15.0, 2.0) == 0  # speed not known yet
+    assert guard_floor(1.2, 1.0, 8.0, 1.0, 1.0, 2.78, 0.3, 0.1, 15.0, 2.0) == 8  # class 0.52: rough, slow
+    assert guard_floor(1.3, 1.0, 8.0, 1.0, 1.0, 11.1, 0.3, 0.1, 15.0, 2.0) == 0  # class 0.15 at 40 km/h
+    assert guard_floor(1.5, 1.0, 8.0, 1.0, 1.0, 18.0, 0.3, 0.1, 15.0, 2.0) == 4  # fast: the e ramp (half)
+    assert guard_floor(1.5, 1.0, 8.0, 1.0, 1.0, 16.0, 0.3, 0.1, 15.0, 2.0) == 2  # speed ramp half way
 
 
 @pytest.mark.numerics
@@ -205,6 +213,11 @@ def test_make_params_checks_policy_gains() -> None:
         make_params("osmc", NOMINAL, {"policy": 2.0})
     with pytest.raises(ValueError, match="gains.guard_step"):
         make_params("skyhook", NOMINAL, {"guard_step": 9.0})
+    with pytest.raises(ValueError, match="gains.guard_class"):
+        make_params("skyhook", NOMINAL, {"guard_class": 0.3})
+    with pytest.raises(ValueError, match="gains.preview"):
+        make_params("skyhook", {k: v for k, v in NOMINAL.items() if k not in ("x_fwd_m", "y_left_m")},
+                    {"preview": 1.0})
     with pytest.raises(ValueError, match="gains.mpc_n"):
         make_params("osmc", NOMINAL, {"mpc_n": 100.0})
     with pytest.raises(ValueError, match="gains.modal"):
@@ -341,3 +354,41 @@ def test_daemon_runs_every_law_of_the_table_and_the_default() -> None:
         p = controller_params(s)
         assert p.shape == (L.N_CORNERS, L.N_PARAM)
         assert int(p[0, L.P_LAW]) == row.code, row.name
+
+
+@pytest.mark.numerics
+@pytest.mark.parametrize("speed_kmh", [10.0, 40.0, 80.0])
+def test_preview_speed_from_the_wheelbase_delay(speed_kmh: float) -> None:
+    """Rear strokes that repeat the front ones a wheelbase later give the speed (within one decimated lag),
+    and 0 until the running correlations have PV_MEAN_S of samples; the guard on the road class acts only
+    once the speed is known; passive all along."""
+    p = make_params("skyhook", NOMINAL, {"preview": 1.0, "hold_n": 0.0, "guard_step": 6.0, "guard_class": 1e-6,
+                                         "guard_class_span": 0.0})
+    dt = 0.002
+    wheelbase = NOMINAL["x_fwd_m"][0] - NOMINAL["x_fwd_m"][2]
+    delay = round(wheelbase / (speed_kmh / 3.6) / dt)
+    n = delay + round((L.PV_MEAN_S + 2.0) / dt)
+    rng = np.random.default_rng(5)
+    road = np.cumsum(rng.normal(0.0, 1e-4, (n + delay, 2)), axis=0)  # two tracks, random walk
+    road -= np.convolve(road[:, 0], np.ones(50) / 50, "same")[:, None]  # the slow part off
+    inp, _, st, out = L.empty_arrays()
+    speeds = []
+    steps = []
+    for i in range(n):
+        front = road[i + delay]
+        rear = road[i]
+        inp[:, L.IN_STROKE_M] = [front[0], front[1], rear[0], rear[1]]
+        inp[:, L.IN_ACCEL_MPS2] = rng.normal(0.0, 0.5, 4)
+        inp[:, L.IN_VALID] = 1.0
+        inp[:, L.IN_ACTUAL_STEP] = -1.0
+        step(i * dt, dt, inp, p, st, out)
+        assert np.all(out[:, L.OUT_FORCE_N] * out[:, L.OUT_SDOT_MPS] >= 0.0)
+        speeds.append(st[0, L.S_PV_SPEED_MPS])
+        steps.append(out[:, L.OUT_STEP].copy())
+    speeds = np.array(speeds)
+    known = speeds > 0.0
+    assert np.array(steps)[~known].min() < 6 and np.array(steps)[known].min() == 6
+    assert speeds[round(L.PV_MEAN_S / dt) - 10] == 0.0  # not known yet
+    tol = wheelbase / ((delay / L.PV_DECIMATE - 1) * L.PV_DECIMATE * dt) - speed_kmh / 3.6
+    assert speeds[-1] == pytest.approx(speed_kmh / 3.6, abs=tol + 1e-9)
+    np.testing.assert_array_equal(st[:, L.S_PV_SPEED_MPS], speeds[-1])
