@@ -46,7 +46,7 @@ AFFOSMC_ADAPTIVE = {"h_per_s": 27.27, "mu": 781.4, "delta_mps2": 0.1179, "hold_n
                     "k_min_kg": 0.4445}
 # The default law: modal skyhook with the excitation schedule, the relative hold and the load-scheduled
 # groundhook term (family skyhook-modal-loadground, 30 trials, the lowest objective of every family),
-# and the dead zone below 0.6 m/s^2 of body-band excitation (docs/tuning/eval-s4-guard.md: the best of a
+# and the dead zone below 0.6 m/s^2 of body-band excitation (docs/tuning/road-holding-guard.md: the best of a
 # scan on the tuning seeds; on seeds 1-8 one a_v miss fewer, nothing new).
 SKYHOOK_ADAPTIVE = {"modal": 1.0, "c_sky_nspm": 4036.0, "hold_n": 7.65, "hold_rel": 0.3044, "exc_knee_mps2": 1.729,
                     "g_heave": 1.425, "g_roll": 0.9402, "g_pitch": 0.9482, "g_ground": 0.4607, "ground_sag_m": 0.02751,
