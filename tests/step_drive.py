@@ -34,3 +34,12 @@ def drive(p: np.ndarray, n: int = 1500, seed: int = 7, lost_tail: int = 0,
             states[i] = st[:, state_col]
         actual += np.clip(out[:, L.OUT_STEP] - actual, -1.0, 1.0)
     return steps, power, states
+
+
+def sag_inputs(inp: np.ndarray, t: float, stroke_m: float) -> None:
+    """Noise-free inputs at time ``t`` for a car sitting ``stroke_m`` from curb ride height: a body-band
+    acceleration per corner, a 9 Hz stroke about the static stroke, valid, no actual step reported."""
+    inp[:, L.IN_ACCEL_MPS2] = 2.0 * np.sin(2 * np.pi * 1.3 * t + np.arange(4))
+    inp[:, L.IN_STROKE_M] = stroke_m + 0.01 * np.sin(2 * np.pi * 9.0 * t) * (1.0 + 0.1 * np.arange(4))
+    inp[:, L.IN_VALID] = 1.0
+    inp[:, L.IN_ACTUAL_STEP] = -1.0

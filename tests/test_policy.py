@@ -6,7 +6,7 @@ import math
 import numpy as np
 import pytest
 from numba import njit
-from step_drive import drive
+from step_drive import drive, sag_inputs
 
 from affosmc.base.laws import DEFAULT_LAW, LAWS, law_mode, make_params
 from affosmc.base.vehicle import controller_nominal
@@ -152,10 +152,7 @@ def test_groundhook_load_schedule_follows_the_static_sag(stroke_m: float, share:
     out_f = out.copy()
     for i in range(300):
         t = i * 0.002
-        inp[:, L.IN_ACCEL_MPS2] = 2.0 * np.sin(2 * np.pi * 1.3 * t + np.arange(4))
-        inp[:, L.IN_STROKE_M] = stroke_m + 0.01 * np.sin(2 * np.pi * 9.0 * t) * (1.0 + 0.1 * np.arange(4))
-        inp[:, L.IN_VALID] = 1.0
-        inp[:, L.IN_ACTUAL_STEP] = -1.0
+        sag_inputs(inp, t, stroke_m)
         step(t, 0.002, inp, sched, st, out)
         step(t, 0.002, inp, full, st_f, out_f)
     # the slow mean settles near the static stroke; the share is the schedule's at that sag
@@ -195,10 +192,7 @@ def test_guard_floor_follows_the_static_sag(stroke_m: float, floor: int) -> None
     steps = []
     for i in range(400):
         t = i * 0.002
-        inp[:, L.IN_ACCEL_MPS2] = 2.0 * np.sin(2 * np.pi * 1.3 * t + np.arange(4))
-        inp[:, L.IN_STROKE_M] = stroke_m + 0.01 * np.sin(2 * np.pi * 9.0 * t) * (1.0 + 0.1 * np.arange(4))
-        inp[:, L.IN_VALID] = 1.0
-        inp[:, L.IN_ACTUAL_STEP] = -1.0
+        sag_inputs(inp, t, stroke_m)
         step(t, 0.002, inp, p, st, out)
         assert np.all(out[:, L.OUT_FORCE_N] * out[:, L.OUT_SDOT_MPS] >= 0.0)
         steps.append(out[:, L.OUT_STEP].copy())
