@@ -107,6 +107,7 @@ class DaemonCore:
         self.sup = Supervisor(supervision, db)
         self.inputs, _p, self.state, self.out = L.empty_arrays()
         self.inputs[:, L.IN_ACTUAL_STEP] = -1.0
+        self.inputs[:, L.IN_SPEED_MPS] = -1.0  # no vehicle speed on the bus (yet)
         self.cmd = FrameCodec(registry.DAMPER_COMMAND, db)
         self.status = FrameCodec(registry.CONTROLLER_STATUS, db)
         self.diag_ref = FrameCodec(registry.CONTROLLER_DIAG_REF, db)

@@ -11,6 +11,7 @@ from numba import njit
 
 from affosmc.emulator import plant as P
 from affosmc.emulator.hil import COMMAND_EVERY, PLANT_SUBSTEPS, SENSOR_PERIOD_S, hil_tick
+from affosmc.emulator.road import R_SPEED
 from affosmc.emulator.sensors import sample_sensors
 from affosmc.emulator.trace import T_ACC, T_CMD, T_ERR, T_HEAVE, T_PITCH, T_REF, T_ROLL, T_STEP, T_TRAVEL, T_TYRE
 from affosmc.firmware_model import layout as L
@@ -52,6 +53,7 @@ def _run(n_samples: int, ctrl_params: np.ndarray, x: np.ndarray, p: np.ndarray, 
     P.plant_outputs(0.0, u, (p, road), x, y)
     tick_params, tick_state, tick_out = (p, road, stepper_params), (x, u, stepper_state), (y, st_out)
     pending = False
+    speed_mps = road[R_SPEED]  # the bus's vehicle speed: constant in a scenario, valid from the start
     for n in range(n_samples):
         t = n * ts
         sample_sensors(n, y, errors, sensor_params, sens)
@@ -60,6 +62,7 @@ def _run(n_samples: int, ctrl_params: np.ndarray, x: np.ndarray, p: np.ndarray, 
             inputs[k, L.IN_STROKE_M] = sens[4 + k]
             inputs[k, L.IN_VALID] = 1.0
             inputs[k, L.IN_ACTUAL_STEP] = st_out[k]
+            inputs[k, L.IN_SPEED_MPS] = speed_mps
         step(t, ts, inputs, ctrl_params, state, out)
         row = trace[n]
         row[T_HEAVE] = y[P.Y_AZ]

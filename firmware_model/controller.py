@@ -48,6 +48,7 @@ from .layout import (
     G_WANT,
     IN_ACCEL_MPS2,
     IN_ACTUAL_STEP,
+    IN_SPEED_MPS,
     IN_STROKE_M,
     IN_VALID,
     LAW_ACTIVE_SKYHOOK,
@@ -69,6 +70,7 @@ from .layout import (
     OUT_STEP,
     OUT_ZDOT_MPS,
     P_ALPHA_RADPS,
+    P_BUS_SPEED,
     P_C_SKY_NSPM,
     P_DELTA_MPS2,
     P_E_SCALE_MPS2,
@@ -111,10 +113,10 @@ from .layout import (
     S_INIT,
     S_LAST_T_S,
     S_LQR_F_N,
-    S_PV_SPEED_MPS,
     S_SDDOT_MPS2,
     S_SDOT_BODY_MPS,
     S_SDOT_MPS,
+    S_SPEED_MPS,
     S_STEP,
     S_STROKE_MEAN_M,
     S_STROKE_PREV_M,
@@ -348,7 +350,7 @@ def _corner(k: int, p: np.ndarray, s: np.ndarray, out: np.ndarray, forces: np.nd
         hold = p[k, P_HOLD_N] + p[k, P_HOLD_REL] * math.sqrt(s[k, S_WANT_MS])
         step = _hold(forces, step, int(s[k, S_STEP]), f_p, hold)
     floor = guard_floor(excitation, s[k, S_GUARD_LOAD], p[k, P_GUARD_STEP], p[k, P_GUARD_EXC_MPS2],
-                        p[k, P_GUARD_SPAN_MPS2], s[k, S_PV_SPEED_MPS], p[k, P_GUARD_CLASS],
+                        p[k, P_GUARD_SPAN_MPS2], s[k, S_SPEED_MPS], p[k, P_GUARD_CLASS],
                         p[k, P_GUARD_CLASS_SPAN], p[k, P_GUARD_SPEED_MPS], p[k, P_GUARD_SPEED_SPAN_MPS])
     if step < floor:  # the road-holding guard (policy.guard_floor): a real damper force, still passive
         step = floor
@@ -371,6 +373,10 @@ def step(t_s: float, dt_s: float, inputs: np.ndarray, params: np.ndarray,
         if inputs[k, IN_VALID] != 0.0:
             _filters(k, dt_s, inputs[k, IN_ACCEL_MPS2], inputs[k, IN_STROKE_M], inputs[k, IN_ACTUAL_STEP],
                      params, state)
+    if params[0, P_BUS_SPEED] == 1.0:  # the guard's speed from the bus; unknown (< 0) or not a number: 0
+        v_bus = inputs[0, IN_SPEED_MPS]
+        for k in range(N_CORNERS):
+            state[k, S_SPEED_MPS] = v_bus if v_bus > 0.0 else 0.0
     modal_rebuild(inputs[:, IN_VALID], params, state, dt_s)
     for k in range(N_CORNERS):
         if inputs[k, IN_VALID] == 0.0:

@@ -22,8 +22,9 @@ LAW_CLIPPED_OPTIMAL = 7  # LQR force of the full-vehicle ride model (firmware_mo
 IN_ACCEL_MPS2 = 0  # G-sensor: body vertical acceleration above the damper, gravity removed
 IN_STROKE_M = 1  # damper stroke from static ride height, + extension
 IN_VALID = 2  # 1.0 when the corner's sensor data is valid (bus supervision), else 0.0
-IN_ACTUAL_STEP = 3  # actuator's reported step (0..8), -1 when unknown; carried, no law uses it yet
-N_IN = 4
+IN_ACTUAL_STEP = 3  # actuator's reported step (0..8), -1 when unknown
+IN_SPEED_MPS = 4  # vehicle speed from the bus (the same in every row), -1 when unknown or invalid
+N_IN = 5
 
 # Parameters, one row per corner.
 P_LAW = 0
@@ -93,13 +94,14 @@ P_GUARD_SPAN_MPS2 = P_EXC_FLOOR_MPS2 + 3  # ... to the full floor at e + this
 P_GUARD_SAG_M = P_EXC_FLOOR_MPS2 + 4  # ... times clip(mean static sag / this, 0, 1) (the load; 0: no load factor)
 # Preview speed estimate (the front-to-rear delay of the stroke rate; policy.preview_speed) and the
 # guard's schedule on it:
-P_PREVIEW = P_EXC_FLOOR_MPS2 + 5  # 1.0: estimate the speed from the wheelbase delay (S_PV_SPEED_MPS)
+P_PREVIEW = P_EXC_FLOOR_MPS2 + 5  # 1.0: estimate the speed from the wheelbase delay (S_SPEED_MPS)
 P_GUARD_CLASS = P_EXC_FLOOR_MPS2 + 6  # > 0: the guard's excitation ramp is replaced by max(class ramp, speed ramp x
 #                                        excitation ramp); road class e^2 / speed (m/s^3) from this ...
 P_GUARD_CLASS_SPAN = P_EXC_FLOOR_MPS2 + 7  # ... over this span to full
 P_GUARD_SPEED_MPS = P_EXC_FLOOR_MPS2 + 8  # speed ramp from this ...
 P_GUARD_SPEED_SPAN_MPS = P_EXC_FLOOR_MPS2 + 9  # ... over this span to full
-N_PARAM = P_EXC_FLOOR_MPS2 + 10
+P_BUS_SPEED = P_EXC_FLOOR_MPS2 + 10  # 1.0: the guard's speed is the bus's vehicle speed (IN_SPEED_MPS), not the preview
+N_PARAM = P_EXC_FLOOR_MPS2 + 11
 PV_DECIMATE = 4  # the preview estimate works on every 4th sample set
 PV_LAG_MIN = 10  # shortest lag, decimated samples (80 ms at 2 ms: 123 km/h on a 2.73 m wheelbase)
 N_PV_LAG = 150  # lags PV_LAG_MIN .. PV_LAG_MIN + N_PV_LAG - 1 (to 1.27 s at 2 ms: 7.7 km/h)
@@ -153,7 +155,8 @@ S_LQR_X = S_LQR_F_N + 1  # clipped-optimal: the state estimate of this call (lqr
 S_LQR_W = S_LQR_X + N_LQR_X  # clipped-optimal: the weighting filter's 8 states (row 0 only)
 S_LQR_W_IN = S_LQR_W + N_LQR_W  # ... the four sections' inputs at the last call (row 0 only)
 S_GUARD_LOAD = S_LQR_W_IN + 4  # road-holding guard: its load factor 0..1 (this call)
-S_PV_SPEED_MPS = S_GUARD_LOAD + 1  # preview speed estimate (every row; 0 until known)
+S_SPEED_MPS = S_GUARD_LOAD + 1  # the speed the guard is scheduled on: the bus's or the preview estimate (every
+#                                 row; 0 while unknown)
 S_PV_COUNT = S_GUARD_LOAD + 2  # row 0: sample sets since the last decimated one; row 1: decimated samples so far
 S_PV_HEAD = S_GUARD_LOAD + 3  # row 0: ring buffer index of the newest front sample
 S_PV_BUF = S_GUARD_LOAD + 4  # N_PV_BUF columns: row 0 the front-left stroke rate, row 1 the front-right

@@ -18,6 +18,7 @@ from .layout import (
     N_PARAM,
     P_ALPHA_RADPS,
     P_ARB_RATE_NPM,
+    P_BUS_SPEED,
     P_C_SKY_NSPM,
     P_DELTA_MPS2,
     P_E_SCALE_MPS2,
@@ -132,6 +133,7 @@ GAIN_COLUMNS: dict[str, int] = {
     "guard_span_mps2": P_GUARD_SPAN_MPS2,
     "guard_sag_m": P_GUARD_SAG_M,
     "preview": P_PREVIEW,
+    "bus_speed": P_BUS_SPEED,
     "guard_class": P_GUARD_CLASS,
     "guard_class_span": P_GUARD_CLASS_SPAN,
     "guard_speed_mps": P_GUARD_SPEED_MPS,
@@ -187,7 +189,8 @@ DEFAULT_GAINS: dict[str, float] = {
     "guard_span_mps2": 0.0,  # m/s^2, ... and the span over which it ramps to guard_step (0: a step)
     "guard_sag_m": 0.0,  # m, > 0: the floor x clip(mean static sag / this, 0, 1) (the load; 0: no load factor)
     "preview": 0.0,  # 1: estimate the speed from the front-to-rear delay of the stroke rate (needs x_fwd_m)
-    "guard_class": 0.0,  # m/s^3, > 0: the guard ramps on the road class e^2 / speed from this (needs preview) ...
+    "bus_speed": 0.0,  # 1: the guard's speed is the vehicle speed from the bus (inputs IN_SPEED_MPS; not with preview)
+    "guard_class": 0.0,  # m/s^3, > 0: the guard ramps on the road class e^2 / speed from this (needs a speed) ...
     "guard_class_span": 0.0,  # m/s^3, ... over this span; or on the speed (with the excitation ramp):
     "guard_speed_mps": 0.0,  # m/s, the speed ramp's start ...
     "guard_speed_span_mps": 0.0,  # m/s, ... and span
@@ -255,7 +258,7 @@ def make_params(law_code: int, nominal: Mapping[str, Sequence[float] | float],
     for key in ("fc_stroke_hz", "fc_accel_hz", "e_scale_mps2", "delta_mps2", "mpc_dt_s", "step_time_s"):
         if merged[key] <= 0.0:
             raise ValueError(f"gains.{key}: must be > 0")
-    for key in ("policy", "modal", "mpc_wheel", "preview"):
+    for key in ("policy", "modal", "mpc_wheel", "preview", "bus_speed"):
         if merged[key] not in (0.0, 1.0):
             raise ValueError(f"gains.{key}: must be 0 or 1, got {merged[key]}")
     if merged["mpc_n"] != round(merged["mpc_n"]) or not 1 <= merged["mpc_n"] <= MPC_N_MAX:
@@ -264,8 +267,10 @@ def make_params(law_code: int, nominal: Mapping[str, Sequence[float] | float],
         raise ValueError("gains.modal: needs nominal.x_fwd_m and nominal.y_left_m (corner positions)")
     if merged["preview"] == 1.0 and not all(key in nominal for key in GEOMETRY_KEYS):
         raise ValueError("gains.preview: needs nominal.x_fwd_m and nominal.y_left_m (corner positions)")
-    if merged["guard_class"] > 0.0 and merged["preview"] != 1.0:
-        raise ValueError("gains.guard_class: needs gains.preview 1 (the speed estimate)")
+    if merged["preview"] == 1.0 and merged["bus_speed"] == 1.0:
+        raise ValueError("gains.bus_speed: not with gains.preview 1 (one source for the guard's speed)")
+    if merged["guard_class"] > 0.0 and merged["preview"] != 1.0 and merged["bus_speed"] != 1.0:
+        raise ValueError("gains.guard_class: needs a speed, gains.preview 1 (the estimate) or gains.bus_speed 1")
     for key in ("lqr_tyre_est", "lqr_weighting"):
         if merged[key] not in (0.0, 1.0):
             raise ValueError(f"gains.{key}: must be 0 or 1, got {merged[key]}")

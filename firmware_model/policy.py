@@ -123,9 +123,9 @@ from .layout import (
     S_PV_CORR,
     S_PV_COUNT,
     S_PV_HEAD,
-    S_PV_SPEED_MPS,
     S_SDDOT_MPS2,
     S_SDOT_MPS,
+    S_SPEED_MPS,
     S_STEP,
     S_STROKE_MEAN_M,
     S_STROKE_PREV_M,
@@ -214,7 +214,7 @@ def guard_floor(excitation: float, load: float, max_step: float, exc0: float, sp
 def preview_speed(p: np.ndarray, s: np.ndarray, dt_s: float) -> None:
     """The speed from the wheelbase delay: every PV_DECIMATE-th call, the front stroke rates go into a
     ring buffer and the rear ones are correlated with them at N_PV_LAG lags (running means, PV_MEAN_S);
-    the lag of the largest correlation gives the speed (wheelbase / lag) in S_PV_SPEED_MPS (every row;
+    the lag of the largest correlation gives the speed (wheelbase / lag) in S_SPEED_MPS (every row;
     0 until PV_MEAN_S of samples are in)."""
     s[0, S_PV_COUNT] += 1.0
     if s[0, S_PV_COUNT] < PV_DECIMATE:
@@ -247,7 +247,7 @@ def preview_speed(p: np.ndarray, s: np.ndarray, dt_s: float) -> None:
     if s[1, S_PV_COUNT] * dt_dec >= PV_MEAN_S:
         speed = (p[0, P_X_FWD_M] - p[2, P_X_FWD_M]) / ((PV_LAG_MIN + best) * dt_dec)
     for kk in range(N_CORNERS):
-        s[kk, S_PV_SPEED_MPS] = speed
+        s[kk, S_SPEED_MPS] = speed
 
 
 @kernel

@@ -209,6 +209,10 @@ def test_make_params_checks_policy_gains() -> None:
         make_params("skyhook", NOMINAL, {"guard_step": 9.0})
     with pytest.raises(ValueError, match="gains.guard_class"):
         make_params("skyhook", NOMINAL, {"guard_class": 0.3})
+    with pytest.raises(ValueError, match="gains.bus_speed"):
+        make_params("skyhook", NOMINAL, {"preview": 1.0, "bus_speed": 1.0, "guard_class": 0.3})
+    with pytest.raises(ValueError, match="gains.bus_speed"):
+        make_params("skyhook", NOMINAL, {"bus_speed": 0.5})
     with pytest.raises(ValueError, match="gains.preview"):
         make_params("skyhook", {k: v for k, v in NOMINAL.items() if k not in ("x_fwd_m", "y_left_m")},
                     {"preview": 1.0})
@@ -377,7 +381,7 @@ def test_preview_speed_from_the_wheelbase_delay(speed_kmh: float) -> None:
         inp[:, L.IN_ACTUAL_STEP] = -1.0
         step(i * dt, dt, inp, p, st, out)
         assert np.all(out[:, L.OUT_FORCE_N] * out[:, L.OUT_SDOT_MPS] >= 0.0)
-        speeds.append(st[0, L.S_PV_SPEED_MPS])
+        speeds.append(st[0, L.S_SPEED_MPS])
         steps.append(out[:, L.OUT_STEP].copy())
     speeds = np.array(speeds)
     known = speeds > 0.0
@@ -385,4 +389,30 @@ def test_preview_speed_from_the_wheelbase_delay(speed_kmh: float) -> None:
     assert speeds[round(L.PV_MEAN_S / dt) - 10] == 0.0  # not known yet
     tol = wheelbase / ((delay / L.PV_DECIMATE - 1) * L.PV_DECIMATE * dt) - speed_kmh / 3.6
     assert speeds[-1] == pytest.approx(speed_kmh / 3.6, abs=tol + 1e-9)
-    np.testing.assert_array_equal(st[:, L.S_PV_SPEED_MPS], speeds[-1])
+    np.testing.assert_array_equal(st[:, L.S_SPEED_MPS], speeds[-1])
+
+
+@pytest.mark.numerics
+def test_guard_on_the_bus_speed() -> None:
+    """With bus_speed the guard is scheduled on the inputs' vehicle speed from the first call; an unknown
+    speed (-1, or not a number) takes the speed-scheduled floor away; the law's commands stay passive."""
+    p = make_params("skyhook", NOMINAL, {"bus_speed": 1.0, "hold_n": 0.0, "guard_step": 6.0, "guard_class": 1e-6,
+                                         "guard_class_span": 0.0})
+    inp, _, st, out = L.empty_arrays()
+    floors = []
+    speeds = []
+    phases = [2.78, -1.0, 11.1, float("nan"), 2.78]
+    for i in range(5 * 300):
+        t = i * 0.002
+        sag_inputs(inp, t, 0.0)
+        inp[:, L.IN_SPEED_MPS] = phases[i // 300]
+        step(t, 0.002, inp, p, st, out)
+        assert np.all(out[:, L.OUT_FORCE_N] * out[:, L.OUT_SDOT_MPS] >= 0.0)
+        floors.append(out[:, L.OUT_STEP].min())
+        speeds.append(st[0, L.S_SPEED_MPS])
+    floors_by_phase = np.array(floors).reshape(5, 300)[:, 50:]  # after the filters' first samples
+    speeds_by_phase = np.array(speeds).reshape(5, 300)
+    assert floors_by_phase[0].min() == 6 and floors_by_phase[2].min() == 6 and floors_by_phase[4].min() == 6
+    assert floors_by_phase[1].min() < 6 and floors_by_phase[3].min() < 6
+    np.testing.assert_array_equal(speeds_by_phase[:, -1], [2.78, 0.0, 11.1, 0.0, 2.78])
+    np.testing.assert_array_equal(st[:, L.S_SPEED_MPS], 2.78)
