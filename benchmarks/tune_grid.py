@@ -51,7 +51,7 @@ FAMILIES: dict[str, tuple[str, dict[str, float], dict[str, tuple[float, float, b
         "c_sky_nspm": (1000.0, 12000.0, True), "hold_n": (1.0, 600.0, True),
         "exc_knee_mps2": (0.05, 2.0, True), "g_heave": (0.3, 2.0, True), "g_roll": (0.1, 2.0, True),
         "g_pitch": (0.3, 3.0, True)}),
-    # Session 2: the groundhook term (tyre-aware) and an equal-budget Optuna search of every family.
+    # The groundhook term (tyre-aware) and an equal-budget Optuna search of every family.
     "skyhook-ground": ("skyhook", {}, {
         "c_sky_nspm": (2000.0, 15000.0, True), "hold_n": (1.0, 300.0, True), "hold_rel": (0.0, 1.0, False),
         "exc_knee_mps2": (0.2, 3.0, True), "g_ground": (0.0, 1.0, False)}),
@@ -75,13 +75,13 @@ FAMILIES: dict[str, tuple[str, dict[str, float], dict[str, tuple[float, float, b
         "hold_n": (1.0, 300.0, True), "hold_rel": (0.0, 1.0, False), "exc_knee_mps2": (0.05, 3.0, True),
         "g_ground": (0.0, 1.0, False), "k_max_kg": (1.0, 300.0, True), "k_min_frac": (0.0, 0.5, False),
         "e_scale_mps2": (0.05, 3.0, True)}),
-    # Session 3: the clipped-optimal law (LQR of the full-vehicle ride model on a_v's weighted accelerations,
+    # The clipped-optimal law (LQR of the full-vehicle ride model on a_v's weighted accelerations,
     # clipped), tyre deflection estimated from the wheel's equation.
     "clipped-optimal": ("clipped-optimal", {"lqr_tyre_est": 1.0, "lqr_weighting": 1.0}, {
         "lqr_w_tyre": (1e-5, 0.03, True), "lqr_w_travel": (1e-6, 0.01, True), "lqr_w_force": (3e-4, 0.3, True),
         "lqr_c_ref_nspm": (0.0, 2500.0, False), "hold_n": (1.0, 300.0, True), "hold_rel": (0.0, 1.0, False),
         "exc_knee_mps2": (0.2, 3.0, True)}),
-    # Session 4: the default law with the dead zone (exc_floor) and the load/excitation-scheduled
+    # The default law with the dead zone (exc_floor) and the load/excitation-scheduled
     # road-holding guard (a step floor), the modal and groundhook gains searched near the default's.
     "skyhook-guard": ("skyhook-adaptive", {}, {
         "exc_floor_mps2": (0.0, 1.2, False), "guard_step": (0.0, 8.0, False), "guard_exc_mps2": (0.1, 4.0, True),

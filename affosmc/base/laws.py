@@ -37,7 +37,7 @@ class Law:
         return self.passive_step is not None
 
 
-# Session 2 (docs/tuning/grid.md): each family searched by Optuna with the same budget (OSMC and AFFOSMC
+# The equal-budget search (docs/tuning/grid.md): each family searched by Optuna with the same budget (OSMC and AFFOSMC
 # 60 trials each, tuning seeds 101-104, 60 cells, benchmarks/tune_grid.py --optuna); each its own best.
 OSMC_ADAPTIVE = {"h_per_s": 3.896, "mu": 924.7, "delta_mps2": 0.5128, "hold_n": 3.041, "hold_rel": 0.2768,
                  "exc_knee_mps2": 1.498, "g_ground": 0.3608}
