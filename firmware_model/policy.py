@@ -388,21 +388,8 @@ def lqr_forces(inputs_valid: np.ndarray, p: np.ndarray, s: np.ndarray, dt_s: flo
 @kernel
 def _modal_fit(p: np.ndarray, s: np.ndarray) -> None:
     """S_ZDOT_FIT / S_ZDD_FIT rebuilt from the rigid-body fit of the four corners, a gain per mode."""
-    hv = 0.0
-    rv = 0.0
-    pv = 0.0
-    ha = 0.0
-    ra = 0.0
-    pa = 0.0
-    for k in range(N_CORNERS):
-        v = s[k, S_ZDOT_MPS]
-        a = s[k, S_ACCEL_MPS2]
-        hv += p[k, P_FIT_HEAVE] * v
-        rv += p[k, P_FIT_ROLL] * v
-        pv += p[k, P_FIT_PITCH] * v
-        ha += p[k, P_FIT_HEAVE] * a
-        ra += p[k, P_FIT_ROLL] * a
-        pa += p[k, P_FIT_PITCH] * a
+    hv, rv, pv = _rigid_fit(p, s, S_ZDOT_MPS)
+    ha, ra, pa = _rigid_fit(p, s, S_ACCEL_MPS2)
     for k in range(N_CORNERS):
         y = p[k, P_Y_LEFT_M]
         x = p[k, P_X_FWD_M]
