@@ -223,9 +223,21 @@ def make_params(law_code: int, nominal: Mapping[str, Sequence[float] | float],
     # The columns are checked and collected as Python floats, then written in two assignments: the
     # scalar row (law, passive step, gains) to all corners, the per-corner columns over it (the two
     # sets of columns are disjoint, see _CORNER_COLUMNS). The same numbers as column by column.
+    corner_cols, corner_vals = _corner_columns(nominal)
     row = [0.0] * N_PARAM
     row[P_LAW] = law_code
     row[P_PASSIVE_STEP] = passive_step
+    _check_gains(_gain_row(merged, row), nominal)
+    p = np.empty((N_CORNERS, N_PARAM))
+    p[:] = row
+    p[:, corner_cols] = np.array(corner_vals).T
+    if law_code == LAW_CLIPPED_OPTIMAL:
+        _clipped_optimal(p, nominal, merged)
+    return p
+
+
+def _corner_columns(nominal: Mapping[str, Sequence[float] | float]) -> tuple[list[int], list[list[float]]]:
+    """The per-corner columns of the nominal car and their four values each (ValueError naming the key)."""
     corner_cols: list[int] = []
     corner_vals: list[list[float]] = []
     for key, col in zip(NOMINAL_KEYS, (P_MASS_KG, P_WHEEL_RATE_NPM, P_RATIO, P_VALVE_LAG_S), strict=True):
@@ -244,6 +256,12 @@ def make_params(law_code: int, nominal: Mapping[str, Sequence[float] | float],
         fit = rigid_body_fit(np.array(x_fwd), np.array(y_left))
         corner_cols += (P_X_FWD_M, P_Y_LEFT_M, P_FIT_HEAVE, P_FIT_ROLL, P_FIT_PITCH)
         corner_vals += (x_fwd, y_left, fit[0].tolist(), fit[1].tolist(), fit[2].tolist())
+    return corner_cols, corner_vals
+
+
+def _gain_row(merged: Mapping[str, float], row: list[float]) -> dict[str, float]:
+    """Each gain of ``merged`` into its column of ``row``: known names, finite, >= 0; the gains as floats."""
+    gains: dict[str, float] = {}
     for key, raw in merged.items():
         if key not in GAIN_COLUMNS:
             raise ValueError(f"gains.{key}: unknown gain; one of {', '.join(GAIN_COLUMNS)}")
@@ -251,10 +269,16 @@ def make_params(law_code: int, nominal: Mapping[str, Sequence[float] | float],
         if not math.isfinite(gain) or gain < 0.0:
             raise ValueError(f"gains.{key}: must be a finite number >= 0, got {gain}")
         row[GAIN_COLUMNS[key]] = gain
-    if not 0 <= row[P_GUARD_STEP] <= 8:
-        raise ValueError(f"gains.guard_step: must be 0..8, got {row[P_GUARD_STEP]}")
-    if not 0 <= row[P_FAILSAFE_STEP] <= 8:
-        raise ValueError(f"gains.failsafe_step: must be 0..8, got {row[P_FAILSAFE_STEP]}")
+        gains[key] = gain
+    return gains
+
+
+def _check_gains(merged: Mapping[str, float], nominal: Mapping[str, object]) -> None:
+    """The gains' ranges, switches and what each needs of the others and of the nominal car."""
+    if not 0 <= merged["guard_step"] <= 8:
+        raise ValueError(f"gains.guard_step: must be 0..8, got {merged['guard_step']}")
+    if not 0 <= merged["failsafe_step"] <= 8:
+        raise ValueError(f"gains.failsafe_step: must be 0..8, got {merged['failsafe_step']}")
     for key in ("fc_stroke_hz", "fc_accel_hz", "e_scale_mps2", "delta_mps2", "mpc_dt_s", "step_time_s"):
         if merged[key] <= 0.0:
             raise ValueError(f"gains.{key}: must be > 0")
@@ -274,12 +298,6 @@ def make_params(law_code: int, nominal: Mapping[str, Sequence[float] | float],
     for key in ("lqr_tyre_est", "lqr_weighting"):
         if merged[key] not in (0.0, 1.0):
             raise ValueError(f"gains.{key}: must be 0 or 1, got {merged[key]}")
-    p = np.empty((N_CORNERS, N_PARAM))
-    p[:] = row
-    p[:, corner_cols] = np.array(corner_vals).T
-    if law_code == LAW_CLIPPED_OPTIMAL:
-        _clipped_optimal(p, nominal, merged)
-    return p
 
 
 # Columns make_params writes per corner; none of them is a gain's column.
