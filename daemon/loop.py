@@ -107,7 +107,7 @@ class DaemonCore:
         self.sup = Supervisor(supervision, db)
         self.inputs, _p, self.state, self.out = L.empty_arrays()
         self.inputs[:, L.IN_ACTUAL_STEP] = -1.0
-        self.inputs[:, L.IN_SPEED_MPS] = -1.0  # no vehicle speed on the bus (yet)
+        self.inputs[:, L.IN_SPEED_MPS] = self.sup.speed_mps  # m/s, -1 unknown (VehicleMotion, supervision)
         self.cmd = FrameCodec(registry.DAMPER_COMMAND, db)
         self.status = FrameCodec(registry.CONTROLLER_STATUS, db)
         self.diag_ref = FrameCodec(registry.CONTROLLER_DIAG_REF, db)
@@ -181,6 +181,7 @@ class DaemonCore:
         self.inputs[:, L.IN_STROKE_M] = sup.stroke_m
         self.inputs[:, L.IN_VALID] = sup.valid
         self.inputs[:, L.IN_ACTUAL_STEP] = sup.actual_step
+        self.inputs[:, L.IN_SPEED_MPS] = sup.speed_mps  # the vehicle speed as of this set, -1 unknown
         firmware_step(self.sample_index * self.period_s, dt_s, self.inputs, self.params, self.state, self.out)
         override = self.step_override.tolist()
         steps = self.steps
@@ -413,6 +414,9 @@ class Stats:
             "period_jitter_max_us": self.jitter_s.maximum * 1e6,
             "sensor_timeouts": sup.sensor_timeouts,
             "actuator_timeouts": sup.actuator_timeouts,
+            "speed_mps": sup.speed_mps,  # vehicle speed (VehicleMotion), -1 unknown
+            "speed_timeouts": sup.speed_timeouts,
+            "speed_not_valid": sup.speed_not_valid,
             "rejected": dict(sup.rejected),
             "error_frames": dict(sup.error_frames),
             "send_errors": dict(self.link.send_errors) if self.link is not None else {},

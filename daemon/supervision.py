@@ -7,6 +7,7 @@ one received frame at a time (``feed(now_s, frame)``), and reads back
   counter), with one validity flag per corner that the firmware step consumes as its
   ``IN_VALID`` input,
 - the actuators' reported steps (DamperStatus), ``-1`` when unknown or timed out,
+- the vehicle speed (VehicleMotion, from the car's brake controller) in m/s, ``-1`` when unknown,
 - counters of rejected frames by cause.
 
 Rules (docs/daemon.md):
@@ -29,6 +30,11 @@ Rules (docs/daemon.md):
 - A sensor message times out when ``sensor_timeout_periods`` of its frames in a row are
   missing (no accepted frame for (periods + 0.5) cycle times: half a cycle of margin for
   bus jitter); its state machine goes back to NODATA and every corner it carries goes invalid.
+- The vehicle speed (VehicleMotion) is supervised like DamperStatus: its value is used unless its
+  state machine is INVALID; it times out like a sensor message (``sensor_timeout_periods`` of its
+  20 ms cycle, + 0.5); ``VehicleSpeedValid`` 0, or a speed outside the DBC range (0xFFFF, not
+  available), makes it unknown. An unknown speed is ``-1``, never a fault: the law only loses its
+  speed schedule. A DBC without VehicleMotion has no speed (always ``-1``).
 """
 
 from __future__ import annotations
@@ -136,8 +142,11 @@ class _Stream:
         self.sm = E2EStateMachine(self.window)
 
 
+UNKNOWN_SPEED = -1.0  # m/s, the step's IN_SPEED_MPS when the vehicle speed is unknown
+
+
 class Supervisor:
-    """Supervise SensorAccel, SensorStroke and DamperStatus frames (see the module doc)."""
+    """Supervise SensorAccel, SensorStroke, DamperStatus and VehicleMotion frames (see the module doc)."""
 
     def __init__(self, config: SupervisionConfig | None = None, db: Database | None = None) -> None:
         """``db``: the DBC to read the frames from (default: the packaged one)."""
@@ -153,7 +162,12 @@ class Supervisor:
         self.stroke = self._stream(FrameCodec(registry.SENSOR_STROKE, db), c.sensor_timeout_periods)
         self.status = _Stream(FrameCodec(registry.DAMPER_STATUS, db), c.actuator_timeout_s, c.counter_max_gap,
                               window=c.window)
-        self._by_id = {s.codec.frame_id: s for s in (self.accel, self.stroke, self.status)}
+        # The vehicle speed: optional (a DBC without VehicleMotion has no speed on the bus).
+        has_speed = any(m.name == registry.VEHICLE_MOTION for m in (registry.database() if db is None else db).messages)
+        self.speed = self._stream(FrameCodec(registry.VEHICLE_MOTION, db), c.sensor_timeout_periods) \
+            if has_speed else None
+        self._streams = tuple(s for s in (self.accel, self.stroke, self.status, self.speed) if s is not None)
+        self._by_id = {s.codec.frame_id: s for s in self._streams}
         self.sample_period_s = self.accel.codec.cycle_time_s  # s, nominal sample-set period
         # Outputs of the latest complete sample set.
         self.accel_mps2 = np.zeros(N_CORNERS)
@@ -194,6 +208,15 @@ class Supervisor:
         self._act_fs_idx = [a.index(s) for s in registry.corner_signals(registry.ACT_FAIL_SAFE)]
         self.actuator_failsafe = np.zeros(N_CORNERS)  # 1.0 while the actuator drives its own fail-safe step
         self.implausible = np.zeros(N_CORNERS, dtype=np.int64)  # implausible sample sets per corner
+        # Vehicle speed (m/s): the step's IN_SPEED_MPS, UNKNOWN_SPEED (-1) when unknown.
+        self.speed_mps = UNKNOWN_SPEED
+        self.speed_timeouts = 0  # VehicleMotion timeouts
+        self.speed_not_valid = 0  # accepted VehicleMotion frames with VehicleSpeedValid 0 or the speed out of range
+        if self.speed is not None:
+            v = self.speed.codec
+            self._speed_idx = v.index(registry.VEHICLE_SPEED)
+            self._speed_valid_idx = v.index(registry.VEHICLE_SPEED_VALID)
+            self._speed_max_mps = float(v.max_si[self._speed_idx])
 
     def _stream(self, codec: FrameCodec, periods: int) -> _Stream:
         # `periods` frames missed in a row: the gap is then (periods + 1) cycles; half a cycle
@@ -216,13 +239,13 @@ class Supervisor:
 
     def states(self) -> dict[str, str]:
         """E2E state of every supervised message and corner, by name (stats, STATUS)."""
-        out = {s.codec.name: s.sm.state.name for s in (self.accel, self.stroke, self.status)}
+        out = {s.codec.name: s.sm.state.name for s in self._streams}
         out.update({f"corner_{c}": sm.state.name for c, sm in zip(registry.CORNERS, self.corner_sm, strict=True)})
         return out
 
     def invalid_events(self) -> dict[str, int]:
         """Transitions into INVALID so far, per message and corner."""
-        out = {s.codec.name: s.sm.entered_invalid for s in (self.accel, self.stroke, self.status)}
+        out = {s.codec.name: s.sm.entered_invalid for s in self._streams}
         out.update({f"corner_{c}": sm.entered_invalid
                     for c, sm in zip(registry.CORNERS, self.corner_sm, strict=True)})
         return out
@@ -248,6 +271,15 @@ class Supervisor:
             st.sm.reset()
             self.actuator_timeouts += 1
             self.actual_step[:] = -1.0
+        sp = self.speed
+        if sp is not None and not sp.timed_out:
+            last = sp.received_s if local and sp.received_s is not None else sp.last_ok_s
+            if last is None or now_s - last > sp.timeout_s:
+                sp.timed_out = True
+                sp.checker.reset()
+                sp.sm.reset()
+                self.speed_timeouts += 1
+                self.speed_mps = UNKNOWN_SPEED
 
     def _time_out(self, stream: _Stream, now_s: float) -> None:
         stream.timed_out = True
@@ -361,6 +393,9 @@ class Supervisor:
         if stream is self.status:
             self._accept_status()
             return False
+        if stream is self.speed:
+            self._accept_speed()
+            return False
         self._judge_validity()
         return self._try_pair(stream)
 
@@ -381,6 +416,9 @@ class Supervisor:
         if stream is self.status:
             if stream.sm.state == E2EState.INVALID:
                 self.actual_step[:] = -1.0
+        elif stream is self.speed:
+            if stream.sm.state == E2EState.INVALID:
+                self.speed_mps = UNKNOWN_SPEED
         else:
             self._judge_validity()
 
@@ -394,6 +432,21 @@ class Supervisor:
             self.actual_step[k] = step if 0.0 <= step <= MAX_STEP else -1.0
             self.actuator_fault[k] = v[self._act_fault_idx[k]]
             self.actuator_failsafe[k] = v[self._act_fs_idx[k]]
+
+    def _accept_speed(self) -> None:
+        sp = self.speed
+        if sp is None:
+            return
+        if sp.sm.state == E2EState.INVALID:
+            self.speed_mps = UNKNOWN_SPEED
+            return
+        v = sp.values
+        speed = float(v[self._speed_idx])
+        if v[self._speed_valid_idx] == 1.0 and 0.0 <= speed <= self._speed_max_mps:
+            self.speed_mps = speed
+        else:  # the sender says not valid, or 0xFFFF (not available) / out of the DBC range
+            self.speed_not_valid += 1
+            self.speed_mps = UNKNOWN_SPEED
 
     def _try_pair(self, stream: _Stream) -> bool:
         other = self.stroke if stream is self.accel else self.accel

@@ -37,6 +37,7 @@ SENSOR_ACCEL = "SensorAccel"
 SENSOR_STROKE = "SensorStroke"
 DAMPER_COMMAND = "DamperCommand"
 DAMPER_STATUS = "DamperStatus"
+VEHICLE_MOTION = "VehicleMotion"  # the car's vehicle speed (ESC/ABS)
 CONTROLLER_STATUS = "ControllerStatus"
 CONTROLLER_DIAG_REF = "ControllerDiagRef"
 CONTROLLER_DIAG_ERR = "ControllerDiagErr"
@@ -46,7 +47,6 @@ EMU_TRUTH = "EmuTruth"
 # ``DiagAddressing`` (docs/diagnostics.md).
 DIAG_ADDRESSING = "DiagAddressing"
 DIAG_ROLES = ("None", "PhysicalRequest", "PhysicalResponse", "FunctionalRequest")
-VEHICLE_SPEED = "VehicleSpeed"  # km/h in the DBC, the only speed signal on the bus
 
 # Per-corner signal name prefixes: signal = prefix + corner, e.g. "BodyAccelFL".
 BODY_ACCEL = "BodyAccel"  # SensorAccel, m/s^2
@@ -67,6 +67,25 @@ LOOP_TIME_MAX = "LoopTimeMax"  # ControllerStatus, ms in the DBC, s through the 
 HEAVE_ACCEL = "HeaveAccel"  # EmuTruth, m/s^2
 ROLL_ACCEL = "RollAccel"  # EmuTruth, rad/s^2
 PITCH_ACCEL = "PitchAccel"  # EmuTruth, rad/s^2
+VEHICLE_SPEED = "VehicleSpeed"  # VehicleMotion, km/h in the DBC (0.01), m/s through the codec
+VEHICLE_SPEED_VALID = "VehicleSpeedValid"  # VehicleMotion, 1 = the speed is valid
+
+
+# Logs recorded before VehicleMotion existed (DBC up to 5369536) carry the vehicle speed in EmuTruth:
+# 12 bits unsigned from bit 48 (Intel), 0.05 km/h a bit. EmuTruth now leaves bytes 6..7 at 0 (reserved),
+# and the old emulator never sent less than 1 km/h, so a nonzero field can only be that old layout.
+LEGACY_TRUTH_SPEED_START = 48
+LEGACY_TRUTH_SPEED_BITS = 12
+LEGACY_TRUTH_SPEED_KMH = 0.05  # km/h per bit
+
+
+def legacy_truth_speed_mps(data: bytes) -> float | None:
+    """The vehicle speed (m/s) of an EmuTruth payload of a log recorded before VehicleMotion; None when the
+    payload has none (the field is 0, as every EmuTruth frame of the present layout has it)."""
+    if len(data) * 8 < LEGACY_TRUTH_SPEED_START + LEGACY_TRUTH_SPEED_BITS:
+        return None
+    raw = (int.from_bytes(data, "little") >> LEGACY_TRUTH_SPEED_START) & ((1 << LEGACY_TRUTH_SPEED_BITS) - 1)
+    return raw * LEGACY_TRUTH_SPEED_KMH / 3.6 if raw else None
 
 
 def crc_signal(message_name: str) -> str:

@@ -45,7 +45,8 @@ GARBAGE_KINDS = ("random_id", "own_id", "error", "remote", "extended")
 ALL = "all"
 
 # Messages the emulator sends (the only ones a fault may name).
-EMULATOR_MESSAGES = (registry.SENSOR_ACCEL, registry.SENSOR_STROKE, registry.DAMPER_STATUS, registry.EMU_TRUTH)
+EMULATOR_MESSAGES = (registry.SENSOR_ACCEL, registry.SENSOR_STROKE, registry.DAMPER_STATUS, registry.VEHICLE_MOTION,
+                     registry.EMU_TRUTH)
 
 # Keys each kind takes besides kind, start_s and duration_s.
 KIND_KEYS: dict[str, tuple[str, ...]] = {

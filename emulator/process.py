@@ -1,7 +1,7 @@
 """``affosmc emulator``: the hardware-in-the-loop emulator process.
 
-Plays the vehicle (G-sensors, stroke sensors), the four stepper actuators and the
-emulator's ground truth on a python-can bus, paced in real time on absolute
+Plays the vehicle (G-sensors, stroke sensors, the brake controller's vehicle speed), the four
+stepper actuators and the emulator's ground truth on a python-can bus, paced in real time on absolute
 deadlines ``t0 + n * 2 ms``. Tick n does exactly what ``affosmc.emulator.closed_loop``
 does from the plant side:
 
@@ -9,8 +9,10 @@ does from the plant side:
    a valid one sets the targets applied at this tick (``hil_tick``), a bad one is
    counted and ignored, anything else is ignored;
 2. sample the sensors from the plant outputs ``y`` (same seeded errors as the simulator)
-   and send SensorAccel + SensorStroke with ``Counter = n mod 16``; DamperStatus and
-   EmuTruth at their DBC cycle times (from the tick count), all through the fault injector;
+   and send SensorAccel + SensorStroke with ``Counter = n mod 16``; VehicleMotion (the
+   scenario's speed, before the sample set of its tick, so the set's step has it as the
+   simulator's has), DamperStatus and EmuTruth at their DBC cycle times (from the tick count),
+   all through the fault injector; the pre-roll (car at rest) sends VehicleMotion at 0 km/h;
 3. ``hil_tick``: stepper firmware (with its own command timeout) and plant to t_(n+1).
 
 ``EmulatorCore`` holds steps 1-3 without any bus or clock (``tick(n, rx) -> frames``);
@@ -49,7 +51,7 @@ from affosmc.dbc.e2e import IMPLAUSIBLE, REJECT_CAUSE, REJECT_CAUSES, CounterChe
 from affosmc.emulator import plant as P
 from affosmc.emulator import stepper as S
 from affosmc.emulator import trace as T
-from affosmc.emulator.faults import Fault, FaultInjector, fault_from_mapping, frame
+from affosmc.emulator.faults import EMULATOR_MESSAGES, Fault, FaultInjector, fault_from_mapping, frame
 from affosmc.emulator.hil import PLANT_SUBSTEPS, SENSOR_PERIOD_S, START_STEP, hil_tick
 from affosmc.emulator.road import scenario_road
 from affosmc.emulator.sensors import build_sensor_params, make_sensor_errors, sample_sensors
@@ -122,10 +124,10 @@ class EmulatorCore:
         self.cmd_valid = np.zeros(4)
 
     def _build_bus_edge(self, settings: dict[str, Any]) -> None:
-        """Codecs and signal positions of the five messages, the command checker, the fault injector."""
+        """Codecs and signal positions of the six messages, the command checker, the fault injector."""
         self.codecs = {name: FrameCodec(name) for name in (registry.SENSOR_ACCEL, registry.SENSOR_STROKE,
                                                             registry.DAMPER_COMMAND, registry.DAMPER_STATUS,
-                                                            registry.EMU_TRUTH)}
+                                                            registry.VEHICLE_MOTION, registry.EMU_TRUTH)}
         self.command_codec = self.codecs[registry.DAMPER_COMMAND]
         self.checker = CounterChecker(self.command_codec.data_id, self.command_codec.dlc,
                                       settings["stepper"]["counter_max_gap"])
@@ -133,7 +135,12 @@ class EmulatorCore:
         self._target_idx = self.command_codec.indices(registry.corner_signals(registry.TARGET_STEP))
         self.status_every = max(1, round(registry.spec(registry.DAMPER_STATUS).cycle_time_s / PERIOD_S))
         self.truth_every = max(1, round(registry.spec(registry.EMU_TRUTH).cycle_time_s / PERIOD_S))
-        self._tx_counter = {registry.DAMPER_STATUS: 0, registry.EMU_TRUTH: 0}
+        self.motion_every = max(1, round(registry.spec(registry.VEHICLE_MOTION).cycle_time_s / PERIOD_S))
+        self._tx_counter = {registry.DAMPER_STATUS: 0, registry.VEHICLE_MOTION: 0, registry.EMU_TRUTH: 0}
+        motion = self.codecs[registry.VEHICLE_MOTION]
+        self._motion = np.zeros(len(motion.signals))
+        self._motion[motion.index(registry.VEHICLE_SPEED_VALID)] = 1.0  # the emulated ESC's speed is always valid
+        self._motion_speed_idx = motion.index(registry.VEHICLE_SPEED)
         status = self.codecs[registry.DAMPER_STATUS]
         self._status = np.zeros(len(status.signals))
         self._status_idx = {prefix: status.indices(registry.corner_signals(prefix))
@@ -141,11 +148,9 @@ class EmulatorCore:
         self._status_idx[registry.CMD_REJECT_COUNT] = status.indices([registry.CMD_REJECT_COUNT])
         truth = self.codecs[registry.EMU_TRUTH]
         self._truth = np.zeros(len(truth.signals))
-        self._truth_idx = truth.indices([registry.HEAVE_ACCEL, registry.ROLL_ACCEL, registry.PITCH_ACCEL,
-                                         registry.VEHICLE_SPEED])
+        self._truth_idx = truth.indices([registry.HEAVE_ACCEL, registry.ROLL_ACCEL, registry.PITCH_ACCEL])
         self.faults = FaultInjector([fault_from_mapping(f) for f in settings["faults"]],
-                                    {n: self.codecs[n] for n in (registry.SENSOR_ACCEL, registry.SENSOR_STROKE,
-                                                                 registry.DAMPER_STATUS, registry.EMU_TRUTH)})
+                                    {n: self.codecs[n] for n in EMULATOR_MESSAGES})
 
     # -- receive -------------------------------------------------------------------------------
 
@@ -195,6 +200,13 @@ class EmulatorCore:
         return [frame(acc.frame_id, acc.encode(self.sens[:4], counter)),
                 frame(stroke.frame_id, stroke.encode(self.sens[4:], counter))]
 
+    def motion_frames(self, n: int, speed_mps: float) -> list[can.Message]:
+        """VehicleMotion with ``speed_mps`` when tick n is on its cycle."""
+        if n % self.motion_every:
+            return []
+        self._motion[self._motion_speed_idx] = speed_mps
+        return [self._frame(registry.VEHICLE_MOTION, self._motion)]
+
     def periodic_frames(self, n: int) -> list[can.Message]:
         """DamperStatus and EmuTruth when tick n is on their cycle."""
         frames: list[can.Message] = []
@@ -202,7 +214,7 @@ class EmulatorCore:
             frames.append(self._frame(registry.DAMPER_STATUS, self._status_values()))
         if self.truth and n % self.truth_every == 0:
             y = self.y
-            self._truth[self._truth_idx] = (y[P.Y_AZ], y[P.Y_AROLL], y[P.Y_APITCH], self.speed_mps)
+            self._truth[self._truth_idx] = (y[P.Y_AZ], y[P.Y_AROLL], y[P.Y_APITCH])
             frames.append(self._frame(registry.EMU_TRUTH, self._truth))
         return frames
 
@@ -224,7 +236,7 @@ class EmulatorCore:
         """Tick n (time n * 2 ms): receive, sample and send, advance the plant; frames to send."""
         t = n * PERIOD_S
         self.receive(received)
-        frames = self.sensor_frames(n) + self.periodic_frames(n)
+        frames = self.motion_frames(n, self.speed_mps) + self.sensor_frames(n) + self.periodic_frames(n)
         if n < self.n_samples:
             self._record(n)
         before = self.stepper_state[:, S.SS_FAILSAFE].copy()
@@ -256,7 +268,7 @@ class EmulatorCore:
     def idle_frames(self, k: int) -> list[can.Message]:
         """Pre-roll tick k (scenario clock not started): the plant at rest, no physics advanced."""
         sample_sensors(0, self.y, self.errors, self.sensor_params, self.sens)
-        frames = self._sample_set(k)
+        frames = self.motion_frames(k, 0.0) + self._sample_set(k)  # the car at rest: standstill
         if k % self.status_every == 0:
             frames.append(self._frame(registry.DAMPER_STATUS, self._status_values()))
         return frames

@@ -29,8 +29,9 @@ def write_secret(path: Path, secret: bytes = SECRET) -> str:
 
 
 class Feeder(threading.Thread):
-    """Sensor sample sets every 2 ms (zero motion unless ``motion``) and an actuator that reports
-    the commanded steps (unless ``stuck``); ``drop`` names a message not to send."""
+    """Sensor sample sets every 2 ms (zero motion unless ``motion``), an actuator that reports
+    the commanded steps (unless ``stuck``), and the brake controller's VehicleMotion every 20 ms while
+    ``speed_kmh`` is not None; ``drop`` names a message not to send."""
 
     def __init__(self, bus_config: dict[str, Any]) -> None:
         super().__init__(daemon=True)
@@ -39,6 +40,9 @@ class Feeder(threading.Thread):
         self.stroke = FrameCodec(registry.SENSOR_STROKE)
         self.status = FrameCodec(registry.DAMPER_STATUS)
         self.cmd = FrameCodec(registry.DAMPER_COMMAND)
+        self.motion_codec = FrameCodec(registry.VEHICLE_MOTION)
+        self.speed_kmh: float | None = None  # km/h on the bus (VehicleMotion), None: not sent
+        self.command_steps: list[np.ndarray] = []  # the DamperCommands' target steps, in arrival order
         self._cmd_values = np.zeros(len(self.cmd.signals))
         self._st_idx = [self.status.index(s) for s in registry.corner_signals(registry.ACTUAL_STEP)]
         self._cmd_idx = [self.cmd.index(s) for s in registry.corner_signals(registry.TARGET_STEP)]
@@ -56,7 +60,16 @@ class Feeder(threading.Thread):
         a_vals = np.zeros(len(self.accel.signals))
         s_vals = np.zeros(len(self.stroke.signals))
         st_vals = np.zeros(len(self.status.signals))
+        m_vals = np.zeros(len(self.motion_codec.signals))
+        m_vals[self.motion_codec.index(registry.VEHICLE_SPEED_VALID)] = 1.0
+        m_speed = self.motion_codec.index(registry.VEHICLE_SPEED)
+        m_counter = 0
         while not self.stop:
+            speed = self.speed_kmh
+            if n % 10 == 0 and speed is not None and self.drop != registry.VEHICLE_MOTION:
+                m_vals[m_speed] = speed / 3.6
+                self._send(self.motion_codec, self.motion_codec.encode(m_vals, m_counter))
+                m_counter = (m_counter + 1) % 16
             a_vals[:] = self.motion * np.sin(2 * np.pi * 2.0 * n * period)
             if self.drop != registry.SENSOR_ACCEL:
                 self._send(self.accel, self.accel.encode(a_vals, n % 16))
@@ -76,6 +89,7 @@ class Feeder(threading.Thread):
                     self.commands.append(time.monotonic())
                     self.cmd.decode_into(bytes(msg.data), self._cmd_values)
                     self.steps[:] = [self._cmd_values[i] for i in self._cmd_idx]
+                    self.command_steps.append(self.steps.copy())
             if time.monotonic() - t_next > 0.1:  # far behind (machine busy): do not burst
                 t_next = time.monotonic()
         self.bus.shutdown()
@@ -88,7 +102,8 @@ class Rig:
     """Daemon loop + diagnostic service + feeder on one bus; ``client()`` opens a tester."""
 
     def __init__(self, tmp_path: Path, bus_config: dict[str, Any] | None = None,
-                 diag: dict[str, Any] | None = None, secret: bool = True) -> None:
+                 diag: dict[str, Any] | None = None, secret: bool = True,
+                 controller: dict[str, Any] | None = None) -> None:
         self.bus_config = bus_config or {"interface": "virtual", "channel": f"diag-{uuid.uuid4().hex}"}
         section: dict[str, Any] = {"store": str(tmp_path / "diag.sqlite"), "vin": "WAUZZZ8V0JA000001",
                                    "serial_number": "SN-0042", "security_delay_s": 1.0}
@@ -99,7 +114,8 @@ class Rig:
         # Lenient timeouts: the feeder is a Python thread on a loaded 2-core machine.
         supervision = {"sensor_timeout_periods": 50, "recover_good_samples": 5, "actuator_timeout_s": 0.5}
         self.settings = parse_settings({"bus": bus_section, "diag": section, "realtime": {"gc_freeze": False},
-                                        "supervision": supervision})
+                                        "supervision": supervision,
+                                        **({"controller": controller} if controller else {})})
         self.tmp_path = tmp_path
 
     def __enter__(self) -> Rig:

@@ -94,12 +94,25 @@ def test_si_units_at_the_edge() -> None:
     lsb_mm = registry.message(registry.SENSOR_STROKE).get_signal_by_name("StrokeFL").scale
     assert decoded["StrokeFL"] == pytest.approx(12.3, abs=lsb_mm / 2)  # mm
     assert decoded["StrokeRR"] == pytest.approx(100.0, abs=lsb_mm / 2)
-    truth = CODECS[registry.EMU_TRUTH]
-    speed = truth.index("VehicleSpeed")
-    vals = np.zeros(len(truth.signals))
+    motion = CODECS[registry.VEHICLE_MOTION]
+    speed = motion.index(registry.VEHICLE_SPEED)
+    vals = np.zeros(len(motion.signals))
     vals[speed] = 20 / 3.6  # m/s
-    assert registry.message(registry.EMU_TRUTH).decode(truth.encode(vals, 0))["VehicleSpeed"] == pytest.approx(20.0)
-    assert truth.decode(truth.encode(vals, 0))[0][speed] == pytest.approx(20 / 3.6, abs=0.05 / 3.6 / 2)
+    decoded = registry.message(registry.VEHICLE_MOTION).decode(motion.encode(vals, 0))
+    assert decoded["VehicleSpeed"] == pytest.approx(20.0)  # km/h
+    assert motion.decode(motion.encode(vals, 0))[0][speed] == pytest.approx(20 / 3.6, abs=0.01 / 3.6 / 2)
+
+
+def test_an_old_logs_truth_speed_is_read_only_from_its_old_layout() -> None:
+    # EmuTruth before VehicleMotion: VehicleSpeed 12 bits from bit 48 at 0.05 km/h (20 km/h = raw 400)
+    old = bytearray(8)
+    old[6:8] = (400).to_bytes(2, "little")
+    assert registry.legacy_truth_speed_mps(bytes(old)) == pytest.approx(20 / 3.6)
+    truth = CODECS[registry.EMU_TRUTH]
+    new = truth.encode(truth.max_si, 3)  # every signal of today's layout at its maximum: bytes 6..7 stay 0
+    assert new[6:8] == b"\x00\x00" and registry.legacy_truth_speed_mps(new) is None
+    assert registry.VEHICLE_SPEED not in truth.signals
+    assert registry.signal_owner(registry.VEHICLE_SPEED) == registry.VEHICLE_MOTION  # one owner per signal
 
 
 def test_encode_saturates_instead_of_wrapping() -> None:

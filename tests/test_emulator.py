@@ -47,6 +47,7 @@ ACC = FrameCodec(registry.SENSOR_ACCEL)
 STROKE = FrameCodec(registry.SENSOR_STROKE)
 STATUS = FrameCodec(registry.DAMPER_STATUS)
 TRUTH = FrameCodec(registry.EMU_TRUTH)
+MOTION = FrameCodec(registry.VEHICLE_MOTION)
 CHANNEL_SEQ = iter(range(10_000))
 
 
@@ -126,14 +127,29 @@ def test_frames_of_a_tick_and_their_cycles() -> None:
     core = E.EmulatorCore(_settings())
     ticks = [core.tick(n, []) for n in range(40)]
     ids = [[f.arbitration_id for f in frames] for frames in ticks]
-    assert all(i[:2] == [ACC.frame_id, STROKE.frame_id] for i in ids)
+    # VehicleMotion (20 ms) leads its tick, so that tick's sample set is computed with it; then the set
+    sensors = [i[1:3] if i[0] == MOTION.frame_id else i[:2] for i in ids]
+    assert all(s == [ACC.frame_id, STROKE.frame_id] for s in sensors)
+    assert [n for n, i in enumerate(ids) if i[0] == MOTION.frame_id] == [0, 10, 20, 30]  # 20 ms
     assert [n for n, i in enumerate(ids) if STATUS.frame_id in i] == list(range(0, 40, 5))  # 10 ms
-    assert [n for n, i in enumerate(ids) if TRUTH.frame_id in i] == [0, 10, 20, 30]  # 20 ms
+    assert [n for n, i in enumerate(ids) if TRUTH.frame_id in i] == [0, 20]  # 40 ms
     truth = [TRUTH.decode(f.data) for frames in ticks for f in frames if f.arbitration_id == TRUTH.frame_id]
-    assert [c for _, c, ok in truth] == [0, 1, 2, 3] and all(ok for *_, ok in truth)
-    assert truth[0][0][3] == pytest.approx(20.0 / 3.6, abs=0.05 / 3.6)
+    assert [c for _, c, ok in truth] == [0, 1] and all(ok for *_, ok in truth)
+    motion = [MOTION.decode(f.data) for frames in ticks for f in frames if f.arbitration_id == MOTION.frame_id]
+    assert [c for _, c, ok in motion] == [0, 1, 2, 3] and all(ok for *_, ok in motion)
+    speed, valid = MOTION.index(registry.VEHICLE_SPEED), MOTION.index(registry.VEHICLE_SPEED_VALID)
+    assert all(v[speed] == pytest.approx(20.0 / 3.6, abs=0.01 / 3.6) and v[valid] == 1.0 for v, _, _ in motion)
     quiet = E.EmulatorCore(_settings(truth=False))
-    assert all(f.arbitration_id != TRUTH.frame_id for n in range(20) for f in quiet.tick(n, []))
+    sent = [f.arbitration_id for n in range(20) for f in quiet.tick(n, [])]
+    assert TRUTH.frame_id not in sent and MOTION.frame_id in sent  # the car's speed is not the bench's truth
+
+
+def test_the_pre_roll_sends_standstill() -> None:
+    core = E.EmulatorCore(_settings())
+    frames = [f for k in range(20) for f in core.idle_frames(k)]
+    motion = [MOTION.decode(f.data)[0] for f in frames if f.arbitration_id == MOTION.frame_id]
+    assert len(motion) == 2 and all(v[MOTION.index(registry.VEHICLE_SPEED)] == 0.0 for v in motion)
+    assert all(f.arbitration_id != TRUTH.frame_id for f in frames)
 
 
 def test_valid_commands_move_the_actuators_one_step_per_7_5_ms() -> None:

@@ -10,7 +10,7 @@ from affosmc.daemon.supervision import SupervisionConfig
 from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
 from affosmc.dbc.e2e import CounterChecker, E2EStatus, profile2_ok
-from affosmc.emulator.faults import GARBAGE_KINDS, Fault, FaultInjector, fault_from_mapping, frame
+from affosmc.emulator.faults import EMULATOR_MESSAGES, GARBAGE_KINDS, Fault, FaultInjector, fault_from_mapping, frame
 
 ACC = FrameCodec(registry.SENSOR_ACCEL)
 STROKE = FrameCodec(registry.SENSOR_STROKE)
@@ -144,7 +144,7 @@ def test_each_garbage_kind_alone(kind: str) -> None:
               "remote": lambda f: f.is_remote_frame and f.dlc > 0 and not f.data,
               "extended": lambda f: f.is_extended_id,
               "random_id": lambda f: not f.is_extended_id and not f.is_remote_frame,
-              "own_id": lambda f: f.arbitration_id in (ACC.frame_id, STROKE.frame_id, 0x120, 0x300)}
+              "own_id": lambda f: f.arbitration_id in {registry.spec(n).frame_id for n in EMULATOR_MESSAGES}}
     assert all(checks[kind](f) for f in extra)
 
 

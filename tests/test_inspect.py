@@ -28,12 +28,15 @@ def analysis() -> report.LogAnalysis:
 def test_committed_log_counts_and_rates(analysis: report.LogAnalysis) -> None:
     assert analysis.bad_lines == []
     assert analysis.unknown_ids == {}
+    # recorded before VehicleMotion existed (the speed in EmuTruth, then every 20 ms)
+    assert analysis.stats[registry.VEHICLE_MOTION].count == 0
     for name, st in analysis.stats.items():
-        assert st.count > 0, name
+        assert st.count > 0 or name == registry.VEHICLE_MOTION, name
         assert st.crc_errors == 0 and st.dlc_errors == 0, name
     for name in (*SENSORS, registry.DAMPER_STATUS, registry.EMU_TRUTH):
         st = analysis.stats[name]
-        assert st.rate_hz == pytest.approx(st.dbc_rate_hz, rel=0.03), name  # emulator-paced
+        rate = 2 * st.dbc_rate_hz if name == registry.EMU_TRUTH else st.dbc_rate_hz  # 50 Hz then, 25 Hz now
+        assert st.rate_hz == pytest.approx(rate, rel=0.03), name  # emulator-paced
         assert st.frames_lost == 0, name
     # a sample set is SensorAccel + SensorStroke: one of each
     assert analysis.stats[registry.SENSOR_ACCEL].count == analysis.stats[registry.SENSOR_STROKE].count
@@ -47,7 +50,8 @@ def test_committed_log_metrics(analysis: report.LogAnalysis) -> None:
     trace, sources = report.log_trace(analysis)
     assert trace.controller == "affosmc"
     assert sources["body"].startswith("EmuTruth")
-    assert trace.speed_kmh == pytest.approx(20.0, abs=0.1)
+    assert trace.speed_kmh == pytest.approx(20.0, abs=0.1)  # from EmuTruth's old layout: no VehicleMotion
+    assert sources["speed"] == "EmuTruth (log recorded before VehicleMotion)"
     row = report.log_metrics(trace, sources, settle_s=0.5)
     assert 0.05 < row["heave_rms_mps2"] < 3.0
     assert row["steps_per_s"] > 1.0  # affosmc moves the dampers

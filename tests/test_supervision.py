@@ -346,7 +346,8 @@ def test_actuator_status_and_timeout() -> None:
 
 
 def test_frame_ids_for_filters() -> None:
-    assert set(make().frame_ids) == {ACC.frame_id, STR.frame_id, STAT.frame_id}
+    assert set(make().frame_ids) == {ACC.frame_id, STR.frame_id, STAT.frame_id,
+                                     registry.spec(registry.VEHICLE_MOTION).frame_id}
 
 
 def test_after_a_timeout_a_set_with_the_last_counter_pairs_again() -> None:

@@ -25,7 +25,7 @@ import shutil
 import subprocess
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -36,6 +36,7 @@ import yaml
 from affosmc.base import realtime
 from affosmc.base.config import ConfigError
 from affosmc.base.exits import EX_CONFIG, EX_FAIL, EX_OK, EX_UNAVAILABLE, EX_USAGE
+from affosmc.base.gains import load_gains_file
 from affosmc.base.laws import BOUNDS, CONTROLLERS, HAS_REFERENCE, ONLINE, PASSIVE, REFERENCE
 from affosmc.daemon.supervision import SupervisionConfig
 from affosmc.dbc import registry
@@ -124,9 +125,11 @@ DAEMON_FIFO_PRIORITY = 8
 
 
 def daemon_config(bus: dict[str, Any], controller: str, stats_file: Path, time_scale: float = 1.0,
-                  sensor_timeout_periods: int | None = None) -> dict[str, Any]:
-    """The daemon's configuration for one run."""
-    cfg: dict[str, Any] = {"bus": dict(bus), "controller": {"law": controller},
+                  sensor_timeout_periods: int | None = None, gains: Mapping[str, float] | None = None
+                  ) -> dict[str, Any]:
+    """The daemon's configuration for one run (``gains``: over the law's own, as ``controller.gains``)."""
+    law: dict[str, Any] = {"law": controller, **({"gains": dict(gains)} if gains else {})}
+    cfg: dict[str, Any] = {"bus": dict(bus), "controller": law,
                            "realtime": {"sched_fifo_priority": DAEMON_FIFO_PRIORITY},
                            "logging": {"level": "info", "stats_interval_s": 5.0},
                            "run": {"stats_file": str(stats_file), "time_scale": time_scale}}
@@ -247,7 +250,8 @@ def bench_run(transport: Transport, controller: str, speed_kmh: float, scenario:
         stale.unlink(missing_ok=True)
     timeout_periods = REMOTE_SENSOR_TIMEOUT_PERIODS if transport.kind == REMOTE else None
     d_cfg = _write_yaml(directory / "daemon.yaml",
-                        daemon_config(transport.bus_config, controller, stats_file, time_scale, timeout_periods))
+                        daemon_config(transport.bus_config, controller, stats_file, time_scale, timeout_periods,
+                                      scenario.gains))
     e_cfg = _write_yaml(directory / "emulator.yaml",
                         emulator_config(transport.bus_config, scenario, speed_kmh, trace_file, faults, time_scale))
     label = "remote0" if transport.kind == REMOTE else str(transport.bus_config["channel"])
@@ -540,6 +544,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="directory for configs, logs, traces and stats (default: bench-runs)")
     parser.add_argument("--transport", choices=(SOCKETCAN, REMOTE), default=None,
                         help="force a transport (default: socketcan on vcan0 when present, else remote)")
+    parser.add_argument("--gains", metavar="FILE",
+                        help="gains file (as affosmc tune writes it) for the asked-for controllers, in the daemon "
+                             "and in the simulator it is compared with (e.g. bus_speed: 1, the guard on the "
+                             "vehicle speed from the bus)")
     parser.add_argument("--fault", action="append", default=[], metavar="KIND[:key=value,...]",
                         help="inject a fault in every run's emulator, as affosmc emulator --fault "
                              "(repeatable; e.g. garbage:rate_hz=200,kinds=random_id+own_id)")
@@ -608,6 +616,8 @@ def _plan(args: argparse.Namespace) -> _Plan:
               "latency and steps/s below are in wall time, not real-time figures", file=sys.stderr)
     try:
         faults = faults_from_args(args.fault)
+        if getattr(args, "gains", None):
+            scenario.gains = load_gains_file(args.gains, "--gains")
     except ConfigError as exc:
         raise _RefusedError(EX_CONFIG, f"config error: {exc.path}: {exc.problem}") from exc
     wanted = list(args.controller)

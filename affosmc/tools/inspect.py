@@ -7,9 +7,14 @@ and unreadable lines are counted. From the decoded signals it rebuilds a
 computes the comfort metrics of ``affosmc sim``:
 
 - heave/roll/pitch: the emulator's truth trace (``--truth``) when given, else EmuTruth frames
-  (50 Hz, held), else a least-squares fit of the four G-sensors to the body geometry;
+  (25 Hz, held; 50 Hz in logs recorded before VehicleMotion), else a least-squares fit of the
+  four G-sensors to the body geometry;
 - travel from SensorStroke (mean removed), steps from DamperStatus, tracking from
-  ControllerDiagErr, tyre load only from ``--truth``.
+  ControllerDiagErr, tyre load only from ``--truth``;
+- the vehicle speed from VehicleMotion (median of its valid frames in the scenario); a log
+  recorded before VehicleMotion existed has it in EmuTruth's bytes 6..7 (read from there only
+  when the log has no VehicleMotion frame: ``registry.legacy_truth_speed_mps``); else it is
+  unknown (None in the metrics; ``--speed`` gives it).
 """
 
 from __future__ import annotations
@@ -91,6 +96,9 @@ class LogAnalysis:
     series: dict[str, Series] = field(repr=False)
     bits_on_wire: int = 0  # worst-case stuffed bits of the frames inside the measured span
     bitrate_bps: int = registry.BITRATE_BPS
+    # (time, m/s) of the EmuTruth frames that carry a speed in the layout before VehicleMotion (old logs)
+    legacy_speed: tuple[np.ndarray, np.ndarray] = field(default_factory=lambda: (np.zeros(0), np.zeros(0)),
+                                                         repr=False)
 
     @property
     def busload_percent(self) -> float | None:
@@ -124,6 +132,7 @@ class _Tally:
     unknown: Counter[int] = field(default_factory=Counter)  # frames of IDs the DBC does not have
     t_all: list[float] = field(default_factory=list)
     bits_each: list[int] = field(default_factory=list)  # worst-case stuffed bits
+    legacy_speed: list[tuple[float, float]] = field(default_factory=list)  # EmuTruth of old logs: time, m/s
 
     def add(self, msg: Any, codec: FrameCodec | None) -> None:
         """One data frame; ``codec`` of its message, None for an ID the DBC does not have."""
@@ -143,6 +152,10 @@ class _Tally:
         if not crc_ok:
             st.crc_errors += 1
             return
+        if codec.name == registry.EMU_TRUTH:
+            legacy = registry.legacy_truth_speed_mps(bytes(msg.data))
+            if legacy is not None:
+                self.legacy_speed.append((t, legacy))
         ts, cs, vs = self.rows[codec.name]
         ts.append(t)
         cs.append(counter)
@@ -155,10 +168,11 @@ def analyse(contents: LogContents, path: str = "") -> LogAnalysis:
     tally = _tally(contents.frames, all_codecs)
     series = {name: _series(tally, name, len(all_codecs[name].signals)) for name in tally.stats}
     bits, duration = _measured_span(tally, series)
+    legacy = np.asarray(tally.legacy_speed, dtype=np.float64).reshape(-1, 2)
     return LogAnalysis(path=path, lines=contents.lines, frames=len(contents.frames), duration_s=duration,
                        stats=tally.stats, unknown_ids=dict(sorted(tally.unknown.items())),
                        bad_lines=contents.bad_lines, series=series, bits_on_wire=bits,
-                       bitrate_bps=registry.bitrate_bps())
+                       bitrate_bps=registry.bitrate_bps(), legacy_speed=(legacy[:, 0], legacy[:, 1]))
 
 
 def _tally(frames: Sequence[Any], all_codecs: Mapping[str, FrameCodec]) -> _Tally:
@@ -364,7 +378,9 @@ def log_trace(analysis: LogAnalysis, truth: Truth | None = None, controller: str
     steps, error, ref_accel = _actuation(analysis, grid, controller, sources)
     body, tyre, static = _body_and_tyres(analysis, grid, truth, sources)
     if speed_kmh is None:
-        speed_kmh = _logged_speed_kmh(analysis)
+        speed_kmh, sources["speed"] = logged_speed_kmh(analysis, float(grid.t_log[0]))
+    else:
+        sources["speed"] = "given"
     run = RunTrace(
         t_s=np.arange(grid.n) * grid.period_s, heave_mps2=body[:, 0], roll_radps2=body[:, 1],
         pitch_radps2=body[:, 2], corner_accel_mps2=grid.corner_accel, ref_accel_mps2=ref_accel,
@@ -432,7 +448,8 @@ def _body_and_tyres(analysis: LogAnalysis, grid: _SensorGrid, truth: Truth | Non
         sources["body"] = sources["tyre"] = "truth trace"
     elif truth_s.t_s.size:
         body = _held(grid.t_log, truth_s, _columns(registry.EMU_TRUTH, BODY_SIGNALS))
-        sources["body"] = "EmuTruth (50 Hz, held)"
+        rate = analysis.stats[registry.EMU_TRUTH].rate_hz
+        sources["body"] = f"EmuTruth ({rate:.0f} Hz, held)" if rate else "EmuTruth (held)"
     else:
         x, y = _corner_geometry()
         body = body_from_corners(grid.corner_accel, x, y)
@@ -440,11 +457,27 @@ def _body_and_tyres(analysis: LogAnalysis, grid: _SensorGrid, truth: Truth | Non
     return body, tyre, static
 
 
-def _logged_speed_kmh(analysis: LogAnalysis) -> float:
-    """Median EmuTruth vehicle speed (km/h); 0 without EmuTruth."""
-    truth_s = analysis.series[registry.EMU_TRUTH]
-    speed = truth_s.values[:, FrameCodec(registry.EMU_TRUTH).index(registry.VEHICLE_SPEED)]  # m/s
-    return float(np.median(speed) * 3.6) if truth_s.t_s.size else 0.0
+def logged_speed_kmh(analysis: LogAnalysis, t0_s: float = -math.inf) -> tuple[float, str]:
+    """The vehicle speed of the log from ``t0_s`` (the scenario's start) on, km/h, and where it came from.
+
+    The median of the VehicleMotion frames with VehicleSpeedValid 1 and the speed in its DBC range; a
+    log without any VehicleMotion frame (recorded before it existed): the median of EmuTruth's old
+    speed field; else NaN (unknown), never a number the log does not hold.
+    """
+    motion = analysis.series[registry.VEHICLE_MOTION]
+    if motion.t_s.size:
+        codec = FrameCodec(registry.VEHICLE_MOTION)
+        v = motion.values[:, codec.index(registry.VEHICLE_SPEED)]
+        ok = ((motion.t_s >= t0_s - 1e-4) & (motion.values[:, codec.index(registry.VEHICLE_SPEED_VALID)] == 1.0)
+              & (v >= 0.0) & (v <= codec.max_si[codec.index(registry.VEHICLE_SPEED)]))
+        if ok.any():
+            return float(np.median(v[ok]) * 3.6), registry.VEHICLE_MOTION
+        return math.nan, f"unknown ({registry.VEHICLE_MOTION} not valid in the scenario)"
+    t_old, v_old = analysis.legacy_speed
+    if v_old.size and (t_old >= t0_s - 1e-4).any():
+        old = f"{registry.EMU_TRUTH} (log recorded before {registry.VEHICLE_MOTION})"
+        return float(np.median(v_old[t_old >= t0_s - 1e-4]) * 3.6), old
+    return math.nan, f"unknown (no {registry.VEHICLE_MOTION} in the log)"
 
 
 def failsafe_spans(analysis: LogAnalysis, time_scale: float = 1.0) -> list[tuple[float, float]]:
@@ -482,6 +515,8 @@ def log_metrics(run: RunTrace, sources: Mapping[str, str], settle_s: float = SET
     row = trace_metrics(run, settle_s=settle)
     if "tyre" not in sources:
         row["tyre_load_rms_ratio"] = None
+    if not math.isfinite(row["speed_kmh"]):
+        row["speed_kmh"] = None  # not in the log
     return row
 
 
@@ -537,6 +572,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plot-format", choices=FORMATS, default="png", help="figure file format (default: png)")
     parser.add_argument("--road", default=None, help="the road, for the figures' titles (default: from the "
                         "emulator.yaml beside the log, as bench writes it)")
+    parser.add_argument("--speed", type=float, default=None, metavar="KMH",
+                        help="the vehicle speed (km/h) when the log has none (default: from VehicleMotion)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the tables")
     parser.add_argument("--wide", action="store_true", help="every metrics column (default: fits 100 columns)")
 
@@ -561,7 +598,7 @@ def run(args: argparse.Namespace) -> int:
     sources: dict[str, str] = {}
     problem = ""
     try:
-        trace, sources = log_trace(analysis, truth)
+        trace, sources = log_trace(analysis, truth, speed_kmh=args.speed)
         row = log_metrics(trace, sources)
     except ValueError as exc:
         problem = str(exc)
@@ -579,6 +616,10 @@ def run(args: argparse.Namespace) -> int:
             print(format_table([row], wide=args.wide))
         else:
             print(f"no comfort metrics: {problem}")
+    if args.plot and trace is not None and not math.isfinite(trace.speed_kmh):
+        print(f"affosmc inspect: no figures: the vehicle speed is {sources.get('speed', 'unknown')}; "
+              "--speed KMH gives it", file=sys.stderr)
+        return 1
     if args.plot and trace is not None:
         trace.road = args.road or road_beside(args.log)
         end_s = float(trace.t_s[-1])

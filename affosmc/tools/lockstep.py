@@ -128,9 +128,12 @@ def _stamp(frames: list[can.Message], now_s: float, record: list[can.Message] | 
 
 
 def daemon_settings(law: str = "affosmc", supervision: Mapping[str, Any] | None = None,
-                    timeout_periods: int | None = bench.REMOTE_SENSOR_TIMEOUT_PERIODS) -> dict[str, Any]:
-    """The bench's daemon settings (sensor timeout of the hub transport by default) plus ``supervision``."""
-    cfg = bench.daemon_config(BUS, law, stats_file=None, sensor_timeout_periods=timeout_periods)  # type: ignore[arg-type]
+                    timeout_periods: int | None = bench.REMOTE_SENSOR_TIMEOUT_PERIODS,
+                    gains: Mapping[str, float] | None = None) -> dict[str, Any]:
+    """The bench's daemon settings (sensor timeout of the hub transport by default) plus ``supervision``
+    and ``gains`` (over the law's own)."""
+    cfg = bench.daemon_config(BUS, law, stats_file=None, sensor_timeout_periods=timeout_periods,  # type: ignore[arg-type]
+                              gains=gains)
     cfg["run"]["stats_file"] = None
     cfg["supervision"] = {**cfg.get("supervision", {}), **dict(supervision or {})}
     return parse_daemon_settings(cfg)
@@ -168,16 +171,16 @@ class _CommandTally:
 def run_lockstep(faults: Sequence[Mapping[str, Any]] = (), supervision: Mapping[str, Any] | None = None,
                  speed_kmh: float = 20.0, duration_s: float = 20.0, seed: int = 1, law: str = "affosmc",
                  order_seed: int = 0, count_from_s: float = 0.5,
-                 record: list[can.Message] | None = None) -> LockstepResult:
+                 record: list[can.Message] | None = None, gains: Mapping[str, float] | None = None) -> LockstepResult:
     """One scenario with ``faults`` (emulator fault entries) through both cores; see the module doc.
 
     Commands are counted from ``count_from_s`` on (the first 50 ms are INIT by design).
     ``record``: every frame the daemon received and sent is appended, stamped with the time the
-    daemon processed or sent it (a log that ``affosmc replay`` reads).
+    daemon processed or sent it (a log that ``affosmc replay`` reads). ``gains``: over the law's own.
     """
     scenario = Scenario(duration_s=duration_s, speeds_kmh=(speed_kmh,), seed=seed)
     core = _emulator_core(scenario, speed_kmh, faults)
-    ctl = core_from_settings(daemon_settings(law, supervision))
+    ctl = core_from_settings(daemon_settings(law, supervision, gains=gains))
     ctl.warm_up()
     watch = _Watch(ctl)
     commands = _CommandTally(ctl, count_from_s)

@@ -51,7 +51,6 @@ from affosmc.daemon.diag.transport import IsoTpPort
 from affosmc.daemon.loop import DaemonCore, Stats
 from affosmc.daemon.settings import GAINS, controller_nominal, load_settings
 from affosmc.dbc import registry
-from affosmc.dbc.codec import FrameCodec
 from affosmc.firmware_model.layout import OUT_SDOT_MPS
 from affosmc.firmware_model.params import GAIN_COLUMNS
 
@@ -59,8 +58,7 @@ LOG = logging.getLogger(__name__)
 
 MONITOR_PERIOD_S = 0.02  # s, DTC monitors (the ControllerStatus period)
 MAX_REQUESTS_PER_POLL = 4
-SPEED_FRESH_S = 0.5  # s, a speed frame older than this is not used
-STANDSTILL_KMH = 0.5  # km/h
+STANDSTILL_KMH = 0.5  # km/h, below this the vehicle speed (the controller's, DaemonCore.sup.speed_mps) is standstill
 STILL_ACCEL_MPS2 = 0.3  # m/s^2, |body acceleration| below this on every corner ...
 STILL_SDOT_MPS = 0.01  # m/s, ... and |stroke speed| below this ...
 STILL_FOR_S = 1.0  # s, ... for this long: standstill when the bus has no speed
@@ -136,13 +134,6 @@ class DiagService:
         self.stats = stats
         self.clock = clock  # wall clock (snapshot times, calibration history)
         self.port = IsoTpPort(registry.diag_ids(db))
-        speed_msg = registry.signal_owner(registry.VEHICLE_SPEED, db)
-        self.speed_codec = FrameCodec(speed_msg, db) if speed_msg else None
-        self._speed_idx = self.speed_codec.index(registry.VEHICLE_SPEED) if self.speed_codec else -1
-        self._speed_values = np.zeros(len(self.speed_codec.signals)) if self.speed_codec else np.zeros(0)
-        self._speed_checker = self.speed_codec.checker(2) if self.speed_codec else None
-        self.speed_kmh: float | None = None
-        self._speed_s = -1e9
         self._moving_s = now_s  # last time a corner moved (or sensors were invalid)
         self._now_s = now_s  # time of the latest poll
         self.store = S.Store(config.store) if config.store != ":memory:" else None
@@ -178,8 +169,7 @@ class DiagService:
 
     @property
     def frame_ids(self) -> tuple[int, ...]:
-        ids = self.port.frame_ids
-        return ids + ((self.speed_codec.frame_id,) if self.speed_codec else ())
+        return self.port.frame_ids  # the vehicle speed is the controller's (supervision), not read here
 
     def wants(self, msg: Any) -> bool:
         return (getattr(msg, "arbitration_id", None) in self.frame_ids
@@ -189,12 +179,6 @@ class DiagService:
     def on_frame(self, now_s: float, msg: can.Message) -> None:
         """A received frame that :meth:`wants` said is ours. Never raises."""
         try:
-            if self.speed_codec is not None and msg.arbitration_id == self.speed_codec.frame_id:
-                status = self.speed_codec.decode_checked(bytes(msg.data), self._speed_checker, self._speed_values)
-                if status.accepted:
-                    self.speed_kmh = float(self._speed_values[self._speed_idx]) * 3.6  # codec gives m/s
-                    self._speed_s = now_s
-                return
             self.port.put(msg)
         except Exception:  # a frame must never stop the daemon
             LOG.debug("diagnostic frame ignored", exc_info=True)
@@ -296,9 +280,16 @@ class DiagService:
                 "target_step": ctl.steps[k], "actual_step": actual if actual >= 0 else 255,
                 "fail_safe": 0 if sup.valid[k] else 1}
 
+    @property
+    def speed_kmh(self) -> float | None:
+        """The controller's vehicle speed (VehicleMotion, supervised by the core) in km/h; None when unknown
+        (not on the bus, timed out, not valid)."""
+        speed_mps = self.ctl.sup.speed_mps
+        return speed_mps * 3.6 if speed_mps >= 0.0 else None
+
     def _speed_field(self) -> float:
-        fresh = self.speed_kmh is not None and self._now_s - self._speed_s <= SPEED_FRESH_S
-        return float(self.speed_kmh) if fresh and self.speed_kmh is not None else NO_SPEED * 0.01
+        speed = self.speed_kmh
+        return speed if speed is not None else NO_SPEED * 0.01
 
     def _track_motion(self, now_s: float) -> None:
         sup, ctl = self.ctl.sup, self.ctl
@@ -310,9 +301,10 @@ class DiagService:
             self._moving_s = now_s
 
     def standstill(self, now_s: float) -> bool:
-        """Speed from the bus when it is there, else no sensor motion for STILL_FOR_S."""
-        if self.speed_kmh is not None and now_s - self._speed_s <= SPEED_FRESH_S:
-            return self.speed_kmh < STANDSTILL_KMH
+        """The controller's vehicle speed when it is known, else no sensor motion for STILL_FOR_S."""
+        speed = self.speed_kmh
+        if speed is not None:
+            return speed < STANDSTILL_KMH
         return now_s - self._moving_s >= STILL_FOR_S
 
     def current_gains(self) -> dict[str, float]:

@@ -69,7 +69,7 @@ dids:
       - {name: diag_frames_dropped, type: u32}
   - id: 0x0120
     name: vehicle_motion
-    text: Vehicle speed from the bus (65535 = no speed on the bus) and standstill as the actuator test judges it
+    text: The controller's vehicle speed (VehicleMotion; 65535 = unknown - not on the bus, timed out or not valid) and standstill as the actuator test judges it
     fields:
       - {name: speed_kmh, type: u16, scale: 0.01, unit: km/h}
       - {name: standstill, type: u8}
@@ -98,7 +98,7 @@ snapshot:
       fields: [{name: law, type: u8}, {name: mode, type: u8}]
     - id: 0xDD02
       name: snapshot_speed
-      text: Vehicle speed at the first failure (65535 = not on the bus)
+      text: The controller's vehicle speed at the first failure (65535 = unknown)
       fields: [{name: speed_kmh, type: u16, scale: 0.01, unit: km/h}]
     - id: 0xDD10
       name: snapshot_corner

@@ -1,0 +1,317 @@
+"""The vehicle speed on the bus (VehicleMotion): the daemon core's supervision owns it and feeds the
+firmware step's IN_SPEED_MPS; stale, not valid, out of range or persistently corrupted -> -1 (unknown),
+never a corner fault; the diagnostics read the core's speed; the emulator sends it, its faults alter it."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import can
+import numpy as np
+import pytest
+from diag_rig import SECRET, Rig, write_secret
+
+from affosmc.daemon.diag import service
+from affosmc.daemon.diag.description import load
+from affosmc.daemon.loop import DaemonCore, core_from_settings
+from affosmc.daemon.settings import parse_settings
+from affosmc.dbc import e2e, registry
+from affosmc.dbc.codec import FrameCodec
+from affosmc.dbc.registry import COUNTER_MODULO
+from affosmc.firmware_model import layout as L
+from affosmc.tools.diag import tester
+
+PERIOD_S = 0.002
+ACC = FrameCodec(registry.SENSOR_ACCEL)
+STR = FrameCodec(registry.SENSOR_STROKE)
+MOTION = FrameCodec(registry.VEHICLE_MOTION)
+SPEED = MOTION.index(registry.VEHICLE_SPEED)
+VALID = MOTION.index(registry.VEHICLE_SPEED_VALID)
+LSB_MPS = 0.01 / 3.6  # VehicleSpeed's LSB (0.01 km/h) in m/s
+DESC = load()
+# A law scheduled on the bus speed: the guard's floor is 6 steps whenever a speed above 0 is known,
+# 0 while it is unknown (the road class e^2 / v is above 1e-6 m/s^3 on any moving road; the speed
+# ramp from 0 m/s takes over when the body is still).
+GUARD_LAW: dict[str, Any] = {"law": "skyhook", "gains": {"bus_speed": 1.0, "hold_n": 0.0, "guard_step": 6.0,
+                                                         "guard_class": 1e-6, "guard_class_span": 0.0}}
+
+
+def _frame(codec: FrameCodec, data: bytes) -> can.Message:
+    return can.Message(arbitration_id=codec.frame_id, data=data, is_extended_id=False)
+
+
+def motion_frame(speed_kmh: float, counter: int, valid: bool = True) -> can.Message:
+    values = np.zeros(len(MOTION.signals))
+    values[SPEED] = speed_kmh / 3.6
+    values[VALID] = 1.0 if valid else 0.0
+    return _frame(MOTION, MOTION.encode(values, counter))
+
+
+def core(controller: dict[str, Any] | None = None, **supervision: Any) -> DaemonCore:
+    cfg: dict[str, Any] = {"bus": {"interface": "virtual", "channel": "unused"},
+                           "supervision": {"recover_good_samples": 5, **supervision}}
+    if controller is not None:
+        cfg["controller"] = controller
+    ctl = core_from_settings(parse_settings(cfg))
+    ctl.warm_up()
+    return ctl
+
+
+class Drive:
+    """Sample sets every 2 ms through a core; VehicleMotion every 10th set (20 ms) before its set, as the
+    emulator sends it, while ``speed_kmh`` is not None; ``motion`` overrides the frame sent."""
+
+    def __init__(self, ctl: DaemonCore) -> None:
+        self.ctl = ctl
+        self.n = 0
+        self.motion_counter = 0
+        self.speed_kmh: float | None = 20.0
+        self.valid = True
+        self.sent: list[can.Message] = []
+
+    def run(self, sets: int, motion: can.Message | None = None) -> list[float]:
+        """``sets`` sample sets; the step's IN_SPEED_MPS after each."""
+        seen = []
+        for _ in range(sets):
+            t = self.n * PERIOD_S
+            if self.n % 10 == 0 and (self.speed_kmh is not None or motion is not None):
+                msg = motion if motion is not None else motion_frame(self.speed_kmh or 0.0, self.motion_counter,
+                                                                     self.valid)
+                self.sent += self.ctl.process(t, msg)
+                self.motion_counter = (self.motion_counter + 1) % COUNTER_MODULO
+                motion = None
+            c = self.n % COUNTER_MODULO
+            self.sent += self.ctl.process(t, _frame(ACC, ACC.encode([0.5 * np.sin(self.n / 40)] * 4, c)))
+            self.sent += self.ctl.process(t, _frame(STR, STR.encode([0.01 * np.sin(self.n / 7)] * 4, c)))
+            self.sent += self.ctl.tick(t + 0.0005)
+            seen.append(float(self.ctl.inputs[0, L.IN_SPEED_MPS]))
+            self.n += 1
+        return seen
+
+
+def test_the_core_feeds_the_bus_speed_to_every_row_of_the_step() -> None:
+    ctl = core()
+    assert np.all(ctl.inputs[:, L.IN_SPEED_MPS] == -1.0)  # nothing on the bus yet
+    drive = Drive(ctl)
+    seen = drive.run(30)
+    assert seen[0] == pytest.approx(20 / 3.6, abs=LSB_MPS)  # the frame before the first set: known at once
+    np.testing.assert_allclose(ctl.inputs[:, L.IN_SPEED_MPS], 20 / 3.6, atol=LSB_MPS)
+    drive.speed_kmh = 87.65
+    seen = drive.run(20)
+    assert seen[-1] == pytest.approx(87.65 / 3.6, abs=LSB_MPS) and ctl.sup.speed_mps == seen[-1]
+    assert ctl.sup.rejected_total == 0 and ctl.sup.valid.all()
+    assert registry.spec(registry.VEHICLE_MOTION).frame_id in ctl.sup.frame_ids  # the bus's receive filter
+
+
+def test_a_stale_speed_is_unknown_after_the_timeout_from_the_dbc_cycle() -> None:
+    ctl = core(sensor_timeout_periods=3)
+    timeout_s = ctl.sup.speed.timeout_s  # type: ignore[union-attr]
+    assert timeout_s == pytest.approx(3.5 * registry.spec(registry.VEHICLE_MOTION).cycle_time_s)  # 70 ms
+    drive = Drive(ctl)
+    drive.run(20)
+    drive.speed_kmh = None  # the brake controller falls silent after its frame at set 10
+    seen = drive.run(40)
+    last_frame_s = 10 * PERIOD_S
+    for i, v in enumerate(seen):
+        t = (20 + i) * PERIOD_S
+        assert v == (-1.0 if t - last_frame_s > timeout_s else pytest.approx(20 / 3.6, abs=LSB_MPS)), t
+    assert ctl.sup.speed_timeouts == 1
+    assert ctl.sup.valid.all() and ctl.current_mode() == ctl.mode  # a missing speed faults no corner
+    drive.speed_kmh = 30.0  # back: known again from its first frame
+    assert drive.run(10)[-1] == pytest.approx(30 / 3.6, abs=LSB_MPS)
+
+
+def test_bad_crc_and_counter_frames_are_counted_and_ignored() -> None:
+    ctl = core()
+    drive = Drive(ctl)
+    drive.run(10)
+    forged = bytearray(motion_frame(120.0, drive.motion_counter).data)
+    forged[0] ^= 0xFF  # a corrupted frame carrying another speed
+    drive.run(10, motion=_frame(MOTION, bytes(forged)))
+    assert ctl.sup.rejected[e2e.BAD_CRC] == 1
+    repeated = motion_frame(120.0, ctl.sup.speed.counter)  # type: ignore[union-attr]  # good CRC, counter repeated
+    seen = drive.run(10, motion=repeated)
+    assert ctl.sup.rejected[e2e.REPEATED] == 1
+    assert seen[-1] == pytest.approx(20 / 3.6, abs=LSB_MPS)  # neither was used: the last good speed holds
+    dlc = _frame(MOTION, motion_frame(120.0, drive.motion_counter).data[:3])
+    drive.run(10, motion=dlc)
+    assert ctl.sup.rejected[e2e.BAD_DLC] == 1 and ctl.sup.rejected_total == 3  # in FrameRejectCount
+    assert ctl.sup.valid.all()
+
+
+def test_persistent_corruption_makes_the_speed_unknown_until_it_recovers() -> None:
+    ctl = core(sensor_timeout_periods=50)  # a timeout longer than the errors take
+    drive = Drive(ctl)
+    drive.run(20)
+    for _ in range(20):  # every frame repeats its counter: rejected, never used
+        seen = drive.run(10, motion=motion_frame(20.0, 0))
+    assert ctl.sup.states()[registry.VEHICLE_MOTION] == "INVALID"
+    assert seen[-1] == -1.0 and ctl.sup.valid.all()
+    drive.motion_counter = 1
+    seen = drive.run(200)  # 20 good frames: VALID again
+    assert ctl.sup.states()[registry.VEHICLE_MOTION] == "VALID" and seen[-1] == pytest.approx(20 / 3.6, abs=LSB_MPS)
+    assert seen[0] == -1.0  # an INVALID stream's speed counts only once it is VALID again
+
+
+@pytest.mark.parametrize("how", ["not valid", "not available"])
+def test_a_speed_the_sender_does_not_vouch_for_is_unknown(how: str) -> None:
+    ctl = core()
+    drive = Drive(ctl)
+    drive.run(20)
+    if how == "not valid":
+        drive.valid = False
+        seen = drive.run(10)
+    else:  # 0xFFFF: outside the DBC range 0..655.34 km/h
+        data = bytearray(motion_frame(0.0, drive.motion_counter).data)
+        data[2:4] = b"\xff\xff"
+        data[0] = e2e.profile2_crc(data, MOTION.data_id)
+        seen = drive.run(10, motion=_frame(MOTION, bytes(data)))
+    assert seen[-1] == -1.0 and ctl.sup.speed_not_valid == 1
+    assert ctl.sup.rejected_total == 0  # a good frame saying "unknown" is no reject
+    drive.valid = True
+    assert drive.run(10)[-1] == pytest.approx(20 / 3.6, abs=LSB_MPS)
+
+
+def test_a_dbc_without_vehicle_motion_runs_without_a_speed(tmp_path: Path) -> None:
+    text = registry.database().as_dbc_string()
+    db_file = tmp_path / "nospeed.dbc"
+    lines = [ln for ln in text.splitlines() if "VehicleMotion" not in ln and " 304 " not in ln
+             and "VehicleSpeed" not in ln]
+    db_file.write_text("\n".join(lines) + "\n")
+    settings = parse_settings({"bus": {"interface": "virtual", "channel": "unused"}, "dbc": str(db_file),
+                               "supervision": {"recover_good_samples": 5}, "controller": GUARD_LAW})
+    ctl = core_from_settings(settings)
+    assert ctl.sup.speed is None
+    drive = Drive(ctl)
+    seen = drive.run(30)  # the VehicleMotion frames are foreign to it
+    assert set(seen) == {-1.0} and ctl.sup.valid.all() and ctl.sup.rejected["foreign"] == 3
+
+
+def test_the_guard_gets_its_floor_from_the_bus_speed() -> None:
+    ctl = core(GUARD_LAW, sensor_timeout_periods=3)
+    drive = Drive(ctl)
+    cmd_steps = [ctl.cmd.index(s) for s in registry.corner_signals(registry.TARGET_STEP)]
+
+    def steps(frames: list[can.Message]) -> np.ndarray:
+        rows = [ctl.cmd.decode(bytes(f.data))[0][cmd_steps] for f in frames if f.arbitration_id == ctl.cmd.frame_id]
+        return np.array(rows)
+
+    drive.run(100)
+    drive.sent.clear()
+    drive.run(200)
+    assert steps(drive.sent).min() == 6  # speed known: the floor holds every command
+    drive.speed_kmh = None
+    drive.run(50)  # stale after 70 ms
+    drive.sent.clear()
+    drive.run(200)
+    low = steps(drive.sent)
+    assert low.min() < 6 and ctl.sup.speed_mps == -1.0  # unknown: the law only loses its speed schedule
+    assert ctl.sup.valid.all() and ctl.current_mode() == registry.ControllerMode.SKYHOOK
+
+
+def _diag(tmp_path: Path) -> tuple[DaemonCore, service.DiagService]:
+    settings = parse_settings({"bus": {"interface": "virtual", "channel": "unused"},
+                               "supervision": {"recover_good_samples": 5},
+                               "diag": {"store": str(tmp_path / "diag.sqlite"),
+                                        "secret_file": write_secret(tmp_path / "secret")}})
+    ctl = core_from_settings(settings)
+    return ctl, service.from_settings(settings, ctl, 0.0)
+
+
+def test_the_diagnostics_read_the_cores_speed(tmp_path: Path) -> None:
+    ctl, diag = _diag(tmp_path)
+    try:
+        motion = registry.spec(registry.VEHICLE_MOTION).frame_id
+        assert motion not in diag.frame_ids and not diag.wants(motion_frame(0.0, 0))  # the core's, not the service's
+        did = DESC.did("vehicle_motion")
+        drive = Drive(ctl)
+        drive.speed_kmh = 43.21
+        drive.run(30)
+        diag.poll(30 * PERIOD_S)
+        assert did.decode(diag.read_did(did.id)) == {"speed_kmh": pytest.approx(43.21, abs=0.01), "standstill": 0}
+        drive.speed_kmh = 0.2  # below STANDSTILL_KMH: standstill although the body moves
+        drive.run(30)
+        diag.poll(60 * PERIOD_S)
+        assert did.decode(diag.read_did(did.id)) == {"speed_kmh": pytest.approx(0.2, abs=0.01), "standstill": 1}
+        drive.speed_kmh = None  # stale: 65535 (unknown); standstill from the sensors again (they move)
+        drive.run(100)
+        diag.poll(160 * PERIOD_S)
+        assert did.decode(diag.read_did(did.id)) == {"speed_kmh": pytest.approx(655.35), "standstill": 0}
+        snap = diag.snapshot(None)  # a DTC's snapshot holds the same speed
+        at = snap.index(DESC.did("snapshot_speed").id.to_bytes(2, "big")) + 2
+        assert snap[at:at + 2] == b"\xff\xff"
+    finally:
+        diag.close()
+
+
+def _wait(cond: Any, timeout_s: float = 10.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        assert time.monotonic() < deadline, "condition not met in time"
+        time.sleep(0.02)
+
+
+@pytest.mark.live  # the daemon loop in real time on a python-can virtual bus, a feeder thread as the car
+def test_on_the_bus_the_guard_gets_its_floor_from_the_vehicle_speed(tmp_path: Path) -> None:
+    with Rig(tmp_path, controller=GUARD_LAW) as rig:
+        rig.wait_valid()
+        did = DESC.did("vehicle_motion").id
+        with tester.open_client(rig.tester_bus(), SECRET) as c:
+            rig.feeder.speed_kmh = 50.0
+            _wait(lambda: rig.ctl.sup.speed_mps > 0.0)
+            assert rig.ctl.inputs[0, L.IN_SPEED_MPS] == pytest.approx(50 / 3.6, abs=LSB_MPS)
+            n0 = len(rig.feeder.command_steps)
+            _wait(lambda: len(rig.feeder.command_steps) > n0 + 100)
+            assert np.min(rig.feeder.command_steps[n0 + 5:]) == 6  # the floor from the bus speed
+            motion = c.read_data_by_identifier([did]).service_data.values[did]
+            assert motion == {"speed_kmh": pytest.approx(50.0, abs=0.01), "standstill": 0}
+            rig.feeder.speed_kmh = None  # the brake controller falls silent: stale after its timeout
+            _wait(lambda: rig.ctl.sup.speed_mps == -1.0)
+            n1 = len(rig.feeder.command_steps)
+            _wait(lambda: len(rig.feeder.command_steps) > n1 + 100)
+            assert np.min(rig.feeder.command_steps[n1 + 5:]) < 6  # no speed: no speed-scheduled floor
+            assert rig.ctl.sup.valid.all() and rig.ctl.current_mode() == registry.ControllerMode.SKYHOOK
+            assert rig.ctl.sup.speed_timeouts == 1 and rig.ctl.sup.rejected_total == 0
+            motion = c.read_data_by_identifier([did]).service_data.values[did]
+            assert motion["speed_kmh"] == pytest.approx(655.35)  # unknown; standstill from the still sensors
+
+
+def test_the_emulator_sends_the_speed_and_its_faults_alter_it() -> None:
+    from affosmc.emulator.scenario import Scenario
+    from affosmc.tools.lockstep import _emulator_core
+
+    faults = [{"kind": "drop", "message": registry.VEHICLE_MOTION, "start_s": 0.1, "duration_s": 0.1},
+              {"kind": "implausible", "message": registry.VEHICLE_MOTION, "signal": registry.VEHICLE_SPEED_VALID,
+               "value": 0.0, "start_s": 0.3, "duration_s": 0.1},
+              {"kind": "bad_crc", "message": registry.VEHICLE_MOTION, "start_s": 0.5, "duration_s": 0.1}]
+    core = _emulator_core(Scenario(duration_s=0.8, speeds_kmh=(36.0,)), 36.0, faults)
+    got = []
+    for n in range(core.n_samples):
+        for f in core.tick(n, []):
+            if f.arbitration_id == MOTION.frame_id:
+                values, _, crc_ok = MOTION.decode(bytes(f.data))
+                got.append((round(n * PERIOD_S, 3), values[SPEED], values[VALID], crc_ok))
+    times = [t for t, *_ in got]
+    assert times == [round(0.02 * k, 3) for k in range(40) if not 0.1 <= 0.02 * k < 0.2 - 1e-9]  # 20 ms, dropped
+    for t, speed, valid, crc_ok in got:
+        assert speed == pytest.approx(10.0, abs=LSB_MPS)  # 36 km/h
+        assert valid == (0.0 if 0.3 <= t < 0.4 - 1e-9 else 1.0), t
+        assert crc_ok == (not 0.5 <= t < 0.6 - 1e-9), t
+
+
+def test_lockstep_and_replay_feed_the_speed_frames_through_the_core() -> None:
+    from affosmc.tools import replay
+    from affosmc.tools.lockstep import daemon_settings, run_lockstep
+
+    frames: list[can.Message] = []
+    res = run_lockstep([{"kind": "drop", "message": registry.VEHICLE_MOTION, "start_s": 0.6, "duration_s": 0.4}],
+                       law="skyhook", gains=GUARD_LAW["gains"], duration_s=1.5, record=frames)
+    assert res.failsafe_mode == 0 and res.corner_failsafe == 0  # the speed lost for 400 ms: no corner fails
+    settings = daemon_settings("skyhook", gains=GUARD_LAW["gains"])
+    result = replay.replay(frames, settings)
+    assert result.mismatches == [] and result.matched == result.logged_commands > 300
+    # without the speed frames the guard's floor differs: the replay says so (the frames matter)
+    no_speed = [f for f in frames if f.arbitration_id != MOTION.frame_id]
+    assert replay.replay(no_speed, settings).mismatches
