@@ -315,3 +315,28 @@ def test_lockstep_and_replay_feed_the_speed_frames_through_the_core() -> None:
     # without the speed frames the guard's floor differs: the replay says so (the frames matter)
     no_speed = [f for f in frames if f.arbitration_id != MOTION.frame_id]
     assert replay.replay(no_speed, settings).mismatches
+
+
+def test_bench_gains_reach_the_daemon_and_the_simulator(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import argparse
+
+    import yaml
+
+    from affosmc.base.gains import dump_gains
+    from affosmc.cli import main
+    from affosmc.daemon.settings import controller_params
+    from affosmc.tools import bench
+
+    gains_file = tmp_path / "guard.yaml"
+    gains_file.write_text(dump_gains(GUARD_LAW["gains"]))
+    parser = argparse.ArgumentParser()
+    bench.add_arguments(parser)
+    plan = bench._plan(parser.parse_args(["--controller", "skyhook", "--gains", str(gains_file)]))
+    assert plan.scenario.gains == GUARD_LAW["gains"]  # the simulator's runs of the asked-for laws get them
+    cfg = bench.daemon_config({"interface": "virtual", "channel": "x"}, "skyhook", tmp_path / "s.json",
+                              gains=plan.scenario.gains)
+    params = controller_params(parse_settings(yaml.safe_load(yaml.safe_dump(cfg))))  # as the daemon reads it
+    assert params[0, L.P_BUS_SPEED] == 1.0 and params[0, L.P_GUARD_STEP] == 6.0
+    gains_file.write_text("bus_speed: 2\n")
+    assert main(["bench", "--controller", "skyhook", "--gains", str(gains_file)]) == 78
+    assert "bus_speed" in capsys.readouterr().err

@@ -38,6 +38,8 @@ from affosmc.base.config import ConfigError
 from affosmc.base.exits import EX_CONFIG, EX_FAIL, EX_OK, EX_UNAVAILABLE, EX_USAGE
 from affosmc.base.gains import load_gains_file
 from affosmc.base.laws import BOUNDS, CONTROLLERS, HAS_REFERENCE, ONLINE, PASSIVE, REFERENCE
+from affosmc.daemon.settings import controller_params
+from affosmc.daemon.settings import parse_settings as parse_daemon_settings
 from affosmc.daemon.supervision import SupervisionConfig
 from affosmc.dbc import registry
 from affosmc.emulator.scenario import Scenario
@@ -627,7 +629,17 @@ def _plan(args: argparse.Namespace) -> _Plan:
     if bounds:
         raise _RefusedError(EX_USAGE, f"{', '.join(bounds)}: offline bound (ideal actuator or damper), "
                        "affosmc sim only; the bench table shows active-skyhook's sim row")
+    if scenario.gains:  # as the daemon will check them: a bad gain refused before any run starts
+        try:
+            for c in wanted:
+                controller_params(parse_daemon_settings(daemon_config(CHECK_BUS, c, Path("unused"),
+                                                                      gains=scenario.gains)))
+        except ConfigError as exc:
+            raise _RefusedError(EX_CONFIG, f"config error: --gains: {exc.path}: {exc.problem}") from exc
     return _Plan(scenario, faults, wanted, args.time_scale, Path(args.out))
+
+
+CHECK_BUS = {"interface": "virtual", "channel": "bench-check"}  # never opened: a config only checked
 
 
 def _open_transport(kind: str | None, out_dir: Path) -> Transport:
