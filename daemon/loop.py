@@ -108,6 +108,7 @@ class DaemonCore:
         self.inputs, _p, self.state, self.out = L.empty_arrays()
         self.inputs[:, L.IN_ACTUAL_STEP] = -1.0
         self.inputs[:, L.IN_SPEED_MPS] = self.sup.speed_mps  # m/s, -1 unknown (VehicleMotion, supervision)
+        self._speed_in = self.sup.speed_mps  # what inputs holds (written again only when it changes)
         self.cmd = FrameCodec(registry.DAMPER_COMMAND, db)
         self.status = FrameCodec(registry.CONTROLLER_STATUS, db)
         self.diag_ref = FrameCodec(registry.CONTROLLER_DIAG_REF, db)
@@ -181,7 +182,10 @@ class DaemonCore:
         self.inputs[:, L.IN_STROKE_M] = sup.stroke_m
         self.inputs[:, L.IN_VALID] = sup.valid
         self.inputs[:, L.IN_ACTUAL_STEP] = sup.actual_step
-        self.inputs[:, L.IN_SPEED_MPS] = sup.speed_mps  # the vehicle speed as of this set, -1 unknown
+        speed = sup.speed_mps  # the vehicle speed as of this set, -1 unknown
+        if speed != self._speed_in:  # it changes every 20 ms at most: no array write on the other sets
+            self.inputs[:, L.IN_SPEED_MPS] = speed
+            self._speed_in = speed
         firmware_step(self.sample_index * self.period_s, dt_s, self.inputs, self.params, self.state, self.out)
         override = self.step_override.tolist()
         steps = self.steps
