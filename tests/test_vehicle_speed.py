@@ -340,3 +340,30 @@ def test_bench_gains_reach_the_daemon_and_the_simulator(tmp_path: Path, capsys: 
     gains_file.write_text("bus_speed: 2\n")
     assert main(["bench", "--controller", "skyhook", "--gains", str(gains_file)]) == 78
     assert "bus_speed" in capsys.readouterr().err
+
+
+def test_inspect_reads_the_speed_from_vehicle_motion_and_never_makes_one_up() -> None:
+    from affosmc.tools import inspect as report
+    from affosmc.tools.canlog import LogContents
+    from affosmc.tools.lockstep import run_lockstep
+
+    frames: list[can.Message] = []
+    run_lockstep(duration_s=1.0, speed_kmh=47.5, record=frames)
+    analysis = report.analyse(LogContents(frames, [], len(frames)))
+    trace, sources = report.log_trace(analysis)
+    assert trace.speed_kmh == pytest.approx(47.5, abs=0.01) and sources["speed"] == registry.VEHICLE_MOTION
+    assert analysis.legacy_speed[1].size == 0  # today's EmuTruth carries no speed
+    # without VehicleMotion (a bus that has none): unknown, not 0 and not from EmuTruth's reserved bytes
+    no_speed = [f for f in frames if f.arbitration_id != MOTION.frame_id]
+    analysis = report.analyse(LogContents(no_speed, [], len(no_speed)))
+    trace, sources = report.log_trace(analysis)
+    assert np.isnan(trace.speed_kmh) and sources["speed"].startswith("unknown")
+    assert report.log_metrics(trace, sources, settle_s=0.2)["speed_kmh"] is None
+    assert report.log_trace(analysis, speed_kmh=47.5)[0].speed_kmh == 47.5  # --speed gives it
+    # VehicleMotion saying "not valid" throughout: unknown too
+    invalid = [motion_frame(47.5, i % COUNTER_MODULO, valid=False) if f.arbitration_id == MOTION.frame_id else f
+               for i, f in enumerate(frames)]
+    for new, old in zip(invalid, frames, strict=True):
+        new.timestamp = old.timestamp
+    analysis = report.analyse(LogContents(invalid, [], len(invalid)))
+    assert np.isnan(report.log_trace(analysis)[0].speed_kmh)
