@@ -32,8 +32,9 @@ Rules (docs/daemon.md):
   bus jitter); its state machine goes back to NODATA and every corner it carries goes invalid.
 - The vehicle speed (VehicleMotion) is supervised like DamperStatus: its value is used unless its
   state machine is INVALID; it times out like a sensor message (``sensor_timeout_periods`` of its
-  20 ms cycle, + 0.5); ``VehicleSpeedValid`` 0, or a speed outside the DBC range (0xFFFF, not
-  available), makes it unknown. An unknown speed is ``-1``, never a fault: the law only loses its
+  20 ms cycle, + 0.5); ``VehicleSpeedValid`` 0, a speed outside the DBC range (0xFFFF, not
+  available) or above ``speed_max_mps``, or a change since the last speed used faster than
+  ``speed_rate_limit_mps2``, makes it unknown. An unknown speed is ``-1``, never a fault: the law only loses its
   speed schedule. A DBC without VehicleMotion has no speed (always ``-1``).
 """
 
@@ -102,6 +103,11 @@ class SupervisionConfig:
     accel_rate_limit_mps3: float = 2500.0  # m/s^3, body jerk above a damper
     stroke_rate_limit_mps: float = 5.0  # m/s, damper piston speed
     max_data_age_s: float = 0.02  # s, no command from a sample set older than this (the loop's)
+    # Vehicle speed plausibility (VehicleMotion): above the fastest car this controller is for, or
+    # changing faster than any car brakes or accelerates (~3 g; a speed from the wheel speeds jumps
+    # more only when it is wrong), the speed is unknown.
+    speed_max_mps: float = 100.0  # m/s (360 km/h), below the DBC range's 655.34 km/h
+    speed_rate_limit_mps2: float = 30.0  # m/s^2 since the last speed used
 
     @classmethod
     def from_settings(cls, section: Mapping[str, Any], **extra: Any) -> SupervisionConfig:
@@ -211,12 +217,14 @@ class Supervisor:
         # Vehicle speed (m/s): the step's IN_SPEED_MPS, UNKNOWN_SPEED (-1) when unknown.
         self.speed_mps = UNKNOWN_SPEED
         self.speed_timeouts = 0  # VehicleMotion timeouts
-        self.speed_not_valid = 0  # accepted VehicleMotion frames with VehicleSpeedValid 0 or the speed out of range
+        self.speed_not_valid = 0  # accepted VehicleMotion frames whose speed was not used: not valid, out of range,
+        # or implausible (faster than speed_max_mps, or a jump beyond speed_rate_limit_mps2)
+        self._speed_good: tuple[float, float] | None = None  # (bus time s, m/s) of the last speed used
         if self.speed is not None:
             v = self.speed.codec
             self._speed_idx = v.index(registry.VEHICLE_SPEED)
             self._speed_valid_idx = v.index(registry.VEHICLE_SPEED_VALID)
-            self._speed_max_mps = float(v.max_si[self._speed_idx])
+            self._speed_max_mps = min(float(v.max_si[self._speed_idx]), c.speed_max_mps)
 
     def _stream(self, codec: FrameCodec, periods: int) -> _Stream:
         # `periods` frames missed in a row: the gap is then (periods + 1) cycles; half a cycle
@@ -280,6 +288,7 @@ class Supervisor:
                 sp.sm.reset()
                 self.speed_timeouts += 1
                 self.speed_mps = UNKNOWN_SPEED
+                self._speed_good = None  # nothing recent to check the rate of change against
 
     def _time_out(self, stream: _Stream, now_s: float) -> None:
         stream.timed_out = True
@@ -394,7 +403,7 @@ class Supervisor:
             self._accept_status()
             return False
         if stream is self.speed:
-            self._accept_speed()
+            self._accept_speed(now_s)
             return False
         self._judge_validity()
         return self._try_pair(stream)
@@ -433,7 +442,7 @@ class Supervisor:
             self.actuator_fault[k] = v[self._act_fault_idx[k]]
             self.actuator_failsafe[k] = v[self._act_fs_idx[k]]
 
-    def _accept_speed(self) -> None:
+    def _accept_speed(self, now_s: float) -> None:
         sp = self.speed
         if sp is None:
             return
@@ -442,9 +451,14 @@ class Supervisor:
             return
         v = sp.values
         speed = float(v[self._speed_idx])
-        if v[self._speed_valid_idx] == 1.0 and 0.0 <= speed <= self._speed_max_mps:
+        ok = v[self._speed_valid_idx] == 1.0 and 0.0 <= speed <= self._speed_max_mps
+        good = self._speed_good
+        if ok and good is not None:  # no faster change since the last speed used than a car can make
+            ok = abs(speed - good[1]) <= self.config.speed_rate_limit_mps2 * (now_s - good[0])
+        if ok:
             self.speed_mps = speed
-        else:  # the sender says not valid, or 0xFFFF (not available) / out of the DBC range
+            self._speed_good = (now_s, speed)
+        else:  # the sender says not valid, 0xFFFF (not available), out of range, or an implausible jump
             self.speed_not_valid += 1
             self.speed_mps = UNKNOWN_SPEED
 

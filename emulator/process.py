@@ -12,7 +12,8 @@ does from the plant side:
    and send SensorAccel + SensorStroke with ``Counter = n mod 16``; VehicleMotion (the
    scenario's speed, before the sample set of its tick, so the set's step has it as the
    simulator's has), DamperStatus and EmuTruth at their DBC cycle times (from the tick count),
-   all through the fault injector; the pre-roll (car at rest) sends VehicleMotion at 0 km/h;
+   all through the fault injector; the pre-roll (the body at rest) sends VehicleMotion at the
+   scenario's speed, so the speed has no step at tick 0 (the daemon would take one for implausible);
 3. ``hil_tick``: stepper firmware (with its own command timeout) and plant to t_(n+1).
 
 ``EmulatorCore`` holds steps 1-3 without any bus or clock (``tick(n, rx) -> frames``);
@@ -268,7 +269,8 @@ class EmulatorCore:
     def idle_frames(self, k: int) -> list[can.Message]:
         """Pre-roll tick k (scenario clock not started): the plant at rest, no physics advanced."""
         sample_sensors(0, self.y, self.errors, self.sensor_params, self.sens)
-        frames = self.motion_frames(k, 0.0) + self._sample_set(k)  # the car at rest: standstill
+        # the body at rest, the car rolling at the scenario's speed on a smooth road until the road starts
+        frames = self.motion_frames(k, self.speed_mps) + self._sample_set(k)
         if k % self.status_every == 0:
             frames.append(self._frame(registry.DAMPER_STATUS, self._status_values()))
         return frames

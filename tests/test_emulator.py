@@ -144,11 +144,12 @@ def test_frames_of_a_tick_and_their_cycles() -> None:
     assert TRUTH.frame_id not in sent and MOTION.frame_id in sent  # the car's speed is not the bench's truth
 
 
-def test_the_pre_roll_sends_standstill() -> None:
+def test_the_pre_roll_sends_the_scenarios_speed() -> None:
     core = E.EmulatorCore(_settings())
     frames = [f for k in range(20) for f in core.idle_frames(k)]
     motion = [MOTION.decode(f.data)[0] for f in frames if f.arbitration_id == MOTION.frame_id]
-    assert len(motion) == 2 and all(v[MOTION.index(registry.VEHICLE_SPEED)] == 0.0 for v in motion)
+    assert len(motion) == 2  # 20 ms; no step in the speed when the scenario starts
+    assert all(v[MOTION.index(registry.VEHICLE_SPEED)] == pytest.approx(20 / 3.6, abs=0.01 / 3.6) for v in motion)
     assert all(f.arbitration_id != TRUTH.frame_id for f in frames)
 
 

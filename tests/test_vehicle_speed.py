@@ -98,9 +98,9 @@ def test_the_core_feeds_the_bus_speed_to_every_row_of_the_step() -> None:
     seen = drive.run(30)
     assert seen[0] == pytest.approx(20 / 3.6, abs=LSB_MPS)  # the frame before the first set: known at once
     np.testing.assert_allclose(ctl.inputs[:, L.IN_SPEED_MPS], 20 / 3.6, atol=LSB_MPS)
-    drive.speed_kmh = 87.65
+    drive.speed_kmh = 21.23  # +0.34 m/s in 20 ms: 17 m/s^2, a car can
     seen = drive.run(20)
-    assert seen[-1] == pytest.approx(87.65 / 3.6, abs=LSB_MPS) and ctl.sup.speed_mps == seen[-1]
+    assert seen[-1] == pytest.approx(21.23 / 3.6, abs=LSB_MPS) and ctl.sup.speed_mps == seen[-1]
     assert ctl.sup.rejected_total == 0 and ctl.sup.valid.all()
     assert registry.spec(registry.VEHICLE_MOTION).frame_id in ctl.sup.frame_ids  # the bus's receive filter
 
@@ -174,6 +174,26 @@ def test_a_speed_the_sender_does_not_vouch_for_is_unknown(how: str) -> None:
     assert drive.run(10)[-1] == pytest.approx(20 / 3.6, abs=LSB_MPS)
 
 
+def test_a_speed_no_car_can_have_or_reach_is_unknown() -> None:
+    ctl = core()
+    drive = Drive(ctl)
+    drive.run(20)
+    seen = drive.run(10, motion=motion_frame(20.0 + 100.0, drive.motion_counter))  # +100 km/h in 20 ms
+    assert seen[-1] == -1.0 and ctl.sup.speed_not_valid == 1
+    assert drive.run(10)[-1] == pytest.approx(20 / 3.6, abs=LSB_MPS)  # the spike is gone: known again
+    for _ in range(25):  # 0.5 s of hard braking, 9 m/s^2 (20 -> 3.8 km/h): every frame used
+        drive.speed_kmh = (drive.speed_kmh or 0.0) - 9.0 * 0.02 * 3.6
+        seen = drive.run(10)
+        assert seen[-1] == pytest.approx(drive.speed_kmh / 3.6, abs=LSB_MPS)
+    assert ctl.sup.speed_not_valid == 1
+    drive.speed_kmh = None
+    drive.run(100)  # stale: nothing to compare with, so the next speed counts whatever it is
+    drive.speed_kmh = 400.0  # 111 m/s: above speed_max_mps (100 m/s), inside the DBC range
+    assert drive.run(10)[-1] == -1.0 and ctl.sup.speed_not_valid == 2
+    drive.speed_kmh = 300.0
+    assert drive.run(10)[-1] == pytest.approx(300 / 3.6, abs=LSB_MPS)
+
+
 def test_a_dbc_without_vehicle_motion_runs_without_a_speed(tmp_path: Path) -> None:
     text = registry.database().as_dbc_string()
     db_file = tmp_path / "nospeed.dbc"
@@ -231,17 +251,17 @@ def test_the_diagnostics_read_the_cores_speed(tmp_path: Path) -> None:
         drive.run(30)
         diag.poll(30 * PERIOD_S)
         assert did.decode(diag.read_did(did.id)) == {"speed_kmh": pytest.approx(43.21, abs=0.01), "standstill": 0}
-        drive.speed_kmh = 0.2  # below STANDSTILL_KMH: standstill although the body moves
-        drive.run(30)
-        diag.poll(60 * PERIOD_S)
-        assert did.decode(diag.read_did(did.id)) == {"speed_kmh": pytest.approx(0.2, abs=0.01), "standstill": 1}
         drive.speed_kmh = None  # stale: 65535 (unknown); standstill from the sensors again (they move)
         drive.run(100)
-        diag.poll(160 * PERIOD_S)
+        diag.poll(130 * PERIOD_S)
         assert did.decode(diag.read_did(did.id)) == {"speed_kmh": pytest.approx(655.35), "standstill": 0}
         snap = diag.snapshot(None)  # a DTC's snapshot holds the same speed
         at = snap.index(DESC.did("snapshot_speed").id.to_bytes(2, "big")) + 2
         assert snap[at:at + 2] == b"\xff\xff"
+        drive.speed_kmh = 0.2  # below STANDSTILL_KMH: standstill although the body moves
+        drive.run(30)
+        diag.poll(160 * PERIOD_S)
+        assert did.decode(diag.read_did(did.id)) == {"speed_kmh": pytest.approx(0.2, abs=0.01), "standstill": 1}
     finally:
         diag.close()
 
