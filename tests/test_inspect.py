@@ -17,6 +17,8 @@ from affosmc.tools.canlog import parse_line, read_log
 
 DATA = Path(__file__).parent / "data"
 LOG_FILE = DATA / "bench-affosmc-20kmh.log"
+# The same bench recorded before VehicleMotion existed: the speed in EmuTruth, EmuTruth every 20 ms.
+OLD_LOG_FILE = DATA / "bench-affosmc-20kmh-before-vehicle-motion.log"
 SENSORS = (registry.SENSOR_ACCEL, registry.SENSOR_STROKE)
 
 
@@ -28,15 +30,12 @@ def analysis() -> report.LogAnalysis:
 def test_committed_log_counts_and_rates(analysis: report.LogAnalysis) -> None:
     assert analysis.bad_lines == []
     assert analysis.unknown_ids == {}
-    # recorded before VehicleMotion existed (the speed in EmuTruth, then every 20 ms)
-    assert analysis.stats[registry.VEHICLE_MOTION].count == 0
     for name, st in analysis.stats.items():
-        assert st.count > 0 or name == registry.VEHICLE_MOTION, name
+        assert st.count > 0, name
         assert st.crc_errors == 0 and st.dlc_errors == 0, name
-    for name in (*SENSORS, registry.DAMPER_STATUS, registry.EMU_TRUTH):
+    for name in (*SENSORS, registry.DAMPER_STATUS, registry.VEHICLE_MOTION, registry.EMU_TRUTH):
         st = analysis.stats[name]
-        rate = 2 * st.dbc_rate_hz if name == registry.EMU_TRUTH else st.dbc_rate_hz  # 50 Hz then, 25 Hz now
-        assert st.rate_hz == pytest.approx(rate, rel=0.03), name  # emulator-paced
+        assert st.rate_hz == pytest.approx(st.dbc_rate_hz, rel=0.03), name  # emulator-paced
         assert st.frames_lost == 0, name
     # a sample set is SensorAccel + SensorStroke: one of each
     assert analysis.stats[registry.SENSOR_ACCEL].count == analysis.stats[registry.SENSOR_STROKE].count
@@ -50,8 +49,8 @@ def test_committed_log_metrics(analysis: report.LogAnalysis) -> None:
     trace, sources = report.log_trace(analysis)
     assert trace.controller == "affosmc"
     assert sources["body"].startswith("EmuTruth")
-    assert trace.speed_kmh == pytest.approx(20.0, abs=0.1)  # from EmuTruth's old layout: no VehicleMotion
-    assert sources["speed"] == "EmuTruth (log recorded before VehicleMotion)"
+    assert trace.speed_kmh == pytest.approx(20.0, abs=0.01)
+    assert sources["speed"].startswith(registry.VEHICLE_MOTION)
     row = report.log_metrics(trace, sources, settle_s=0.5)
     assert 0.05 < row["heave_rms_mps2"] < 3.0
     assert row["steps_per_s"] > 1.0  # affosmc moves the dampers
@@ -62,6 +61,17 @@ def test_committed_log_metrics(analysis: report.LogAnalysis) -> None:
     body = report.body_from_corners(trace.corner_accel_mps2, x, y)
     i0 = 250
     assert np.sqrt(np.mean(body[i0:, 0] ** 2)) == pytest.approx(row["heave_rms_mps2"], rel=0.15)
+
+
+def test_a_log_recorded_before_vehicle_motion() -> None:
+    """The speed of a log without VehicleMotion comes from EmuTruth's old field (20 ms then)."""
+    old = report.analyse_file(OLD_LOG_FILE)
+    assert old.stats[registry.VEHICLE_MOTION].count == 0
+    truth = old.stats[registry.EMU_TRUTH]
+    assert truth.rate_hz == pytest.approx(2 * truth.dbc_rate_hz, rel=0.03)  # 50 Hz then, 25 Hz now
+    trace, sources = report.log_trace(old)
+    assert trace.speed_kmh == pytest.approx(20.0, abs=0.1)
+    assert sources["speed"] == "EmuTruth (log recorded before VehicleMotion)"
 
 
 def test_cli_json(capsys: pytest.CaptureFixture[str]) -> None:

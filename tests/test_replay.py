@@ -1,8 +1,8 @@
 """``affosmc replay``: committed logs through the daemon's core (DaemonCore) give the same commands.
 
-The starved fixture (``tests/data/starved``) is a recording of this daemon; the bench fixture
-(``bench-affosmc-20kmh.log``, also ``affosmc inspect``'s) was recorded by the daemon before it
-supervised on the frames' bus times and serves the tests that need any bench log.
+Both fixtures are recordings of this daemon: the starved one (``tests/data/starved``) and the bench
+one (``bench-affosmc-20kmh.log``, also ``affosmc inspect``'s). A log of an older daemon need not
+replay: ``bench-affosmc-20kmh-before-vehicle-motion.log`` (inspect's old-layout case) does not.
 """
 
 from __future__ import annotations
@@ -91,6 +91,14 @@ def test_each_mismatch_is_reported_once_with_its_time_and_cause() -> None:
 
 
 STARVED = DATA / "starved" / "run.log.gz"
+
+
+def test_the_bench_log_replays_command_for_command(capsys: pytest.CaptureFixture[str]) -> None:
+    # affosmc bench --controller affosmc --speed 20 --duration 4.5 (tests/data/daemon.yaml beside it)
+    assert main(["replay", str(LOG_FILE), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["ok"] and out["mismatches"] == 0 and out["matched"] == out["logged_commands"] > 1700
+    assert out["withheld"] == 0
 
 
 def test_a_starved_two_process_log_replays_command_for_command(capsys: pytest.CaptureFixture[str]) -> None:
