@@ -15,6 +15,7 @@ from diag_rig import SECRET, Rig, write_secret
 
 from affosmc.daemon.diag import service
 from affosmc.daemon.diag.description import load
+from affosmc.daemon.diag.monitors import Monitors
 from affosmc.daemon.loop import DaemonCore, core_from_settings
 from affosmc.daemon.settings import parse_settings
 from affosmc.dbc import e2e, registry
@@ -194,7 +195,8 @@ def test_a_speed_no_car_can_have_or_reach_is_unknown() -> None:
     assert drive.run(10)[-1] == pytest.approx(300 / 3.6, abs=LSB_MPS)
 
 
-def test_a_dbc_without_vehicle_motion_runs_without_a_speed(tmp_path: Path) -> None:
+def _core_without_vehicle_motion(tmp_path: Path) -> DaemonCore:
+    """A core on the packaged DBC with VehicleMotion taken out (a car whose bus has no speed)."""
     text = registry.database().as_dbc_string()
     db_file = tmp_path / "nospeed.dbc"
     lines = [ln for ln in text.splitlines() if "VehicleMotion" not in ln and " 304 " not in ln
@@ -202,7 +204,11 @@ def test_a_dbc_without_vehicle_motion_runs_without_a_speed(tmp_path: Path) -> No
     db_file.write_text("\n".join(lines) + "\n")
     settings = parse_settings({"bus": {"interface": "virtual", "channel": "unused"}, "dbc": str(db_file),
                                "supervision": {"recover_good_samples": 5}, "controller": GUARD_LAW})
-    ctl = core_from_settings(settings)
+    return core_from_settings(settings)
+
+
+def test_a_dbc_without_vehicle_motion_runs_without_a_speed(tmp_path: Path) -> None:
+    ctl = _core_without_vehicle_motion(tmp_path)
     assert ctl.sup.speed is None
     drive = Drive(ctl)
     seen = drive.run(30)  # the VehicleMotion frames are foreign to it
@@ -387,3 +393,38 @@ def test_inspect_reads_the_speed_from_vehicle_motion_and_never_makes_one_up() ->
         new.timestamp = old.timestamp
     analysis = report.analyse(LogContents(invalid, [], len(invalid)))
     assert np.isnan(report.log_trace(analysis)[0].speed_kmh)
+
+
+def test_the_vehicle_motion_dtcs(tmp_path: Path) -> None:
+    """VehicleMotion lost, corrupted, and a speed not valid each set their DTC; frames whose speed is
+    used pass them; a DBC without VehicleMotion tests none of them."""
+    ctl = core(sensor_timeout_periods=3)
+    codes = {d.name: d.code for d in DESC.dtcs}
+    mon = Monitors(ctl, DESC.dtcs, start_s=0.0)
+    drive = Drive(ctl)
+
+    def results() -> dict[str, bool]:
+        out = dict(mon.evaluate(drive.n * PERIOD_S))
+        return {name: out[code] for name, code in codes.items() if name.startswith("vehicle_") and code in out}
+
+    drive.run(30)
+    assert results() == {"vehicle_motion_lost": False, "vehicle_motion_corrupt": False,
+                         "vehicle_speed_not_valid": False}
+    drive.valid = False  # the brake controller's own qualifier
+    drive.run(20)
+    assert results()["vehicle_speed_not_valid"] is True
+    drive.valid = True
+    drive.run(20)
+    assert results()["vehicle_speed_not_valid"] is False
+    bad = bytearray(motion_frame(20.0, drive.motion_counter).data)
+    bad[0] ^= 0xFF  # CRC
+    drive.run(10, motion=_frame(MOTION, bytes(bad)))
+    assert results()["vehicle_motion_corrupt"] is True
+    drive.speed_kmh = None
+    drive.run(60)
+    assert results()["vehicle_motion_lost"] is True
+
+    ctl2 = _core_without_vehicle_motion(tmp_path)
+    assert ctl2.sup.speed is None
+    found = {code for code, _ in Monitors(ctl2, DESC.dtcs, start_s=0.0).evaluate(10.0)}
+    assert not found & {codes["vehicle_motion_lost"], codes["vehicle_motion_corrupt"], codes["vehicle_speed_not_valid"]}

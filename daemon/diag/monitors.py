@@ -6,6 +6,9 @@ call; a test that could not run (no frames yet, actuator position unknown) repor
 
 - message_lost: the message is timed out; before a first frame only after ``grace_s``.
 - message_corrupt: a frame of the message was rejected (DLC, CRC, counter) since the last call.
+  A message the DBC does not have (VehicleMotion is optional) is never tested.
+- speed_not_valid: a VehicleMotion frame since the last call carried a speed the supervision did
+  not use (the sender's qualifier 0, out of range, implausible); passed by a frame whose speed was used.
 - corner_implausible: a sample set of the corner was implausible since the last call.
 - actuator_not_responding: DamperStatus reports the actuator's fault or fail-safe flag.
 - actuator_not_following: the reported step differs from the commanded one and has not moved
@@ -47,6 +50,9 @@ class Monitors:
         sup = ctl.sup
         self._streams = {registry.SENSOR_ACCEL: sup.accel, registry.SENSOR_STROKE: sup.stroke,
                          registry.DAMPER_STATUS: sup.status}
+        if sup.speed is not None:
+            self._streams[registry.VEHICLE_MOTION] = sup.speed
+        self._speed_not_valid = sup.speed_not_valid
         self._seen = {name: _Seen(s.rejects, s.accepted) for name, s in self._streams.items()}
         self._implausible = sup.implausible.copy()
         self._samples = sup.samples
@@ -68,6 +74,7 @@ class Monitors:
         self._implausible[:] = sup.implausible
         self._samples = sup.samples
         self._overruns = ctl.overruns
+        self._speed_not_valid = sup.speed_not_valid
         return out
 
     def _result(self, dtc: DtcSpec, now_s: float, new_samples: bool,
@@ -75,7 +82,9 @@ class Monitors:
         sup = self.ctl.sup
         kind = dtc.monitor
         if kind in ("message_lost", "message_corrupt"):
-            stream = self._streams[str(dtc.message)]
+            stream = self._streams.get(str(dtc.message))
+            if stream is None:
+                return None
             seen = self._seen[str(dtc.message)]
             if kind == "message_lost":
                 if stream.timed_out:
@@ -84,6 +93,12 @@ class Monitors:
             if stream.rejects != seen.rejects:
                 return True
             return False if stream.accepted != seen.accepted else None
+        if kind == "speed_not_valid":
+            if sup.speed is None:
+                return None
+            if sup.speed_not_valid != self._speed_not_valid:
+                return True
+            return False if self._seen[registry.VEHICLE_MOTION].accepted != sup.speed.accepted else None
         k = int(dtc.corner or 0)
         if kind == "corner_implausible":
             if sup.implausible[k] != self._implausible[k]:

@@ -114,6 +114,9 @@ dtcs:
   - {code: 0xD10281, name: sensor_stroke_corrupt, text: "SensorStroke corrupted (CRC, counter, DLC)", monitor: {kind: message_corrupt, message: SensorStroke}}
   - {code: 0xD10387, name: damper_status_lost, text: DamperStatus lost (timeout), monitor: {kind: message_lost, message: DamperStatus}}
   - {code: 0xD10381, name: damper_status_corrupt, text: "DamperStatus corrupted (CRC, counter, DLC)", monitor: {kind: message_corrupt, message: DamperStatus}}
+  - {code: 0xD10487, name: vehicle_motion_lost, text: "VehicleMotion lost (timeout): no vehicle speed", monitor: {kind: message_lost, message: VehicleMotion}}
+  - {code: 0xD10481, name: vehicle_motion_corrupt, text: "VehicleMotion corrupted (CRC, counter, DLC)", monitor: {kind: message_corrupt, message: VehicleMotion}}
+  - {code: 0xD10486, name: vehicle_speed_not_valid, text: "Vehicle speed not valid (sender's qualifier, out of range or implausible)", monitor: {kind: speed_not_valid}}
   - {code: 0x501164, name: corner_implausible, per_corner: true, text: "Corner sensor values implausible (acceleration or stroke out of range)", monitor: {kind: corner_implausible}}
   - {code: 0x502196, name: actuator_not_responding, per_corner: true, text: Actuator reports a fault or drives its own fail-safe step, monitor: {kind: actuator_not_responding}}
   - {code: 0x502192, name: actuator_not_following, per_corner: true, text: Actuator position does not follow the commanded step, monitor: {kind: actuator_not_following}}
