@@ -91,7 +91,8 @@ P_EXC_FLOOR_MPS2 = P_LQR_GAIN_W + N_LQR_W  # dead zone: the schedule is 0 below 
 P_GUARD_STEP = P_EXC_FLOOR_MPS2 + 1  # road-holding guard: the most it raises the step floor (0: off)
 P_GUARD_EXC_MPS2 = P_EXC_FLOOR_MPS2 + 2  # ... from this body-band excitation e on ...
 P_GUARD_SPAN_MPS2 = P_EXC_FLOOR_MPS2 + 3  # ... to the full floor at e + this
-P_GUARD_SAG_M = P_EXC_FLOOR_MPS2 + 4  # ... times clip(mean static sag / this, 0, 1) (the load; 0: no load factor)
+P_GUARD_SAG_M = P_EXC_FLOOR_MPS2 + 4  # ... times clip((mean static sag - P_GUARD_SAG0_M) / this, 0, 1) (the load;
+#                                       0: no load factor)
 # Preview speed estimate (the front-to-rear delay of the stroke rate; policy.preview_speed) and the
 # guard's schedule on it:
 P_PREVIEW = P_EXC_FLOOR_MPS2 + 5  # 1.0: estimate the speed from the wheelbase delay (S_SPEED_MPS)
@@ -101,7 +102,8 @@ P_GUARD_CLASS_SPAN = P_EXC_FLOOR_MPS2 + 7  # ... over this span to full
 P_GUARD_SPEED_MPS = P_EXC_FLOOR_MPS2 + 8  # speed ramp from this ...
 P_GUARD_SPEED_SPAN_MPS = P_EXC_FLOOR_MPS2 + 9  # ... over this span to full
 P_BUS_SPEED = P_EXC_FLOOR_MPS2 + 10  # 1.0: the guard's speed is the bus's vehicle speed (IN_SPEED_MPS), not the preview
-N_PARAM = P_EXC_FLOOR_MPS2 + 11
+P_GUARD_SAG0_M = P_EXC_FLOOR_MPS2 + 11  # the guard's load factor is 0 up to this static sag (m)
+N_PARAM = P_EXC_FLOOR_MPS2 + 12
 PV_DECIMATE = 4  # the preview estimate works on every 4th sample set
 PV_LAG_MIN = 10  # shortest lag, decimated samples (80 ms at 2 ms: 123 km/h on a 2.73 m wheelbase)
 N_PV_LAG = 150  # lags PV_LAG_MIN .. PV_LAG_MIN + N_PV_LAG - 1 (to 1.27 s at 2 ms: 7.7 km/h)

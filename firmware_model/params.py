@@ -41,6 +41,7 @@ from .layout import (
     P_GUARD_CLASS,
     P_GUARD_CLASS_SPAN,
     P_GUARD_EXC_MPS2,
+    P_GUARD_SAG0_M,
     P_GUARD_SAG_M,
     P_GUARD_SPAN_MPS2,
     P_GUARD_SPEED_MPS,
@@ -132,6 +133,7 @@ GAIN_COLUMNS: dict[str, int] = {
     "guard_exc_mps2": P_GUARD_EXC_MPS2,
     "guard_span_mps2": P_GUARD_SPAN_MPS2,
     "guard_sag_m": P_GUARD_SAG_M,
+    "guard_sag0_m": P_GUARD_SAG0_M,
     "preview": P_PREVIEW,
     "bus_speed": P_BUS_SPEED,
     "guard_class": P_GUARD_CLASS,
@@ -187,7 +189,9 @@ DEFAULT_GAINS: dict[str, float] = {
     "guard_step": 0.0,  # steps, the most the road-holding guard raises the step floor (0: off)
     "guard_exc_mps2": 0.0,  # m/s^2, body-band excitation where the guard's floor starts ...
     "guard_span_mps2": 0.0,  # m/s^2, ... and the span over which it ramps to guard_step (0: a step)
-    "guard_sag_m": 0.0,  # m, > 0: the floor x clip(mean static sag / this, 0, 1) (the load; 0: no load factor)
+    "guard_sag_m": 0.0,  # m, > 0: the floor x clip((mean static sag - guard_sag0_m) / this, 0, 1) (the load;
+    #                      0: no load factor)
+    "guard_sag0_m": 0.0,  # m, the static sag up to which the guard's load factor is 0 (a car near curb weight)
     "preview": 0.0,  # 1: estimate the speed from the front-to-rear delay of the stroke rate (needs x_fwd_m)
     "bus_speed": 0.0,  # 1: the guard's speed is the vehicle speed from the bus (inputs IN_SPEED_MPS; not with preview)
     "guard_class": 0.0,  # m/s^3, > 0: the guard ramps on the road class e^2 / speed from this (needs a speed) ...

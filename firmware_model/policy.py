@@ -24,10 +24,11 @@ All kernels work on one corner's rows of the controller's ``params`` and ``state
   back in up to 1.25 x it), so on a smooth road the law asks no force and the damper stays on soft
   (where nothing can be won, do no harm).
 - **Road-holding guard** (``P_GUARD_STEP``, ``guard_floor``): a floor under the commanded step,
-  ``P_GUARD_STEP`` x the load factor clip(sag / ``P_GUARD_SAG_M``, 0, 1) (``S_GUARD_LOAD``, the same
-  sag as the groundhook's schedule) x a ramp of the body-band excitation from ``P_GUARD_EXC_MPS2``
-  over ``P_GUARD_SPAN_MPS2``: a loaded car on a rough road, where a hard passive damper holds the
-  road best, keeps at least that much damping. Every step is a real damper force: passive.
+  ``P_GUARD_STEP`` x the load factor clip((sag - ``P_GUARD_SAG0_M``) / ``P_GUARD_SAG_M``, 0, 1)
+  (``S_GUARD_LOAD``, the same sag as the groundhook's schedule) x a ramp of the body-band
+  excitation from ``P_GUARD_EXC_MPS2`` over ``P_GUARD_SPAN_MPS2``: a loaded car on a rough road,
+  where a hard passive damper holds the road best, keeps at least that much damping. Every step is
+  a real damper force: passive.
 - **Preview speed estimate** (``P_PREVIEW``, ``preview_speed``): the rear wheels run on the front
   wheels' tracks a wheelbase later, so the rear stroke rate correlates with the front's at the lag
   wheelbase / speed; the lag of the largest running correlation (decimated by PV_DECIMATE) gives the
@@ -80,6 +81,7 @@ from .layout import (
     P_G_PITCH,
     P_G_ROLL,
     P_GROUND_SAG_M,
+    P_GUARD_SAG0_M,
     P_GUARD_SAG_M,
     P_LAW,
     P_LQR_GAIN,
@@ -276,7 +278,7 @@ def modal_rebuild(inputs_valid: np.ndarray, p: np.ndarray, s: np.ndarray, dt_s: 
         load = min(max(sag / p[0, P_GROUND_SAG_M], 0.0), 1.0)
     guard_load = 1.0
     if p[0, P_GUARD_SAG_M] > 0.0:
-        guard_load = min(max(sag / p[0, P_GUARD_SAG_M], 0.0), 1.0)
+        guard_load = min(max((sag - p[0, P_GUARD_SAG0_M]) / p[0, P_GUARD_SAG_M], 0.0), 1.0)
     for k in range(N_CORNERS):
         s[k, S_GUARD_LOAD] = guard_load
     if p[0, P_PREVIEW] == 1.0 and valid_all:

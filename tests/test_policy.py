@@ -182,12 +182,13 @@ def test_dead_zone_and_guard_floor() -> None:
 
 
 @pytest.mark.numerics
-@pytest.mark.parametrize(("stroke_m", "floor"), [(0.0, 0), (-0.0225, 3), (-0.06, 6)])
-def test_guard_floor_follows_the_static_sag(stroke_m: float, floor: int) -> None:
-    """With guard_sag_m the floor is guard_step x clip(sag / guard_sag_m, 0, 1) (excitation ramp full):
-    no command goes below it once the stroke's slow mean has settled at the static sag; passive still."""
+@pytest.mark.parametrize(("stroke_m", "sag0_m", "floor"),
+                         [(0.0, 0.0, 0), (-0.0225, 0.0, 3), (-0.06, 0.0, 6), (-0.01, 0.01, 0), (-0.0325, 0.01, 3)])
+def test_guard_floor_follows_the_static_sag(stroke_m: float, sag0_m: float, floor: int) -> None:
+    """With guard_sag_m the floor is guard_step x clip((sag - guard_sag0_m) / guard_sag_m, 0, 1) (excitation
+    ramp full): no command goes below it once the stroke's slow mean has settled at the static sag; passive."""
     p = make_params("skyhook", NOMINAL, {"guard_step": 6.0, "guard_exc_mps2": 0.0, "guard_span_mps2": 0.0,
-                                         "guard_sag_m": 0.045, "hold_n": 0.0})
+                                         "guard_sag_m": 0.045, "guard_sag0_m": sag0_m, "hold_n": 0.0})
     inp, _, st, out = L.empty_arrays()
     steps = []
     for i in range(400):
@@ -196,7 +197,7 @@ def test_guard_floor_follows_the_static_sag(stroke_m: float, floor: int) -> None
         step(t, 0.002, inp, p, st, out)
         assert np.all(out[:, L.OUT_FORCE_N] * out[:, L.OUT_SDOT_MPS] >= 0.0)
         steps.append(out[:, L.OUT_STEP].copy())
-    np.testing.assert_allclose(st[:, L.S_GUARD_LOAD], min(-stroke_m / 0.045, 1.0), rtol=0.02, atol=1e-3)
+    np.testing.assert_allclose(st[:, L.S_GUARD_LOAD], min((-stroke_m - sag0_m) / 0.045, 1.0), rtol=0.02, atol=1e-3)
     late = np.array(steps[200:])
     assert late.min() == floor
     assert late.max() > floor  # the law still commands above the floor
