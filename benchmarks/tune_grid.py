@@ -92,6 +92,11 @@ FAMILIES: dict[str, tuple[str, dict[str, float], dict[str, tuple[float, float, b
         "guard_step": (0.0, 8.0, False), "guard_class": (0.05, 1.5, True), "guard_class_span": (0.0, 0.5, False),
         "guard_speed_mps": (8.0, 25.0, False), "guard_speed_span_mps": (0.0, 10.0, False),
         "guard_exc_mps2": (0.3, 3.0, True), "guard_span_mps2": (0.0, 3.0, False), "guard_sag_m": (0.03, 0.08, False)}),
+    # The same guard on the vehicle speed from the bus (IN_SPEED_MPS; the offline loop feeds the scenario's).
+    "skyhook-bus-speed": ("skyhook-adaptive", {"bus_speed": 1.0}, {
+        "guard_step": (0.0, 8.0, False), "guard_class": (0.05, 1.5, True), "guard_class_span": (0.0, 0.5, False),
+        "guard_speed_mps": (8.0, 25.0, False), "guard_speed_span_mps": (0.0, 10.0, False),
+        "guard_exc_mps2": (0.3, 3.0, True), "guard_span_mps2": (0.0, 3.0, False), "guard_sag_m": (0.03, 0.08, False)}),
     # the first study's best sat at the travel weight's upper limit: the same with wider weight ranges
     "clipped-optimal-wide": ("clipped-optimal", {"lqr_tyre_est": 1.0, "lqr_weighting": 1.0}, {
         "lqr_w_tyre": (1e-4, 0.3, True), "lqr_w_travel": (1e-4, 0.3, True), "lqr_w_force": (1e-3, 0.3, True),
@@ -143,7 +148,9 @@ def run_optuna(args: argparse.Namespace, law: str, fixed: dict[str, float],
             study.add_trial(optuna.trial.create_trial(params=params, distributions=dists,
                                                       value=objective(args, row["cells"], row["J_targets"])))
     if args.start and not study.trials:
-        study.enqueue_trial({k: v for k, v in json.loads(args.start).items() if k in space})
+        starts = json.loads(args.start)
+        for point in starts if isinstance(starts, list) else [starts]:
+            study.enqueue_trial({k: v for k, v in point.items() if k in space})
     while len(study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))) < args.trials:
         trial = study.ask()
         searched = {name: float(f"{trial.suggest_float(name, lo, hi, log=log):.4g}")
@@ -192,7 +199,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", default="101,102", help="tuning road/sensor seeds (never 1-8)")
     ap.add_argument("--duration", type=float, default=20.0)
     ap.add_argument("--record", required=True)
-    ap.add_argument("--start", default=None, help="JSON gains evaluated first (e.g. the defaults)")
+    ap.add_argument("--start", default=None,
+                    help="JSON gains evaluated first (e.g. the defaults), or a JSON list of them (in order)")
     ap.add_argument("--around", default=None,
                     help="JSON gains: draw log-normally around these (local refinement) instead of the ranges")
     ap.add_argument("--spread", type=float, default=0.3, help="sigma of ln(gain) for --around")
@@ -220,7 +228,8 @@ def main(argv: list[str] | None = None) -> int:
             best = run_optuna(args, law, fixed, space, grid, seeds, pool, rec)
             print(f"best Jt={best[0]:.4f} {json.dumps(best[1])}")
             return 0
-        draws = [json.loads(args.start)] if args.start else []
+        starts = json.loads(args.start) if args.start else []
+        draws = starts if isinstance(starts, list) else [starts]
         if args.around:
             centre = json.loads(args.around)
             draws += [{k: float(f"{v * math.exp(rng.normal(0.0, args.spread)):.4g}") if k in space else v
