@@ -1,7 +1,10 @@
 """Command policies (issue #10): predictive step scheduling, excitation estimate, modal rebuild."""
 
+import importlib
 import itertools
 import math
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,6 +19,7 @@ from affosmc.emulator.plant import load_vehicle
 from affosmc.emulator.stepper import stepper_step
 from affosmc.firmware_model import layout as L
 from affosmc.firmware_model import phi, step
+from affosmc.firmware_model.params import GAIN_COLUMNS
 from affosmc.firmware_model.policy import guard_floor, rigid_body_fit, schedule_factor
 from affosmc.tools.sim import Scenario, simulate
 
@@ -417,3 +421,25 @@ def test_guard_on_the_bus_speed() -> None:
     assert floors_by_phase[1].min() < 6 and floors_by_phase[3].min() < 6
     np.testing.assert_array_equal(speeds_by_phase[:, -1], [2.78, 0.0, 11.1, 0.0, 2.78])
     np.testing.assert_array_equal(st[:, L.S_SPEED_MPS], 2.78)
+
+
+def test_tune_grid_families_make_valid_params() -> None:
+    """Every search family of benchmarks/tune_grid.py, with each searched gain at both ends of its range,
+    builds its law's parameters (a family whose guard needs a speed source it does not set fails here)."""
+    bench = str(Path(__file__).resolve().parents[1] / "benchmarks")
+    sys.path.insert(0, bench)
+    try:
+        tune_grid = importlib.import_module("tune_grid")
+    finally:
+        sys.path.remove(bench)
+    assert "skyhook-bus-speed" in tune_grid.FAMILIES
+    nominal = controller_nominal(load_vehicle())
+    for family, (name, fixed, space) in tune_grid.FAMILIES.items():
+        for end in (0, 1):
+            searched = {gain: bounds[end] for gain, bounds in space.items()}
+            gains = tune_grid.to_gains(fixed, searched)
+            p = make_params(name, nominal, gains)
+            for gain, value in gains.items():
+                assert p[0, GAIN_COLUMNS[gain]] == pytest.approx(value), (family, gain)
+    law, fixed, _ = tune_grid.FAMILIES["skyhook-bus-speed"]
+    assert fixed == {"bus_speed": 1.0} and law == DEFAULT_LAW
