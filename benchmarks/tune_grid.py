@@ -97,6 +97,12 @@ FAMILIES: dict[str, tuple[str, dict[str, float], dict[str, tuple[float, float, b
         "guard_step": (0.0, 8.0, False), "guard_class": (0.05, 1.5, True), "guard_class_span": (0.0, 0.5, False),
         "guard_speed_mps": (8.0, 25.0, False), "guard_speed_span_mps": (0.0, 10.0, False),
         "guard_exc_mps2": (0.3, 3.0, True), "guard_span_mps2": (0.0, 3.0, False), "guard_sag_m": (0.03, 0.08, False)}),
+    # ... with the guard's load offset (guard_sag0_m: no floor up to that static sag, a car near curb weight)
+    "skyhook-bus-speed-sag0": ("skyhook-adaptive", {"bus_speed": 1.0}, {
+        "guard_step": (0.0, 8.0, False), "guard_class": (0.05, 1.5, True), "guard_class_span": (0.0, 0.5, False),
+        "guard_speed_mps": (8.0, 25.0, False), "guard_speed_span_mps": (0.0, 10.0, False),
+        "guard_exc_mps2": (0.3, 3.0, True), "guard_span_mps2": (0.0, 3.0, False), "guard_sag_m": (0.01, 0.08, False),
+        "guard_sag0_m": (0.0, 0.02, False)}),
     # the first study's best sat at the travel weight's upper limit: the same with wider weight ranges
     "clipped-optimal-wide": ("clipped-optimal", {"lqr_tyre_est": 1.0, "lqr_weighting": 1.0}, {
         "lqr_w_tyre": (1e-4, 0.3, True), "lqr_w_travel": (1e-4, 0.3, True), "lqr_w_force": (1e-3, 0.3, True),
