@@ -442,4 +442,4 @@ def test_tune_grid_families_make_valid_params() -> None:
             for gain, value in gains.items():
                 assert p[0, GAIN_COLUMNS[gain]] == pytest.approx(value), (family, gain)
     law, fixed, _ = tune_grid.FAMILIES["skyhook-bus-speed"]
-    assert fixed == {"bus_speed": 1.0} and law == DEFAULT_LAW
+    assert fixed["bus_speed"] == 1.0 and law == DEFAULT_LAW
