@@ -47,10 +47,16 @@ AFFOSMC_ADAPTIVE = {"h_per_s": 27.27, "mu": 781.4, "delta_mps2": 0.1179, "hold_n
 # The default law: modal skyhook with the excitation schedule, the relative hold and the load-scheduled
 # groundhook term (family skyhook-modal-loadground, 30 trials, the lowest objective of every family),
 # and the dead zone below 0.6 m/s^2 of body-band excitation (docs/tuning/road-holding-guard.md: the best of a
-# scan on the tuning seeds; on seeds 1-8 one a_v miss fewer, nothing new).
+# scan on the tuning seeds; on seeds 1-8 one a_v miss fewer, nothing new), and the road-holding guard on the
+# vehicle speed from the bus (a step floor for a loaded car on a rough road by class and speed; the best of
+# the skyhook-bus-speed-sag0 study, tuning seeds 101-108; on seeds 1-8 3 misses against 8, nothing new, mean
+# a_v +0.0002). With no speed on the bus (unknown) the guard gives no floor.
 SKYHOOK_ADAPTIVE = {"modal": 1.0, "c_sky_nspm": 4036.0, "hold_n": 7.65, "hold_rel": 0.3044, "exc_knee_mps2": 1.729,
                     "g_heave": 1.425, "g_roll": 0.9402, "g_pitch": 0.9482, "g_ground": 0.4607, "ground_sag_m": 0.02751,
-                    "exc_floor_mps2": 0.6}
+                    "exc_floor_mps2": 0.6, "bus_speed": 1.0, "guard_step": 7.66, "guard_class": 0.3816,
+                    "guard_class_span": 0.4736, "guard_speed_mps": 16.84, "guard_speed_span_mps": 8.845,
+                    "guard_exc_mps2": 0.5451, "guard_span_mps2": 2.196, "guard_sag_m": 0.01976,
+                    "guard_sag0_m": 0.004678}
 
 # The clipped-optimal law: the best of its Optuna searches (tuning seeds 101-104, 60 cells; 141 trials,
 # docs/tuning/clipped-optimal.md); c_sky is its fallback while a corner's input is invalid.
