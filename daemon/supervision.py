@@ -280,9 +280,10 @@ class Supervisor:
             self.actuator_timeouts += 1
             self.actual_step[:] = -1.0
         sp = self.speed
-        if sp is not None and not sp.timed_out:
-            last = sp.received_s if local and sp.received_s is not None else sp.last_ok_s
-            if last is None or now_s - last > sp.timeout_s:
+        # The speed times out on the bus's time only: a receiver that stalls and then reads its backlog
+        # finds VehicleMotion fresh in it, and a bus that falls silent takes the corners to fail-safe anyway.
+        if sp is not None and not sp.timed_out and not local:
+            if sp.last_ok_s is None or now_s - sp.last_ok_s > sp.timeout_s:
                 sp.timed_out = True
                 sp.checker.reset()
                 sp.sm.reset()
@@ -453,8 +454,10 @@ class Supervisor:
         speed = float(v[self._speed_idx])
         ok = v[self._speed_valid_idx] == 1.0 and 0.0 <= speed <= self._speed_max_mps
         good = self._speed_good
-        if ok and good is not None:  # no faster change since the last speed used than a car can make
-            ok = abs(speed - good[1]) <= self.config.speed_rate_limit_mps2 * (now_s - good[0])
+        if ok and good is not None:  # no faster change since the last speed used than a car can make (at
+            # least one cycle's worth: frames read from a backlog may carry the same time)
+            dt_s = max(now_s - good[0], sp.codec.cycle_time_s)
+            ok = abs(speed - good[1]) <= self.config.speed_rate_limit_mps2 * dt_s
         if ok:
             self.speed_mps = speed
             self._speed_good = (now_s, speed)

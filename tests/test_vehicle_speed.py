@@ -428,3 +428,24 @@ def test_the_vehicle_motion_dtcs(tmp_path: Path) -> None:
     assert ctl2.sup.speed is None
     found = {code for code, _ in Monitors(ctl2, DESC.dtcs, start_s=0.0).evaluate(10.0)}
     assert not found & {codes["vehicle_motion_lost"], codes["vehicle_motion_corrupt"], codes["vehicle_speed_not_valid"]}
+
+
+def test_a_stalled_receiver_keeps_the_speed_it_finds_fresh_in_its_backlog() -> None:
+    """The daemon's own clock (tick) never times the speed out: after a 200 ms stall the backlog's
+    VehicleMotion frames are as fresh on the bus as ever, so the step keeps its speed throughout."""
+    ctl = core(sensor_timeout_periods=3)
+    drive = Drive(ctl)
+    drive.run(20)
+    ctl.tick(drive.n * PERIOD_S + 0.2)  # the receiver wakes 200 ms late; nothing read meanwhile
+    assert ctl.sup.speed_mps == pytest.approx(20 / 3.6, abs=LSB_MPS) and ctl.sup.speed_timeouts == 0
+    seen = drive.run(30)  # the backlog, at its bus times
+    assert min(seen) == pytest.approx(20 / 3.6, abs=LSB_MPS) and ctl.sup.speed_timeouts == 0
+
+
+def test_two_speed_frames_at_the_same_bus_time_are_judged_over_one_cycle() -> None:
+    ctl = core()
+    ctl.process(0.0, motion_frame(50.0, 0))
+    ctl.process(0.0, motion_frame(50.5, 1))  # +0.14 m/s: within 30 m/s^2 over one 20 ms cycle
+    assert ctl.sup.speed_mps == pytest.approx(50.5 / 3.6, abs=LSB_MPS) and ctl.sup.speed_not_valid == 0
+    ctl.process(0.0, motion_frame(60.0, 2))  # +2.6 m/s at once: implausible
+    assert ctl.sup.speed_mps == -1.0 and ctl.sup.speed_not_valid == 1

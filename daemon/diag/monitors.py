@@ -8,7 +8,7 @@ call; a test that could not run (no frames yet, actuator position unknown) repor
 - message_corrupt: a frame of the message was rejected (DLC, CRC, counter) since the last call.
   A message the DBC does not have (VehicleMotion is optional) is never tested.
 - speed_not_valid: a VehicleMotion frame since the last call carried a speed the supervision did
-  not use (the sender's qualifier 0, out of range, implausible); passed by a frame whose speed was used.
+  not use (the sender's qualifier 0, out of range, implausible); passed by frames whose speed is in use.
 - corner_implausible: a sample set of the corner was implausible since the last call.
 - actuator_not_responding: DamperStatus reports the actuator's fault or fail-safe flag.
 - actuator_not_following: the reported step differs from the commanded one and has not moved
@@ -98,7 +98,8 @@ class Monitors:
                 return None
             if sup.speed_not_valid != self._speed_not_valid:
                 return True
-            return False if self._seen[registry.VEHICLE_MOTION].accepted != sup.speed.accepted else None
+            used = self._seen[registry.VEHICLE_MOTION].accepted != sup.speed.accepted and sup.speed_mps >= 0.0
+            return False if used else None
         k = int(dtc.corner or 0)
         if kind == "corner_implausible":
             if sup.implausible[k] != self._implausible[k]:
