@@ -56,6 +56,7 @@ STEP_TIMING = textwrap.dedent(
     p = make_params(LAW, controller_nominal(load_vehicle()), GAINS)
     inp, _, st, out = L.empty_arrays()
     inp[:, L.IN_VALID] = 1.0
+    inp[:, L.IN_SPEED_MPS] = 20.0 / 3.6  # the bus's vehicle speed: a law with bus_speed runs its guard
     rng = np.random.default_rng(0)
     acc = rng.normal(0, 1, (N, 4)); stroke = rng.normal(0, 0.005, (N, 4))
     def py_loop():
@@ -159,6 +160,7 @@ def breakdown(duration_s: float, repeats: int = 7) -> dict[str, float]:
                 inp[k, L.IN_ACCEL_MPS2] = trace[i, T_ACC + k]
                 inp[k, L.IN_STROKE_M] = 1e-3 * trace[i, T_ACC + k]
                 inp[k, L.IN_ACTUAL_STEP] = trace[i, T_STEP + k]
+                inp[k, L.IN_SPEED_MPS] = 20.0 / 3.6  # the scenario's speed, as the closed loop feeds it
             step(i * SENSOR_PERIOD_S, SENSOR_PERIOD_S, inp, p, st, out)
 
     @kernel

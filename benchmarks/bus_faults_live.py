@@ -9,8 +9,8 @@ before it (any error fails every corner, 25 good in a row recover) and, with ``-
 the state machine with one entry per frame. Scenarios (faults from 1 s of the scenario on):
 
 - clean;
-- flood: ``benchmarks/bus_flood.py`` as a separate bus client, random payloads on the emulator's
-  four IDs at 100, 500, 2000 frames/s, from the emulator's start to the end;
+- flood: ``benchmarks/bus_flood.py`` as a separate bus client, random payloads on the IDs the
+  emulator sends (``EMULATOR_MESSAGES``) at 100, 500, 2000 frames/s, from the emulator's start to the end;
 - sporadic CRC errors on 1 % and 5 % of the SensorAccel and SensorStroke frames (the emulator's
   ``bad_crc`` with ``probability``);
 - SensorAccel lost for 100 ms at 3 s (``drop``); every SensorAccel frame corrupted for 100 ms at

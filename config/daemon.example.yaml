@@ -30,7 +30,8 @@ controller:
     policy: null           # 0: phi^-1 + hold, 1: model-predictive step scheduling (mpc_* gains)
 
 supervision:
-  sensor_timeout_periods: 3   # sample sets missed in a row before all corners go fail-safe
+  sensor_timeout_periods: 3   # sample sets missed in a row before all corners go fail-safe (VehicleMotion's
+                              # cycles missed before the vehicle speed is unknown, too)
   recover_good_samples: 25    # E2E state machine: OK results in the window to become VALID (50 ms of frames)
   counter_max_gap: 2          # largest accepted alive-counter step (1 = no frame may be lost)
   accel_limit_mps2: 60.0      # |body acceleration| above this rejects the corner's sample

@@ -25,7 +25,7 @@ stepper:                     # overrides of the vehicle file's stepper section
   failsafe_step: null        # 0..8 (vehicle: 4)
   counter_max_gap: 2         # largest accepted DamperCommand counter step (1 = none may be lost)
 
-truth: true                  # send EmuTruth (heave/roll/pitch acceleration, speed) at 50 Hz
+truth: true                  # send EmuTruth (heave/roll/pitch acceleration) at 25 Hz
 trace_file: null             # e.g. run/emu.npz: ground-truth trace + run.json summary next to it
 
 start_delay_s: 0.0           # send sensor frames of the car at rest this long before the run

@@ -282,14 +282,14 @@ class Supervisor:
         sp = self.speed
         # The speed times out on the bus's time only: a receiver that stalls and then reads its backlog
         # finds VehicleMotion fresh in it, and a bus that falls silent takes the corners to fail-safe anyway.
-        if sp is not None and not sp.timed_out and not local:
-            if sp.last_ok_s is None or now_s - sp.last_ok_s > sp.timeout_s:
-                sp.timed_out = True
-                sp.checker.reset()
-                sp.sm.reset()
-                self.speed_timeouts += 1
-                self.speed_mps = UNKNOWN_SPEED
-                self._speed_good = None  # nothing recent to check the rate of change against
+        if (sp is not None and not sp.timed_out and not local
+                and (sp.last_ok_s is None or now_s - sp.last_ok_s > sp.timeout_s)):
+            sp.timed_out = True
+            sp.checker.reset()
+            sp.sm.reset()
+            self.speed_timeouts += 1
+            self.speed_mps = UNKNOWN_SPEED
+            self._speed_good = None  # nothing recent to check the rate of change against
 
     def _time_out(self, stream: _Stream, now_s: float) -> None:
         stream.timed_out = True

@@ -93,8 +93,8 @@ P_GUARD_EXC_MPS2 = P_EXC_FLOOR_MPS2 + 2  # ... from this body-band excitation e 
 P_GUARD_SPAN_MPS2 = P_EXC_FLOOR_MPS2 + 3  # ... to the full floor at e + this
 P_GUARD_SAG_M = P_EXC_FLOOR_MPS2 + 4  # ... times clip((mean static sag - P_GUARD_SAG0_M) / this, 0, 1) (the load;
 #                                       0: no load factor)
-# Preview speed estimate (the front-to-rear delay of the stroke rate; policy.preview_speed) and the
-# guard's schedule on it:
+# The guard's speed (the preview estimate from the front-to-rear delay of the stroke rate,
+# policy.preview_speed, or the bus's vehicle speed with P_BUS_SPEED below) and its schedule on it:
 P_PREVIEW = P_EXC_FLOOR_MPS2 + 5  # 1.0: estimate the speed from the wheelbase delay (S_SPEED_MPS)
 P_GUARD_CLASS = P_EXC_FLOOR_MPS2 + 6  # > 0: the guard's excitation ramp is replaced by max(class ramp, speed ramp x
 #                                        excitation ramp); road class e^2 / speed (m/s^3) from this ...

@@ -133,13 +133,14 @@ GAIN_COLUMNS: dict[str, int] = {
     "guard_exc_mps2": P_GUARD_EXC_MPS2,
     "guard_span_mps2": P_GUARD_SPAN_MPS2,
     "guard_sag_m": P_GUARD_SAG_M,
-    "guard_sag0_m": P_GUARD_SAG0_M,
     "preview": P_PREVIEW,
-    "bus_speed": P_BUS_SPEED,
     "guard_class": P_GUARD_CLASS,
     "guard_class_span": P_GUARD_CLASS_SPAN,
     "guard_speed_mps": P_GUARD_SPEED_MPS,
     "guard_speed_span_mps": P_GUARD_SPEED_SPAN_MPS,
+    # Appended, not inserted: the calibration DID 0x0200 lists the gains in this order.
+    "bus_speed": P_BUS_SPEED,
+    "guard_sag0_m": P_GUARD_SAG0_M,
 }
 
 DEFAULT_GAINS: dict[str, float] = {
@@ -297,6 +298,10 @@ def _check_gains(merged: Mapping[str, float], nominal: Mapping[str, object]) -> 
         raise ValueError("gains.preview: needs nominal.x_fwd_m and nominal.y_left_m (corner positions)")
     if merged["preview"] == 1.0 and merged["bus_speed"] == 1.0:
         raise ValueError("gains.bus_speed: not with gains.preview 1 (one source for the guard's speed)")
+    if merged["bus_speed"] == 1.0 and merged["guard_class"] <= 0.0:
+        raise ValueError("gains.bus_speed: needs gains.guard_class > 0 (the guard it schedules)")
+    if merged["guard_sag0_m"] > 0.0 and merged["guard_sag_m"] <= 0.0:
+        raise ValueError("gains.guard_sag0_m: needs gains.guard_sag_m > 0 (the load factor it offsets)")
     if merged["guard_class"] > 0.0 and merged["preview"] != 1.0 and merged["bus_speed"] != 1.0:
         raise ValueError("gains.guard_class: needs a speed, gains.preview 1 (the estimate) or gains.bus_speed 1")
     for key in ("lqr_tyre_est", "lqr_weighting"):

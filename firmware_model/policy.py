@@ -34,7 +34,8 @@ All kernels work on one corner's rows of the controller's ``params`` and ``state
   wheelbase / speed; the lag of the largest running correlation (decimated by PV_DECIMATE) gives the
   speed. With ``P_GUARD_CLASS`` > 0 the guard's ramp uses it: the road class e^2 / speed, or the
   speed with the excitation (a loaded car wants hard on a rough road at any speed, and on a medium
-  one only fast).
+  one only fast). With ``P_BUS_SPEED`` the guard takes the vehicle speed from the bus instead
+  (the step's ``IN_SPEED_MPS``, from the first sample, -1 while unknown: no floor).
 - **Clipped-optimal forces** (``LAW_CLIPPED_OPTIMAL``, ``lqr_forces``): the state of the
   full-vehicle ride model of ``firmware_model/lqr.py`` estimated from the eight sensors, and each
   corner's LQR force ``-G x`` (``P_LQR_GAIN``, designed offline by ``params.make_params``) for the
@@ -199,7 +200,8 @@ def guard_floor(excitation: float, load: float, max_step: float, exc0: float, sp
     The ramp is that of the excitation (0 below ``exc0``, 1 from ``exc0 + span`` on): a loaded car on
     a rough road gets a minimum of damping (wheel control) the law cannot go below. With ``class0`` > 0
     it is max(ramp of the road class e^2 / speed from ``class0``, ramp of the speed from ``v0_mps`` x
-    the excitation's ramp), on the preview speed estimate (0 while it is unknown: no floor).
+    the excitation's ramp), on S_SPEED_MPS: the bus's vehicle speed (``P_BUS_SPEED``) or the preview
+    estimate (``P_PREVIEW``); 0 while it is unknown: no floor.
     """
     if max_step <= 0.0:
         return 0

@@ -218,6 +218,10 @@ def test_make_params_checks_policy_gains() -> None:
         make_params("skyhook", NOMINAL, {"preview": 1.0, "bus_speed": 1.0, "guard_class": 0.3})
     with pytest.raises(ValueError, match="gains.bus_speed"):
         make_params("skyhook", NOMINAL, {"bus_speed": 0.5})
+    with pytest.raises(ValueError, match="gains.bus_speed: needs gains.guard_class"):
+        make_params("skyhook", NOMINAL, {"bus_speed": 1.0})
+    with pytest.raises(ValueError, match="gains.guard_sag0_m: needs gains.guard_sag_m"):
+        make_params("skyhook", NOMINAL, {"guard_sag0_m": 0.01})
     with pytest.raises(ValueError, match="gains.preview"):
         make_params("skyhook", {k: v for k, v in NOMINAL.items() if k not in ("x_fwd_m", "y_left_m")},
                     {"preview": 1.0})

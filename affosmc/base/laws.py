@@ -49,8 +49,9 @@ AFFOSMC_ADAPTIVE = {"h_per_s": 27.27, "mu": 781.4, "delta_mps2": 0.1179, "hold_n
 # and the dead zone below 0.6 m/s^2 of body-band excitation (docs/tuning/road-holding-guard.md: the best of a
 # scan on the tuning seeds; on seeds 1-8 one a_v miss fewer, nothing new), and the road-holding guard on the
 # vehicle speed from the bus (a step floor for a loaded car on a rough road by class and speed; the best of
-# the skyhook-bus-speed-sag0 study, tuning seeds 101-108; on seeds 1-8 3 misses against 8, nothing new, mean
-# a_v +0.0002). With no speed on the bus (unknown) the guard gives no floor.
+# the skyhook-bus-speed-sag0 study, tuning seeds 101-108; held out on seeds 201-208, which no choice looked at:
+# 5 misses against 7, nothing new, mean a_v +0.0002; on seeds 1-8, which earlier choices in the search did see,
+# 3 against 8). With no speed on the bus (unknown) the guard gives no floor.
 SKYHOOK_ADAPTIVE = {"modal": 1.0, "c_sky_nspm": 4036.0, "hold_n": 7.65, "hold_rel": 0.3044, "exc_knee_mps2": 1.729,
                     "g_heave": 1.425, "g_roll": 0.9402, "g_pitch": 0.9482, "g_ground": 0.4607, "ground_sag_m": 0.02751,
                     "exc_floor_mps2": 0.6, "bus_speed": 1.0, "guard_step": 7.66, "guard_class": 0.3816,
