@@ -1,7 +1,8 @@
 """Shared fixtures and hooks of the test suite (tiers: docs/testing.md).
 
 - the ``live`` tier: every test using the ``hub`` fixture is marked ``live`` (besides the files
-  and tests marked by hand), so `make test` runs it on its own after the parallel tiers;
+  and tests marked by hand), so `make test` runs it in a run of its own, at normal priority beside
+  the other tiers (which run at the lowest priority);
 - under pytest-xdist (``-n``): the ``slow`` tests are handed out first, the tests of a module that
   share a module- or class-scoped fixture go to one worker (``--dist loadgroup``), and the numba
   kernels are compiled once, before the workers start, when the cache holds none for these sources;
@@ -26,7 +27,7 @@ from pathlib import Path
 
 import can
 import pytest
-from live_helpers import HUB_FIFO_PRIORITY, set_fifo
+from live_helpers import HUB_FIFO_PRIORITY, SLOW_MOTION, compile_kernels, set_fifo
 
 from affosmc.dbc.codec import FrameCodec
 from affosmc.dbc.codec import codecs as all_codecs
@@ -61,41 +62,15 @@ if signal.getsignal(signal.SIGINT) == signal.SIG_IGN:
 
 def pytest_configure(config: pytest.Config) -> None:
     if getattr(config.option, "numprocesses", None) and not hasattr(config, "workerinput"):
-        _compile_kernels_once()
+        compile_kernels()  # before the workers start: they load the kernels from the cache
 
 
-def _compile_kernels_once() -> None:
-    """On a cold numba cache, compile the kernels here once instead of in every xdist worker.
-
-    Runs in the xdist controller before it starts the workers; the workers (and the processes the
-    tests start) then load them from the cache. Nothing to do when numba is disabled or the cache
-    holds the three big kernels of this checkout already (numba keeps one folder per source
-    directory, so another checkout's entries do not count).
-    """
-    from numba import config as numba_config
-
-    if numba_config.DISABLE_JIT:
-        return
-    from affosmc.daemon.loop import core_from_settings
-    from affosmc.daemon.settings import parse_settings as daemon_settings
-    from affosmc.emulator.closed_loop import closed_loop
-    from affosmc.emulator.hil import hil_tick
-    from affosmc.emulator.process import EmulatorCore
-    from affosmc.emulator.settings import parse_settings as emulator_settings
-    from affosmc.firmware_model import step
-
-    def cached(kernel: object) -> bool:
-        try:
-            return Path(kernel._cache._cache_file._index_path).is_file()  # type: ignore[attr-defined]
-        except AttributeError:  # numba's private layout moved: compile (or load) them anyway
-            return False
-
-    if all(cached(k) for k in (closed_loop, hil_tick, step)):
-        return
-    bus = {"interface": "virtual", "channel": "warm-up"}
-    simulate("affosmc", 20.0, Scenario(duration_s=0.1, settle_s=0.0))  # the closed loop, metrics, road
-    core_from_settings(daemon_settings({"bus": bus})).warm_up()  # the daemon's firmware step
-    EmulatorCore(emulator_settings({"bus": bus})).warm_up()  # the emulator's tick, stepper, sensors
+def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
+    """The slow motion each live test picked, with the margins it measured (docs/testing.md)."""
+    for pick in SLOW_MOTION:
+        terminalreporter.write_line(
+            f"slow motion {pick.time_scale:g}x: {pick.test} (stall {1e3 * pick.stall_s:.2f} ms against a bound of "
+            f"{1e3 * pick.bound_s:g} ms, CPU share {pick.cpu_share:.2f})")
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

@@ -1,10 +1,16 @@
-"""Helpers of the live fault tests: the daemon and the emulator as real processes on one bus.
+"""Helpers of the live tests: the daemon and the emulator as real processes on one bus.
 
 A :class:`Capture` is one more bus client that keeps every frame it sees (with the bus
 timestamp the hub stamped on it) and decodes them with the project's codec, so a test
 asserts on what the frames say, never on wall-clock sleeps. :func:`spawn` starts
 ``python -m affosmc daemon|emulator`` with a configuration written into the test's
 directory; :func:`daemon_config` and :func:`emulator_config` give the configurations.
+:func:`slow_motion` picks a test's time scale from the machine's margins now (every pick is kept
+in :data:`SLOW_MOTION` and listed at the end of the run). :func:`compile_kernels` fills the numba
+cache with every kernel those processes load, before a run (`make test`: before the live tier
+starts beside the other tiers; an xdist controller: before its workers start):
+
+    PYTHONPATH=tests python -c "import live_helpers; live_helpers.compile_kernels()"
 """
 
 from __future__ import annotations
@@ -180,6 +186,20 @@ def cpu_share(duration_s: float = 0.2) -> float:
     return max(1e-3, (time.process_time() - cpu0) / (time.monotonic() - wall0))
 
 
+@dataclass(frozen=True)
+class SlowMotion:
+    """One pick of :func:`slow_motion`: where, the bound, the margins measured and the time scale."""
+
+    test: str
+    bound_s: float
+    stall_s: float
+    cpu_share: float
+    time_scale: float
+
+
+SLOW_MOTION: list[SlowMotion] = []  # every pick of this process, in order (conftest lists them at the end)
+
+
 # Real-time CPU need of each of the processes of a two-process test (emulator, daemon, hub),
 # measured by benchmarks/bench_loop.py: about 0.2 of a core each.
 PROCESS_CORE_SHARE = 0.25
@@ -195,9 +215,51 @@ def slow_motion(bound_s: float, headroom: float = 5.0, maximum: float = 20.0, fi
     loaded machine runs the test slower instead of excusing its result; an idle one at ``minimum``
     (real time by default).
     """
-    latency = headroom * scheduling_stall_s(fifo_priority=fifo_priority) / bound_s
-    throughput = headroom / 2 * PROCESS_CORE_SHARE / cpu_share()
-    return float(min(maximum, max(minimum, math.ceil(max(latency, throughput)))))
+    stall_s, share = scheduling_stall_s(fifo_priority=fifo_priority), cpu_share()
+    latency = headroom * stall_s / bound_s
+    throughput = headroom / 2 * PROCESS_CORE_SHARE / share
+    scale = float(min(maximum, max(minimum, math.ceil(max(latency, throughput)))))
+    test = os.environ.get("PYTEST_CURRENT_TEST", "?").rsplit(" (", 1)[0]
+    SLOW_MOTION.append(SlowMotion(test, bound_s, stall_s, share, scale))
+    return scale
+
+
+def compile_kernels() -> None:
+    """Fill the numba cache with the kernels of the simulator, the daemon and the emulator, once.
+
+    Nothing to do when numba is disabled or the cache holds these kernels of this checkout
+    already (numba keeps one folder per source directory, so another checkout's entries do not
+    count). Else they are compiled here, so that the processes started afterwards (a test's
+    daemons and emulators, xdist workers) load them instead of each compiling them.
+    """
+    from numba import config as numba_config
+
+    if numba_config.DISABLE_JIT:
+        return
+    from affosmc.daemon.loop import core_from_settings
+    from affosmc.daemon.settings import parse_settings as daemon_settings
+    from affosmc.emulator.closed_loop import closed_loop
+    from affosmc.emulator.hil import hil_tick
+    from affosmc.emulator.process import EmulatorCore
+    from affosmc.emulator.scenario import Scenario
+    from affosmc.emulator.settings import parse_settings as emulator_settings
+    from affosmc.firmware_model import step
+    from affosmc.tools import metrics
+    from affosmc.tools.sim import simulate
+
+    def cached(kernel: object) -> bool:
+        try:
+            return Path(kernel._cache._cache_file._index_path).is_file()  # type: ignore[attr-defined]
+        except AttributeError:  # numba's private layout moved: compile (or load) them anyway
+            return False
+
+    if all(cached(k) for k in (closed_loop, hil_tick, step, metrics._sosfilt_kernel)):
+        return
+    bus = {"interface": "virtual", "channel": "warm-up"}
+    simulate("affosmc", 20.0, Scenario(duration_s=0.1, settle_s=0.0))  # the closed loop, metrics, road
+    core_from_settings(daemon_settings({"bus": bus})).warm_up()  # the daemon's firmware step
+    EmulatorCore(emulator_settings({"bus": bus})).warm_up()  # the emulator's tick, stepper, sensors
+    metrics.weight_signal(np.zeros(64), 500.0)  # the comfort filter of the bench's evaluation of a trace
 
 
 RECORDER_FIFO_PRIORITY = bench.RECORDER_FIFO_PRIORITY  # a test's own recording threads: below the hub
