@@ -20,9 +20,13 @@ bench: $(STAMP)
 	$(VENV)/bin/affosmc bench --controller passive-soft,passive-hard,osmc,affosmc,skyhook-adaptive --duration 20 --out bench-runs
 	$(VENV)/bin/affosmc sim
 
-# The tiers of docs/testing.md: the deterministic ones on both cores (pytest-xdist), the numerics
-# once more without JIT, then the live tier (real processes against real-time bounds) on its
-# own, never beside other tests. `pytest` alone runs every tier in one process.
+# The tiers of docs/testing.md: the deterministic ones on both cores (pytest-xdist), then the
+# live tier (real processes against real-time bounds), one test after the other at normal
+# priority, and beside it, at the lowest priority (SCHED_IDLE and nice 19: they get only the CPU
+# time it leaves), the numerics once more without JIT: pure computations without a clock, which
+# hold however long they wait for a core. Their output follows the live tier's
+# (tools/run_beside.py, exec'd so that make's SIGTERM reaches it: the line fails when either side
+# fails, naming it; Ctrl-C or SIGTERM stops both). `pytest` alone runs every tier in one process.
 # Python's bytecode cache on for the test runs, whatever the shell says (PYTHONDONTWRITEBYTECODE
 # set): without it every pytest process rewrites the assertions of every test module again
 # (~1.5 s of CPU per process) and every process a test starts compiles the project's sources.
@@ -35,8 +39,9 @@ test: $(STAMP)
 	$(VENV)/bin/mypy
 	$(PY) tools/lint_imports.py
 	$(PYTEST) -q -m "not live" -n 2 --dist loadgroup --no-loadscope-reorder
-	NUMBA_DISABLE_JIT=1 $(PYTEST) -q -m numerics -n 2 --dist loadgroup --no-loadscope-reorder $(NUMERICS_FILES)
-	$(PYTEST) -q -m live
+	exec $(PY) tools/run_beside.py \
+		--low "numerics without JIT" 'NUMBA_DISABLE_JIT=1 $(PYTEST) -q -m numerics -n 2 --dist loadgroup --no-loadscope-reorder $(NUMERICS_FILES)' \
+		"live tier" '$(PYTEST) -q -m live'
 
 # The socketcan tier: pytest -m socketcan inside a QEMU VM with a real vcan0 (docs/vcan-vm.md).
 # numba kernels are compiled on the host for a generic CPU into a cache inside the shared
