@@ -170,8 +170,12 @@ def test_run_on_virtual_bus(warm: None) -> None:
     assert not thread.is_alive()
     assert ctl.sup.samples == 200 and ctl.sup.samples_missed == 0
     # sensor-driven: every even counter, except sets skipped behind a backlog (computed on the newest only)
+    # and commands the daemon withheld by design: read behind newer frames, or older than max_data_age_s
+    # (a thread that waited for a CPU on a loaded machine); each is counted, and they stay the exception
     sensor_driven = ctl.commands_sent - ctl.failsafe_commands - 1
-    assert 100 - ctl.samples_skipped <= sensor_driven <= 100 and ctl.samples_skipped < 50
+    withheld = ctl.commands_skipped + ctl.stale_commands
+    assert 100 - ctl.samples_skipped - withheld <= sensor_driven <= 100
+    assert ctl.samples_skipped < 50 and withheld < 50
     received = [first, *received]
     cmds = commands(received)
     assert len(cmds) == ctl.commands_sent
