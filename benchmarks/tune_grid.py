@@ -32,11 +32,16 @@ import numpy as np
 import policy_grid as G
 from grid_verdict import verdicts
 
+from affosmc.firmware_model.params import DEFAULT_GAINS
+
 # The default's guard terms off (its gains before the guard on the bus speed became the default): the
 # guard families below search on the law as it was when they were recorded.
-GUARD_OFF = {"bus_speed": 0.0, "guard_step": 0.0, "guard_class": 0.0, "guard_class_span": 0.0, "guard_speed_mps": 0.0,
-             "guard_speed_span_mps": 0.0, "guard_exc_mps2": 0.0, "guard_span_mps2": 0.0, "guard_sag_m": 0.0,
-             "guard_sag0_m": 0.0}
+GUARD_OFF = {k: v for k, v in DEFAULT_GAINS.items() if k.startswith("guard_") or k == "bus_speed"}
+# The guard's search space on a speed (the preview estimate or the bus's), shared by its families.
+GUARD_SPACE = {
+    "guard_step": (0.0, 8.0, False), "guard_class": (0.05, 1.5, True), "guard_class_span": (0.0, 0.5, False),
+    "guard_speed_mps": (8.0, 25.0, False), "guard_speed_span_mps": (0.0, 10.0, False),
+    "guard_exc_mps2": (0.3, 3.0, True), "guard_span_mps2": (0.0, 3.0, False), "guard_sag_m": (0.03, 0.08, False)}
 # family -> (law, fixed gains, searched gains: name -> (low, high, log-scale))
 FAMILIES: dict[str, tuple[str, dict[str, float], dict[str, tuple[float, float, bool]]]] = {
     "skyhook-scheduled": ("skyhook", {}, {
@@ -93,21 +98,12 @@ FAMILIES: dict[str, tuple[str, dict[str, float], dict[str, tuple[float, float, b
         "guard_span_mps2": (0.0, 3.0, False), "guard_sag_m": (0.02, 0.08, False), "g_roll": (0.7, 1.5, False),
         "g_pitch": (0.7, 1.3, False), "g_ground": (0.3, 1.0, False)}),
     # The guard on the preview speed estimate: road class e^2 / v, or speed x excitation.
-    "skyhook-preview": ("skyhook-adaptive", {**GUARD_OFF, "preview": 1.0}, {
-        "guard_step": (0.0, 8.0, False), "guard_class": (0.05, 1.5, True), "guard_class_span": (0.0, 0.5, False),
-        "guard_speed_mps": (8.0, 25.0, False), "guard_speed_span_mps": (0.0, 10.0, False),
-        "guard_exc_mps2": (0.3, 3.0, True), "guard_span_mps2": (0.0, 3.0, False), "guard_sag_m": (0.03, 0.08, False)}),
+    "skyhook-preview": ("skyhook-adaptive", {**GUARD_OFF, "preview": 1.0}, GUARD_SPACE),
     # The same guard on the vehicle speed from the bus (IN_SPEED_MPS; the offline loop feeds the scenario's).
-    "skyhook-bus-speed": ("skyhook-adaptive", {**GUARD_OFF, "bus_speed": 1.0}, {
-        "guard_step": (0.0, 8.0, False), "guard_class": (0.05, 1.5, True), "guard_class_span": (0.0, 0.5, False),
-        "guard_speed_mps": (8.0, 25.0, False), "guard_speed_span_mps": (0.0, 10.0, False),
-        "guard_exc_mps2": (0.3, 3.0, True), "guard_span_mps2": (0.0, 3.0, False), "guard_sag_m": (0.03, 0.08, False)}),
+    "skyhook-bus-speed": ("skyhook-adaptive", {**GUARD_OFF, "bus_speed": 1.0}, GUARD_SPACE),
     # ... with the guard's load offset (guard_sag0_m: no floor up to that static sag, a car near curb weight)
     "skyhook-bus-speed-sag0": ("skyhook-adaptive", {**GUARD_OFF, "bus_speed": 1.0}, {
-        "guard_step": (0.0, 8.0, False), "guard_class": (0.05, 1.5, True), "guard_class_span": (0.0, 0.5, False),
-        "guard_speed_mps": (8.0, 25.0, False), "guard_speed_span_mps": (0.0, 10.0, False),
-        "guard_exc_mps2": (0.3, 3.0, True), "guard_span_mps2": (0.0, 3.0, False), "guard_sag_m": (0.01, 0.08, False),
-        "guard_sag0_m": (0.0, 0.02, False)}),
+        **GUARD_SPACE, "guard_sag_m": (0.01, 0.08, False), "guard_sag0_m": (0.0, 0.02, False)}),
     # the first study's best sat at the travel weight's upper limit: the same with wider weight ranges
     "clipped-optimal-wide": ("clipped-optimal", {"lqr_tyre_est": 1.0, "lqr_weighting": 1.0}, {
         "lqr_w_tyre": (1e-4, 0.3, True), "lqr_w_travel": (1e-4, 0.3, True), "lqr_w_force": (1e-3, 0.3, True),
