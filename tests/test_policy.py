@@ -207,30 +207,24 @@ def test_guard_floor_follows_the_static_sag(stroke_m: float, sag0_m: float, floo
     assert late.max() > floor  # the law still commands above the floor
 
 
-def test_make_params_checks_policy_gains() -> None:
-    with pytest.raises(ValueError, match="gains.policy"):
-        make_params("osmc", NOMINAL, {"policy": 2.0})
-    with pytest.raises(ValueError, match="gains.guard_step"):
-        make_params("skyhook", NOMINAL, {"guard_step": 9.0})
-    with pytest.raises(ValueError, match="gains.guard_class"):
-        make_params("skyhook", NOMINAL, {"guard_class": 0.3})
-    with pytest.raises(ValueError, match="gains.bus_speed"):
-        make_params("skyhook", NOMINAL, {"preview": 1.0, "bus_speed": 1.0, "guard_class": 0.3})
-    with pytest.raises(ValueError, match="gains.bus_speed"):
-        make_params("skyhook", NOMINAL, {"bus_speed": 0.5})
-    with pytest.raises(ValueError, match="gains.bus_speed: needs gains.guard_class"):
-        make_params("skyhook", NOMINAL, {"bus_speed": 1.0})
-    with pytest.raises(ValueError, match="gains.guard_sag0_m: needs gains.guard_sag_m"):
-        make_params("skyhook", NOMINAL, {"guard_sag0_m": 0.01})
-    with pytest.raises(ValueError, match="gains.preview"):
-        make_params("skyhook", {k: v for k, v in NOMINAL.items() if k not in ("x_fwd_m", "y_left_m")},
-                    {"preview": 1.0})
-    with pytest.raises(ValueError, match="gains.mpc_n"):
-        make_params("osmc", NOMINAL, {"mpc_n": 100.0})
-    with pytest.raises(ValueError, match="gains.modal"):
-        make_params("osmc", {k: v for k, v in NOMINAL.items() if k not in ("x_fwd_m", "y_left_m")},
-                    {"modal": 1.0})
+NO_GEOMETRY = {k: v for k, v in NOMINAL.items() if k not in ("x_fwd_m", "y_left_m")}
 
+
+@pytest.mark.parametrize(("law", "nominal", "gains", "message"), [
+    ("osmc", NOMINAL, {"policy": 2.0}, "gains.policy"),
+    ("skyhook", NOMINAL, {"guard_step": 9.0}, "gains.guard_step"),
+    ("skyhook", NOMINAL, {"guard_class": 0.3}, "gains.guard_class"),
+    ("skyhook", NOMINAL, {"preview": 1.0, "bus_speed": 1.0, "guard_class": 0.3}, "gains.bus_speed"),
+    ("skyhook", NOMINAL, {"bus_speed": 0.5}, "gains.bus_speed"),
+    ("skyhook", NOMINAL, {"bus_speed": 1.0}, "gains.bus_speed: needs gains.guard_class"),
+    ("skyhook", NOMINAL, {"guard_sag0_m": 0.01}, "gains.guard_sag0_m: needs gains.guard_sag_m"),
+    ("skyhook", NO_GEOMETRY, {"preview": 1.0}, "gains.preview"),
+    ("osmc", NOMINAL, {"mpc_n": 100.0}, "gains.mpc_n"),
+    ("osmc", NO_GEOMETRY, {"modal": 1.0}, "gains.modal"),
+])
+def test_make_params_checks_policy_gains(law: str, nominal: dict, gains: dict[str, float], message: str) -> None:
+    with pytest.raises(ValueError, match=message):
+        make_params(law, nominal, gains)
 
 # ---- a quarter car identical to the predictive policy's body model, no noise ----
 
