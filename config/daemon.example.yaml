@@ -30,8 +30,7 @@ controller:
     policy: null           # 0: phi^-1 + hold, 1: model-predictive step scheduling (mpc_* gains)
 
 supervision:
-  sensor_timeout_periods: 3   # sample sets missed in a row before all corners go fail-safe (VehicleMotion's
-                              # cycles missed before the vehicle speed is unknown, too)
+  sensor_timeout_periods: 3   # sample sets missed in a row before all corners go fail-safe
   recover_good_samples: 25    # E2E state machine: OK results in the window to become VALID (50 ms of frames)
   counter_max_gap: 2          # largest accepted alive-counter step (1 = no frame may be lost)
   accel_limit_mps2: 60.0      # |body acceleration| above this rejects the corner's sample
@@ -42,6 +41,8 @@ supervision:
   e2e_max_errors_valid: 14    # errors in the window a VALID message/corner tolerates (the 15th: INVALID)
   e2e_max_errors_invalid: 7   # errors in the window at most to become VALID again
   max_data_age_s: 0.02        # after a stall: no command from a sample set older than this
+  speed_timeout_periods: 10   # VehicleMotion frames (20 ms) missed in a row before the vehicle speed is unknown
+                              # (210 ms); the law then only loses its speed schedule
 
 failsafe_step: 6           # step 0..8 of a corner in fail-safe (6 = medium-hard)
 

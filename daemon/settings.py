@@ -57,6 +57,9 @@ DAEMON_SCHEMA = Section(
                 "e2e_results": Field(str, default="cycle", choices=("cycle", "frame")),
                 # Newest sample set older than this (bus timestamp → send) after a stall: no command from it.
                 "max_data_age_s": Field(float, default=0.02, minimum=0.001, maximum=10.0),
+                # VehicleMotion frames missed in a row before the vehicle speed is unknown: (periods + 0.5)
+                # x its 20 ms cycle (210 ms by default; docs/daemon.md).
+                "speed_timeout_periods": Field(int, default=10, minimum=1, maximum=100),
             }
         ),
         "failsafe_step": Field(int, default=6, minimum=0, maximum=8),

@@ -31,11 +31,12 @@ Rules (docs/daemon.md):
   missing (no accepted frame for (periods + 0.5) cycle times: half a cycle of margin for
   bus jitter); its state machine goes back to NODATA and every corner it carries goes invalid.
 - The vehicle speed (VehicleMotion) is supervised like DamperStatus: its value is used unless its
-  state machine is INVALID; it times out like a sensor message (``sensor_timeout_periods`` of its
-  20 ms cycle, + 0.5); ``VehicleSpeedValid`` 0, a speed outside the DBC range (0xFFFF, not
-  available) or above ``speed_max_mps``, or a change since the last speed used faster than
-  ``speed_rate_limit_mps2``, makes it unknown. An unknown speed is ``-1``, never a fault: the law only loses its
-  speed schedule. A DBC without VehicleMotion has no speed (always ``-1``).
+  state machine is INVALID; it times out when ``speed_timeout_periods`` of its frames in a row are
+  missing ((periods + 0.5) of its 20 ms cycles, on the bus's time only); ``VehicleSpeedValid`` 0, a
+  speed outside the DBC range (0xFFFF, not available) or above ``speed_max_mps``, or a change since
+  the last speed used faster than ``speed_rate_limit_mps2``, makes it unknown. An unknown speed is
+  ``-1``, never a fault: the law only loses its speed schedule. A DBC without VehicleMotion has no
+  speed (always ``-1``). ``affosmc inspect`` judges a logged speed by feeding the frames to a Supervisor.
 """
 
 from __future__ import annotations
@@ -108,6 +109,10 @@ class SupervisionConfig:
     # more only when it is wrong), the speed is unknown.
     speed_max_mps: float = 100.0  # m/s (360 km/h), below the DBC range's 655.34 km/h
     speed_rate_limit_mps2: float = 30.0  # m/s^2 since the last speed used
+    # VehicleMotion frames missed in a row before the speed is unknown: (10 + 0.5) x 20 ms = 210 ms
+    # (docs/daemon.md: a schedule input, not a safety one; within it a car braking at 1 g changes
+    # its speed by 2 m/s).
+    speed_timeout_periods: int = 10
 
     @classmethod
     def from_settings(cls, section: Mapping[str, Any], **extra: Any) -> SupervisionConfig:
@@ -170,7 +175,7 @@ class Supervisor:
                               window=c.window)
         # The vehicle speed: optional (a DBC without VehicleMotion has no speed on the bus).
         has_speed = any(m.name == registry.VEHICLE_MOTION for m in (registry.database() if db is None else db).messages)
-        self.speed = self._stream(FrameCodec(registry.VEHICLE_MOTION, db), c.sensor_timeout_periods) \
+        self.speed = self._stream(FrameCodec(registry.VEHICLE_MOTION, db), c.speed_timeout_periods) \
             if has_speed else None
         self._streams = tuple(s for s in (self.accel, self.stroke, self.status, self.speed) if s is not None)
         self._by_id = {s.codec.frame_id: s for s in self._streams}
@@ -268,28 +273,36 @@ class Supervisor:
         lagging backlog is not timed out by its clock, only by the gaps between the frames' bus times).
         """
         for stream in (self.accel, self.stroke):
-            last = stream.received_s if local and stream.received_s is not None else stream.last_ok_s
-            if not stream.timed_out and (last is None or now_s - last > stream.timeout_s):
+            if self._due(stream, now_s, local):
                 self._time_out(stream, now_s)
-        st = self.status
-        last = st.received_s if local and st.received_s is not None else st.last_ok_s
-        if not st.timed_out and (last is None or now_s - last > st.timeout_s):
-            st.timed_out = True
-            st.checker.reset()
-            st.sm.reset()
+        if self._expire(self.status, now_s, local):
             self.actuator_timeouts += 1
             self.actual_step[:] = -1.0
-        sp = self.speed
         # The speed times out on the bus's time only: a receiver that stalls and then reads its backlog
         # finds VehicleMotion fresh in it, and a bus that falls silent takes the corners to fail-safe anyway.
-        if (sp is not None and not sp.timed_out and not local
-                and (sp.last_ok_s is None or now_s - sp.last_ok_s > sp.timeout_s)):
-            sp.timed_out = True
-            sp.checker.reset()
-            sp.sm.reset()
+        if self.speed is not None and not local and self._expire(self.speed, now_s, False):
             self.speed_timeouts += 1
             self.speed_mps = UNKNOWN_SPEED
             self._speed_good = None  # nothing recent to check the rate of change against
+
+    @staticmethod
+    def _due(stream: _Stream, now_s: float, local: bool) -> bool:
+        """``stream`` is not timed out yet and should be as of ``now_s`` (see ``update``)."""
+        if stream.timed_out:
+            return False
+        last = stream.received_s if local and stream.received_s is not None else stream.last_ok_s
+        return last is None or now_s - last > stream.timeout_s
+
+    def _expire(self, stream: _Stream, now_s: float, local: bool) -> bool:
+        """Time out a message that carries no corner (DamperStatus, VehicleMotion) when due: its counter
+        check starts a new sequence and its state machine is back to NODATA. True when it timed out now."""
+        if not self._due(stream, now_s, local):
+            return False
+        stream.timed_out = True
+        stream.checker.reset()
+        stream.sm.reset()
+        LOG.debug("%s timed out at %.6f s", stream.codec.name, now_s)
+        return True
 
     def _time_out(self, stream: _Stream, now_s: float) -> None:
         stream.timed_out = True

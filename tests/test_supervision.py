@@ -345,6 +345,39 @@ def test_actuator_status_and_timeout() -> None:
     assert sup.rejected[e2e.BAD_CRC] == 1 and sup.actual_step[0] == -1.0
 
 
+def test_the_timeouts_of_damper_status_and_vehicle_motion() -> None:
+    """Both time out by one rule: on the bus's time from the last accepted frame; DamperStatus also on the
+    receiver's clock from when it read it (a backlog read late is not stale), VehicleMotion never so. A
+    timeout starts a new counter sequence and takes the state machine back to NODATA."""
+    motion = FrameCodec(registry.VEHICLE_MOTION)
+    speed = np.zeros(len(motion.signals))
+    speed[motion.index(registry.VEHICLE_SPEED)] = 10.0
+    speed[motion.index(registry.VEHICLE_SPEED_VALID)] = 1.0
+    step = np.zeros(len(STAT.signals))
+    step[STAT.index("ActualStepFL")] = 3
+    sup = make(actuator_timeout_s=0.05, speed_timeout_periods=2)  # 50 ms; (2 + 0.5) x 20 ms
+    sup.feed(0.0, frame(STAT, step, 0), 0.03)  # on the bus at 0, read 30 ms later
+    sup.feed(0.0, frame(motion, speed, 0), 0.03)
+    sup.update(0.07, local=True)  # 40 ms after they were read
+    assert sup.actual_step[0] == 3.0 and sup.speed_mps == pytest.approx(10.0, abs=0.01)
+    sup.update(0.081, local=True)  # 51 ms after DamperStatus was read; the receiver's clock says nothing of the speed
+    assert sup.status.timed_out and sup.actuator_timeouts == 1 and sup.actual_step.tolist() == [-1.0] * 4
+    assert sup.status.sm.state == S.E2EState.NODATA
+    assert not sup.speed.timed_out and sup.speed_timeouts == 0  # type: ignore[union-attr]
+    sup.update(0.05)  # on the bus's time: 50 ms is the speed's timeout, not beyond it
+    assert not sup.speed.timed_out  # type: ignore[union-attr]
+    sup.update(0.0501)
+    assert sup.speed.timed_out and sup.speed_timeouts == 1 and sup.speed_mps == -1.0  # type: ignore[union-attr]
+    assert sup.speed.sm.state == S.E2EState.NODATA  # type: ignore[union-attr]
+    step[STAT.index("ActualStepFL")] = 5
+    speed[motion.index(registry.VEHICLE_SPEED)] = 12.0
+    sup.feed(0.1, frame(STAT, step, 9))  # counter 9 after 0: a new sequence, not a wrong one
+    sup.feed(0.1, frame(motion, speed, 9))
+    assert sup.rejected_total == 0 and sup.actual_step[0] == 5.0 and sup.speed_mps == pytest.approx(12.0, abs=0.01)
+    assert not sup.status.timed_out and not sup.speed.timed_out  # type: ignore[union-attr]
+    assert sup.status.sm.state == sup.speed.sm.state == S.E2EState.INIT  # type: ignore[union-attr]
+
+
 def test_frame_ids_for_filters() -> None:
     assert set(make().frame_ids) == {ACC.frame_id, STR.frame_id, STAT.frame_id,
                                      registry.spec(registry.VEHICLE_MOTION).frame_id}

@@ -106,14 +106,20 @@ def test_the_core_feeds_the_bus_speed_to_every_row_of_the_step() -> None:
     assert registry.spec(registry.VEHICLE_MOTION).frame_id in ctl.sup.frame_ids  # the bus's receive filter
 
 
-def test_a_stale_speed_is_unknown_after_the_timeout_from_the_dbc_cycle() -> None:
-    ctl = core(sensor_timeout_periods=3)
+@pytest.mark.parametrize(("supervision", "periods"), [({}, 10), ({"speed_timeout_periods": 3}, 3),
+                                                    ({"sensor_timeout_periods": 50}, 10)])
+def test_a_stale_speed_is_unknown_after_the_timeout_from_the_dbc_cycle(supervision: dict[str, int],
+                                                                       periods: int) -> None:
+    """(speed_timeout_periods + 0.5) of VehicleMotion's DBC cycle: 210 ms by default, its own setting
+    (the sensors' timeout is not the speed's)."""
+    ctl = core(**supervision)
     timeout_s = ctl.sup.speed.timeout_s  # type: ignore[union-attr]
-    assert timeout_s == pytest.approx(3.5 * registry.spec(registry.VEHICLE_MOTION).cycle_time_s)  # 70 ms
+    assert timeout_s == pytest.approx((periods + 0.5) * registry.spec(registry.VEHICLE_MOTION).cycle_time_s)
     drive = Drive(ctl)
     drive.run(20)
     drive.speed_kmh = None  # the brake controller falls silent after its frame at set 10
-    seen = drive.run(40)
+    seen = drive.run(round(timeout_s / PERIOD_S) + 20)
+    assert seen[-1] == -1.0
     last_frame_s = 10 * PERIOD_S
     for i, v in enumerate(seen):
         t = (20 + i) * PERIOD_S
@@ -122,6 +128,18 @@ def test_a_stale_speed_is_unknown_after_the_timeout_from_the_dbc_cycle() -> None
     assert ctl.sup.valid.all() and ctl.current_mode() == ctl.mode  # a missing speed faults no corner
     drive.speed_kmh = 30.0  # back: known again from its first frame
     assert drive.run(10)[-1] == pytest.approx(30 / 3.6, abs=LSB_MPS)
+
+
+def test_a_bad_speed_timeout_names_its_key_and_exits_78(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from affosmc.cli import main
+
+    for bad in ("0", "101", "0.5", "ten"):
+        path = tmp_path / "daemon.yaml"
+        path.write_text(f"bus: {{interface: virtual, channel: x}}\nsupervision: {{speed_timeout_periods: {bad}}}\n")
+        for argv in (["check-config", str(path)], ["daemon", "--config", str(path)]):
+            assert main(argv) == 78, (bad, argv)
+            line = capsys.readouterr().err.strip()
+            assert line.startswith("affosmc: config error: supervision.speed_timeout_periods: ") and "\n" not in line
 
 
 def test_bad_crc_and_counter_frames_are_counted_and_ignored() -> None:
@@ -143,7 +161,7 @@ def test_bad_crc_and_counter_frames_are_counted_and_ignored() -> None:
 
 
 def test_persistent_corruption_makes_the_speed_unknown_until_it_recovers() -> None:
-    ctl = core(sensor_timeout_periods=50)  # a timeout longer than the errors take
+    ctl = core(speed_timeout_periods=50)  # a timeout longer than the errors take
     drive = Drive(ctl)
     drive.run(20)
     for _ in range(20):  # every frame repeats its counter: rejected, never used
@@ -176,7 +194,7 @@ def test_a_speed_the_sender_does_not_vouch_for_is_unknown(how: str) -> None:
 
 
 def test_a_speed_no_car_can_have_or_reach_is_unknown() -> None:
-    ctl = core()
+    ctl = core(speed_timeout_periods=3)
     drive = Drive(ctl)
     drive.run(20)
     seen = drive.run(10, motion=motion_frame(20.0 + 100.0, drive.motion_counter))  # +100 km/h in 20 ms
@@ -216,7 +234,7 @@ def test_a_dbc_without_vehicle_motion_runs_without_a_speed(tmp_path: Path) -> No
 
 
 def test_the_guard_gets_its_floor_from_the_bus_speed() -> None:
-    ctl = core(GUARD_LAW, sensor_timeout_periods=3)
+    ctl = core(GUARD_LAW, speed_timeout_periods=3)
     drive = Drive(ctl)
     cmd_steps = [ctl.cmd.index(s) for s in registry.corner_signals(registry.TARGET_STEP)]
 
@@ -398,7 +416,7 @@ def test_inspect_reads_the_speed_from_vehicle_motion_and_never_makes_one_up() ->
 def test_the_vehicle_motion_dtcs(tmp_path: Path) -> None:
     """VehicleMotion lost, corrupted, and a speed not valid each set their DTC; frames whose speed is
     used pass them; a DBC without VehicleMotion tests none of them."""
-    ctl = core(sensor_timeout_periods=3)
+    ctl = core(speed_timeout_periods=3)
     codes = {d.name: d.code for d in DESC.dtcs}
     mon = Monitors(ctl, DESC.dtcs, start_s=0.0)
     drive = Drive(ctl)
@@ -433,7 +451,7 @@ def test_the_vehicle_motion_dtcs(tmp_path: Path) -> None:
 def test_a_stalled_receiver_keeps_the_speed_it_finds_fresh_in_its_backlog() -> None:
     """The daemon's own clock (tick) never times the speed out: after a 200 ms stall the backlog's
     VehicleMotion frames are as fresh on the bus as ever, so the step keeps its speed throughout."""
-    ctl = core(sensor_timeout_periods=3)
+    ctl = core(sensor_timeout_periods=3, speed_timeout_periods=3)
     drive = Drive(ctl)
     drive.run(20)
     ctl.tick(drive.n * PERIOD_S + 0.2)  # the receiver wakes 200 ms late; nothing read meanwhile

@@ -8,6 +8,7 @@ controller:
 supervision:
   sensor_timeout_periods: 3
   recover_good_samples: 25
+  speed_timeout_periods: 10   # VehicleMotion (20 ms) frames missed before the speed is unknown (210 ms)
 failsafe_step: 6
 realtime:
   sched_fifo_priority: 50  # granted by the unit's LimitRTPRIO=50
