@@ -404,13 +404,60 @@ def test_inspect_reads_the_speed_from_vehicle_motion_and_never_makes_one_up() ->
     assert np.isnan(trace.speed_kmh) and sources["speed"].startswith("unknown")
     assert report.log_metrics(trace, sources, settle_s=0.2)["speed_kmh"] is None
     assert report.log_trace(analysis, speed_kmh=47.5)[0].speed_kmh == 47.5  # --speed gives it
-    # VehicleMotion saying "not valid" throughout: unknown too
-    invalid = [motion_frame(47.5, i % COUNTER_MODULO, valid=False) if f.arbitration_id == MOTION.frame_id else f
-               for i, f in enumerate(frames)]
-    for new, old in zip(invalid, frames, strict=True):
-        new.timestamp = old.timestamp
+    # VehicleMotion saying "not valid" throughout (in sequence, good CRCs): unknown too
+    invalid = _with_speeds(frames, lambda _i: 47.5, valid=False)
     analysis = report.analyse(LogContents(invalid, [], len(invalid)))
-    assert np.isnan(report.log_trace(analysis)[0].speed_kmh)
+    assert analysis.stats[registry.VEHICLE_MOTION].crc_errors == 0
+    trace, sources = report.log_trace(analysis)
+    assert np.isnan(trace.speed_kmh) and sources["speed"].startswith("unknown")
+
+
+def _with_speeds(frames: list[can.Message], speed_kmh: Any, valid: bool = True) -> list[can.Message]:
+    """``frames`` with each VehicleMotion frame i replaced by one of ``speed_kmh(i)`` (same time, counter i)."""
+    out, i = [], 0
+    for f in frames:
+        if f.arbitration_id == MOTION.frame_id:
+            new = motion_frame(speed_kmh(i), i % COUNTER_MODULO, valid=valid)
+            new.timestamp = f.timestamp
+            out.append(new)
+            i += 1
+        else:
+            out.append(f)
+    return out
+
+
+def test_inspect_takes_a_logged_speed_by_the_supervisions_rule() -> None:
+    """A speed the daemon would not use (above speed_max_mps, a jump beyond the rate limit, a repeated
+    counter) is not in inspect's figure either; every frame is in range, valid and has a good CRC."""
+    from affosmc.tools import inspect as report
+    from affosmc.tools.canlog import LogContents
+    from affosmc.tools.lockstep import run_lockstep
+
+    frames: list[can.Message] = []
+    run_lockstep(duration_s=1.0, speed_kmh=47.5, record=frames)
+    too_fast = _with_speeds(frames, lambda _i: 400.0)  # 111 m/s: inside the DBC range, above 100 m/s
+    analysis = report.analyse(LogContents(too_fast, [], len(too_fast)))
+    trace, sources = report.log_trace(analysis)
+    assert np.isnan(trace.speed_kmh) and sources["speed"] == "unknown (VehicleMotion not valid in the scenario)"
+    # two frames in three jump to 90 km/h and back (+11.8 m/s in 20 ms): the median of every frame would be 90
+    spikes = _with_speeds(frames, lambda i: 47.5 if i % 3 == 0 else 90.0)
+    analysis = report.analyse(LogContents(spikes, [], len(spikes)))
+    t, v = report.supervised_speed(analysis.speed_frames)
+    assert t.size == analysis.stats[registry.VEHICLE_MOTION].count and np.sum(v >= 0) == (t.size + 2) // 3
+    trace, sources = report.log_trace(analysis)
+    assert trace.speed_kmh == pytest.approx(47.5, abs=0.01) and sources["speed"] == registry.VEHICLE_MOTION
+    # a second sender repeating each counter with another speed: rejected (repeated), never used
+    twice: list[can.Message] = []
+    for f in frames:
+        twice.append(f)
+        if f.arbitration_id == MOTION.frame_id:
+            _v, counter, _ok = MOTION.decode(bytes(f.data))
+            echo = motion_frame(90.0, counter)
+            echo.timestamp = f.timestamp
+            twice.append(echo)
+    analysis = report.analyse(LogContents(twice, [], len(twice)))
+    assert report.log_trace(analysis)[0].speed_kmh == pytest.approx(47.5, abs=0.01)
+    assert analysis.stats[registry.VEHICLE_MOTION].repeats == analysis.stats[registry.VEHICLE_MOTION].count // 2
 
 
 def test_the_vehicle_motion_dtcs(tmp_path: Path) -> None:

@@ -11,10 +11,13 @@ computes the comfort metrics of ``affosmc sim``:
   four G-sensors to the body geometry;
 - travel from SensorStroke (mean removed), steps from DamperStatus, tracking from
   ControllerDiagErr, tyre load only from ``--truth``;
-- the vehicle speed from VehicleMotion (median of its valid frames in the scenario); a log
-  recorded before VehicleMotion existed has it in EmuTruth's bytes 6..7 (read from there only
-  when the log has no VehicleMotion frame: ``registry.legacy_truth_speed_mps``); else it is
-  unknown (None in the metrics; ``--speed`` gives it).
+- the vehicle speed from VehicleMotion: the median, over the scenario, of the speeds the daemon's
+  supervision would use (its frames fed through a :class:`affosmc.daemon.supervision.Supervisor`
+  with the default settings: E2E checks, timeout, the sender's valid flag, the DBC range and
+  0xFFFF, ``speed_max_mps``, the rate limit); a log recorded before VehicleMotion existed has it
+  in EmuTruth's bytes 6..7 (read from there only when the log has no VehicleMotion frame:
+  ``registry.legacy_truth_speed_mps``); else it is unknown (None in the metrics; ``--speed``
+  gives it).
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ import yaml
 
 from affosmc.base.exits import EX_USAGE
 from affosmc.base.laws import BY_MODE, HAS_REFERENCE
+from affosmc.daemon.supervision import Supervisor
 from affosmc.dbc import registry
 from affosmc.dbc.busload import frame_bits_worst
 from affosmc.dbc.codec import FrameCodec, codecs
@@ -99,6 +103,7 @@ class LogAnalysis:
     # (time, m/s) of the EmuTruth frames that carry a speed in the layout before VehicleMotion (old logs)
     legacy_speed: tuple[np.ndarray, np.ndarray] = field(default_factory=lambda: (np.zeros(0), np.zeros(0)),
                                                          repr=False)
+    speed_frames: list[Any] = field(default_factory=list, repr=False)  # every VehicleMotion frame, as logged
 
     @property
     def busload_percent(self) -> float | None:
@@ -133,6 +138,7 @@ class _Tally:
     t_all: list[float] = field(default_factory=list)
     bits_each: list[int] = field(default_factory=list)  # worst-case stuffed bits
     legacy_speed: list[tuple[float, float]] = field(default_factory=list)  # EmuTruth of old logs: time, m/s
+    speed_frames: list[Any] = field(default_factory=list)  # VehicleMotion's, good or bad (for the supervision)
 
     def add(self, msg: Any, codec: FrameCodec | None) -> None:
         """One data frame; ``codec`` of its message, None for an ID the DBC does not have."""
@@ -145,6 +151,8 @@ class _Tally:
         st = self.stats[codec.name]
         st.count += 1
         self.times[codec.name].append(t)
+        if codec.name == registry.VEHICLE_MOTION:
+            self.speed_frames.append(msg)
         if len(msg.data) != codec.dlc:
             st.dlc_errors += 1
             return
@@ -172,7 +180,8 @@ def analyse(contents: LogContents, path: str = "") -> LogAnalysis:
     return LogAnalysis(path=path, lines=contents.lines, frames=len(contents.frames), duration_s=duration,
                        stats=tally.stats, unknown_ids=dict(sorted(tally.unknown.items())),
                        bad_lines=contents.bad_lines, series=series, bits_on_wire=bits,
-                       bitrate_bps=registry.bitrate_bps(), legacy_speed=(legacy[:, 0], legacy[:, 1]))
+                       bitrate_bps=registry.bitrate_bps(), legacy_speed=(legacy[:, 0], legacy[:, 1]),
+                       speed_frames=tally.speed_frames)
 
 
 def _tally(frames: Sequence[Any], all_codecs: Mapping[str, FrameCodec]) -> _Tally:
@@ -378,7 +387,7 @@ def log_trace(analysis: LogAnalysis, truth: Truth | None = None, controller: str
     steps, error, ref_accel = _actuation(analysis, grid, controller, sources)
     body, tyre, static = _body_and_tyres(analysis, grid, truth, sources)
     if speed_kmh is None:
-        speed_kmh, sources["speed"] = logged_speed_kmh(analysis, float(grid.t_log[0]))
+        speed_kmh, sources["speed"] = logged_speed_kmh(analysis, float(grid.t_log[0]), time_scale)
     else:
         sources["speed"] = "given"
     run = RunTrace(
@@ -457,19 +466,43 @@ def _body_and_tyres(analysis: LogAnalysis, grid: _SensorGrid, truth: Truth | Non
     return body, tyre, static
 
 
-def logged_speed_kmh(analysis: LogAnalysis, t0_s: float = -math.inf) -> tuple[float, str]:
+def supervised_speed(frames: Sequence[Any], time_scale: float = 1.0) -> tuple[np.ndarray, np.ndarray]:
+    """The speed the daemon's supervision takes from each VehicleMotion frame it accepts: (log times, m/s).
+
+    The frames (in log order, good or bad) go through a :class:`Supervisor` with the default
+    settings, on the controller's time (log time / ``time_scale``); one entry per accepted frame,
+    the speed it makes ``Supervisor.speed_mps``: −1 when the supervision would not use it (not
+    valid, out of the DBC range or 0xFFFF, above ``speed_max_mps``, a jump beyond the rate limit,
+    the message INVALID).
+    """
+    sup = Supervisor()
+    stream = sup.speed
+    t_s: list[float] = []
+    v_mps: list[float] = []
+    if stream is not None:
+        for msg in frames:
+            accepted = stream.accepted
+            t = float(msg.timestamp)
+            sup.feed(t / time_scale, msg)
+            if stream.accepted != accepted:
+                t_s.append(t)
+                v_mps.append(sup.speed_mps)
+    return np.asarray(t_s, dtype=np.float64), np.asarray(v_mps, dtype=np.float64)
+
+
+def logged_speed_kmh(analysis: LogAnalysis, t0_s: float = -math.inf, time_scale: float = 1.0
+                     ) -> tuple[float, str]:
     """The vehicle speed of the log from ``t0_s`` (the scenario's start) on, km/h, and where it came from.
 
-    The median of the VehicleMotion frames with VehicleSpeedValid 1 and the speed in its DBC range; a
-    log without any VehicleMotion frame (recorded before it existed): the median of EmuTruth's old
-    speed field; else NaN (unknown), never a number the log does not hold.
+    The median of the speeds the daemon's supervision would use from the VehicleMotion frames
+    (:func:`supervised_speed`); a log without any good VehicleMotion frame (recorded before it
+    existed): the median of EmuTruth's old speed field; else NaN (unknown), never a number the log
+    does not hold.
     """
     motion = analysis.series[registry.VEHICLE_MOTION]
     if motion.t_s.size:
-        codec = FrameCodec(registry.VEHICLE_MOTION)
-        v = motion.values[:, codec.index(registry.VEHICLE_SPEED)]
-        ok = ((motion.t_s >= t0_s - 1e-4) & (motion.values[:, codec.index(registry.VEHICLE_SPEED_VALID)] == 1.0)
-              & (v >= 0.0) & (v <= codec.max_si[codec.index(registry.VEHICLE_SPEED)]))
+        t, v = supervised_speed(analysis.speed_frames, time_scale)
+        ok = (t >= t0_s - 1e-4) & (v >= 0.0)
         if ok.any():
             return float(np.median(v[ok]) * 3.6), registry.VEHICLE_MOTION
         return math.nan, f"unknown ({registry.VEHICLE_MOTION} not valid in the scenario)"
