@@ -133,7 +133,20 @@ def test_actuator_status_feeds_actual_step(warm: None) -> None:
     assert ctl.inputs[:, 3].tolist() == [1.0, 2.0, 3.0, 4.0]
 
 
+# The loop's clock in slow motion (run.time_scale) in the virtual-bus test: every bound of the daemon
+# on wall time is this many times longer, so a thread that waits for a CPU on a loaded machine changes
+# nothing the test asserts. Under two busy processes beside it (1 s on / 1 s off, the test at nice 10)
+# the daemon thread fell up to 1.16 s behind the feeder (sensor frame -> command, 120 runs); at 1000x the
+# daemon withholds a command only from data 20 s old (max_data_age_s) and times the sensors out after
+# 200 s (0.2 s x 1000), beyond the test's own 10 s waits.
+SLOW_MOTION = 1000.0
+
+
 def test_run_on_virtual_bus(warm: None) -> None:
+    """The loop owns a python-can virtual bus in a thread, a feeder sends 200 sample sets 1 ms apart:
+    every set read, a command after each even counter and none withheld, the final SHUTDOWN command,
+    the stats. Real-time bounds are the live tier's (test_bench, test_faults_live): here the daemon's
+    clock runs in slow motion, so what it sends depends on the frames, not on the scheduler."""
     channel = f"affosmc-test-{uuid.uuid4().hex}"
     daemon_bus = can.Bus(interface="virtual", channel=channel)
     feeder = can.Bus(interface="virtual", channel=channel)
@@ -142,7 +155,7 @@ def test_run_on_virtual_bus(warm: None) -> None:
     result: dict[str, object] = {}
 
     def daemon() -> None:
-        result["stats"] = run(daemon_bus, ctl, RunOptions(stats_interval_s=60.0), stop)
+        result["stats"] = run(daemon_bus, ctl, RunOptions(stats_interval_s=60.0, time_scale=SLOW_MOTION), stop)
 
     thread = threading.Thread(target=daemon)
     thread.start()
@@ -168,14 +181,13 @@ def test_run_on_virtual_bus(warm: None) -> None:
     daemon_bus.shutdown()
     feeder.shutdown()
     assert not thread.is_alive()
-    assert ctl.sup.samples == 200 and ctl.sup.samples_missed == 0
-    # sensor-driven: every even counter, except sets skipped behind a backlog (computed on the newest only)
-    # and commands the daemon withheld by design: read behind newer frames, or older than max_data_age_s
-    # (a thread that waited for a CPU on a loaded machine); each is counted, and they stay the exception
+    assert ctl.sup.samples == 200 and ctl.sup.samples_missed == 0 and ctl.sup.sensor_timeouts == 0
+    # sensor-driven: one command after every even counter, every set stepped, nothing withheld (read behind
+    # a backlog, data older than max_data_age_s); the rest are the clock's fail-safe commands before the
+    # first set and the final one
     sensor_driven = ctl.commands_sent - ctl.failsafe_commands - 1
-    withheld = ctl.commands_skipped + ctl.stale_commands
-    assert 100 - ctl.samples_skipped - withheld <= sensor_driven <= 100
-    assert ctl.samples_skipped < 50 and withheld < 50
+    assert sensor_driven == 100 and ctl.failsafe_commands >= 1
+    assert ctl.samples_skipped == ctl.commands_skipped == ctl.stale_commands == 0
     received = [first, *received]
     cmds = commands(received)
     assert len(cmds) == ctl.commands_sent
