@@ -179,6 +179,14 @@ class Supervisor:
             if has_speed else None
         self._streams = tuple(s for s in (self.accel, self.stroke, self.status, self.speed) if s is not None)
         self._by_id = {s.codec.frame_id: s for s in self._streams}
+        self.rejected = dict.fromkeys(CAUSES, 0)
+        self.error_frames = dict.fromkeys(errorframes.KINDS, 0)  # error frames by kind
+        self._init_sample_sets()
+        self._init_actuators()
+        self._init_speed()
+
+    def _init_sample_sets(self) -> None:
+        """The sensor side: the latest complete sample set, its pairing and each corner's plausibility."""
         self.sample_period_s = self.accel.codec.cycle_time_s  # s, nominal sample-set period
         # Outputs of the latest complete sample set.
         self.accel_mps2 = np.zeros(N_CORNERS)
@@ -195,41 +203,44 @@ class Supervisor:
         # the last one, it reached the daemon late (a stalled receiver, a late hub), not the sender.
         self.late_timeouts = 0
         self._saved_pairing: tuple[int, int, list[bool]] | None = None  # pairing state before a timeout
-        self.actuator_timeouts = 0
-        self.rejected = dict.fromkeys(CAUSES, 0)
-        self.error_frames = dict.fromkeys(errorframes.KINDS, 0)  # error frames by kind
         self._paired_counter = -1  # counter already delivered as a sample set
         # Corner order of the sensor payloads, by signal name (a custom DBC may order them otherwise).
         self._accel_idx = np.array([self.accel.codec.index(s) for s in registry.corner_signals(registry.BODY_ACCEL)])
         self._stroke_idx = np.array([self.stroke.codec.index(s) for s in registry.corner_signals(registry.STROKE)])
         # Per corner: its own state machine over the plausibility of its values, the last good
         # values (held in place of an implausible one) and the sample periods since them.
-        self.corner_sm = [E2EStateMachine(c.window) for _ in range(N_CORNERS)]
+        self.corner_sm = [E2EStateMachine(self.config.window) for _ in range(N_CORNERS)]
         # (Python lists, not arrays: read and written one corner at a time on every sample set.)
         self._good_accel = [0.0] * N_CORNERS
         self._good_stroke = [0.0] * N_CORNERS
         self._since_good = [0] * N_CORNERS  # sample periods since the last good value
         self._has_good = [False] * N_CORNERS  # False: nothing to compare with
-        # Actuators.
+        self.implausible = np.zeros(N_CORNERS, dtype=np.int64)  # implausible sample sets per corner
+
+    def _init_actuators(self) -> None:
+        """The actuators' side (DamperStatus): reported steps and flags per corner."""
         a = self.status.codec
         self._act_step_idx = [a.index(s) for s in registry.corner_signals(registry.ACTUAL_STEP)]
         self._act_fault_idx = [a.index(s) for s in registry.corner_signals(registry.ACT_FAULT)]
+        self._act_fs_idx = [a.index(s) for s in registry.corner_signals(registry.ACT_FAIL_SAFE)]
         self.actual_step = np.full(N_CORNERS, -1.0)  # step, -1 when unknown
         self.actuator_fault = np.zeros(N_CORNERS)
-        self._act_fs_idx = [a.index(s) for s in registry.corner_signals(registry.ACT_FAIL_SAFE)]
         self.actuator_failsafe = np.zeros(N_CORNERS)  # 1.0 while the actuator drives its own fail-safe step
-        self.implausible = np.zeros(N_CORNERS, dtype=np.int64)  # implausible sample sets per corner
-        # Vehicle speed (m/s): the step's IN_SPEED_MPS, UNKNOWN_SPEED (-1) when unknown.
+        self.actuator_timeouts = 0
+
+    def _init_speed(self) -> None:
+        """The vehicle speed (VehicleMotion): the step's IN_SPEED_MPS, UNKNOWN_SPEED (-1) when unknown."""
         self.speed_mps = UNKNOWN_SPEED
         self.speed_timeouts = 0  # VehicleMotion timeouts
-        self.speed_not_valid = 0  # accepted VehicleMotion frames whose speed was not used: not valid, out of range,
-        # or implausible (faster than speed_max_mps, or a jump beyond speed_rate_limit_mps2)
+        # Accepted VehicleMotion frames whose speed was not used: not valid, out of the DBC range (0xFFFF),
+        # above speed_max_mps, or a jump beyond speed_rate_limit_mps2.
+        self.speed_not_valid = 0
         self._speed_good: tuple[float, float] | None = None  # (bus time s, m/s) of the last speed used
         if self.speed is not None:
             v = self.speed.codec
             self._speed_idx = v.index(registry.VEHICLE_SPEED)
             self._speed_valid_idx = v.index(registry.VEHICLE_SPEED_VALID)
-            self._speed_max_mps = min(float(v.max_si[self._speed_idx]), c.speed_max_mps)
+            self._speed_max_mps = min(float(v.max_si[self._speed_idx]), self.config.speed_max_mps)
 
     def _stream(self, codec: FrameCodec, periods: int) -> _Stream:
         # `periods` frames missed in a row: the gap is then (periods + 1) cycles; half a cycle
@@ -325,12 +336,6 @@ class Supervisor:
             if not stream.timed_out:
                 self._time_out(stream, now_s)
 
-    def expire_sensors(self, now_s: float) -> None:
-        """Time both sensor messages out at ``now_s`` (a replay told by its log that the daemon's timeout fired)."""
-        for stream in (self.accel, self.stroke):
-            stream.last_ok_s = None
-        self.update(now_s)
-
     def valid_mask(self) -> int:
         """The corners' validity as bits (bit k = corner k valid)."""
         return sum(1 << k for k in range(N_CORNERS) if self.valid[k])
@@ -366,18 +371,36 @@ class Supervisor:
 
     def _feed(self, now_s: float, frame: Any, received_s: float) -> bool:
         self.update(now_s)
+        stream = self._stream_of(frame)
+        if stream is None or not self._check(stream, now_s, frame):
+            return False
+        self._accept(stream, now_s, frame, received_s)
+        if stream is self.status:
+            self._accept_status()
+            return False
+        if stream is self.speed:
+            self._accept_speed(stream, now_s)
+            return False
+        self._judge_validity()
+        return self._try_pair(stream)
+
+    def _stream_of(self, frame: Any) -> _Stream | None:
+        """The supervised message ``frame`` is a data frame of; None (counted ``foreign``) for anything else."""
         if getattr(frame, "is_error_frame", False):
             self.rejected[FOREIGN] += 1
             for kind in errorframes.decode(getattr(frame, "arbitration_id", 0), bytes(frame.data or b"")):
                 self.error_frames[kind] += 1
-            return False
+            return None
         if getattr(frame, "is_remote_frame", False) or getattr(frame, "is_extended_id", False):
             self.rejected[FOREIGN] += 1
-            return False
+            return None
         stream = self._by_id.get(frame.arbitration_id)
         if stream is None:
             self.rejected[FOREIGN] += 1
-            return False
+        return stream
+
+    def _check(self, stream: _Stream, now_s: float, frame: Any) -> bool:
+        """The frame's DLC, CRC and counter, decoded into ``stream.values``; a failure counted (False)."""
         data = bytes(frame.data if frame.data is not None else b"")
         dlc = getattr(frame, "dlc", len(data))
         if dlc != len(data):
@@ -402,6 +425,10 @@ class Supervisor:
         if self._per_cycle and previous is not None:  # cycles of the sender missed since its last good frame
             for _ in range((stream.checker.last_counter - previous) % COUNTER_MODULO - 1):
                 stream.sm.add(False)
+        return True
+
+    def _accept(self, stream: _Stream, now_s: float, frame: Any, received_s: float) -> None:
+        """A frame that passed its checks: the stream's receive state and its state machine's OK."""
         stream.saved = None
         stream.counter = stream.checker.last_counter if stream.checker.last_counter is not None else -1
         stream.last_ok_s = now_s
@@ -413,14 +440,6 @@ class Supervisor:
         stream.sm.add(True)
         if not self.accel.timed_out and not self.stroke.timed_out:
             self._saved_pairing = None
-        if stream is self.status:
-            self._accept_status()
-            return False
-        if stream is self.speed:
-            self._accept_speed(now_s)
-            return False
-        self._judge_validity()
-        return self._try_pair(stream)
 
     def _withdraw_timeout(self, stream: _Stream) -> None:
         """The stream's last timeout was not on the bus: its state machine and the pairing as before it."""
@@ -456,10 +475,7 @@ class Supervisor:
             self.actuator_fault[k] = v[self._act_fault_idx[k]]
             self.actuator_failsafe[k] = v[self._act_fs_idx[k]]
 
-    def _accept_speed(self, now_s: float) -> None:
-        sp = self.speed
-        if sp is None:
-            return
+    def _accept_speed(self, sp: _Stream, now_s: float) -> None:
         if sp.sm.state == E2EState.INVALID:
             self.speed_mps = UNKNOWN_SPEED
             return
