@@ -37,7 +37,7 @@ from optuna.storages.journal import JournalFileBackend
 from optuna.trial import TrialState
 
 from affosmc.base.config import ConfigError
-from affosmc.base.exits import EX_CONFIG, EX_FAIL, EX_OK
+from affosmc.base.exits import EX_CONFIG, EX_FAIL, EX_OK, EX_USAGE
 from affosmc.base.gains import load_gains_file, write_gains_file
 from affosmc.base.laws import PASSIVE
 from affosmc.base.vehicle import load_vehicle
@@ -299,20 +299,28 @@ def run(args: argparse.Namespace) -> int:
         return EX_CONFIG
     if args.trials < 1:
         print("affosmc tune: --trials must be >= 1", file=sys.stderr)
-        return 2
+        return EX_USAGE
     folder = pathlib.Path(args.study or f"tune-runs/{pathlib.Path(args.grid).stem}-{args.law}")
     folder.mkdir(parents=True, exist_ok=True)
     storage_path = pathlib.Path(args.storage) if args.storage else folder / "study.journal"
+    study = _search(args, grid, fixed, folder, storage_path)
+    if study is None:
+        return EX_FAIL
+    return _write_best(args, grid, study, folder, storage_path)
+
+
+def _search(args: argparse.Namespace, grid: Grid, fixed: dict[str, float], folder: pathlib.Path,
+            storage_path: pathlib.Path) -> optuna.Study | None:
+    """The study opened (or resumed) and run until it has ``args.trials`` complete trials; None when a
+    passive reference run failed."""
     storage = open_storage(storage_path)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    name = f"{args.law}"
-    probe = optuna.create_study(study_name=name, storage=storage, direction="minimize", load_if_exists=True)
+    probe = optuna.create_study(study_name=args.law, storage=storage, direction="minimize", load_if_exists=True)
     stale = fail_stale_trials(probe, storage)
     done = complete_count(probe)
-    study = optuna.create_study(study_name=name, storage=storage, direction="minimize", load_if_exists=True,
+    study = optuna.create_study(study_name=args.law, storage=storage, direction="minimize", load_if_exists=True,
                                 sampler=make_sampler(args.sampler, args.seed, len(probe.trials)))
-    vehicle = load_vehicle()
-    tuner = Tuner(grid, args.law, fixed, RunStore(folder / "runs"), vehicle)
+    tuner = Tuner(grid, args.law, fixed, RunStore(folder / "runs"), load_vehicle())
     n_runs = len(tuner.specs([args.law], {}))
     print(f"tune {args.law} on {args.grid}: {len(grid.cells())} cells x {len(grid.tuning_seeds)} tuning seeds = "
           f"{n_runs} runs a trial; study {storage_path} has {done} complete trials"
@@ -323,13 +331,19 @@ def run(args: argparse.Namespace) -> int:
         with dask_client(args.scheduler, args.workers) as (client, info):
             print(f"computing on {info.describe()}", file=sys.stderr)
             if not tuner.references(client, info):
-                return EX_FAIL
+                return None
             progress = Progress(args.trials - done, "trials")
             try:
                 tuner.run(client, info, study, args.trials, max(1, args.parallel or info.workers), progress)
             finally:
                 progress.close()
     print(f"{complete_count(study)} complete trials, {time.monotonic() - t0:.1f} s", file=sys.stderr)
+    return study
+
+
+def _write_best(args: argparse.Namespace, grid: Grid, study: optuna.Study, folder: pathlib.Path,
+                storage_path: pathlib.Path) -> int:
+    """The best feasible trial's gains file and the study's figures."""
     best = best_feasible(study)
     if best is None:
         print("affosmc tune: no feasible trial (every one exceeds passive soft's travel)", file=sys.stderr)
