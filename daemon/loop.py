@@ -183,7 +183,7 @@ class DaemonCore:
         self.inputs[:, L.IN_VALID] = sup.valid
         self.inputs[:, L.IN_ACTUAL_STEP] = sup.actual_step
         speed = sup.speed_mps  # the vehicle speed as of this set, -1 unknown
-        if speed != self._speed_in:  # it changes every 20 ms at most: no array write on the other sets
+        if speed != self._speed_in:  # it changes with a VehicleMotion frame (20 ms) or its loss: no write on most sets
             self.inputs[:, L.IN_SPEED_MPS] = speed
             self._speed_in = speed
         firmware_step(self.sample_index * self.period_s, dt_s, self.inputs, self.params, self.state, self.out)

@@ -145,7 +145,7 @@ class _Stream:
     accepted: int = 0  # frames accepted since start
     rejects: int = 0  # frames rejected since start (DLC, CRC, counter), for the DTC monitors
     frame: Any = None  # the last accepted frame itself (what the latest sample set was built from)
-    saved: Any = None  # (state machine snapshot, last counter) at its last timeout, while it may be withdrawn
+    saved: Any = None  # sensor messages: (state machine snapshot, last counter) at a timeout that may be withdrawn
 
     def __post_init__(self) -> None:
         self.values = np.zeros(len(self.codec.signals))

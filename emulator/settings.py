@@ -17,7 +17,7 @@ from affosmc.emulator.faults import ALL, EMULATOR_MESSAGES, GARBAGE_KINDS, KIND_
 from affosmc.emulator.scenario import Scenario
 
 ROADS = ("A", "B", "C", "D", "E", "bump", "pothole")
-SPEED_MAX_KMH = 200.0  # km/h (VehicleMotion.VehicleSpeed reaches 655.34 km/h)
+SPEED_MAX_KMH = 200.0  # km/h, kept from EmuTruth's old speed field (204.75 km/h); VehicleMotion's reaches 655.34
 _DEF = Scenario()
 
 SCENARIO = Section(

@@ -52,6 +52,7 @@ BODY_SIGNALS = (registry.HEAVE_ACCEL, registry.ROLL_ACCEL, registry.PITCH_ACCEL)
 TIMEOUT_CYCLES = 3  # a gap longer than this many cycle times is a timeout
 COUNTER_MODULO = registry.COUNTER_MODULO
 SETTLE_S = 2.0  # s left out of the metrics, as in ``affosmc sim``
+SAME_TICK_S = 1e-4  # s, frames logged this close are of one emulator tick (sent together, stamped apart)
 
 
 @dataclass
@@ -358,7 +359,7 @@ def scenario_part(acc: Series, truth: Series) -> Series:
     """
     if truth.t_s.size == 0 or acc.t_s.size == 0:
         return acc
-    before = np.nonzero((acc.t_s <= truth.t_s[0] + 1e-4) & (acc.counter == 0))[0]
+    before = np.nonzero((acc.t_s <= truth.t_s[0] + SAME_TICK_S) & (acc.counter == 0))[0]
     return _from(acc, float(acc.t_s[before[-1]])) if before.size else acc
 
 
@@ -402,7 +403,7 @@ def _sensor_grid(analysis: LogAnalysis, time_scale: float) -> _SensorGrid:
     """SensorAccel and SensorStroke of the scenario placed by their counters on one sample-set grid."""
     acc = scenario_part(analysis.series[registry.SENSOR_ACCEL], analysis.series[registry.EMU_TRUTH])
     stroke = analysis.series[registry.SENSOR_STROKE]
-    stroke = _from(stroke, acc.t_s[0] - 1e-4) if acc.t_s.size else stroke
+    stroke = _from(stroke, acc.t_s[0] - SAME_TICK_S) if acc.t_s.size else stroke
     if acc.t_s.size < 10 or stroke.t_s.size < 10:
         raise ValueError("the log holds fewer than 10 valid SensorAccel/SensorStroke frames")
     period = registry.spec(registry.SENSOR_ACCEL).cycle_time_s
@@ -502,14 +503,15 @@ def logged_speed_kmh(analysis: LogAnalysis, t0_s: float = -math.inf, time_scale:
     motion = analysis.series[registry.VEHICLE_MOTION]
     if motion.t_s.size:
         t, v = supervised_speed(analysis.speed_frames, time_scale)
-        ok = (t >= t0_s - 1e-4) & (v >= 0.0)
+        ok = (t >= t0_s - SAME_TICK_S) & (v >= 0.0)
         if ok.any():
             return float(np.median(v[ok]) * 3.6), registry.VEHICLE_MOTION
         return math.nan, f"unknown ({registry.VEHICLE_MOTION} not valid in the scenario)"
     t_old, v_old = analysis.legacy_speed
-    if v_old.size and (t_old >= t0_s - 1e-4).any():
+    in_scenario = t_old >= t0_s - SAME_TICK_S
+    if in_scenario.any():
         old = f"{registry.EMU_TRUTH} (log recorded before {registry.VEHICLE_MOTION})"
-        return float(np.median(v_old[t_old >= t0_s - 1e-4]) * 3.6), old
+        return float(np.median(v_old[in_scenario]) * 3.6), old
     return math.nan, f"unknown (no {registry.VEHICLE_MOTION} in the log)"
 
 
@@ -606,7 +608,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--road", default=None, help="the road, for the figures' titles (default: from the "
                         "emulator.yaml beside the log, as bench writes it)")
     parser.add_argument("--speed", type=float, default=None, metavar="KMH",
-                        help="the vehicle speed (km/h) when the log has none (default: from VehicleMotion)")
+                        help="the vehicle speed (km/h), in place of the log's (default: from VehicleMotion; "
+                        "needed for figures of a log without one)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the tables")
     parser.add_argument("--wide", action="store_true", help="every metrics column (default: fits 100 columns)")
 
