@@ -652,14 +652,21 @@ def run(args: argparse.Namespace) -> int:
             print(format_table([row], wide=args.wide))
         else:
             print(f"no comfort metrics: {problem}")
-    if args.plot and trace is not None and not math.isfinite(trace.speed_kmh):
+    if args.plot and trace is not None:
+        return _write_figures(args, analysis, trace, sources)
+    return 0
+
+
+def _write_figures(args: argparse.Namespace, analysis: LogAnalysis, trace: RunTrace, sources: Mapping[str, str]
+                   ) -> int:
+    """The log's figures into ``args.plot``, fail-safe commands shaded; 1 without a vehicle speed."""
+    if not math.isfinite(trace.speed_kmh):
         print(f"affosmc inspect: no figures: the vehicle speed is {sources.get('speed', 'unknown')}; "
               "--speed KMH gives it", file=sys.stderr)
         return 1
-    if args.plot and trace is not None:
-        trace.road = args.road or road_beside(args.log)
-        end_s = float(trace.t_s[-1])
-        spans = [(max(a, 0.0), min(b, end_s)) for a, b in failsafe_spans(analysis) if b > 0.0 and a < end_s]
-        for path in write_plots([trace], args.plot, None, args.plot_format, SETTLE_S, spans):
-            print(f"wrote {path}", file=sys.stderr)
+    trace.road = args.road or road_beside(args.log)
+    end_s = float(trace.t_s[-1])
+    spans = [(max(a, 0.0), min(b, end_s)) for a, b in failsafe_spans(analysis) if b > 0.0 and a < end_s]
+    for path in write_plots([trace], args.plot, None, args.plot_format, SETTLE_S, spans):
+        print(f"wrote {path}", file=sys.stderr)
     return 0
