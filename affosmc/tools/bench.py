@@ -235,6 +235,21 @@ def _wait_emulator(emulator: subprocess.Popen[bytes], pids: dict[str, int], time
                 raise
 
 
+def _write_configs(transport: Transport, controller: str, speed_kmh: float, scenario: Scenario, directory: Path,
+                   stats_file: Path, trace_file: Path, faults: Sequence[dict[str, Any]], time_scale: float
+                   ) -> tuple[Path, Path]:
+    """The run's daemon.yaml and emulator.yaml in ``directory``; a previous run's stats and trace files removed."""
+    for stale in (stats_file, trace_file):
+        stale.unlink(missing_ok=True)
+    timeout_periods = REMOTE_SENSOR_TIMEOUT_PERIODS if transport.kind == REMOTE else None
+    d_cfg = _write_yaml(directory / "daemon.yaml",
+                        daemon_config(transport.bus_config, controller, stats_file, time_scale, timeout_periods,
+                                      scenario.gains))
+    e_cfg = _write_yaml(directory / "emulator.yaml",
+                        emulator_config(transport.bus_config, scenario, speed_kmh, trace_file, faults, time_scale))
+    return d_cfg, e_cfg
+
+
 def bench_run(transport: Transport, controller: str, speed_kmh: float, scenario: Scenario, out_dir: Path,
               faults: Sequence[dict[str, Any]] = (), monitor: Monitor | None = None,
               time_scale: float = 1.0) -> RunResult:
@@ -248,14 +263,8 @@ def bench_run(transport: Transport, controller: str, speed_kmh: float, scenario:
     result = RunResult(controller, speed_kmh, directory, transport.kind, time_scale=time_scale)
     stats_file = directory / "daemon-stats.json"
     trace_file = directory / "emulator-trace.npz"
-    for stale in (stats_file, trace_file):
-        stale.unlink(missing_ok=True)
-    timeout_periods = REMOTE_SENSOR_TIMEOUT_PERIODS if transport.kind == REMOTE else None
-    d_cfg = _write_yaml(directory / "daemon.yaml",
-                        daemon_config(transport.bus_config, controller, stats_file, time_scale, timeout_periods,
-                                      scenario.gains))
-    e_cfg = _write_yaml(directory / "emulator.yaml",
-                        emulator_config(transport.bus_config, scenario, speed_kmh, trace_file, faults, time_scale))
+    d_cfg, e_cfg = _write_configs(transport, controller, speed_kmh, scenario, directory, stats_file, trace_file,
+                                  faults, time_scale)
     label = "remote0" if transport.kind == REMOTE else str(transport.bus_config["channel"])
     daemon: subprocess.Popen[bytes] | None = None
     emulator: subprocess.Popen[bytes] | None = None
