@@ -282,7 +282,7 @@ def test_the_diagnostics_read_the_cores_speed(tmp_path: Path) -> None:
         snap = diag.snapshot(None)  # a DTC's snapshot holds the same speed
         at = snap.index(DESC.did("snapshot_speed").id.to_bytes(2, "big")) + 2
         assert snap[at:at + 2] == b"\xff\xff"
-        drive.speed_kmh = 0.2  # below STANDSTILL_KMH: standstill although the body moves
+        drive.speed_kmh = 0.2  # below STANDSTILL_MPS (0.5 km/h): standstill although the body moves
         drive.run(30)
         diag.poll(160 * PERIOD_S)
         assert did.decode(diag.read_did(did.id)) == {"speed_kmh": pytest.approx(0.2, abs=0.01), "standstill": 1}

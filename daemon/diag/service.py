@@ -58,7 +58,7 @@ LOG = logging.getLogger(__name__)
 
 MONITOR_PERIOD_S = 0.02  # s, DTC monitors (the ControllerStatus period)
 MAX_REQUESTS_PER_POLL = 4
-STANDSTILL_KMH = 0.5  # km/h, below this the vehicle speed (the controller's, DaemonCore.sup.speed_mps) is standstill
+STANDSTILL_MPS = 0.5 / 3.6  # m/s (0.5 km/h), below this the vehicle speed (DaemonCore.sup.speed_mps) is standstill
 STILL_ACCEL_MPS2 = 0.3  # m/s^2, |body acceleration| below this on every corner ...
 STILL_SDOT_MPS = 0.01  # m/s, ... and |stroke speed| below this ...
 STILL_FOR_S = 1.0  # s, ... for this long: standstill when the bus has no speed
@@ -302,9 +302,9 @@ class DiagService:
 
     def standstill(self, now_s: float) -> bool:
         """The controller's vehicle speed when it is known, else no sensor motion for STILL_FOR_S."""
-        speed = self.speed_kmh
-        if speed is not None:
-            return speed < STANDSTILL_KMH
+        speed_mps = self.ctl.sup.speed_mps
+        if speed_mps >= 0.0:
+            return speed_mps < STANDSTILL_MPS
         return now_s - self._moving_s >= STILL_FOR_S
 
     def current_gains(self) -> dict[str, float]:
