@@ -18,6 +18,7 @@ from affosmc.daemon.loop import RunOptions, Stats, Stop, core_from_settings, run
 from affosmc.daemon.settings import parse_settings
 from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
+from affosmc.dbc.registry import COUNTER_MODULO
 
 SECRET = b"workshop-secret-for-tests"
 
@@ -69,16 +70,16 @@ class Feeder(threading.Thread):
             if n % 10 == 0 and speed is not None and self.drop != registry.VEHICLE_MOTION:
                 m_vals[m_speed] = speed / 3.6
                 self._send(self.motion_codec, self.motion_codec.encode(m_vals, m_counter))
-                m_counter = (m_counter + 1) % 16
+                m_counter = (m_counter + 1) % COUNTER_MODULO
             a_vals[:] = self.motion * np.sin(2 * np.pi * 2.0 * n * period)
             if self.drop != registry.SENSOR_ACCEL:
-                self._send(self.accel, self.accel.encode(a_vals, n % 16))
+                self._send(self.accel, self.accel.encode(a_vals, n % COUNTER_MODULO))
             if self.drop != registry.SENSOR_STROKE:
-                self._send(self.stroke, self.stroke.encode(s_vals, n % 16))
+                self._send(self.stroke, self.stroke.encode(s_vals, n % COUNTER_MODULO))
             if n % 5 == 0 and self.drop != registry.DAMPER_STATUS:
                 for k in range(4):
                     st_vals[self._st_idx[k]] = self.steps[k] if not self.stuck else 6.0
-                self._send(self.status, self.status.encode(st_vals, (n // 5) % 16))
+                self._send(self.status, self.status.encode(st_vals, (n // 5) % COUNTER_MODULO))
             n += 1
             t_next += period
             while True:

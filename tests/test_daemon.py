@@ -11,7 +11,17 @@ import numpy as np
 import pytest
 
 from affosmc.base.laws import DEFAULT_LAW, law_mode
-from affosmc.daemon.loop import DaemonCore, RunOptions, Stop, core_from_settings, run
+from affosmc.daemon.loop import (
+    MAX_FRAME_AGE_S,
+    DaemonCore,
+    RateLimitedLog,
+    RunOptions,
+    Stop,
+    Window,
+    core_from_settings,
+    frame_time,
+    run,
+)
 from affosmc.daemon.settings import parse_settings
 from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
@@ -200,11 +210,7 @@ def test_run_on_virtual_bus(warm: None) -> None:
     assert stats["samples"] == 200 and stats["latency_p50_us"] > 0
 
 
-
-
 def test_repeated_warnings_are_rate_limited(caplog: pytest.LogCaptureFixture) -> None:
-    from affosmc.daemon.loop import RateLimitedLog
-
     log = RateLimitedLog(interval_s=10.0)
     with caplog.at_level("WARNING"):
         for i in range(1000):
@@ -236,8 +242,6 @@ def test_lost_even_sample_set_still_gets_its_command(warm: None) -> None:
 
 
 def test_stats_windows_are_bounded() -> None:
-    from affosmc.daemon.loop import Window
-
     w = Window(size=100)
     for i in range(1000):
         w.add(float(i))
@@ -245,10 +249,6 @@ def test_stats_windows_are_bounded() -> None:
 
 
 def test_backlog_computes_once_on_the_newest_set_and_counts_the_skipped() -> None:
-    from affosmc.daemon.loop import core_from_settings
-    from affosmc.daemon.settings import parse_settings
-    from affosmc.dbc.codec import FrameCodec
-
     acc, stroke = FrameCodec(registry.SENSOR_ACCEL), FrameCodec(registry.SENSOR_STROKE)
     ctl = core_from_settings(parse_settings({"bus": {"interface": "virtual", "channel": "x"},
                                                    "supervision": {"recover_good_samples": 1}}))
@@ -271,8 +271,6 @@ def test_backlog_computes_once_on_the_newest_set_and_counts_the_skipped() -> Non
 
 
 def test_frame_time_is_the_bus_time_on_the_controllers_clock() -> None:
-    from affosmc.daemon.loop import MAX_FRAME_AGE_S, frame_time
-
     msg = can.Message(arbitration_id=0x100, data=b"\0" * 8, timestamp=1000.0)
     assert frame_time(msg, 50.0, wall_s=1000.03) == pytest.approx(49.97)  # read 30 ms after it was on the bus
     assert frame_time(msg, 50.0, time_scale=3.0, wall_s=1000.03) == pytest.approx(49.99)  # slow motion
@@ -282,15 +280,14 @@ def test_frame_time_is_the_bus_time_on_the_controllers_clock() -> None:
 
 
 def test_a_backlog_is_stepped_set_by_set_and_only_the_sets_not_behind_send() -> None:
-    from affosmc.daemon.settings import parse_settings
-    from affosmc.dbc.codec import FrameCodec
-
     acc, stroke = FrameCodec(registry.SENSOR_ACCEL), FrameCodec(registry.SENSOR_STROKE)
     ctl = core_from_settings(parse_settings({"bus": {"interface": "virtual", "channel": "x"},
                                                    "supervision": {"recover_good_samples": 1}}))
+
     def set_frames(n: int) -> list[can.Message]:
-        return [can.Message(arbitration_id=acc.frame_id, data=acc.encode([0.1] * 4, n % 16), is_extended_id=False),
-                can.Message(arbitration_id=stroke.frame_id, data=stroke.encode([0.01] * 4, n % 16),
+        c = n % COUNTER_MODULO
+        return [can.Message(arbitration_id=acc.frame_id, data=acc.encode([0.1] * 4, c), is_extended_id=False),
+                can.Message(arbitration_id=stroke.frame_id, data=stroke.encode([0.01] * 4, c),
                             is_extended_id=False)]
 
     sent = 0

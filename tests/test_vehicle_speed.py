@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from diag_rig import SECRET, Rig, write_secret
 
+from affosmc.cli import main
 from affosmc.daemon.diag import service
 from affosmc.daemon.diag.description import load
 from affosmc.daemon.diag.monitors import Monitors
@@ -21,8 +22,11 @@ from affosmc.daemon.settings import parse_settings
 from affosmc.dbc import e2e, registry
 from affosmc.dbc.codec import FrameCodec
 from affosmc.dbc.registry import COUNTER_MODULO
+from affosmc.emulator.scenario import Scenario
 from affosmc.firmware_model import layout as L
+from affosmc.tools import replay
 from affosmc.tools.diag import tester
+from affosmc.tools.lockstep import _emulator_core, daemon_settings, run_lockstep
 
 PERIOD_S = 0.002
 ACC = FrameCodec(registry.SENSOR_ACCEL)
@@ -131,8 +135,6 @@ def test_a_stale_speed_is_unknown_after_the_timeout_from_the_dbc_cycle(supervisi
 
 
 def test_a_bad_speed_timeout_names_its_key_and_exits_78(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    from affosmc.cli import main
-
     for bad in ("0", "101", "0.5", "ten"):
         path = tmp_path / "daemon.yaml"
         path.write_text(f"bus: {{interface: virtual, channel: x}}\nsupervision: {{speed_timeout_periods: {bad}}}\n")
@@ -323,9 +325,6 @@ def test_on_the_bus_the_guard_gets_its_floor_from_the_vehicle_speed(tmp_path: Pa
 
 
 def test_the_emulator_sends_the_speed_and_its_faults_alter_it() -> None:
-    from affosmc.emulator.scenario import Scenario
-    from affosmc.tools.lockstep import _emulator_core
-
     faults = [{"kind": "drop", "message": registry.VEHICLE_MOTION, "start_s": 0.1, "duration_s": 0.1},
               {"kind": "implausible", "message": registry.VEHICLE_MOTION, "signal": registry.VEHICLE_SPEED_VALID,
                "value": 0.0, "start_s": 0.3, "duration_s": 0.1},
@@ -346,9 +345,6 @@ def test_the_emulator_sends_the_speed_and_its_faults_alter_it() -> None:
 
 
 def test_lockstep_and_replay_feed_the_speed_frames_through_the_core() -> None:
-    from affosmc.tools import replay
-    from affosmc.tools.lockstep import daemon_settings, run_lockstep
-
     frames: list[can.Message] = []
     res = run_lockstep([{"kind": "drop", "message": registry.VEHICLE_MOTION, "start_s": 0.6, "duration_s": 0.4}],
                        law="skyhook", gains=GUARD_LAW["gains"], duration_s=1.5, record=frames)
