@@ -36,7 +36,8 @@ from affosmc.firmware_model.params import DEFAULT_GAINS
 
 # The default's guard terms off (its gains before the guard on the bus speed became the default): the
 # guard families below search on the law as it was when they were recorded.
-GUARD_OFF = {k: v for k, v in DEFAULT_GAINS.items() if k.startswith("guard_") or k == "bus_speed"}
+GUARD_OFF = {k: v for k, v in DEFAULT_GAINS.items()
+             if k.startswith(("guard_", "exc_floor_s")) or k == "bus_speed"}  # exc_floor_s...: its speed schedule
 # The guard's search space on a speed (the preview estimate or the bus's), shared by its families.
 GUARD_SPACE = {
     "guard_step": (0.0, 8.0, False), "guard_class": (0.05, 1.5, True), "guard_class_span": (0.0, 0.5, False),
@@ -104,6 +105,17 @@ FAMILIES: dict[str, tuple[str, dict[str, float], dict[str, tuple[float, float, b
     # ... with the guard's load offset (guard_sag0_m: no floor up to that static sag, a car near curb weight)
     "skyhook-bus-speed-sag0": ("skyhook-adaptive", {**GUARD_OFF, "bus_speed": 1.0}, {
         **GUARD_SPACE, "guard_sag_m": (0.01, 0.08, False), "guard_sag0_m": (0.0, 0.02, False)}),
+    # The default (the guard on the bus speed) with its dead-zone floor scheduled on the same speed: the floor
+    # (exc_floor_mps2) + exc_floor_band_mps2 in a band of speeds (full from exc_floor_speed_mps over
+    # exc_floor_band_mps, ramping in and out over exc_floor_speed_span_mps).
+    # ... its first form, the band from standstill (exc_floor_speed_mps 0: the floor higher below a speed)
+    "skyhook-dead-zone-slow": ("skyhook-adaptive", {"exc_floor_speed_mps": 0.0}, {
+        "exc_floor_mps2": (0.3, 1.0, False), "exc_floor_band_mps2": (0.0, 0.8, False),
+        "exc_floor_band_mps": (8.0, 20.0, False), "exc_floor_speed_span_mps": (0.0, 8.0, False)}),
+    "skyhook-dead-zone-band": ("skyhook-adaptive", {}, {
+        "exc_floor_mps2": (0.4, 0.8, False), "exc_floor_band_mps2": (0.0, 0.8, False),
+        "exc_floor_speed_mps": (0.0, 14.0, False), "exc_floor_band_mps": (0.0, 12.0, False),
+        "exc_floor_speed_span_mps": (0.0, 6.0, False)}),
     # the first study's best sat at the travel weight's upper limit: the same with wider weight ranges
     "clipped-optimal-wide": ("clipped-optimal", {"lqr_tyre_est": 1.0, "lqr_weighting": 1.0}, {
         "lqr_w_tyre": (1e-4, 0.3, True), "lqr_w_travel": (1e-4, 0.3, True), "lqr_w_force": (1e-3, 0.3, True),

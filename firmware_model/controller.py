@@ -74,7 +74,11 @@ from .layout import (
     P_C_SKY_NSPM,
     P_DELTA_MPS2,
     P_E_SCALE_MPS2,
+    P_EXC_FLOOR_BAND_MPS,
+    P_EXC_FLOOR_BAND_MPS2,
     P_EXC_FLOOR_MPS2,
+    P_EXC_FLOOR_SPEED_MPS,
+    P_EXC_FLOOR_SPEED_SPAN_MPS,
     P_EXC_KNEE_MPS2,
     P_FAILSAFE_STEP,
     P_FC_ACCEL_HZ,
@@ -126,7 +130,15 @@ from .layout import (
     S_ZDOT_FIT,
     S_ZDOT_MPS,
 )
-from .policy import excitation_gains, excitation_update, guard_floor, modal_rebuild, predictive_step, schedule_factor
+from .policy import (
+    dead_zone_floor,
+    excitation_gains,
+    excitation_update,
+    guard_floor,
+    modal_rebuild,
+    predictive_step,
+    schedule_factor,
+)
 
 TWO_PI = 2.0 * math.pi
 _SMALLEST_NORMAL = 2.2250738585072014e-308  # float64: below it numbers are subnormal (slow arithmetic)
@@ -335,7 +347,9 @@ def _corner(k: int, p: np.ndarray, s: np.ndarray, out: np.ndarray, forces: np.nd
         if law == LAW_AFFOSMC:
             gain = fuzzy_gain(e, p[k, P_E_SCALE_MPS2], p[k, P_K_MIN_KG], p[k, P_K_MAX_KG])
             want = u_o + gain * e
-    want *= schedule_factor(excitation, p[k, P_EXC_KNEE_MPS2], p[k, P_EXC_FLOOR_MPS2])
+    floor_e = dead_zone_floor(p[k, P_EXC_FLOOR_MPS2], p[k, P_EXC_FLOOR_BAND_MPS2], s[k, S_SPEED_MPS],
+                              p[k, P_EXC_FLOOR_SPEED_MPS], p[k, P_EXC_FLOOR_BAND_MPS], p[k, P_EXC_FLOOR_SPEED_SPAN_MPS])
+    want *= schedule_factor(excitation, p[k, P_EXC_KNEE_MPS2], floor_e)
     f_w, step = clip_semi_active(want, v, r, forces)
     f_p = f_w / r
     s[k, S_WANT_MS] += s[k, S_GAIN + G_WANT] * (f_p * f_p - s[k, S_WANT_MS])

@@ -103,7 +103,13 @@ P_GUARD_SPEED_MPS = P_EXC_FLOOR_MPS2 + 8  # speed ramp from this ...
 P_GUARD_SPEED_SPAN_MPS = P_EXC_FLOOR_MPS2 + 9  # ... over this span to full
 P_BUS_SPEED = P_EXC_FLOOR_MPS2 + 10  # 1.0: the guard's speed is the bus's vehicle speed (IN_SPEED_MPS), not the preview
 P_GUARD_SAG0_M = P_EXC_FLOOR_MPS2 + 11  # the guard's load factor is 0 up to this static sag (m)
-N_PARAM = P_EXC_FLOOR_MPS2 + 12
+# The dead zone's floor scheduled on the same speed (S_SPEED_MPS; policy.dead_zone_floor): P_EXC_FLOOR_MPS2 +
+# this much in a band of speeds; while the speed is unknown (0) nothing is added.
+P_EXC_FLOOR_BAND_MPS2 = P_EXC_FLOOR_MPS2 + 12  # the floor added in the speed band (m/s^2; 0: off) ...
+P_EXC_FLOOR_SPEED_MPS = P_EXC_FLOOR_MPS2 + 13  # ... in full from this speed ...
+P_EXC_FLOOR_BAND_MPS = P_EXC_FLOOR_MPS2 + 14  # ... to this speed + this width ...
+P_EXC_FLOOR_SPEED_SPAN_MPS = P_EXC_FLOOR_MPS2 + 15  # ... ramping in and out over this span each side (0: steps)
+N_PARAM = P_EXC_FLOOR_MPS2 + 16
 PV_DECIMATE = 4  # the preview estimate works on every 4th sample set
 PV_LAG_MIN = 10  # shortest lag, decimated samples (80 ms at 2 ms: 123 km/h on a 2.73 m wheelbase)
 N_PV_LAG = 150  # lags PV_LAG_MIN .. PV_LAG_MIN + N_PV_LAG - 1 (to 1.27 s at 2 ms: 7.7 km/h)

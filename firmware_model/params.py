@@ -22,7 +22,11 @@ from .layout import (
     P_C_SKY_NSPM,
     P_DELTA_MPS2,
     P_E_SCALE_MPS2,
+    P_EXC_FLOOR_BAND_MPS,
+    P_EXC_FLOOR_BAND_MPS2,
     P_EXC_FLOOR_MPS2,
+    P_EXC_FLOOR_SPEED_MPS,
+    P_EXC_FLOOR_SPEED_SPAN_MPS,
     P_EXC_KNEE_MPS2,
     P_FAILSAFE_STEP,
     P_FC_ACCEL_HZ,
@@ -141,6 +145,10 @@ GAIN_COLUMNS: dict[str, int] = {
     # Appended, not inserted: the calibration DID 0x0200 lists the gains in this order.
     "bus_speed": P_BUS_SPEED,
     "guard_sag0_m": P_GUARD_SAG0_M,
+    "exc_floor_band_mps2": P_EXC_FLOOR_BAND_MPS2,
+    "exc_floor_speed_mps": P_EXC_FLOOR_SPEED_MPS,
+    "exc_floor_band_mps": P_EXC_FLOOR_BAND_MPS,
+    "exc_floor_speed_span_mps": P_EXC_FLOOR_SPEED_SPAN_MPS,
 }
 
 DEFAULT_GAINS: dict[str, float] = {
@@ -199,6 +207,13 @@ DEFAULT_GAINS: dict[str, float] = {
     "guard_class_span": 0.0,  # m/s^3, ... over this span; or on the speed (with the excitation ramp):
     "guard_speed_mps": 0.0,  # m/s, the speed ramp's start ...
     "guard_speed_span_mps": 0.0,  # m/s, ... and span
+    # The dead zone's floor on the speed (bus or preview): exc_floor_mps2 + exc_floor_band_mps2 in a band of
+    # speeds (a trapezoid: full from exc_floor_speed_mps to that + exc_floor_band_mps, ramping in and out over
+    # exc_floor_speed_span_mps); while the speed is unknown, exc_floor_mps2 alone.
+    "exc_floor_band_mps2": 0.0,  # m/s^2, the dead-zone floor added in the speed band (0: off)
+    "exc_floor_speed_mps": 0.0,  # m/s, the band in full from this speed ...
+    "exc_floor_band_mps": 0.0,  # m/s, ... over this width ...
+    "exc_floor_speed_span_mps": 0.0,  # m/s, ... ramping in below and out above over this span (0: steps)
 }
 
 NOMINAL_KEYS = ("mass_kg", "wheel_rate_npm", "ratio", "valve_lag_s")
@@ -298,8 +313,15 @@ def _check_gains(merged: Mapping[str, float], nominal: Mapping[str, object]) -> 
         raise ValueError("gains.preview: needs nominal.x_fwd_m and nominal.y_left_m (corner positions)")
     if merged["preview"] == 1.0 and merged["bus_speed"] == 1.0:
         raise ValueError("gains.bus_speed: not with gains.preview 1 (one source for the guard's speed)")
-    if merged["bus_speed"] == 1.0 and merged["guard_class"] <= 0.0:
-        raise ValueError("gains.bus_speed: needs gains.guard_class > 0 (the guard it schedules)")
+    if merged["bus_speed"] == 1.0 and merged["guard_class"] <= 0.0 and merged["exc_floor_band_mps2"] <= 0.0:
+        raise ValueError("gains.bus_speed: needs gains.guard_class > 0 or gains.exc_floor_band_mps2 > 0 "
+                         "(a term it schedules)")
+    if merged["exc_floor_band_mps2"] > 0.0:
+        if merged["preview"] != 1.0 and merged["bus_speed"] != 1.0:
+            raise ValueError("gains.exc_floor_band_mps2: needs a speed, gains.bus_speed 1 or gains.preview 1")
+        if merged["exc_knee_mps2"] <= 0.0:
+            raise ValueError("gains.exc_floor_band_mps2: needs gains.exc_knee_mps2 > 0 (the schedule the dead "
+                             "zone gates)")
     if merged["guard_sag0_m"] > 0.0 and merged["guard_sag_m"] <= 0.0:
         raise ValueError("gains.guard_sag0_m: needs gains.guard_sag_m > 0 (the load factor it offsets)")
     if merged["guard_class"] > 0.0 and merged["preview"] != 1.0 and merged["bus_speed"] != 1.0:

@@ -22,7 +22,12 @@ All kernels work on one corner's rows of the controller's ``params`` and ``state
   car sits lower: about 30 mm at 1800 kg, 45 mm at 2000 kg), so a light car keeps the pure skyhook.
 - **Dead zone** (``P_EXC_FLOOR_MPS2``): the schedule is gated off below this excitation (ramping
   back in up to 1.25 x it), so on a smooth road the law asks no force and the damper stays on soft
-  (where nothing can be won, do no harm).
+  (where nothing can be won, do no harm). With ``P_EXC_FLOOR_BAND_MPS2`` > 0 the floor is scheduled
+  on the speed the guard uses (``dead_zone_floor``; the bus's or the preview estimate): that much
+  higher in a band of speeds (in full from ``P_EXC_FLOOR_SPEED_MPS`` over ``P_EXC_FLOOR_BAND_MPS``,
+  ramping in and out over ``P_EXC_FLOOR_SPEED_SPAN_MPS``): the same excitation at the corner is a
+  rougher road slower or a smoother one faster (ISO 8608: the same G_d(n0) x speed), and only the
+  speed tells which; while the speed is unknown (0) the floor is ``P_EXC_FLOOR_MPS2``.
 - **Road-holding guard** (``P_GUARD_STEP``, ``guard_floor``): a floor under the commanded step,
   ``P_GUARD_STEP`` x the load factor clip((sag - ``P_GUARD_SAG0_M``) / ``P_GUARD_SAG_M``, 0, 1)
   (``S_GUARD_LOAD``, the same sag as the groundhook's schedule) x a ramp of the body-band
@@ -190,6 +195,20 @@ def ramp(x: float, x0: float, span: float) -> float:
     if span > 0.0:
         return min(max((x - x0) / span, 0.0), 1.0)
     return 1.0 if x >= x0 else 0.0
+
+
+@kernel
+def dead_zone_floor(floor: float, band: float, speed_mps: float, v0_mps: float, width_mps: float,
+                    v_span_mps: float) -> float:
+    """The dead zone's floor (m/s^2) at speed ``speed_mps``: ``floor`` + ``band`` x a trapezoid of the
+    speed, 1 from ``v0_mps`` to ``v0_mps + width_mps``, ramping in over the ``v_span_mps`` below and
+    out over the ``v_span_mps`` above (steps when 0); ``floor`` alone while the speed is unknown
+    (<= 0, or not a number) or ``band`` is 0 (the schedule off)."""
+    if band <= 0.0 or not speed_mps > 0.0:
+        return floor
+    inside = ramp(speed_mps, v0_mps - v_span_mps, v_span_mps) * (1.0 - ramp(speed_mps, v0_mps + width_mps,
+                                                                              v_span_mps))
+    return floor + band * inside
 
 
 @kernel

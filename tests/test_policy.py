@@ -20,7 +20,7 @@ from affosmc.emulator.stepper import stepper_step
 from affosmc.firmware_model import layout as L
 from affosmc.firmware_model import phi, step
 from affosmc.firmware_model.params import GAIN_COLUMNS
-from affosmc.firmware_model.policy import guard_floor, rigid_body_fit, schedule_factor
+from affosmc.firmware_model.policy import dead_zone_floor, guard_floor, rigid_body_fit, schedule_factor
 from affosmc.tools.sim import Scenario, simulate
 
 NOMINAL = {
@@ -218,6 +218,11 @@ NO_GEOMETRY = {k: v for k, v in NOMINAL.items() if k not in ("x_fwd_m", "y_left_
     ("skyhook", NOMINAL, {"bus_speed": 0.5}, "gains.bus_speed"),
     ("skyhook", NOMINAL, {"bus_speed": 1.0}, "gains.bus_speed: needs gains.guard_class"),
     ("skyhook", NOMINAL, {"guard_sag0_m": 0.01}, "gains.guard_sag0_m: needs gains.guard_sag_m"),
+    ("skyhook", NOMINAL, {"exc_floor_band_mps2": 0.4, "exc_knee_mps2": 0.3},
+     "gains.exc_floor_band_mps2: needs a speed"),
+    ("skyhook", NOMINAL, {"exc_floor_band_mps2": 0.4, "bus_speed": 1.0},
+     "gains.exc_floor_band_mps2: needs gains.exc_knee_mps2"),
+    ("skyhook", NOMINAL, {"exc_floor_speed_mps": -1.0}, "gains.exc_floor_speed_mps: must be a finite number"),
     ("skyhook", NO_GEOMETRY, {"preview": 1.0}, "gains.preview"),
     ("osmc", NOMINAL, {"mpc_n": 100.0}, "gains.mpc_n"),
     ("osmc", NO_GEOMETRY, {"modal": 1.0}, "gains.modal"),
@@ -441,3 +446,70 @@ def test_tune_grid_families_make_valid_params() -> None:
                 assert p[0, GAIN_COLUMNS[gain]] == pytest.approx(value), (family, gain)
     law, fixed, _ = tune_grid.FAMILIES["skyhook-bus-speed"]
     assert fixed["bus_speed"] == 1.0 and law == DEFAULT_LAW
+
+
+@pytest.mark.numerics
+def test_dead_zone_floor_on_the_speed() -> None:
+    """floor + band x a trapezoid of the speed; the floor alone while the speed is unknown or band is 0."""
+    band = (10.0, 4.0, 2.0)  # full from 10 to 14 m/s, ramping in from 8 and out to 16
+    assert dead_zone_floor(0.25, 1.0, 0.0, *band) == 0.25  # unknown (the step writes 0 for -1)
+    assert dead_zone_floor(0.25, 1.0, -1.0, *band) == 0.25
+    assert dead_zone_floor(0.25, 1.0, math.nan, *band) == 0.25
+    assert [dead_zone_floor(0.25, 1.0, v, *band) for v in (3.0, 9.0, 12.0, 15.0, 20.0)] == [0.25, 0.75, 1.25, 0.75,
+                                                                                           0.25]
+    assert dead_zone_floor(0.25, 0.0, 12.0, *band) == 0.25  # off
+    assert [dead_zone_floor(0.25, 1.0, v, 0.0, 10.0, 4.0) for v in (0.5, 12.0)] == [1.25, 0.75]  # from standstill
+    assert [dead_zone_floor(0.25, 1.0, v, 10.0, 4.0, 0.0) for v in (9.99, 10.0, 13.99, 14.0)] == [0.25, 1.25, 1.25,
+                                                                                                 0.25]  # steps
+
+
+def _floor_run(p: np.ndarray, speed_mps: float, n: int = 1500) -> np.ndarray:
+    """Outputs of ``n`` calls on a body-band excitation of ~0.6 m/s^2 at a constant bus speed (-1: unknown),
+    the actuator following the command; checks every call's commands (0..8, whole steps) and passivity."""
+    inp, _, st, out = L.empty_arrays()
+    rng = np.random.default_rng(3)
+    outs = np.empty((n, 4, L.N_OUT))
+    actual = np.full(4, 4.0)
+    for i in range(n):
+        t = i * 0.002
+        inp[:, L.IN_ACCEL_MPS2] = np.sin(2 * np.pi * 1.3 * t + np.arange(4)) + rng.normal(0, 0.2, 4)
+        inp[:, L.IN_STROKE_M] = (0.01 * np.sin(2 * np.pi * 1.3 * t + 1.0 + np.arange(4))
+                                 + 0.003 * np.sin(2 * np.pi * 9.0 * t) + rng.normal(0, 2e-4, 4))
+        inp[:, L.IN_VALID] = 1.0
+        inp[:, L.IN_ACTUAL_STEP] = actual
+        inp[:, L.IN_SPEED_MPS] = speed_mps
+        step(t, 0.002, inp, p, st, out)
+        steps = out[:, L.OUT_STEP]
+        assert np.all((steps >= 0) & (steps <= 8)) and np.all(steps == np.round(steps))
+        assert np.all(out[:, L.OUT_FORCE_N] * out[:, L.OUT_SDOT_MPS] >= 0.0), "passivity"
+        outs[i] = out
+        actual += np.clip(steps - actual, -1.0, 1.0)
+    return outs
+
+
+@pytest.mark.numerics
+@pytest.mark.parametrize(("speed_mps", "fixed_floor"),
+                         [(-1.0, 0.25), (3.0, 0.25), (9.0, 0.75), (12.0, 1.25), (15.0, 0.75), (20.0, 0.25)])
+def test_dead_zone_on_the_bus_speed_rides_as_the_fixed_floor_of_that_speed(speed_mps: float,
+                                                                           fixed_floor: float) -> None:
+    """At a constant bus speed the scheduled dead zone gives exactly the outputs of the law with the fixed
+    floor of that speed; with the speed unknown (-1) those of the law without the schedule."""
+    gains = {"hold_n": 0.0, "exc_knee_mps2": 0.3, "exc_floor_mps2": 0.25}
+    scheduled = make_params("skyhook", NOMINAL, {**gains, "bus_speed": 1.0, "exc_floor_band_mps2": 1.0,
+                                                 "exc_floor_speed_mps": 10.0, "exc_floor_band_mps": 4.0,
+                                                 "exc_floor_speed_span_mps": 2.0})
+    fixed = make_params("skyhook", NOMINAL, {**gains, "exc_floor_mps2": fixed_floor})
+    got = _floor_run(scheduled, speed_mps)
+    np.testing.assert_array_equal(got, _floor_run(fixed, speed_mps))
+    if fixed_floor != 0.25:  # the excitation (~0.6) lies between the floors: the schedule changes the ride
+        base = make_params("skyhook", NOMINAL, gains)
+        assert not np.array_equal(got[:, :, L.OUT_STEP], _floor_run(base, speed_mps)[:, :, L.OUT_STEP])
+
+
+@pytest.mark.numerics
+def test_the_default_with_the_scheduled_floor_and_no_speed_is_the_default() -> None:
+    """Unknown speed: the default law with the dead zone on the speed commands as the default does."""
+    sched = {"exc_floor_band_mps2": 0.5, "exc_floor_speed_mps": 9.0, "exc_floor_band_mps": 5.0,
+             "exc_floor_speed_span_mps": 3.0}
+    np.testing.assert_array_equal(_floor_run(make_params(DEFAULT_LAW, NOMINAL, sched), -1.0),
+                                  _floor_run(make_params(DEFAULT_LAW, NOMINAL), -1.0))
