@@ -109,29 +109,8 @@ class DaemonCore:
         self.inputs[:, L.IN_ACTUAL_STEP] = -1.0
         self.inputs[:, L.IN_SPEED_MPS] = self.sup.speed_mps  # m/s, -1 unknown (VehicleMotion, supervision)
         self._speed_in = self.sup.speed_mps  # what inputs holds (written again only when it changes)
-        self.cmd = FrameCodec(registry.DAMPER_COMMAND, db)
-        self.status = FrameCodec(registry.CONTROLLER_STATUS, db)
-        self.diag_ref = FrameCodec(registry.CONTROLLER_DIAG_REF, db)
-        self.diag_err = FrameCodec(registry.CONTROLLER_DIAG_ERR, db)
         self.period_s = self.sup.sample_period_s  # s, sensor sample period (2 ms)
-        # A DamperCommand after every command_every-th sample set (the DBC's cycle times: every
-        # second one, 4 ms), chosen by the sample counter so the emulator and the simulator agree.
-        self.command_every = max(1, round(self.cmd.cycle_time_s / self.period_s))
-        self.command_period_s = self.command_every * self.period_s  # s, command period while sensors flow
-        self.status_every = max(1, round(self.status.cycle_time_s / self.period_s))  # sample sets
-        self._cmd_values = np.zeros(len(self.cmd.signals))
-        self._status_values = np.zeros(len(self.status.signals))
-        self._ref_values = np.zeros(len(self.diag_ref.signals))
-        self._err_values = np.zeros(len(self.diag_err.signals))
-        self._step_idx = [self.cmd.index(s) for s in registry.corner_signals(registry.TARGET_STEP)]
-        self._mode_idx = self.cmd.index(registry.mode_signal(self.cmd.name))
-        st = self.status
-        self._st_mode = st.index(registry.mode_signal(st.name))
-        self._st_fault = [st.index(s) for s in registry.corner_signals(registry.CORNER_FAULT)]
-        self._st_fs = [st.index(s) for s in registry.corner_signals(registry.CORNER_FAIL_SAFE)]
-        self._st_overrun = st.index(registry.LOOP_OVERRUN_COUNT)
-        self._st_reject = st.index(registry.FRAME_REJECT_COUNT)
-        self._st_looptime = st.index(registry.LOOP_TIME_MAX)
+        self._build_bus_edge(db)
         self.cmd_counter = 0
         self.status_counter = 0
         self.diag_counter = 0
@@ -152,6 +131,31 @@ class DaemonCore:
         self.stale_commands = 0  # commands not sent: their data older than max_data_age_s
         self._pending_sets = 0  # sets fed since the last compute
         self._pending_delta = 0  # counter steps they advanced
+
+    def _build_bus_edge(self, db: Database | None) -> None:
+        """Codecs, value buffers and signal positions of the four messages the core sends, and their cycles."""
+        self.cmd = FrameCodec(registry.DAMPER_COMMAND, db)
+        self.status = FrameCodec(registry.CONTROLLER_STATUS, db)
+        self.diag_ref = FrameCodec(registry.CONTROLLER_DIAG_REF, db)
+        self.diag_err = FrameCodec(registry.CONTROLLER_DIAG_ERR, db)
+        # A DamperCommand after every command_every-th sample set (the DBC's cycle times: every
+        # second one, 4 ms), chosen by the sample counter so the emulator and the simulator agree.
+        self.command_every = max(1, round(self.cmd.cycle_time_s / self.period_s))
+        self.command_period_s = self.command_every * self.period_s  # s, command period while sensors flow
+        self.status_every = max(1, round(self.status.cycle_time_s / self.period_s))  # sample sets
+        self._cmd_values = np.zeros(len(self.cmd.signals))
+        self._status_values = np.zeros(len(self.status.signals))
+        self._ref_values = np.zeros(len(self.diag_ref.signals))
+        self._err_values = np.zeros(len(self.diag_err.signals))
+        self._step_idx = [self.cmd.index(s) for s in registry.corner_signals(registry.TARGET_STEP)]
+        self._mode_idx = self.cmd.index(registry.mode_signal(self.cmd.name))
+        st = self.status
+        self._st_mode = st.index(registry.mode_signal(st.name))
+        self._st_fault = [st.index(s) for s in registry.corner_signals(registry.CORNER_FAULT)]
+        self._st_fs = [st.index(s) for s in registry.corner_signals(registry.CORNER_FAIL_SAFE)]
+        self._st_overrun = st.index(registry.LOOP_OVERRUN_COUNT)
+        self._st_reject = st.index(registry.FRAME_REJECT_COUNT)
+        self._st_looptime = st.index(registry.LOOP_TIME_MAX)
 
     def reconfigure(self, params: np.ndarray, law: str, failsafe_step: int) -> None:
         """A new law, gains and fail-safe step, used from the next sample set on (SIGHUP reload).
