@@ -4,7 +4,9 @@ The bench runs the two processes on a real bus, where every bound is at the merc
 scheduler of a loaded machine. Here the same two cores — ``EmulatorCore`` (plant, sensors,
 steppers, fault injector) and the daemon's ``DaemonCore`` (supervision, step, encoding) — meet
 without a bus: tick n's frames (sample set n at t_n = n × 2 ms, faults applied, in a seeded
-random order so that garbage lands between the real frames as from an independent node) go
+random order so that garbage lands between the real frames as from an independent node; so
+VehicleMotion may follow the sample set of its tick, which then steps with the speed before it,
+where the emulator process sends it first) go
 through ``DaemonCore.process`` at t_n + 0.3 ms, ``DaemonCore.tick`` runs at t_n + 0.3 ms and
 t_n + 1.3 ms (the loop's 1 ms receive timeout), and the commands reach the emulator at tick
 n + 1 (as on the bench: bus latency well under one period).
