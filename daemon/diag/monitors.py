@@ -6,7 +6,7 @@ call; a test that could not run (no frames yet, actuator position unknown) repor
 
 - message_lost: the message is timed out; before a first frame only after ``grace_s``.
 - message_corrupt: a frame of the message was rejected (DLC, CRC, counter) since the last call.
-  A message the DBC does not have (VehicleMotion is optional) is never tested.
+- Both of a message the DBC does not have (VehicleMotion is optional) are never tested.
 - speed_not_valid: a VehicleMotion frame since the last call carried a speed the supervision did
   not use (the sender's qualifier 0, out of range, implausible); passed by frames whose speed is in use.
 - corner_implausible: a sample set of the corner was implausible since the last call.
