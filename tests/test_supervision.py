@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from affosmc.daemon import supervision as S
+from affosmc.daemon.settings import parse_settings
 from affosmc.daemon.supervision import SupervisionConfig, Supervisor
 from affosmc.dbc import e2e, registry
 from affosmc.dbc.codec import FrameCodec
@@ -436,3 +437,16 @@ def test_the_receivers_clock_times_out_on_what_it_read_not_on_old_bus_times() ->
         assert not sup.sensors_lost(), i
     sup.update((n + 20) * PERIOD_S + 0.03 + 0.008, local=True)  # then nothing read for 8 ms
     assert sup.sensors_lost()
+
+
+def test_the_settings_defaults_are_the_supervisions() -> None:
+    """The daemon's ``supervision`` section and SupervisionConfig hold each default twice: they must agree.
+
+    Besides the settings, SupervisionConfig has only the rate limits the vehicle file gives and the
+    speed's plausibility (docs/daemon.md: fields, not settings)."""
+    from_settings = parse_settings({"bus": {"interface": "virtual", "channel": "unused"}})["supervision"]
+    defaults = SupervisionConfig()
+    fields = set(SupervisionConfig.__dataclass_fields__)
+    assert {k: from_settings[k] for k in from_settings} == {k: getattr(defaults, k) for k in from_settings}
+    assert fields - set(from_settings) == {"accel_rate_limit_mps3", "stroke_rate_limit_mps", "speed_max_mps",
+                                           "speed_rate_limit_mps2"}
