@@ -48,10 +48,10 @@ def test_any_frames_never_raise_never_command_outside_0_8(seed: int, kinds: list
         now += gaps[i % len(gaps)]
         sup = ctl.sup
         before = _frame_counted(ctl)
-        old = [s.frame for s in (sup.accel, sup.stroke, sup.status)]
+        streams = [s for s in (sup.accel, sup.stroke, sup.status, sup.speed) if s is not None]
+        old = [s.frame for s in streams]
         out = ctl.process(now, msg) + ctl.tick(now)
-        accepted = any(s.frame is msg and s.frame is not o
-                       for s, o in zip((sup.accel, sup.stroke, sup.status), old, strict=True))
+        accepted = any(s.frame is msg and s.frame is not o for s, o in zip(streams, old, strict=True))
         assert (_frame_counted(ctl) - before) + int(accepted) == 1, kind
         for m in out:
             if m.arbitration_id == CMD.frame_id:
