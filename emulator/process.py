@@ -201,11 +201,11 @@ class EmulatorCore:
         return [frame(acc.frame_id, acc.encode(self.sens[:4], counter)),
                 frame(stroke.frame_id, stroke.encode(self.sens[4:], counter))]
 
-    def motion_frames(self, n: int, speed_mps: float) -> list[can.Message]:
-        """VehicleMotion with ``speed_mps`` when tick n is on its cycle."""
+    def motion_frames(self, n: int) -> list[can.Message]:
+        """VehicleMotion with the scenario's speed when tick n is on its cycle."""
         if n % self.motion_every:
             return []
-        self._motion[self._motion_speed_idx] = speed_mps
+        self._motion[self._motion_speed_idx] = self.speed_mps
         return [self._frame(registry.VEHICLE_MOTION, self._motion)]
 
     def periodic_frames(self, n: int) -> list[can.Message]:
@@ -237,7 +237,7 @@ class EmulatorCore:
         """Tick n (time n * 2 ms): receive, sample and send, advance the plant; frames to send."""
         t = n * PERIOD_S
         self.receive(received)
-        frames = self.motion_frames(n, self.speed_mps) + self.sensor_frames(n) + self.periodic_frames(n)
+        frames = self.motion_frames(n) + self.sensor_frames(n) + self.periodic_frames(n)
         if n < self.n_samples:
             self._record(n)
         before = self.stepper_state[:, S.SS_FAILSAFE].copy()
@@ -270,7 +270,7 @@ class EmulatorCore:
         """Pre-roll tick k (scenario clock not started): the plant at rest, no physics advanced."""
         sample_sensors(0, self.y, self.errors, self.sensor_params, self.sens)
         # the body at rest, the car rolling at the scenario's speed on a smooth road until the road starts
-        frames = self.motion_frames(k, self.speed_mps) + self._sample_set(k)
+        frames = self.motion_frames(k) + self._sample_set(k)
         if k % self.status_every == 0:
             frames.append(self._frame(registry.DAMPER_STATUS, self._status_values()))
         return frames
