@@ -68,9 +68,12 @@ def pytest_configure(config: pytest.Config) -> None:
 def pytest_terminal_summary(terminalreporter: pytest.TerminalReporter) -> None:
     """The slow motion each live test picked, with the margins it measured (docs/testing.md)."""
     for pick in SLOW_MOTION:
+        worst = "" if pick.gap_s is None or pick.wait_s is None else (
+            f"; in the run: longest gap {1e3 * pick.gap_s:.1f} ms, longest wait {1e3 * pick.wait_s:.1f} ms")
         terminalreporter.write_line(
             f"slow motion {pick.time_scale:g}x: {pick.test} (stall {1e3 * pick.stall_s:.2f} ms against a bound of "
-            f"{1e3 * pick.bound_s:g} ms, CPU share {pick.cpu_share:.2f})")
+            f"{1e3 * pick.bound_s:g} ms, CPU share {pick.cpu_share:.2f}, other real-time processes {pick.foreign}"
+            f"{worst})")
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

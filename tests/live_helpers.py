@@ -178,23 +178,43 @@ def scheduling_stall_s(duration_s: float = 0.3, period_s: float = 0.001, fifo_pr
     return worst
 
 
-def cpu_share(duration_s: float = 0.2) -> float:
-    """The fraction of one core a busy process gets now (1.0 on an idle machine)."""
-    wall0, cpu0 = time.monotonic(), time.process_time()
-    while time.monotonic() - wall0 < duration_s:
-        pass
-    return max(1e-3, (time.process_time() - cpu0) / (time.monotonic() - wall0))
+def cpu_share(duration_s: float = 0.2, fifo_priority: int = 0) -> float:
+    """The fraction of one core a busy thread gets now (1.0 on an idle machine).
+
+    ``fifo_priority`` > 0: as a SCHED_FIFO thread of that priority, where allowed (what a process
+    of the test that runs at it gets: only other real-time work takes its share).
+    """
+    before = os.sched_getscheduler(0), os.sched_getparam(0)
+    if fifo_priority > 0:
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(fifo_priority))
+    try:
+        wall0, cpu0 = time.monotonic(), time.thread_time()
+        while time.monotonic() - wall0 < duration_s:
+            pass
+        return max(1e-3, (time.thread_time() - cpu0) / (time.monotonic() - wall0))
+    finally:
+        with contextlib.suppress(OSError):
+            os.sched_setscheduler(0, *before)
 
 
-@dataclass(frozen=True)
+@dataclass
 class SlowMotion:
-    """One pick of :func:`slow_motion`: where, the bound, the margins measured and the time scale."""
+    """One pick of :func:`slow_motion`: where, the bound, the margins measured and the time scale.
+
+    ``gap_s`` and ``wait_s`` (scenario s), when the test measured them after its run
+    (:func:`note_run`): the longest gap of the bound's stream on the bus and the longest its
+    receiver kept data waiting, the margin the pick actually had against ``bound_s``.
+    """
 
     test: str
     bound_s: float
     stall_s: float
     cpu_share: float
     time_scale: float
+    foreign: int = 0  # other real-time processes found on the machine at the pick
+    gap_s: float | None = None
+    wait_s: float | None = None
 
 
 SLOW_MOTION: list[SlowMotion] = []  # every pick of this process, in order (conftest lists them at the end)
@@ -205,23 +225,62 @@ SLOW_MOTION: list[SlowMotion] = []  # every pick of this process, in order (conf
 PROCESS_CORE_SHARE = 0.25
 
 
+def _own_tree() -> set[int]:
+    """This process and its descendants (their real-time processes are the test's own)."""
+    parent: dict[int, int] = {}
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                stat = (entry / "stat").read_text()
+                parent[int(entry.name)] = int(stat[stat.rindex(")") + 2:].split()[1])
+            except (OSError, ValueError, IndexError):
+                continue
+    own = {os.getpid()}
+    grown = True
+    while grown:
+        grown = False
+        for pid, ppid in parent.items():
+            if ppid in own and pid not in own:
+                own.add(pid)
+                grown = True
+    return own
+
+
+def foreign_realtime() -> dict[int, str]:
+    """Real-time (SCHED_FIFO/RR) user processes on the machine that are not this test's: pid -> name."""
+    return realtime.realtime_processes(_own_tree())
+
+
 def slow_motion(bound_s: float, headroom: float = 5.0, maximum: float = 20.0, fifo_priority: int = 0,
-                minimum: float = 1.0) -> float:
+                minimum: float = 1.0, foreign_minimum: float | None = None) -> float:
     """Slow motion (wall s per scenario s, >= 1) for a two-process test on this machine now.
 
-    Two measured margins decide it: the scheduling stall (``bound_s``, a scenario-time timeout the
-    test must never see expire, stays ``headroom`` times above it) and the CPU share a process gets
-    (each process's real-time need, ``PROCESS_CORE_SHARE``, fits in it ``headroom / 2`` times). A
+    Two measured margins decide it, both at ``fifo_priority`` (the test's processes' own): the
+    scheduling stall (``bound_s``, a scenario-time timeout the test must never see expire, stays
+    ``headroom`` times above it) and the CPU share a busy thread gets (each process's real-time
+    need, ``PROCESS_CORE_SHARE``, fits in it ``headroom / 2`` times). A
     loaded machine runs the test slower instead of excusing its result; an idle one at ``minimum``
-    (real time by default).
+    (real time by default). ``foreign_minimum``: the least slow motion while other real-time
+    processes run on the machine (looked for before and after the probes): their bursts preempt
+    the test's own real-time processes whatever the probes saw.
     """
-    stall_s, share = scheduling_stall_s(fifo_priority=fifo_priority), cpu_share()
+    foreign = foreign_realtime()
+    stall_s, share = scheduling_stall_s(fifo_priority=fifo_priority), cpu_share(fifo_priority=fifo_priority)
+    foreign.update(foreign_realtime())
     latency = headroom * stall_s / bound_s
     throughput = headroom / 2 * PROCESS_CORE_SHARE / share
-    scale = float(min(maximum, max(minimum, math.ceil(max(latency, throughput)))))
+    floor = minimum if foreign_minimum is None or not foreign else max(minimum, foreign_minimum)
+    scale = float(min(maximum, max(floor, math.ceil(max(latency, throughput)))))
     test = os.environ.get("PYTEST_CURRENT_TEST", "?").rsplit(" (", 1)[0]
-    SLOW_MOTION.append(SlowMotion(test, bound_s, stall_s, share, scale))
+    SLOW_MOTION.append(SlowMotion(test, bound_s, stall_s, share, scale, len(foreign)))
     return scale
+
+
+def note_run(gap_s: float, wait_s: float) -> None:
+    """Record on the last pick what its run measured (scenario s; the longest of several runs)."""
+    pick = SLOW_MOTION[-1]
+    pick.gap_s = gap_s if pick.gap_s is None else max(pick.gap_s, gap_s)
+    pick.wait_s = wait_s if pick.wait_s is None else max(pick.wait_s, wait_s)
 
 
 def compile_kernels() -> None:

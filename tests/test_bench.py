@@ -6,6 +6,7 @@ import json
 from pathlib import Path
 
 import live_helpers as H
+import numpy as np
 import pytest
 
 from affosmc.cli import main
@@ -21,13 +22,37 @@ SCENARIO = Scenario(duration_s=3.0, speeds_kmh=(20.0,), settle_s=1.0)
 SENSOR_TIMEOUT_S = bench.REMOTE_SENSOR_TIMEOUT_PERIODS * registry.spec(registry.SENSOR_ACCEL).cycle_time_s
 
 
+# The least slow motion while other real-time processes run on the machine (another checkout's
+# live tier or bench: SCHED_FIFO daemons and emulators at the priorities of this bench's own).
+# Measured by bench runs of this module's scenario (docs/testing.md, "The bench's slow motion"):
+# with none, at load 1.7-4.2 of ordinary jobs, the longest sensor gap on the bus inside the
+# scenario was 3.2-8.2 ms at 1x (the daemon's longest wait 0.6-6.3 ms), at most 0.39 of the bound;
+# beside another checkout's live tier once 40.5 ms (at 3x, 1 run of 18), and a failure at 3x seen
+# before (a sample set delivered > 60 ms late). 4x puts the bound at 80 ms.
+FOREIGN_REALTIME_MINIMUM = 4.0
+
+
 @pytest.fixture(scope="module")
 def time_scale() -> float:
     # Measured as the daemon runs (SCHED_FIFO 8, among the other real-time processes on the
-    # machine); headroom 10: a stall longer than the sensor timeout is a fail-safe command. At least
-    # 3x even on an idle machine: a stall of the Python hub that the probe did not see (a collection,
-    # a burst of other work starting later) must still stay inside the sensor timeout.
-    return H.slow_motion(SENSOR_TIMEOUT_S, headroom=10.0, fifo_priority=bench.DAEMON_FIFO_PRIORITY, minimum=3.0)
+    # machine); headroom 10: a stall longer than the sensor timeout is a fail-safe command.
+    return H.slow_motion(SENSOR_TIMEOUT_S, headroom=10.0, fifo_priority=bench.DAEMON_FIFO_PRIORITY,
+                         foreign_minimum=FOREIGN_REALTIME_MINIMUM)
+
+
+def _longest_sensor_gap_s(r: bench.RunResult) -> float:
+    """The longest gap between sensor frames of one message on the bus inside the scenario (wall s)."""
+    a = r.analysis
+    assert a is not None
+    start = float(a.series[registry.EMU_TRUTH].t_s[0])
+    end = min(start + SCENARIO.duration_s * r.time_scale, float(a.series[registry.SENSOR_ACCEL].t_s[-1]))
+    gaps = [0.0]
+    for name in (registry.SENSOR_ACCEL, registry.SENSOR_STROKE):
+        t = a.series[name].t_s
+        t = t[(t >= start) & (t <= end)]
+        if t.size > 1:
+            gaps.append(float(np.diff(t).max()))
+    return max(gaps)
 
 
 @pytest.fixture(scope="module")
@@ -38,8 +63,11 @@ def runs(tmp_path_factory: pytest.TempPathFactory, time_scale: float) -> dict[st
         assert tr.server is not None
         H.set_fifo(tr.server.pid, H.HUB_FIFO_PRIORITY)  # the hub relays every frame, as in the live tests
         # the bench's recorder (a thread of this process, one more client of the hub) inherits it
-        return {c: bench.bench_run(tr, c, 20.0, SCENARIO, out, time_scale=time_scale)
-                for c in ("passive-soft", "affosmc")}
+        results = {c: bench.bench_run(tr, c, 20.0, SCENARIO, out, time_scale=time_scale)
+                   for c in ("passive-soft", "affosmc")}
+    for r in results.values():  # the margin the pick had, listed at the end of the run
+        H.note_run(_longest_sensor_gap_s(r) / time_scale, 1e-6 * r.daemon_stats["latency_max_us"] / time_scale)
+    return results
 
 
 @pytest.mark.slow
