@@ -23,12 +23,13 @@ SENSOR_TIMEOUT_S = bench.REMOTE_SENSOR_TIMEOUT_PERIODS * registry.spec(registry.
 
 
 # The least slow motion while other real-time processes run on the machine (another checkout's
-# live tier or bench: SCHED_FIFO daemons and emulators at the priorities of this bench's own).
-# Measured by bench runs of this module's scenario (docs/testing.md, "The bench's slow motion"):
-# with none, at load 1.7-4.2 of ordinary jobs, the longest sensor gap on the bus inside the
-# scenario was 3.2-8.2 ms at 1x (the daemon's longest wait 0.6-6.3 ms), at most 0.39 of the bound;
-# beside another checkout's live tier once 40.5 ms (at 3x, 1 run of 18), and a failure at 3x seen
-# before (a sample set delivered > 60 ms late). 4x puts the bound at 80 ms.
+# live tier or bench: SCHED_FIFO daemons and emulators at this bench's own priorities), measured
+# by runs of this module's scenario (docs/testing.md, "The bench's slow motion"): with none, at a
+# load of 1.7-4.1 of ordinary jobs, the longest sensor gap on the bus inside the scenario was
+# 3.2-8.2 ms at 1x, the daemon's longest wait 6.3 ms (15 runs): at most 0.41 of the bound. Beside
+# other real-time processes, 40.5 ms twice in 30 runs (the emulator queued 26 ms behind other
+# real-time work): 14 fail-safe commands at 1x; an earlier failure at 3x had a sample set
+# delivered more than 60 ms late. At 4x the bound is 80 ms.
 FOREIGN_REALTIME_MINIMUM = 4.0
 
 
