@@ -252,13 +252,14 @@ def foreign_realtime() -> dict[int, str]:
 
 
 def slow_motion(bound_s: float, headroom: float = 5.0, maximum: float = 20.0, fifo_priority: int = 0,
-                minimum: float = 1.0, foreign_minimum: float | None = None) -> float:
+                minimum: float = 1.0, foreign_minimum: float | None = None, cpu_headroom: float | None = None
+                ) -> float:
     """Slow motion (wall s per scenario s, >= 1) for a two-process test on this machine now.
 
     Two measured margins decide it, both at ``fifo_priority`` (the test's processes' own): the
     scheduling stall (``bound_s``, a scenario-time timeout the test must never see expire, stays
     ``headroom`` times above it) and the CPU share a busy thread gets (each process's real-time
-    need, ``PROCESS_CORE_SHARE``, fits in it ``headroom / 2`` times). A
+    need, ``PROCESS_CORE_SHARE``, fits in it ``cpu_headroom / 2`` times, default ``headroom``). A
     loaded machine runs the test slower instead of excusing its result; an idle one at ``minimum``
     (real time by default). ``foreign_minimum``: the least slow motion while other real-time
     processes run on the machine (looked for before and after the probes): their bursts preempt
@@ -268,7 +269,7 @@ def slow_motion(bound_s: float, headroom: float = 5.0, maximum: float = 20.0, fi
     stall_s, share = scheduling_stall_s(fifo_priority=fifo_priority), cpu_share(fifo_priority=fifo_priority)
     foreign.update(foreign_realtime())
     latency = headroom * stall_s / bound_s
-    throughput = headroom / 2 * PROCESS_CORE_SHARE / share
+    throughput = (headroom if cpu_headroom is None else cpu_headroom) / 2 * PROCESS_CORE_SHARE / share
     floor = minimum if foreign_minimum is None or not foreign else max(minimum, foreign_minimum)
     scale = float(min(maximum, max(floor, math.ceil(max(latency, throughput)))))
     test = os.environ.get("PYTEST_CURRENT_TEST", "?").rsplit(" (", 1)[0]

@@ -36,8 +36,10 @@ FOREIGN_REALTIME_MINIMUM = 4.0
 @pytest.fixture(scope="module")
 def time_scale() -> float:
     # Measured as the daemon runs (SCHED_FIFO 8, among the other real-time processes on the
-    # machine); headroom 10: a stall longer than the sensor timeout is a fail-safe command.
-    return H.slow_motion(SENSOR_TIMEOUT_S, headroom=10.0, fifo_priority=bench.DAEMON_FIFO_PRIORITY,
+    # machine); headroom 10 on the stall: a stall longer than the sensor timeout is a fail-safe
+    # command. The CPU share with the live tests' headroom (5): real time from a share of 0.63 of a
+    # core at that priority, which only other real-time work takes.
+    return H.slow_motion(SENSOR_TIMEOUT_S, headroom=10.0, cpu_headroom=5.0, fifo_priority=bench.DAEMON_FIFO_PRIORITY,
                          foreign_minimum=FOREIGN_REALTIME_MINIMUM)
 
 
