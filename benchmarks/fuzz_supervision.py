@@ -8,7 +8,8 @@ Every frame goes through ``DaemonCore.process`` and ``tick`` with the time advan
 
 Prints frames/s, the rejects by cause, sample sets and commands, and checks: no exception,
 every DamperCommand with a good CRC and steps 0..8, every frame either accepted or counted
-under exactly one cause. Exit status 1 when a check fails.
+under exactly one cause, the step's vehicle speed unknown (-1) or within 0..speed_max_mps.
+Exit status 1 when a check fails.
 
     .venv/bin/python benchmarks/fuzz_supervision.py                  # 1 000 000 frames
     .venv/bin/python benchmarks/fuzz_supervision.py --frames 200000 --seed 3
@@ -26,7 +27,7 @@ import numpy as np
 
 from affosmc.daemon.loop import core_from_settings
 from affosmc.daemon.settings import parse_settings
-from affosmc.daemon.supervision import IMPLAUSIBLE
+from affosmc.daemon.supervision import IMPLAUSIBLE, UNKNOWN_SPEED
 from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
 from affosmc.tools.fuzz import FrameFuzzer
@@ -46,8 +47,11 @@ def main(argv: list[str] | None = None) -> int:
     fuzz = FrameFuzzer(args.seed)
     rng = random.Random(args.seed + 1)
     sup = ctl.sup
+    streams = [s for s in (sup.accel, sup.stroke, sup.status, sup.speed) if s is not None]  # the supervised messages
     bad_commands = 0
     commands = 0
+    speed_known = 0  # frames after which the step had a vehicle speed
+    bad_speeds = 0
     uncounted = 0
     n_good = 0
     now = 0.0
@@ -63,13 +67,17 @@ def main(argv: list[str] | None = None) -> int:
             msg = fuzz.frame()
         now += rng.choice((0.0, 0.0005, 0.001, 0.002, 0.003))
         before = sup.rejected_total + sup.rejected["foreign"] - sup.rejected[IMPLAUSIBLE]
-        accepted_before = [s.frame for s in (sup.accel, sup.stroke, sup.status)]
+        accepted_before = [s.frame for s in streams]
         out = ctl.process(now, msg) + ctl.tick(now)
         after = sup.rejected_total + sup.rejected["foreign"] - sup.rejected[IMPLAUSIBLE]
         accepted = any(s.frame is msg and s.frame is not b for s, b in
-                       zip((sup.accel, sup.stroke, sup.status), accepted_before, strict=True))
+                       zip(streams, accepted_before, strict=True))
         if (after - before) + int(accepted) != 1:
             uncounted += 1
+        if sup.speed_mps != UNKNOWN_SPEED:  # the step's IN_SPEED_MPS: unknown, or a plausible speed
+            speed_known += 1
+            if not 0.0 <= sup.speed_mps <= sup.config.speed_max_mps:
+                bad_speeds += 1
         for m in out:
             if m.arbitration_id != CMD.frame_id:
                 continue
@@ -84,9 +92,11 @@ def main(argv: list[str] | None = None) -> int:
     print(f"rejected: {dict(sup.rejected)}")
     print(f"error frames by kind: {dict(sup.error_frames)}")
     print(f"E2E transitions into INVALID: {sup.invalid_events()}")
+    print(f"vehicle speed: known after {speed_known} frames, not valid {sup.speed_not_valid}, "
+          f"timeouts {sup.speed_timeouts}")
     print(f"checks: commands outside 0..8 or bad CRC {bad_commands}; frames neither accepted nor counted "
-          f"under exactly one cause {uncounted}; exceptions 0")
-    ok = bad_commands == 0 and uncounted == 0 and commands > 0
+          f"under exactly one cause {uncounted}; speeds outside 0..speed_max_mps {bad_speeds}; exceptions 0")
+    ok = bad_commands == 0 and uncounted == 0 and bad_speeds == 0 and commands > 0
     print(f"verdict: {'ok' if ok else 'FAILED'}")
     return 0 if ok else 1
 

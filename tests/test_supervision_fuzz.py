@@ -1,7 +1,8 @@
 """Property test (Hypothesis, bounded time): any sequence of frames through supervision and the step.
 
 No exception, every DamperCommand with a good CRC and steps 0..8, and every frame either
-accepted or counted under exactly one reject cause.
+accepted or counted under exactly one reject cause, and the step's vehicle speed unknown (-1) or
+plausible (0..speed_max_mps).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ from hypothesis import strategies as st
 
 from affosmc.daemon.loop import DaemonCore, core_from_settings
 from affosmc.daemon.settings import parse_settings
-from affosmc.daemon.supervision import FOREIGN, IMPLAUSIBLE
+from affosmc.daemon.supervision import FOREIGN, IMPLAUSIBLE, UNKNOWN_SPEED
 from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
 from affosmc.tools.fuzz import KINDS, FrameFuzzer
@@ -53,6 +54,7 @@ def test_any_frames_never_raise_never_command_outside_0_8(seed: int, kinds: list
         out = ctl.process(now, msg) + ctl.tick(now)
         accepted = any(s.frame is msg and s.frame is not o for s, o in zip(streams, old, strict=True))
         assert (_frame_counted(ctl) - before) + int(accepted) == 1, kind
+        assert sup.speed_mps == UNKNOWN_SPEED or 0.0 <= sup.speed_mps <= sup.config.speed_max_mps, kind
         for m in out:
             if m.arbitration_id == CMD.frame_id:
                 values, _counter, crc_ok = CMD.decode(bytes(m.data))

@@ -7,7 +7,8 @@ randomly chosen kind:
 - ``own_random``: random payload of the right length on one of the supervised IDs (CRC
   right by chance 1 in 256);
 - ``valid_wild``: right ID and DLC, a CRC that is right and an in-sequence counter over a
-  random payload: any raw value, the extremes of every signal's range included;
+  random payload: any raw value, the extremes of every signal's range included (the sensors and
+  VehicleMotion: speeds not valid, not available, implausibly high or jumping);
 - ``valid_extreme``: the same with every value at the raw minimum, maximum or zero;
 - ``wrong_dlc``: right ID, a CRC right for the data, but a length other than the DBC's, or a
   DLC field that disagrees with the data;
@@ -36,7 +37,9 @@ LOG = logging.getLogger(__name__)
 
 KINDS = ("random", "own_random", "valid_wild", "valid_extreme", "wrong_dlc", "counter_walk", "status_wild",
          "flags", "not_a_frame")
-SUPERVISED = (registry.SENSOR_ACCEL, registry.SENSOR_STROKE, registry.DAMPER_STATUS)
+SUPERVISED = (registry.SENSOR_ACCEL, registry.SENSOR_STROKE, registry.DAMPER_STATUS, registry.VEHICLE_MOTION)
+# The supervised messages whose values are measurements (valid_wild, valid_extreme).
+VALUED = (registry.SENSOR_ACCEL, registry.SENSOR_STROKE, registry.VEHICLE_MOTION)
 
 
 def _with_crc(data: bytearray, data_id: int) -> bytes:
@@ -51,6 +54,8 @@ class FrameFuzzer:
     def __init__(self, seed: int = 0, weights: dict[str, float] | None = None) -> None:
         self.rng = random.Random(seed)
         self.codecs = [FrameCodec(name) for name in SUPERVISED]
+        self.valued = [c for c in self.codecs if c.name in VALUED]
+        self.status = self.codecs[SUPERVISED.index(registry.DAMPER_STATUS)]
         self.counter = {c.frame_id: 0 for c in self.codecs}
         w = weights or {}
         self.kinds = list(KINDS)
@@ -85,13 +90,13 @@ class FrameFuzzer:
         return self._msg(codec.frame_id, self.rng.randbytes(codec.dlc))
 
     def _valid_wild(self) -> can.Message:
-        codec = self.rng.choice(self.codecs[:2])
+        codec = self.rng.choice(self.valued)
         return self._good(codec, bytearray(self.rng.randbytes(codec.dlc)))
 
     def _valid_extreme(self) -> can.Message:
-        codec = self.rng.choice(self.codecs[:2])
+        codec = self.rng.choice(self.valued)
         x = 0
-        for f in codec.fields:  # the sensor signals are Intel (little-endian) in this DBC
+        for f in codec.fields:  # these signals are Intel (little-endian) in this DBC
             raw = self.rng.choice((f.raw_min, f.raw_max, 0))
             x |= (raw & f.mask) << f.shift
         return self._good(codec, bytearray(x.to_bytes(codec.dlc, "little")))
@@ -115,7 +120,7 @@ class FrameFuzzer:
         return self._good(codec, bytearray(rng.randbytes(codec.dlc)))
 
     def _status_wild(self) -> can.Message:
-        codec = self.codecs[2]
+        codec = self.status
         payload = bytearray(self.rng.randbytes(codec.dlc))
         payload[1] |= 0xF0  # ActualStepFL = 15 and the rest random
         return self._good(codec, payload)
