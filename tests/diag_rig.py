@@ -21,6 +21,10 @@ from affosmc.dbc.codec import FrameCodec
 from affosmc.dbc.registry import COUNTER_MODULO
 
 SECRET = b"workshop-secret-for-tests"
+SAMPLE_PERIOD_S = FrameCodec(registry.SENSOR_ACCEL).cycle_time_s  # s, one sample set
+# Lenient timeouts: the feeder is a Python thread on a loaded 2-core machine.
+SENSOR_TIMEOUT_PERIODS = 50
+SENSOR_TIMEOUT_S = SENSOR_TIMEOUT_PERIODS * SAMPLE_PERIOD_S  # s of controller time
 
 
 def write_secret(path: Path, secret: bytes = SECRET) -> str:
@@ -32,11 +36,13 @@ def write_secret(path: Path, secret: bytes = SECRET) -> str:
 class Feeder(threading.Thread):
     """Sensor sample sets every 2 ms (zero motion unless ``motion``), an actuator that reports
     the commanded steps (unless ``stuck``), and the brake controller's VehicleMotion every 20 ms while
-    ``speed_kmh`` is not None; ``drop`` names a message not to send."""
+    ``speed_kmh`` is not None; ``drop`` names a message not to send. ``time_scale``: wall seconds
+    per scenario second (the daemon's clock in the same slow motion sees the periods above)."""
 
-    def __init__(self, bus_config: dict[str, Any]) -> None:
+    def __init__(self, bus_config: dict[str, Any], time_scale: float = 1.0) -> None:
         super().__init__(daemon=True)
         self.bus = can.Bus(**bus_config)
+        self.time_scale = time_scale
         self.accel = FrameCodec(registry.SENSOR_ACCEL)
         self.stroke = FrameCodec(registry.SENSOR_STROKE)
         self.status = FrameCodec(registry.DAMPER_STATUS)
@@ -55,7 +61,8 @@ class Feeder(threading.Thread):
         self.commands: list[float] = []  # arrival times of DamperCommands (monotonic)
 
     def run(self) -> None:
-        period = self.accel.cycle_time_s
+        period = self.accel.cycle_time_s  # s of scenario time; n * period is the scenario's clock
+        wall_period = period * self.time_scale
         t_next = time.monotonic()
         n = 0
         a_vals = np.zeros(len(self.accel.signals))
@@ -81,7 +88,7 @@ class Feeder(threading.Thread):
                     st_vals[self._st_idx[k]] = self.steps[k] if not self.stuck else 6.0
                 self._send(self.status, self.status.encode(st_vals, (n // 5) % COUNTER_MODULO))
             n += 1
-            t_next += period
+            t_next += wall_period
             while True:
                 msg = self.bus.recv(max(0.0, t_next - time.monotonic()))
                 if msg is None:
@@ -91,7 +98,7 @@ class Feeder(threading.Thread):
                     self.cmd.decode_into(bytes(msg.data), self._cmd_values)
                     self.steps[:] = [self._cmd_values[i] for i in self._cmd_idx]
                     self.command_steps.append(self.steps.copy())
-            if time.monotonic() - t_next > 0.1:  # far behind (machine busy): do not burst
+            if time.monotonic() - t_next > 0.1 * self.time_scale:  # far behind (machine busy): do not burst
                 t_next = time.monotonic()
         self.bus.shutdown()
 
@@ -100,11 +107,18 @@ class Feeder(threading.Thread):
 
 
 class Rig:
-    """Daemon loop + diagnostic service + feeder on one bus; ``client()`` opens a tester."""
+    """Daemon loop + diagnostic service + feeder on one bus; ``client()`` opens a tester.
+
+    ``time_scale`` (wall seconds per controller second, > 1: slow motion) runs the daemon's clock
+    (``RunOptions.time_scale``) and the feeder's periods slower: every bound of the daemon (the
+    sensor and actuator timeouts, the actuator test's phases, standstill, DTC monitors, S3) takes
+    that much longer on the wall clock; the tester's own timeouts (P2, ISO-TP) do not.
+    """
 
     def __init__(self, tmp_path: Path, bus_config: dict[str, Any] | None = None,
                  diag: dict[str, Any] | None = None, secret: bool = True,
-                 controller: dict[str, Any] | None = None) -> None:
+                 controller: dict[str, Any] | None = None, time_scale: float = 1.0) -> None:
+        self.time_scale = time_scale
         self.bus_config = bus_config or {"interface": "virtual", "channel": f"diag-{uuid.uuid4().hex}"}
         section: dict[str, Any] = {"store": str(tmp_path / "diag.sqlite"), "vin": "WAUZZZ8V0JA000001",
                                    "serial_number": "SN-0042", "security_delay_s": 1.0}
@@ -112,8 +126,8 @@ class Rig:
             section["secret_file"] = write_secret(tmp_path / "diag-secret")
         section.update(diag or {})
         bus_section = {k: v for k, v in self.bus_config.items()}
-        # Lenient timeouts: the feeder is a Python thread on a loaded 2-core machine.
-        supervision = {"sensor_timeout_periods": 50, "recover_good_samples": 5, "actuator_timeout_s": 0.5}
+        supervision = {"sensor_timeout_periods": SENSOR_TIMEOUT_PERIODS, "recover_good_samples": 5,
+                       "actuator_timeout_s": 0.5}
         self.settings = parse_settings({"bus": bus_section, "diag": section, "realtime": {"gc_freeze": False},
                                         "supervision": supervision,
                                         **({"controller": controller} if controller else {})})
@@ -129,14 +143,15 @@ class Rig:
         self.errors: list[BaseException] = []
         self.thread = threading.Thread(target=self._run, daemon=True)
         self.thread.start()
-        self.feeder = Feeder(self.bus_config)
+        self.feeder = Feeder(self.bus_config, self.time_scale)
         self.feeder.start()
         self._buses: list[can.BusABC] = []
         return self
 
     def _run(self) -> None:
         try:
-            run(self.bus, self.ctl, RunOptions(attachment=self.diag, stats_interval_s=3600), self.stopper, self.stats)
+            opt = RunOptions(attachment=self.diag, stats_interval_s=3600, time_scale=self.time_scale)
+            run(self.bus, self.ctl, opt, self.stopper, self.stats)
         except BaseException as exc:  # reported by __exit__
             self.errors.append(exc)
 
@@ -146,7 +161,8 @@ class Rig:
         return bus
 
     def wait_valid(self, timeout_s: float = 10.0) -> None:
-        deadline = time.monotonic() + timeout_s
+        """Until every corner is valid; ``timeout_s`` of controller time at most."""
+        deadline = time.monotonic() + timeout_s * self.time_scale
         while not self.ctl.sup.valid.all():
             assert time.monotonic() < deadline, "corners never became valid"
             time.sleep(0.02)

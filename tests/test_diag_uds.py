@@ -13,7 +13,8 @@ import can
 import numpy as np
 import pytest
 import udsoncan
-from diag_rig import SECRET, Rig
+from diag_rig import SECRET, SENSOR_TIMEOUT_S, Rig
+from live_helpers import slow_motion
 from udsoncan.exceptions import NegativeResponseException
 
 from affosmc.base.laws import DEFAULT_LAW, law_mode
@@ -57,9 +58,17 @@ def _wait(cond: object, timeout_s: float = 10.0) -> None:
         time.sleep(0.02)
 
 
-@pytest.mark.live  # the daemon loop in real time against udsoncan's 50 ms P2 timeout
+@pytest.mark.live  # the daemon loop in slow motion from the machine's margins, the tester's timeouts in real time
 def test_services_nrcs_calibration_and_dtcs(tmp_path: Path) -> None:
-    with Rig(tmp_path) as rig:
+    # The rig's bounds are in controller time: the sensor timeout (a stall of the feeder longer
+    # than it aborts the actuator test), the test's 0.4 s phases, 1 s to standstill, the monitors'
+    # 20 ms. Slow motion keeps the machine's stalls well below the tightest, the sensor timeout;
+    # udsoncan's P2 (2 s) and the ISO-TP timeouts stay on the wall clock. Twice the headroom of a
+    # two-process test and at least 2x: feeder, daemon and tester are threads of one process, so
+    # the feeder also waits for the GIL (gaps of its frames over 0.1 s seen while the daemon's
+    # thread ran every 62 ms), and the probe's 0.5 s miss a load that comes in bursts.
+    scale = slow_motion(SENSOR_TIMEOUT_S, headroom=10.0, minimum=2.0)
+    with Rig(tmp_path, time_scale=scale) as rig:
         rig.wait_valid()
         with tester.open_client(rig.tester_bus(), SECRET) as c:
             info = tester.info(c)
@@ -105,22 +114,25 @@ def test_services_nrcs_calibration_and_dtcs(tmp_path: Path) -> None:
             c.start_routine(0x0202, struct.pack(">H", 0))
             assert rig.ctl.params[0, MU] == params0[0, MU]
             # actuator test: refused while the body moves, runs A -> E -> A at standstill
+            motion_did = DESC.did("vehicle_motion").id
             rig.feeder.motion = 1.0
-            time.sleep(0.2)
+            _wait(lambda: _read(c, motion_did)["standstill"] == 0, 10.0 * scale)
             assert _nrc(c.start_routine, 0x0201, b"\x01") == 0x22
             rig.feeder.motion = 0.0
-            _wait(lambda: _read(c, DESC.did("vehicle_motion").id)["standstill"] == 1)
+            _wait(lambda: _read(c, motion_did)["standstill"] == 1, 10.0 * scale)
             assert _nrc(c.start_routine, 0x0201, b"\x07") == 0x31  # no corner 7
-            result = tester.actuator_test(c, 1)
+            result = tester.actuator_test(c, 1, timeout_s=5.0 * scale)
             assert result == {"state": 2, "corner": 1, "phases_passed": 3}
             # soft reset: default session again, calibration re-read
             c.ecu_reset(0x03)
             assert rig.diag.server.session == SESSION_DEFAULT and not rig.diag.server.unlocked
             # DTCs: SensorAccel dropped -> confirmed with a snapshot; clear
             rig.feeder.drop = registry.SENSOR_ACCEL
-            _wait(lambda: rig.diag.dtcs.records[0xD10187].status & CDTC)
+            _wait(lambda: rig.diag.dtcs.records[0xD10187].status & CDTC, 10.0 * scale)
             rig.feeder.drop = None
             rig.wait_valid()
+            # the monitors' next pass (every 20 ms of controller time) reports it passed
+            _wait(lambda: not rig.diag.dtcs.records[0xD10187].status & TF, 10.0 * scale)
             n = c.get_number_of_dtc_by_status_mask(CDTC).service_data.dtc_count
             found = {row["name"]: row for row in tester.dtcs(c, CDTC)}
             assert n == len(found) and "sensor_accel_lost" in found
@@ -138,7 +150,7 @@ def test_services_nrcs_calibration_and_dtcs(tmp_path: Path) -> None:
         assert not rig2.diag.dtcs.records[0xD10187].status & CDTC
 
 
-@pytest.mark.live  # the daemon loop in real time against udsoncan's 50 ms P2 timeout
+@pytest.mark.live  # the daemon loop in real time against udsoncan's P2 timeout (2 s)
 def test_wrong_keys_lock_out_and_the_lockout_survives_a_restart(tmp_path: Path) -> None:
     diag = {"security_attempts": 2, "security_delay_s": 30.0}
     with Rig(tmp_path, diag=diag) as rig, tester.open_client(rig.tester_bus(), b"wrong secret") as c:
@@ -153,7 +165,7 @@ def test_wrong_keys_lock_out_and_the_lockout_survives_a_restart(tmp_path: Path) 
         assert _nrc(c.send_key, 1, b"\x00" * 32) == 0x37
 
 
-@pytest.mark.live  # the daemon loop in real time against udsoncan's 50 ms P2 timeout
+@pytest.mark.live  # the daemon loop in real time against udsoncan's P2 timeout (2 s)
 def test_attempts_count_across_restarts_and_a_good_key_resets_them(tmp_path: Path) -> None:
     diag = {"security_attempts": 2, "security_delay_s": 0.5}
     with Rig(tmp_path, diag=diag) as rig, tester.open_client(rig.tester_bus(), b"wrong") as c:
@@ -170,14 +182,14 @@ def test_attempts_count_across_restarts_and_a_good_key_resets_them(tmp_path: Pat
         assert rig.diag.store is not None and rig.diag.store.load().failed_attempts[1] == 0
 
 
-@pytest.mark.live  # the daemon loop in real time against udsoncan's 50 ms P2 timeout
+@pytest.mark.live  # the daemon loop in real time against udsoncan's P2 timeout (2 s)
 def test_no_secret_no_unlock(tmp_path: Path) -> None:
     with Rig(tmp_path, secret=False) as rig, tester.open_client(rig.tester_bus(), SECRET) as c:
         c.change_session(SESSION_EXTENDED)
         assert _nrc(c.request_seed, 1) == 0x22
 
 
-@pytest.mark.live  # the daemon loop in real time against udsoncan's 50 ms P2 timeout
+@pytest.mark.live  # the daemon loop in real time against udsoncan's P2 timeout (2 s)
 def test_functional_requests_are_answered_and_unsupported_ones_are_silent(tmp_path: Path) -> None:
     ids = registry.diag_ids()
     with Rig(tmp_path) as rig:
