@@ -124,3 +124,19 @@ def test_fuzzed_requests_never_crash_and_never_change_calibration_locked(
     assert diag.versions.active == version
     diag.server.handle(t, b"\x10\x01")
     diag.actuator_abort()
+
+
+@pytest.mark.parametrize(("end", "why"), [
+    (lambda d: d.session_ended(), "session ended"),
+    (lambda d: d.soft_reset(), "ECU reset"),
+    (lambda d: d._actuator_step(1000.0), "a sensor message timed out"),  # no sensor frame has come
+])
+def test_an_aborted_actuator_test_logs_why_and_releases_every_corner(
+        diag: service.DiagService, caplog: pytest.LogCaptureFixture, end: object, why: str) -> None:
+    diag.actuator = service.ActuatorTest(state=1, corner=2, phase=1, phase_start_s=999.9)
+    diag.ctl.step_override[2] = 8.0
+    with caplog.at_level("INFO", logger=service.LOG.name):
+        end(diag)  # type: ignore[operator]
+    assert diag.actuator.state == 4
+    assert np.all(diag.ctl.step_override == -1.0)
+    assert f"actuator test RL aborted in phase 2 of 3: {why}" in caplog.text

@@ -407,7 +407,7 @@ class DiagService:
 
     def soft_reset(self) -> None:
         """ECUReset soft: re-read the calibration (YAML factory default and the store's active version)."""
-        self.actuator_abort()
+        self.actuator_abort("ECU reset")
         path = self.config.config_path
 
         def reread(conn: sqlite3.Connection) -> tuple[dict[str, float] | None, int, dict[str, float]]:
@@ -464,7 +464,7 @@ class DiagService:
         return bool(seed) and hmac.compare_digest(compute_key(secret, seed), key)
 
     def session_ended(self) -> None:
-        self.actuator_abort()
+        self.actuator_abort("session ended")
 
     # --- routines ------------------------------------------------------------------------------------
 
@@ -486,7 +486,7 @@ class DiagService:
     def stop_routine(self, routine: RoutineSpec, now_s: float) -> bytes:
         if routine.name != "actuator_test" or self.actuator.state != 1:
             raise NrcError(REQUEST_SEQUENCE_ERROR)
-        self.actuator_abort()
+        self.actuator_abort("stopRoutine")
         return b""
 
     def routine_results(self, routine: RoutineSpec) -> bytes:
@@ -495,16 +495,22 @@ class DiagService:
         a = self.actuator
         return bytes((a.state, a.corner, a.passed))
 
-    def actuator_abort(self) -> None:
-        if self.actuator.state == 1:
-            self.actuator.state = 4
-            LOG.info("actuator test aborted")
+    def actuator_abort(self, why: str = "stopped") -> None:
+        """End a running actuator test as aborted (state 4), logging ``why``; release every corner."""
+        a = self.actuator
+        if a.state == 1:
+            a.state = 4
+            LOG.info("actuator test %s aborted in phase %d of %d: %s", registry.CORNERS[a.corner], a.phase + 1,
+                     len(ACTUATOR_PHASES), why)
         self.ctl.step_override[:] = -1.0
 
     def _actuator_step(self, now_s: float) -> None:
         a, sup = self.actuator, self.ctl.sup
-        if not self.standstill(now_s) or sup.sensors_lost():
-            self.actuator_abort()
+        if sup.sensors_lost():
+            self.actuator_abort("a sensor message timed out")
+            return
+        if not self.standstill(now_s):
+            self.actuator_abort("not at standstill (the vehicle or the body moves, or a corner is not valid)")
             return
         if sup.actual_step[a.corner] == ACTUATOR_PHASES[a.phase]:
             a.reached = True
