@@ -151,3 +151,19 @@ def test_sample_index_survives_gaps_longer_than_the_counter() -> None:
     idx = sample_index(counter[keep], keep * 0.002, 0.002)
     np.testing.assert_array_equal(idx, keep)
     np.testing.assert_array_equal(sample_index(np.array([3, 4, 4, 5])), [0, 1, 1, 2])  # a repeat keeps its number
+
+
+def test_an_unusable_truth_file_is_a_usage_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    bad = tmp_path / "truth.npz"
+    bad.write_text("not a trace")
+    assert main(["inspect", str(LOG_FILE), "--truth", str(bad)]) == 2
+    assert f"cannot use --truth {bad}" in capsys.readouterr().err
+
+
+def test_figures_without_a_vehicle_speed_are_a_usage_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    motion = f" {FrameCodec(registry.VEHICLE_MOTION).frame_id:03X}#"
+    path = tmp_path / "no-speed.log"
+    path.write_text("".join(ln for ln in LOG_FILE.read_text().splitlines(keepends=True) if motion not in ln))
+    assert main(["inspect", str(path), "--plot", str(tmp_path / "fig")]) == 2
+    assert "--speed KMH gives it" in capsys.readouterr().err
+    assert not (tmp_path / "fig").exists() or not any((tmp_path / "fig").iterdir())

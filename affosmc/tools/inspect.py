@@ -629,7 +629,7 @@ def run(args: argparse.Namespace) -> int:
             truth = load_truth(args.truth)
         except (OSError, ValueError) as exc:
             print(f"affosmc inspect: cannot use --truth {args.truth}: {exc}", file=sys.stderr)
-            return 1
+            return EX_USAGE
     row: dict[str, Any] | None = None
     sources: dict[str, str] = {}
     problem = ""
@@ -659,11 +659,12 @@ def run(args: argparse.Namespace) -> int:
 
 def _write_figures(args: argparse.Namespace, analysis: LogAnalysis, trace: RunTrace, sources: Mapping[str, str]
                    ) -> int:
-    """The log's figures into ``args.plot``, fail-safe commands shaded; 1 without a vehicle speed."""
+    """The log's figures into ``args.plot``, fail-safe commands shaded; EX_USAGE without a vehicle speed
+    (the log has none and no ``--speed`` gave it)."""
     if not math.isfinite(trace.speed_kmh):
         print(f"affosmc inspect: no figures: the vehicle speed is {sources.get('speed', 'unknown')}; "
               "--speed KMH gives it", file=sys.stderr)
-        return 1
+        return EX_USAGE
     trace.road = args.road or road_beside(args.log)
     end_s = float(trace.t_s[-1])
     spans = [(max(a, 0.0), min(b, end_s)) for a, b in failsafe_spans(analysis) if b > 0.0 and a < end_s]
