@@ -149,12 +149,12 @@ def run_optuna(args: argparse.Namespace, law: str, fixed: dict[str, float],
                space: dict[str, tuple[float, float, bool]], grid: list[tuple[str, float, str]], seeds: list[int],
                pool: Any, rec: Any) -> tuple[float, dict[str, float]]:
     import optuna  # a tool dependency ([sweep] extra); the random search runs without it
-    from optuna.storages import JournalStorage
-    from optuna.storages.journal import JournalFileBackend
     from optuna.trial import TrialState
 
+    from affosmc.tools.tune.command import open_storage  # the journal under the tuner's lock
+
     optuna.logging.set_verbosity(optuna.logging.WARNING)
-    storage = JournalStorage(JournalFileBackend(args.optuna))
+    storage = open_storage(Path(args.optuna))
     sampler = optuna.samplers.TPESampler(seed=args.seed, multivariate=True, n_startup_trials=args.startup)
     study = optuna.create_study(study_name=args.family, storage=storage, load_if_exists=True, sampler=sampler)
     for t in study.get_trials(deepcopy=False, states=(TrialState.RUNNING,)):

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import fcntl
 import json
 import os
 import pathlib
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -26,7 +28,7 @@ from affosmc.base.gains import load_gains_file, write_gains_file
 from affosmc.base.laws import make_params
 from affosmc.base.vehicle import controller_nominal, load_vehicle
 from affosmc.daemon.settings import controller_params, parse_settings
-from affosmc.tools.tune.command import OWNER, fail_stale_trials, open_storage
+from affosmc.tools.tune.command import OWNER, JournalFlock, fail_stale_trials, open_storage
 from affosmc.tools.tune.objective import References, score
 
 GRID = {
@@ -138,3 +140,35 @@ def test_the_objective_punishes_the_worst_cell_and_travel_beyond_passive_soft() 
     assert harm.worst_cell == "C 20 km/h p"
     wide = score([row("osmc", "C", 0.72, 11.0), row("osmc", "D", 1.8, 20.0)], refs, "heave_rms_mps2", 0.5, 10.0)
     assert not wide.feasible and wide.value == pytest.approx(0.9 + 10.0 * 0.05)
+
+
+def test_a_process_killed_holding_the_journal_lock_leaves_none(tmp_path: pathlib.Path) -> None:
+    """The journal's lock dies with its process: the next writer gets it at once (Optuna's default
+    symlink lock would stay behind and make it wait 30 s)."""
+    journal = str(tmp_path / "study.journal")
+    holder = subprocess.Popen([sys.executable, "-c",
+                               "import sys, time; from affosmc.tools.tune.command import JournalFlock; "
+                               f"JournalFlock({journal!r}).acquire(); print('held', flush=True); time.sleep(60)"],
+                              stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout is not None and holder.stdout.readline() == "held\n"
+        probe = os.open(journal + ".flock", os.O_RDWR)
+        try:  # the lock is real while its holder lives
+            with pytest.raises(BlockingIOError):
+                fcntl.flock(probe, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        finally:
+            os.close(probe)
+    finally:
+        holder.kill()
+        holder.wait()
+        if holder.stdout is not None:
+            holder.stdout.close()
+    lock = JournalFlock(journal)
+    got: list[bool] = []
+    taker = threading.Thread(target=lambda: got.append(lock.acquire()), daemon=True)
+    taker.start()
+    taker.join(10.0)  # milliseconds when the lock is free; a stale lock would hold it for good
+    assert got == [True]
+    lock.release()
+    with pytest.raises(RuntimeError):
+        lock.release()

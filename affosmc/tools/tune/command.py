@@ -19,11 +19,13 @@ Exit status: 0 ok, 1 no feasible trial or a reference run failed, 2 usage, 78 a 
 from __future__ import annotations
 
 import argparse
+import fcntl
 import logging
 import os
 import pathlib
 import socket
 import sys
+import threading
 import time
 import warnings
 from collections.abc import Sequence
@@ -33,7 +35,7 @@ from typing import Any
 import optuna
 from distributed import as_completed
 from optuna.storages import BaseStorage, JournalStorage, RDBStorage
-from optuna.storages.journal import JournalFileBackend
+from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock
 from optuna.trial import TrialState
 
 from affosmc.base.config import ConfigError
@@ -74,11 +76,52 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-figures", action="store_true", help="skip the history and importance figures")
 
 
+class JournalFlock(JournalFileOpenLock):
+    """The journal's write lock as an exclusive ``flock(2)`` on ``JOURNAL.flock``.
+
+    The kernel drops the lock when its process dies, SIGKILL included, so a study killed while it
+    wrote leaves no stale lock. Optuna's default (a symlink beside the journal) stays behind then:
+    the next process to write waits 30 s, warning every 10 s, before it breaks the lock, and it
+    would break a live one as well after that time. Every affosmc process on a study (the tuner,
+    ``benchmarks/tune_grid.py``) takes this lock; processes on one host, or on an NFS mount with
+    locking. (A subclass of Optuna's public open-file lock for its interface; it replaces both of
+    its methods.)
+    """
+
+    def __init__(self, journal_path: str) -> None:
+        super().__init__(journal_path)
+        self._path = journal_path + ".flock"
+        self._in_process = threading.Lock()  # one holder per process; flock orders the processes
+        self._fd: int | None = None
+
+    def acquire(self) -> bool:
+        self._in_process.acquire()
+        try:
+            fd = os.open(self._path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX)
+            except BaseException:
+                os.close(fd)
+                raise
+        except BaseException:
+            self._in_process.release()
+            raise
+        self._fd = fd
+        return True
+
+    def release(self) -> None:
+        fd, self._fd = self._fd, None
+        if fd is None:
+            raise RuntimeError("the journal lock is not held")
+        os.close(fd)  # closing the descriptor drops the flock
+        self._in_process.release()
+
+
 def open_storage(path: pathlib.Path) -> BaseStorage:
-    """Journal file storage, or SQLite for a ``.db``/``.sqlite`` path."""
+    """Journal file storage (written under :class:`JournalFlock`), or SQLite for a ``.db``/``.sqlite`` path."""
     if path.suffix in (".db", ".sqlite", ".sqlite3"):
         return RDBStorage(f"sqlite:///{path.resolve()}")
-    return JournalStorage(JournalFileBackend(str(path)))
+    return JournalStorage(JournalFileBackend(str(path), lock_obj=JournalFlock(str(path))))
 
 
 def make_sampler(kind: str, seed: int, n_done: int) -> optuna.samplers.BaseSampler:
