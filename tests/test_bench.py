@@ -31,6 +31,11 @@ SENSOR_TIMEOUT_S = bench.REMOTE_SENSOR_TIMEOUT_PERIODS * registry.spec(registry.
 # real-time work): 14 fail-safe commands at 1x; an earlier failure at 3x had a sample set
 # delivered more than 60 ms late. At 4x the bound is 80 ms.
 FOREIGN_REALTIME_MINIMUM = 4.0
+# The least slow motion on any machine: a warm `make test` at load 0.2-1.8 with no other real-time
+# process found at the pick ran the bench at 1x and saw a 41.7 ms sensor gap in the scenario
+# (13 fail-safe commands in the passive run): stalls the probe does not see, or a real-time process
+# that started after it, still happen. 3x (a 60 ms bound) is the floor this test held before.
+IDLE_MINIMUM = 3.0
 
 
 @pytest.fixture(scope="module")
@@ -40,7 +45,7 @@ def time_scale() -> float:
     # command. The CPU share with the live tests' headroom (5): real time from a share of 0.63 of a
     # core at that priority, which only other real-time work takes.
     return H.slow_motion(SENSOR_TIMEOUT_S, headroom=10.0, cpu_headroom=5.0, fifo_priority=bench.DAEMON_FIFO_PRIORITY,
-                         foreign_minimum=FOREIGN_REALTIME_MINIMUM)
+                         minimum=IDLE_MINIMUM, foreign_minimum=FOREIGN_REALTIME_MINIMUM)
 
 
 def _longest_sensor_gap_s(r: bench.RunResult) -> float:
