@@ -119,6 +119,10 @@ FAMILIES: dict[str, tuple[str, dict[str, float], dict[str, tuple[float, float, b
     # The default's modal gains (heave, roll, pitch of the rebuild) searched again on top of it, guard included.
     "skyhook-default-modal": ("skyhook-adaptive", {}, {
         "g_heave": (1.0, 2.0, False), "g_roll": (0.7, 1.5, False), "g_pitch": (0.6, 1.4, False)}),
+    # The default with its modal heave gain lowered on a light car (the guard's load factor near 0) at speed.
+    "skyhook-heave-light": ("skyhook-adaptive", {}, {
+        "g_heave_light_drop": (0.0, 0.8, False), "g_heave_light_speed_mps": (0.0, 14.0, False),
+        "g_heave_light_span_mps": (0.0, 8.0, False)}),
     # the first study's best sat at the travel weight's upper limit: the same with wider weight ranges
     "clipped-optimal-wide": ("clipped-optimal", {"lqr_tyre_est": 1.0, "lqr_weighting": 1.0}, {
         "lqr_w_tyre": (1e-4, 0.3, True), "lqr_w_travel": (1e-4, 0.3, True), "lqr_w_force": (1e-3, 0.3, True),

@@ -109,7 +109,13 @@ P_EXC_FLOOR_BAND_MPS2 = P_EXC_FLOOR_MPS2 + 12  # the floor added in the speed ba
 P_EXC_FLOOR_SPEED_MPS = P_EXC_FLOOR_MPS2 + 13  # ... in full from this speed ...
 P_EXC_FLOOR_BAND_MPS = P_EXC_FLOOR_MPS2 + 14  # ... to this speed + this width ...
 P_EXC_FLOOR_SPEED_SPAN_MPS = P_EXC_FLOOR_MPS2 + 15  # ... ramping in and out over this span each side (0: steps)
-N_PARAM = P_EXC_FLOOR_MPS2 + 16
+# The modal rebuild's heave gain lowered on a light car (the guard's load factor S_GUARD_LOAD near 0) at speed
+# (S_SPEED_MPS; policy.heave_light_drop): P_G_HEAVE - this x (1 - load) x a ramp of the speed; while the speed
+# is unknown (0) nothing is taken off.
+P_G_HEAVE_LIGHT_DROP = P_EXC_FLOOR_MPS2 + 16  # how much lower the heave gain is on a light car at speed (0: off) ...
+P_G_HEAVE_LIGHT_SPEED_MPS = P_EXC_FLOOR_MPS2 + 17  # ... ramping in from this speed ...
+P_G_HEAVE_LIGHT_SPAN_MPS = P_EXC_FLOOR_MPS2 + 18  # ... over this span (0: a step)
+N_PARAM = P_EXC_FLOOR_MPS2 + 19
 PV_DECIMATE = 4  # the preview estimate works on every 4th sample set
 PV_LAG_MIN = 10  # shortest lag, decimated samples (80 ms at 2 ms: 123 km/h on a 2.73 m wheelbase)
 N_PV_LAG = 150  # lags PV_LAG_MIN .. PV_LAG_MIN + N_PV_LAG - 1 (to 1.27 s at 2 ms: 7.7 km/h)

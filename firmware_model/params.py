@@ -39,6 +39,9 @@ from .layout import (
     P_FIT_ROLL,
     P_G_GROUND,
     P_G_HEAVE,
+    P_G_HEAVE_LIGHT_DROP,
+    P_G_HEAVE_LIGHT_SPAN_MPS,
+    P_G_HEAVE_LIGHT_SPEED_MPS,
     P_G_PITCH,
     P_G_ROLL,
     P_GROUND_SAG_M,
@@ -149,6 +152,9 @@ GAIN_COLUMNS: dict[str, int] = {
     "exc_floor_speed_mps": P_EXC_FLOOR_SPEED_MPS,
     "exc_floor_band_mps": P_EXC_FLOOR_BAND_MPS,
     "exc_floor_speed_span_mps": P_EXC_FLOOR_SPEED_SPAN_MPS,
+    "g_heave_light_drop": P_G_HEAVE_LIGHT_DROP,
+    "g_heave_light_speed_mps": P_G_HEAVE_LIGHT_SPEED_MPS,
+    "g_heave_light_span_mps": P_G_HEAVE_LIGHT_SPAN_MPS,
 }
 
 DEFAULT_GAINS: dict[str, float] = {
@@ -214,6 +220,12 @@ DEFAULT_GAINS: dict[str, float] = {
     "exc_floor_speed_mps": 0.0,  # m/s, the band in full from this speed ...
     "exc_floor_band_mps": 0.0,  # m/s, ... over this width ...
     "exc_floor_speed_span_mps": 0.0,  # m/s, ... ramping in below and out above over this span (0: steps)
+    # The modal heave gain on a light car at speed (bus or preview): g_heave - g_heave_light_drop x (1 - the guard's
+    # load factor) x a ramp of the speed from g_heave_light_speed_mps over g_heave_light_span_mps; while the speed
+    # is unknown, g_heave.
+    "g_heave_light_drop": 0.0,  # how much lower the heave gain is on a light car at speed (0: off; <= g_heave)
+    "g_heave_light_speed_mps": 0.0,  # m/s, the drop ramps in from this speed ...
+    "g_heave_light_span_mps": 0.0,  # m/s, ... over this span (0: a step)
 }
 
 NOMINAL_KEYS = ("mass_kg", "wheel_rate_npm", "ratio", "valve_lag_s")
@@ -313,15 +325,27 @@ def _check_gains(merged: Mapping[str, float], nominal: Mapping[str, object]) -> 
         raise ValueError("gains.preview: needs nominal.x_fwd_m and nominal.y_left_m (corner positions)")
     if merged["preview"] == 1.0 and merged["bus_speed"] == 1.0:
         raise ValueError("gains.bus_speed: not with gains.preview 1 (one source for the guard's speed)")
-    if merged["bus_speed"] == 1.0 and merged["guard_class"] <= 0.0 and merged["exc_floor_band_mps2"] <= 0.0:
-        raise ValueError("gains.bus_speed: needs gains.guard_class > 0 or gains.exc_floor_band_mps2 > 0 "
-                         "(a term it schedules)")
+    if merged["bus_speed"] == 1.0 and merged["guard_class"] <= 0.0 and merged["exc_floor_band_mps2"] <= 0.0 \
+            and merged["g_heave_light_drop"] <= 0.0:
+        raise ValueError("gains.bus_speed: needs gains.guard_class > 0, gains.exc_floor_band_mps2 > 0 or "
+                         "gains.g_heave_light_drop > 0 (a term it schedules)")
     if merged["exc_floor_band_mps2"] > 0.0:
         if merged["preview"] != 1.0 and merged["bus_speed"] != 1.0:
             raise ValueError("gains.exc_floor_band_mps2: needs a speed, gains.bus_speed 1 or gains.preview 1")
         if merged["exc_knee_mps2"] <= 0.0:
             raise ValueError("gains.exc_floor_band_mps2: needs gains.exc_knee_mps2 > 0 (the schedule the dead "
                              "zone gates)")
+    if merged["g_heave_light_drop"] > 0.0:
+        if merged["modal"] != 1.0:
+            raise ValueError("gains.g_heave_light_drop: needs gains.modal 1 (the heave gain it lowers)")
+        if merged["g_heave_light_drop"] > merged["g_heave"]:
+            raise ValueError(f"gains.g_heave_light_drop: must be <= gains.g_heave ({merged['g_heave']}), "
+                             f"got {merged['g_heave_light_drop']}")
+        if merged["preview"] != 1.0 and merged["bus_speed"] != 1.0:
+            raise ValueError("gains.g_heave_light_drop: needs a speed, gains.bus_speed 1 or gains.preview 1")
+        if merged["guard_sag_m"] <= 0.0:
+            raise ValueError("gains.g_heave_light_drop: needs gains.guard_sag_m > 0 (the load factor that tells a "
+                             "light car)")
     if merged["guard_sag0_m"] > 0.0 and merged["guard_sag_m"] <= 0.0:
         raise ValueError("gains.guard_sag0_m: needs gains.guard_sag_m > 0 (the load factor it offsets)")
     if merged["guard_class"] > 0.0 and merged["preview"] != 1.0 and merged["bus_speed"] != 1.0:

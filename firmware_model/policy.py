@@ -12,6 +12,11 @@ All kernels work on one corner's rows of the controller's ``params`` and ``state
 - **Modal rebuild**: the four corners' body velocities and accelerations are fitted by a rigid
   body (heave, roll, pitch; least squares over the four G-sensors) and rebuilt per corner with a
   gain per mode (``P_MODAL``, ``P_G_*``). The law stays per corner; only its inputs are modal.
+  With ``P_G_HEAVE_LIGHT_DROP`` > 0 the heave gain is lowered on a light car at speed
+  (``heave_light_drop``: that much x (1 - the guard's load factor) x a ramp of the guard's speed from
+  ``P_G_HEAVE_LIGHT_SPEED_MPS`` over ``P_G_HEAVE_LIGHT_SPAN_MPS``; nothing while the speed is
+  unknown): on the policy grid a lower heave gain rides the car near curb weight better (pitch at
+  80 km/h on road D) and the loaded car worse.
 - **Groundhook term** (``P_G_GROUND`` = g, tyre-aware): the law's body velocity gets
   ``g (s_dot / r - z_dot_b) = -g z_dot_w`` (the wheel velocity from the corner's body velocity
   and piston speed), so skyhook asks ``c_sky (z_dot_b - g z_dot_w)``: the hybrid
@@ -84,6 +89,9 @@ from .layout import (
     P_FIT_ROLL,
     P_G_GROUND,
     P_G_HEAVE,
+    P_G_HEAVE_LIGHT_DROP,
+    P_G_HEAVE_LIGHT_SPAN_MPS,
+    P_G_HEAVE_LIGHT_SPEED_MPS,
     P_G_PITCH,
     P_G_ROLL,
     P_GROUND_SAG_M,
@@ -284,13 +292,6 @@ def modal_rebuild(inputs_valid: np.ndarray, p: np.ndarray, s: np.ndarray, dt_s: 
     for k in range(N_CORNERS):
         if inputs_valid[k] == 0.0:
             valid_all = False
-    modal = p[0, P_MODAL] == 1.0 and valid_all
-    if modal:
-        _modal_fit(p, s)
-    else:
-        for k in range(N_CORNERS):
-            s[k, S_ZDOT_FIT] = s[k, S_ZDOT_MPS]
-            s[k, S_ZDD_FIT] = s[k, S_ACCEL_MPS2]
     sag = 0.0
     for k in range(N_CORNERS):
         sag -= 0.25 * s[k, S_STROKE_MEAN_M]
@@ -304,6 +305,14 @@ def modal_rebuild(inputs_valid: np.ndarray, p: np.ndarray, s: np.ndarray, dt_s: 
         s[k, S_GUARD_LOAD] = guard_load
     if p[0, P_PREVIEW] == 1.0 and valid_all:
         preview_speed(p, s, dt_s)
+    modal = p[0, P_MODAL] == 1.0 and valid_all
+    if modal:
+        _modal_fit(p, s, heave_light_drop(p[0, P_G_HEAVE_LIGHT_DROP], guard_load, s[0, S_SPEED_MPS],
+                                          p[0, P_G_HEAVE_LIGHT_SPEED_MPS], p[0, P_G_HEAVE_LIGHT_SPAN_MPS]))
+    else:
+        for k in range(N_CORNERS):
+            s[k, S_ZDOT_FIT] = s[k, S_ZDOT_MPS]
+            s[k, S_ZDD_FIT] = s[k, S_ACCEL_MPS2]
     for k in range(N_CORNERS):
         g = p[k, P_G_GROUND] * load
         if g != 0.0:
@@ -409,14 +418,25 @@ def lqr_forces(inputs_valid: np.ndarray, p: np.ndarray, s: np.ndarray, dt_s: flo
 
 
 @kernel
-def _modal_fit(p: np.ndarray, s: np.ndarray) -> None:
-    """S_ZDOT_FIT / S_ZDD_FIT rebuilt from the rigid-body fit of the four corners, a gain per mode."""
+def heave_light_drop(drop: float, load: float, speed_mps: float, v0_mps: float, v_span_mps: float) -> float:
+    """How much the modal heave gain is lowered: ``drop`` x (1 - ``load``) x the ramp of the speed from
+    ``v0_mps`` over ``v_span_mps`` (a step when 0); 0 while the speed is unknown (<= 0, or not a number)
+    or ``drop`` is 0 (off). ``load`` is the guard's load factor (0 on a car near curb weight, 1 loaded)."""
+    if drop <= 0.0 or not speed_mps > 0.0:
+        return 0.0
+    return drop * (1.0 - load) * ramp(speed_mps, v0_mps, v_span_mps)
+
+
+@kernel
+def _modal_fit(p: np.ndarray, s: np.ndarray, heave_drop: float) -> None:
+    """S_ZDOT_FIT / S_ZDD_FIT rebuilt from the rigid-body fit of the four corners, a gain per mode (the heave
+    gain lowered by ``heave_drop``, ``heave_light_drop``)."""
     hv, rv, pv = _rigid_fit(p, s, S_ZDOT_MPS)
     ha, ra, pa = _rigid_fit(p, s, S_ACCEL_MPS2)
     for k in range(N_CORNERS):
         y = p[k, P_Y_LEFT_M]
         x = p[k, P_X_FWD_M]
-        gh = p[k, P_G_HEAVE]
+        gh = p[k, P_G_HEAVE] - heave_drop
         gr = p[k, P_G_ROLL]
         gp = p[k, P_G_PITCH]
         s[k, S_ZDOT_FIT] = gh * hv + gr * y * rv - gp * x * pv

@@ -20,7 +20,13 @@ from affosmc.emulator.stepper import stepper_step
 from affosmc.firmware_model import layout as L
 from affosmc.firmware_model import phi, step
 from affosmc.firmware_model.params import GAIN_COLUMNS
-from affosmc.firmware_model.policy import dead_zone_floor, guard_floor, rigid_body_fit, schedule_factor
+from affosmc.firmware_model.policy import (
+    dead_zone_floor,
+    guard_floor,
+    heave_light_drop,
+    rigid_body_fit,
+    schedule_factor,
+)
 from affosmc.tools.sim import Scenario, simulate
 
 NOMINAL = {
@@ -224,6 +230,14 @@ NO_GEOMETRY = {k: v for k, v in NOMINAL.items() if k not in ("x_fwd_m", "y_left_
      "gains.exc_floor_band_mps2: needs gains.exc_knee_mps2"),
     ("skyhook", NOMINAL, {"exc_floor_speed_mps": -1.0}, "gains.exc_floor_speed_mps: must be a finite number"),
     ("skyhook", NO_GEOMETRY, {"preview": 1.0}, "gains.preview"),
+    ("skyhook", NOMINAL, {"g_heave_light_drop": 0.3, "bus_speed": 1.0, "guard_sag_m": 0.02},
+     "gains.g_heave_light_drop: needs gains.modal"),
+    ("skyhook", NOMINAL, {"g_heave_light_drop": 1.3, "modal": 1.0, "bus_speed": 1.0, "guard_sag_m": 0.02},
+     "gains.g_heave_light_drop: must be <= gains.g_heave"),
+    ("skyhook", NOMINAL, {"g_heave_light_drop": 0.3, "modal": 1.0, "guard_sag_m": 0.02},
+     "gains.g_heave_light_drop: needs a speed"),
+    ("skyhook", NOMINAL, {"g_heave_light_drop": 0.3, "modal": 1.0, "bus_speed": 1.0},
+     "gains.g_heave_light_drop: needs gains.guard_sag_m"),
     ("osmc", NOMINAL, {"mpc_n": 100.0}, "gains.mpc_n"),
     ("osmc", NO_GEOMETRY, {"modal": 1.0}, "gains.modal"),
 ])
@@ -463,9 +477,10 @@ def test_dead_zone_floor_on_the_speed() -> None:
                                                                                                  0.25]  # steps
 
 
-def _floor_run(p: np.ndarray, speed_mps: float, n: int = 1500) -> np.ndarray:
+def _floor_run(p: np.ndarray, speed_mps: float, n: int = 1500, stroke_m: float = 0.0) -> np.ndarray:
     """Outputs of ``n`` calls on a body-band excitation of ~0.6 m/s^2 at a constant bus speed (-1: unknown),
-    the actuator following the command; checks every call's commands (0..8, whole steps) and passivity."""
+    the strokes about ``stroke_m`` from curb ride height (a loaded car sits lower), the actuator following the
+    command; checks every call's commands (0..8, whole steps) and passivity."""
     inp, _, st, out = L.empty_arrays()
     rng = np.random.default_rng(3)
     outs = np.empty((n, 4, L.N_OUT))
@@ -474,7 +489,7 @@ def _floor_run(p: np.ndarray, speed_mps: float, n: int = 1500) -> np.ndarray:
         t = i * 0.002
         inp[:, L.IN_ACCEL_MPS2] = np.sin(2 * np.pi * 1.3 * t + np.arange(4)) + rng.normal(0, 0.2, 4)
         inp[:, L.IN_STROKE_M] = (0.01 * np.sin(2 * np.pi * 1.3 * t + 1.0 + np.arange(4))
-                                 + 0.003 * np.sin(2 * np.pi * 9.0 * t) + rng.normal(0, 2e-4, 4))
+                                 + 0.003 * np.sin(2 * np.pi * 9.0 * t) + rng.normal(0, 2e-4, 4) + stroke_m)
         inp[:, L.IN_VALID] = 1.0
         inp[:, L.IN_ACTUAL_STEP] = actual
         inp[:, L.IN_SPEED_MPS] = speed_mps
@@ -511,5 +526,50 @@ def test_the_default_with_the_scheduled_floor_and_no_speed_is_the_default() -> N
     """Unknown speed: the default law with the dead zone on the speed commands as the default does."""
     sched = {"exc_floor_band_mps2": 0.5, "exc_floor_speed_mps": 9.0, "exc_floor_band_mps": 5.0,
              "exc_floor_speed_span_mps": 3.0}
+    np.testing.assert_array_equal(_floor_run(make_params(DEFAULT_LAW, NOMINAL, sched), -1.0),
+                                  _floor_run(make_params(DEFAULT_LAW, NOMINAL), -1.0))
+
+
+@pytest.mark.numerics
+def test_heave_light_drop() -> None:
+    """drop x (1 - load) x the speed's ramp; nothing while the speed is unknown, on a loaded car, or off."""
+    assert heave_light_drop(0.4, 0.0, 20.0, 10.0, 4.0) == pytest.approx(0.4)  # light car, above the ramp
+    assert heave_light_drop(0.4, 0.0, 12.0, 10.0, 4.0) == pytest.approx(0.2)  # half way up the ramp
+    assert heave_light_drop(0.4, 0.25, 20.0, 10.0, 4.0) == pytest.approx(0.3)  # partly loaded
+    assert heave_light_drop(0.4, 1.0, 20.0, 10.0, 4.0) == 0.0  # loaded
+    assert heave_light_drop(0.4, 0.0, 9.0, 10.0, 4.0) == 0.0  # below the ramp
+    for unknown in (0.0, -1.0, math.nan):
+        assert heave_light_drop(0.4, 0.0, unknown, 0.0, 0.0) == 0.0
+    assert heave_light_drop(0.0, 0.0, 20.0, 0.0, 0.0) == 0.0  # off
+    assert heave_light_drop(0.4, 0.0, 0.5, 0.0, 0.0) == pytest.approx(0.4)  # from standstill: any known speed
+
+
+HEAVE_LIGHT = {"hold_n": 0.0, "modal": 1.0, "g_heave": 1.5, "g_roll": 0.9, "g_pitch": 1.1, "guard_sag_m": 0.02,
+               "guard_sag0_m": 0.004}
+
+
+@pytest.mark.numerics
+@pytest.mark.parametrize(("speed_mps", "stroke_m", "g_heave"),
+                         [(-1.0, 0.0, 1.5), (3.0, 0.0, 1.5), (12.0, 0.0, 1.25), (20.0, 0.0, 1.0),
+                          (20.0, -0.045, 1.5), (12.0, -0.045, 1.5)])
+def test_heave_gain_on_the_bus_speed_rides_as_the_fixed_gain_of_that_speed_and_load(
+        speed_mps: float, stroke_m: float, g_heave: float) -> None:
+    """At a constant bus speed the light car's lowered heave gain gives exactly the outputs of the modal law
+    with the fixed heave gain of that speed; with the speed unknown (-1), or on a loaded car (45 mm of sag:
+    the guard's load factor 1), those of the law without the drop."""
+    scheduled = make_params("skyhook", NOMINAL, {**HEAVE_LIGHT, "bus_speed": 1.0, "g_heave_light_drop": 0.5,
+                                                 "g_heave_light_speed_mps": 10.0, "g_heave_light_span_mps": 4.0})
+    fixed = make_params("skyhook", NOMINAL, {**HEAVE_LIGHT, "g_heave": g_heave})
+    got = _floor_run(scheduled, speed_mps, stroke_m=stroke_m)
+    np.testing.assert_array_equal(got, _floor_run(fixed, speed_mps, stroke_m=stroke_m))
+    if g_heave != 1.5:  # the heave gain changes the ride
+        base = make_params("skyhook", NOMINAL, HEAVE_LIGHT)
+        assert not np.array_equal(got[:, :, L.OUT_ZDOT_MPS], _floor_run(base, speed_mps)[:, :, L.OUT_ZDOT_MPS])
+
+
+@pytest.mark.numerics
+def test_the_default_with_the_heave_drop_and_no_speed_is_the_default() -> None:
+    """Unknown speed: the default law with the light car's heave drop commands as the default does."""
+    sched = {"g_heave_light_drop": 0.4, "g_heave_light_speed_mps": 8.0, "g_heave_light_span_mps": 4.0}
     np.testing.assert_array_equal(_floor_run(make_params(DEFAULT_LAW, NOMINAL, sched), -1.0),
                                   _floor_run(make_params(DEFAULT_LAW, NOMINAL), -1.0))
