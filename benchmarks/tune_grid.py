@@ -34,10 +34,12 @@ from grid_verdict import verdicts
 
 from affosmc.firmware_model.params import DEFAULT_GAINS
 
-# The default's guard terms off (its gains before the guard on the bus speed became the default): the
-# guard families below search on the law as it was when they were recorded.
+# The default's guard terms off (its gains before the guard on the bus speed became the default), and the light
+# car's heave drop on the guard's speed and load with them: the guard families below search on the law as it was
+# when they were recorded.
 GUARD_OFF = {k: v for k, v in DEFAULT_GAINS.items()
-             if k.startswith(("guard_", "exc_floor_s")) or k == "bus_speed"}  # exc_floor_s...: its speed schedule
+             if k.startswith(("guard_", "exc_floor_s", "g_heave_light_")) or k == "bus_speed"}  # exc_floor_s...: its
+#                                                                                                speed schedule
 # The guard's search space on a speed (the preview estimate or the bus's), shared by its families.
 GUARD_SPACE = {
     "guard_step": (0.0, 8.0, False), "guard_class": (0.05, 1.5, True), "guard_class_span": (0.0, 0.5, False),
