@@ -22,20 +22,19 @@ SCENARIO = Scenario(duration_s=3.0, speeds_kmh=(20.0,), settle_s=1.0)
 SENSOR_TIMEOUT_S = bench.REMOTE_SENSOR_TIMEOUT_PERIODS * registry.spec(registry.SENSOR_ACCEL).cycle_time_s
 
 
+# The least slow motion on any machine. The bound is 21 ms of scenario time; what breaks it at low
+# scales is the machine under the test, not its load: a SCHED_FIFO thread sleeping 1 ms waits up to
+# 85.6 and 99.9 ms on this shared virtual machine, idle or busy (the host takes its CPUs: steal
+# time; benchmarks/stall_probe.py, docs/testing.md "The bench's slow motion"), and a warm `make
+# test` saw a 41.7 ms sensor gap at 1x and a 68 ms one at 3x (13 fail-safe commands each time).
+# 5x is a 105 ms bound. Since the other tiers run beside the live tier, its length costs `make
+# test` nothing up to theirs.
+IDLE_MINIMUM = 5.0
 # The least slow motion while other real-time processes run on the machine (another checkout's
-# live tier or bench: SCHED_FIFO daemons and emulators at this bench's own priorities), measured
-# by runs of this module's scenario (docs/testing.md, "The bench's slow motion"): with none, at a
-# load of 1.7-4.1 of ordinary jobs, the longest sensor gap on the bus inside the scenario was
-# 3.2-8.2 ms at 1x, the daemon's longest wait 6.3 ms (15 runs): at most 0.41 of the bound. Beside
-# other real-time processes, 40.5 ms twice in 30 runs (the emulator queued 26 ms behind other
-# real-time work): 14 fail-safe commands at 1x; an earlier failure at 3x had a sample set
-# delivered more than 60 ms late. At 4x the bound is 80 ms.
-FOREIGN_REALTIME_MINIMUM = 4.0
-# The least slow motion on any machine: a warm `make test` at load 0.2-1.8 with no other real-time
-# process found at the pick ran the bench at 1x and saw a 41.7 ms sensor gap in the scenario
-# (13 fail-safe commands in the passive run): stalls the probe does not see, or a real-time process
-# that started after it, still happen. 3x (a 60 ms bound) is the floor this test held before.
-IDLE_MINIMUM = 3.0
+# live tier or bench: SCHED_FIFO daemons and emulators at this bench's own priorities): beside
+# them the emulator was once queued 26 ms behind other real-time work (a 40.5 ms sensor gap at 1x,
+# 14 fail-safe commands) on top of the machine's own stalls: 6x, a 126 ms bound.
+FOREIGN_REALTIME_MINIMUM = 6.0
 
 
 @pytest.fixture(scope="module")

@@ -690,7 +690,7 @@ def _bench_runs(transport: Transport, plan: _Plan) -> list[RunResult]:
 
 
 MAX_STALL_TIME_SCALE = 10.0  # slow motion of a run repeated after a stall of the rig, at most
-MIN_STALL_TIME_SCALE = 3.0  # and at least (the bench test's minimum)
+MIN_STALL_TIME_SCALE = 3.0  # and at least (a 63 ms bound over the hub)
 
 
 def stall_time_scale(stall: dict[str, Any], time_scale: float) -> float:
@@ -703,8 +703,8 @@ def _repeat_after_stall(transport: Transport, first: RunResult, scenario: Scenar
     """The run again, in slow motion, after a stall of the rig explained its fail-safe commands.
 
     The machine stalled the plant or the bus (their processes did not run): the margin it left is
-    measured by that stall, and the repeat's time scale keeps twice that margin (at least x3, as
-    the bench test). The first run stays in the results (``repeated``, the JSON) and its stall is
+    measured by that stall, and the repeat's time scale keeps twice that margin (at least x3). The
+    first run stays in the results (``repeated``, the JSON) and its stall is
     printed beside the table.
     """
     st = first.rig_stall or {}
