@@ -20,13 +20,16 @@ bench: $(STAMP)
 	$(VENV)/bin/affosmc bench --controller passive-soft,passive-hard,osmc,affosmc,skyhook-adaptive --duration 20 --out bench-runs
 	$(VENV)/bin/affosmc sim
 
-# The tiers of docs/testing.md: the deterministic ones on both cores (pytest-xdist), then the
-# live tier (real processes against real-time bounds), one test after the other at normal
-# priority, and beside it, at the lowest priority (SCHED_IDLE and nice 19: they get only the CPU
-# time it leaves), the numerics once more without JIT: pure computations without a clock, which
-# hold however long they wait for a core. Their output follows the live tier's
-# (tools/run_beside.py, exec'd so that make's SIGTERM reaches it: the line fails when either side
-# fails, naming it; Ctrl-C or SIGTERM stops both). `pytest` alone runs every tier in one process.
+# The tiers of docs/testing.md: the live tier (real processes against real-time bounds), one test
+# after the other at normal priority, and beside it, at the lowest priority (SCHED_IDLE and nice
+# 19: they get only the CPU time it leaves), the deterministic tiers one after the other: every
+# test that is not live on both cores (pytest-xdist), then the numerics once more without JIT.
+# Their tests hold however long they wait for a core; the live ones keep their margins because
+# their processes run SCHED_FIFO and the rest of the tier at a higher priority than the other side.
+# The numba kernels are compiled (or found in the cache) before, so that no live test's process
+# compiles them. The low side's output follows the live tier's (tools/run_beside.py, exec'd so that
+# make's SIGTERM reaches it: the line fails when either side fails, naming the run; Ctrl-C or
+# SIGTERM stops both). `pytest` alone runs every tier in one process.
 # Python's bytecode cache on for the test runs, whatever the shell says (PYTHONDONTWRITEBYTECODE
 # set): without it every pytest process rewrites the assertions of every test module again
 # (~1.5 s of CPU per process) and every process a test starts compiles the project's sources.
@@ -38,8 +41,9 @@ test: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
 	$(PY) tools/lint_imports.py
-	$(PYTEST) -q -m "not live" -n 2 --dist loadgroup --no-loadscope-reorder
+	PYTHONDONTWRITEBYTECODE= PYTHONPATH=tests $(PY) -c "import live_helpers; live_helpers.compile_kernels()"
 	exec $(PY) tools/run_beside.py \
+		--low "parallel tier" '$(PYTEST) -q -m "not live" -n 2 --dist loadgroup --no-loadscope-reorder' \
 		--low "numerics without JIT" 'NUMBA_DISABLE_JIT=1 $(PYTEST) -q -m numerics -n 2 --dist loadgroup --no-loadscope-reorder $(NUMERICS_FILES)' \
 		"live tier" '$(PYTEST) -q -m live'
 

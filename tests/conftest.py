@@ -1,8 +1,8 @@
 """Shared fixtures and hooks of the test suite (tiers: docs/testing.md).
 
 - the ``live`` tier: every test using the ``hub`` fixture is marked ``live`` (besides the files
-  and tests marked by hand), so `make test` runs it in a run of its own, after the parallel run, at
-  normal priority, with only the numerics without JIT beside it at the lowest priority;
+  and tests marked by hand), so `make test` runs it in a run of its own at normal priority, with
+  the parallel run and then the numerics without JIT beside it at the lowest priority;
 - under pytest-xdist (``-n``): the ``slow`` tests are handed out first, the tests of a module that
   share a module- or class-scoped fixture go to one worker (``--dist loadgroup``), and the numba
   kernels are compiled once, before the workers start, when the cache holds none for these sources;

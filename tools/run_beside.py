@@ -3,9 +3,9 @@
     python tools/run_beside.py --low NAME CMD [--low NAME CMD ...] NAME CMD
 
 `make test` runs the live tier (real processes against real-time bounds) as the foreground
-command and the numerics without JIT (pure computations without a clock) as the ``--low``
-command, after the parallel tier has run on its own: the ``--low`` commands take only the CPU
-time the live tier leaves, SCHED_IDLE where the kernel allows it (``chrt --idle 0``) and nice 19.
+command, and the parallel tier and then the numerics without JIT (tests that hold however long
+they wait for a core) as the ``--low`` commands: they take only the CPU time the live tier
+leaves, SCHED_IDLE where the kernel allows it (``chrt --idle 0``) and nice 19.
 
 - Each command runs under ``/bin/sh -c`` in a process group of its own. The foreground command
   writes to this terminal; the ``--low`` commands write to one log file (in ``$TMPDIR``), printed
