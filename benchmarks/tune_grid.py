@@ -125,6 +125,13 @@ FAMILIES: dict[str, tuple[str, dict[str, float], dict[str, tuple[float, float, b
     "skyhook-heave-light": ("skyhook-adaptive", {}, {
         "g_heave_light_drop": (0.0, 0.8, False), "g_heave_light_speed_mps": (0.0, 14.0, False),
         "g_heave_light_span_mps": (0.0, 8.0, False)}),
+    # The default's guard with its speed ramp searched again (a floor for the loaded car on road D at 60 km/h).
+    "skyhook-guard-speed": ("skyhook-adaptive", {}, {
+        "guard_speed_mps": (8.0, 25.0, False), "guard_speed_span_mps": (0.0, 10.0, False)}),
+    # ... with its excitation ramp (a floor at 60 km/h on road D but not on road C)
+    "skyhook-guard-speed-exc": ("skyhook-adaptive", {}, {
+        "guard_speed_mps": (11.0, 18.0, False), "guard_speed_span_mps": (0.0, 10.0, False),
+        "guard_exc_mps2": (0.3, 2.0, True), "guard_span_mps2": (0.0, 3.0, False)}),
     # the first study's best sat at the travel weight's upper limit: the same with wider weight ranges
     "clipped-optimal-wide": ("clipped-optimal", {"lqr_tyre_est": 1.0, "lqr_weighting": 1.0}, {
         "lqr_w_tyre": (1e-4, 0.3, True), "lqr_w_travel": (1e-4, 0.3, True), "lqr_w_force": (1e-3, 0.3, True),
