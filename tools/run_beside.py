@@ -5,9 +5,12 @@
 `make test` runs the live tier (real processes against real-time bounds) as the foreground
 command, and the parallel tier and then the numerics without JIT (tests that hold however long
 they wait for a core) as the ``--low`` commands: they take only the CPU time the live tier
-leaves, SCHED_IDLE where the kernel allows it (``chrt --idle 0``) and nice 19.
+leaves, SCHED_IDLE where the kernel allows it (``chrt --idle 0``) and nice 19, in a session of
+their own whose autogroup gets nice 19 (:func:`own_autogroup_at_lowest`: their CPU time is not
+charged to the foreground's scheduling group).
 
-- Each command runs under ``/bin/sh -c`` in a process group of its own. The foreground command
+- Each command runs under ``/bin/sh -c`` in a process group of its own (a ``--low`` one in a
+  session of its own). The foreground command
   writes to this terminal; the ``--low`` commands write to one log file (in ``$TMPDIR``), printed
   when both sides have finished. The ``--low`` commands run in order and stop at the first failure,
   as lines of a Makefile recipe do.
@@ -40,6 +43,30 @@ LINGER_S = 10.0  # s a group's last processes (a resource tracker, a worker) may
 POLL_S = 0.1  # s between looks at the children (the commands run for tens of seconds)
 
 
+def own_autogroup_at_lowest(pid: int) -> bool:
+    """Give the session of ``pid`` (an autogroup of its own) nice 19; False without autogroups.
+
+    With autogroup scheduling the kernel shares the CPUs between sessions first, and nice and
+    SCHED_IDLE order the tasks inside one session only. The CPU time of a SCHED_IDLE task is
+    charged to its session's group: in the foreground command's session it would use up that
+    group's share, and the foreground's own tasks would wait behind other sessions' work when they
+    wake. In a session of their own at nice 19, the low commands take only what every other
+    session leaves.
+    """
+    try:
+        Path(f"/proc/{pid}/autogroup").write_text("19")
+    except OSError:
+        return False
+    return True
+
+
+def autogroups_enabled() -> bool:
+    try:
+        return Path("/proc/sys/kernel/sched_autogroup_enabled").read_text().strip() == "1"
+    except OSError:
+        return False
+
+
 def low_priority_prefix() -> list[str]:
     """argv prefix for the lowest CPU priority: SCHED_IDLE (where chrt may set it) and nice 19."""
     nice = ["nice", "-n", "19"]
@@ -60,11 +87,13 @@ class Command:
     cpu_s: float = 0.0
     signalled_s: float | None = field(default=None)
 
-    def start(self, prefix: list[str], out: int | None) -> None:
+    def start(self, prefix: list[str], out: int | None, own_session: bool = False) -> None:
+        """Start the command in a process group of its own (``own_session``: a session of its own)."""
         self.started_s = time.monotonic()
         self.proc = subprocess.Popen([*prefix, "/bin/sh", "-c", self.line], stdout=out,
                                      stderr=subprocess.STDOUT if out is not None else None,
-                                     stdin=subprocess.DEVNULL if out is not None else None, process_group=0)
+                                     stdin=subprocess.DEVNULL if out is not None else None,
+                                     start_new_session=own_session, process_group=None if own_session else 0)
 
     def running(self) -> bool:
         return self.proc is not None and self.rc is None
@@ -140,6 +169,7 @@ def main(argv: list[str] | None = None) -> int:
     log = Path(log_name)
     names = ", ".join(c.name for c in lows)
     shown = " ".join([Path(prefix[0]).name, *prefix[1:]])
+    shown += ", in a session of their own" + (" at autogroup nice 19" if autogroups_enabled() else "")
     print(f"{names} at the lowest priority ({shown}) beside {front.name}; "
           f"their output goes to {log}, printed after {front.name}'s", flush=True)
     left: list[str] = []
@@ -156,7 +186,9 @@ def main(argv: list[str] | None = None) -> int:
                 current = pending.pop(0) if pending and not received else None
                 if current is not None:
                     os.write(log_fd, f"== {current.name}: {current.line}\n".encode())
-                    current.start(prefix, log_fd)
+                    current.start(prefix, log_fd, own_session=True)
+                    assert current.proc is not None
+                    own_autogroup_at_lowest(current.proc.pid)
             front.reap()
             if received and stopping_at is None:
                 stopping_at = time.monotonic()
