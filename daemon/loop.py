@@ -25,6 +25,7 @@ import math
 import os
 import signal
 import time
+from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, Protocol
@@ -51,6 +52,7 @@ RECV_TIMEOUT_S = 0.001  # s, longest blocking receive, so timers and signals are
 # A bus timestamp (time.time() base, as SocketCAN and the hub stamp frames) older than this or
 # later than now is not trusted (a clock step, a hub on another host): the receive time is used.
 MAX_FRAME_AGE_S = 10.0
+LATE_TIMEOUT_EVENTS = 64  # the latest timeouts withdrawn as late, kept for the stats file
 NO_SENSORS_GRACE_S = 1.0  # s after start without a valid sample set before the first warning
 NO_SENSORS_MIN_INTERVAL_S = 1.0  # s, shortest repeat of that warning (logging.warn_interval_s may be 0)
 
@@ -388,6 +390,22 @@ class Stats:
     jitter_s: Window = field(default_factory=Window)  # |interval between sensor-driven commands - period|
     last_command_s: float | None = None  # monotonic time of the last sensor-driven command
     link: Any = None  # the run's Link (send errors, reopens), set by run()
+    # Frames a last look at the bus found before a sensor timeout on the daemon's clock: the clock had
+    # moved on while nothing was read (the daemon was not run between its receive and its clock).
+    frames_found_before_timeout: int = 0
+    # The latest timeouts withdrawn as late (the frames were on the bus in time and reached the daemon
+    # after its timeout): where the sensor frames were held, for a bench to line up with its log.
+    late_timeout_events: deque[dict[str, Any]] = field(default_factory=lambda: deque(maxlen=LATE_TIMEOUT_EVENTS))
+
+    def add_late_timeout(self, withdrawn: tuple[str, float, float] | None, read_s: float, time_scale: float) -> None:
+        """A timeout withdrawn as late: ``withdrawn`` as ``Supervisor.last_withdrawn``, read at ``read_s``
+        (``time.time()``, the bus timestamps' clock); the hold in controller time (``time_scale``)."""
+        if withdrawn is None:
+            return
+        name, last_s, frame_s = withdrawn
+        self.late_timeout_events.append({
+            "message": name, "last_frame_s": round(last_s, 6), "frame_s": round(frame_s, 6),
+            "read_s": round(read_s, 6), "held_ms": round((read_s - frame_s) / time_scale * 1e3, 3)})
 
     def add_command(self, now_s: float, latency_s: float, period_s: float, processing_s: float = 0.0) -> None:
         self.latency_s.add(latency_s)
@@ -410,6 +428,8 @@ class Stats:
             "samples_skipped": ctl.samples_skipped,
             "commands_skipped": ctl.commands_skipped,
             "late_timeouts": sup.late_timeouts,
+            "late_timeout_events": list(self.late_timeout_events),
+            "frames_found_before_timeout": self.frames_found_before_timeout,
             "stale_commands": ctl.stale_commands,
             "overruns": ctl.overruns,
             "latency_p50_us": self.latency_s.percentile(50) * 1e6,
@@ -735,6 +755,12 @@ class _Loop:
             carry = None
             self.stats.loops += 1
             now = self.clock()
+            if msg is None and self.ctl.sup.local_timeout_due(now):
+                # nothing read and the clock says a sensor timeout: one more look at the bus first,
+                # since a daemon not run between its receive and its clock finds its frames queued
+                msg = link.recv(0.0)
+                if msg is not None:
+                    self.stats.frames_found_before_timeout += 1
             if msg is not None:
                 carry = link.recv(0.0)  # more queued already? then this frame is not the newest
                 self.frame(now, msg, newer_queued=carry is not None)
@@ -750,7 +776,11 @@ class _Loop:
             attachment.on_frame(now, msg)
             return
         t0 = time.perf_counter()
-        if not ctl.feed(t_frame, msg, now):
+        late = ctl.sup.late_timeouts
+        complete = ctl.feed(t_frame, msg, now)
+        if ctl.sup.late_timeouts != late:
+            self.stats.add_late_timeout(ctl.sup.last_withdrawn, time.time(), self.opt.time_scale)
+        if not complete:
             return
         stamp = ctl.sup.set_timestamp  # bus timestamp (time.time() base); 0 when the bus gives none
         age = (time.time() - stamp) / self.opt.time_scale if stamp > 0.0 else 0.0

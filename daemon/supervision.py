@@ -202,6 +202,9 @@ class Supervisor:
         # Of those, timeouts the bus did not have: the next frame's bus time was within the timeout of
         # the last one, it reached the daemon late (a stalled receiver, a late hub), not the sender.
         self.late_timeouts = 0
+        # The last of them: (message name, bus timestamp of its last frame before the timeout, bus
+        # timestamp of the frame that withdrew it), both on the bus's clock (the frames' timestamps).
+        self.last_withdrawn: tuple[str, float, float] | None = None
         self._saved_pairing: tuple[int, int, list[bool]] | None = None  # pairing state before a timeout
         self._paired_counter = -1  # counter already delivered as a sample set
         # Corner order of the sensor payloads, by signal name (a custom DBC may order them otherwise).
@@ -295,6 +298,14 @@ class Supervisor:
             self.speed_timeouts += 1
             self.speed_mps = UNKNOWN_SPEED
             self._speed_good = None  # nothing recent to check the rate of change against
+
+    def local_timeout_due(self, now_s: float) -> bool:
+        """A sensor message would time out on the receiver's clock as of ``now_s`` (``update(local=True)``).
+
+        The receiver asks before it applies the timeout: if its clock moved on while nothing was read
+        (it was not run between its receive and its clock), its frames may be waiting to be read.
+        """
+        return self._due(self.accel, now_s, True) or self._due(self.stroke, now_s, True)
 
     @staticmethod
     def _due(stream: _Stream, now_s: float, local: bool) -> bool:
@@ -421,7 +432,7 @@ class Supervisor:
             self._reject(stream, REJECT_CAUSE.get(status, MALFORMED))
             return False
         if late:
-            self._withdraw_timeout(stream)
+            self._withdraw_timeout(stream, float(getattr(frame, "timestamp", 0.0) or 0.0))
         if self._per_cycle and previous is not None:  # cycles of the sender missed since its last good frame
             for _ in range((stream.checker.last_counter - previous) % COUNTER_MODULO - 1):
                 stream.sm.add(False)
@@ -441,10 +452,14 @@ class Supervisor:
         if not self.accel.timed_out and not self.stroke.timed_out:
             self._saved_pairing = None
 
-    def _withdraw_timeout(self, stream: _Stream) -> None:
-        """The stream's last timeout was not on the bus: its state machine and the pairing as before it."""
+    def _withdraw_timeout(self, stream: _Stream, timestamp: float) -> None:
+        """The stream's last timeout was not on the bus: its state machine and the pairing as before it.
+
+        ``timestamp``: the bus timestamp of the frame that shows it (``stream.timestamp`` is still the
+        last one's before the timeout)."""
         stream.sm.restore(stream.saved[0])
         self.late_timeouts += 1
+        self.last_withdrawn = (stream.codec.name, stream.timestamp, timestamp)
         if self._saved_pairing is not None:
             self.set_counter, self._paired_counter, has_good = self._saved_pairing
             self._has_good[:] = has_good

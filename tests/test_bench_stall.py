@@ -71,6 +71,25 @@ def test_a_gap_on_the_bus_with_the_emulator_on_time_is_the_hubs() -> None:
     assert bench.rig_stall(_commands(1001.0, 1001.05, sensor_gap=short), [], 1000.0, 1002.0, timeout) is None
 
 
+def test_a_timeout_the_daemon_withdrew_as_late_is_the_hubs() -> None:
+    """The sensor frames on the bus in time, one of them read 30 ms after the hub took it (the daemon's
+    ``late_timeout_events``): the fail-safe commands between its timeout and the late frame are the
+    hub's hold, not the daemon's; a late timeout shorter than the timeout, or elsewhere, explains none."""
+    timeout = bench.sensor_timeout_s(REMOTE)
+    log = _commands(1001.0 + timeout, 1001.026)  # no gap in the log's sensor frames
+    late = {"message": "SensorAccel", "last_frame_s": 1001.0, "frame_s": 1001.002, "read_s": 1001.032,
+            "held_ms": 30.0}
+    found = bench.rig_stall(log, [], 1000.0, 1002.0, timeout, late=[late])
+    assert found is not None and found["by"] == "late" and found["held_ms"] == 30.0
+    assert found["gap_ms"] == pytest.approx(32.0) and found["failsafe_commands"] > 0
+    assert "reaching the daemon" in bench._gap_words(found) and "30.0 ms after the hub" in bench._whose(found)
+    assert bench.rig_stall(log, [], 1000.0, 1002.0, timeout) is None  # without the daemon's record: the daemon's
+    short = dict(late, read_s=1001.0 + timeout / 2)
+    assert bench.rig_stall(log, [], 1000.0, 1002.0, timeout, late=[short]) is None
+    elsewhere = dict(late, last_frame_s=1000.3, frame_s=1000.302, read_s=1000.332)
+    assert bench.rig_stall(log, [], 1000.0, 1002.0, timeout, late=[elsewhere]) is None
+
+
 def test_failsafe_commands_without_a_long_enough_stall_are_the_daemons() -> None:
     timeout = bench.sensor_timeout_s(REMOTE)
     log = _commands(1001.0, 1001.06)

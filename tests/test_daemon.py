@@ -12,10 +12,12 @@ import pytest
 
 from affosmc.base.laws import DEFAULT_LAW, law_mode
 from affosmc.daemon.loop import (
+    LATE_TIMEOUT_EVENTS,
     MAX_FRAME_AGE_S,
     DaemonCore,
     RateLimitedLog,
     RunOptions,
+    Stats,
     Stop,
     Window,
     core_from_settings,
@@ -208,6 +210,80 @@ def test_run_on_virtual_bus(warm: None) -> None:
                 "samples", "commands_sent", "rejected", "loop_rate_hz", "cpu_s"):
         assert key in stats
     assert stats["samples"] == 200 and stats["latency_p50_us"] > 0
+
+
+class _DescheduledOnce:
+    """A python-can virtual bus whose reader, once armed, is not run for ``away_s`` between a receive
+    that found nothing and its clock, while the sensors go on sending into its queue."""
+
+    def __init__(self, bus: can.BusABC, away_s: float) -> None:
+        self.bus, self.away_s = bus, away_s
+        self.armed = threading.Event()
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        msg = self.bus.recv(timeout)
+        if msg is None and timeout and self.armed.is_set():
+            self.armed.clear()
+            time.sleep(self.away_s)
+        return msg
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.bus.send(msg, timeout)
+
+
+def test_a_daemon_not_run_after_its_receive_reads_its_frames_before_a_timeout(warm: None) -> None:
+    """The daemon's clock moves past the sensor timeout while the sensor frames, on time on the bus,
+    wait unread in its queue (it was not run between a receive that found nothing and its clock):
+    one more look at the bus finds them, so no timeout and no fail-safe command, only the backlog.
+    Slow motion x10: the timeout (20.5 periods, 41 ms) is 410 ms of wall time, the absence 600 ms,
+    the sets 20 ms of wall time apart."""
+    channel = f"affosmc-test-{uuid.uuid4().hex}"
+    feeder = can.Bus(interface="virtual", channel=channel)
+    bus = _DescheduledOnce(can.Bus(interface="virtual", channel=channel), away_s=0.6)
+    ctl = core_from_settings(settings(channel, sensor_timeout_periods=20))
+    stop = Stop()
+    stats = Stats()
+    thread = threading.Thread(target=run, args=(bus, ctl, RunOptions(stats_interval_s=60.0, time_scale=10.0),
+                                                stop, stats))
+    thread.start()
+    n_sets = 90
+    before = -1
+    try:
+        for n in range(n_sets):
+            if n == 40:
+                assert ctl.sup.valid.all() and ctl.sup.sensor_timeouts == 0
+                before = ctl.failsafe_commands
+                bus.armed.set()
+            for msg in sensor_frames(n):
+                feeder.send(msg)
+            time.sleep(0.02)
+        deadline = time.monotonic() + 10.0
+        while ctl.sup.samples < n_sets and time.monotonic() < deadline:
+            time.sleep(0.01)
+    finally:
+        stop.requested = True
+        thread.join(10.0)
+        feeder.shutdown()
+        bus.bus.shutdown()
+    assert not thread.is_alive() and not bus.armed.is_set()  # it was away once
+    assert ctl.sup.samples == n_sets and ctl.sup.samples_missed == 0
+    assert stats.frames_found_before_timeout == 1
+    assert ctl.sup.sensor_timeouts == 0 and ctl.sup.late_timeouts == 0
+    assert ctl.failsafe_commands == before  # no fail-safe command from the absence
+    assert ctl.samples_skipped + ctl.commands_skipped > 0  # it read a backlog
+
+
+def test_a_late_timeout_is_recorded_with_where_its_frames_were_held() -> None:
+    stats = Stats()
+    stats.add_late_timeout(None, 5.0, 1.0)  # nothing withdrawn: nothing recorded
+    stats.add_late_timeout(("SensorAccel", 100.000, 100.002), 100.032, 2.0)  # read 30 ms of wall time late
+    (event,) = stats.late_timeout_events
+    assert event == {"message": "SensorAccel", "last_frame_s": 100.0, "frame_s": 100.002, "read_s": 100.032,
+                     "held_ms": 15.0}  # in controller time: x2 slow motion
+    for i in range(LATE_TIMEOUT_EVENTS + 5):
+        stats.add_late_timeout(("SensorStroke", float(i), i + 0.002), i + 0.03, 1.0)
+    assert len(stats.late_timeout_events) == LATE_TIMEOUT_EVENTS  # the latest only
+    assert stats.late_timeout_events[-1]["last_frame_s"] == float(LATE_TIMEOUT_EVENTS + 4)
 
 
 def test_repeated_warnings_are_rate_limited(caplog: pytest.LogCaptureFixture) -> None:

@@ -410,10 +410,15 @@ def test_a_timeout_the_bus_did_not_have_is_withdrawn() -> None:
     sup = make(recover=25, sensor_timeout_periods=3)  # timeout 7 ms
     n = _warm(sup, 40)
     assert sup.accel.sm.state == S.E2EState.VALID
+    assert not sup.local_timeout_due(n * PERIOD_S + 0.004)  # 6 ms after the last frame read: not yet
+    assert sup.local_timeout_due(n * PERIOD_S + 0.02)
     sup.update(n * PERIOD_S + 0.02, local=True)  # 20 ms without a frame read
     assert sup.sensors_lost() and not sup.valid.any() and sup.sensor_timeouts == 2
+    assert not sup.local_timeout_due(n * PERIOD_S + 0.03)  # timed out already
+    assert sup.last_withdrawn is None
     assert sample_set(sup, n)  # stamped 2 ms after the last one: read late, not lost on the bus
     assert sup.late_timeouts == 2 and sup.valid.all() and sup.set_delta == 1
+    assert sup.last_withdrawn is not None and sup.last_withdrawn[0] == "SensorStroke"  # the second one
     assert sup.accel.sm.state == S.E2EState.VALID and sup.samples_missed == 0
 
 

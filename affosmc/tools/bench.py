@@ -334,7 +334,7 @@ def _evaluate(result: RunResult, stats_file: Path, trace_file: Path, scenario: S
     result.loop["emulator_max_lateness_ms"] = 1e3 * float(result.emulator_summary.get("max_lateness_s") or 0.0)
     timeout_s = sensor_timeout_s(result.transport)
     result.rig_stall = rig_stall(result.analysis, result.emulator_summary.get("stalls") or [], start, end,
-                                 timeout_s, time_scale)
+                                 timeout_s, time_scale, result.daemon_stats.get("late_timeout_events") or [])
 
 
 def sensor_timeout_s(transport_kind: str) -> float:
@@ -360,17 +360,22 @@ def _bus_gaps(analysis: LogAnalysis, start_s: float, end_s: float, min_gap_s: fl
 
 
 def rig_stall(analysis: LogAnalysis, stalls: Sequence[dict[str, Any]], start_s: float, end_s: float,
-              timeout_s: float, time_scale: float = 1.0) -> dict[str, Any] | None:
+              timeout_s: float, time_scale: float = 1.0,
+              late: Sequence[dict[str, Any]] = ()) -> dict[str, Any] | None:
     """What explains every fail-safe command of the scenario, when the rig does, else None.
 
     The rig is the emulator and the bus (the loopback hub, which stamps each frame as it takes it).
-    Two records of a sensor gap at least the daemon's sensor timeout long (``timeout_s`` scenario s):
+    Three records of a sensor gap at least the daemon's sensor timeout long (``timeout_s`` scenario s):
     the emulator's own ``stalls`` (summary: its first late tick after one on time, lateness + one
-    period of gap, ending at its wall time) and the gaps between the sensor frames' bus timestamps
-    in the log. Either explains the fail-safe commands from the gap's start to ``RECOVERY_S`` after
-    its end: the sensors were off the bus, so the daemon did right. A fail-safe command outside every
-    such window is the daemon's and is not explained. The result names the longest gap and, when the
-    emulator was late for it, the emulator's stall (``late_ms``, ``ran_ms``, ``queued_ms``, ``tick``).
+    period of gap, ending at its wall time); the gaps between the sensor frames' bus timestamps in
+    the log; and the daemon's timeouts withdrawn as ``late`` (its stats' ``late_timeout_events``:
+    the frames were on the bus in time but not yet in the daemon's socket when its clock's timeout
+    fired — the daemon looks once more before it applies one — so the hub held them on the way to
+    the daemon). Each explains the fail-safe commands from the gap's start to ``RECOVERY_S`` after
+    its end: the sensors did not reach the daemon, so the daemon did right. A fail-safe command
+    outside every such window is the daemon's and is not explained. The result names the longest
+    gap and, when the emulator was late for it, the emulator's stall (``late_ms``, ``ran_ms``,
+    ``queued_ms``, ``tick``), or the hold of a late timeout (``held_ms``, ``by`` ``"late"``).
     """
     period = registry.spec(registry.SENSOR_ACCEL).cycle_time_s
     cmd = analysis.series[registry.DAMPER_COMMAND]
@@ -379,14 +384,19 @@ def rig_stall(analysis: LogAnalysis, stalls: Sequence[dict[str, Any]], start_s: 
     t_fs = cmd.t_s[inside]
     if t_fs.size == 0:
         return None
-    windows: list[tuple[float, float, dict[str, Any] | None]] = []  # wall start, end, the emulator's stall
+    # wall start, end, what it is ("emulator", "bus", "late") and its record
+    windows: list[tuple[float, float, str, dict[str, Any] | None]] = []
     for st in stalls:
         gap_s = (float(st["late_ms"]) * 1e-3 + period) * time_scale
         if gap_s >= timeout_s * time_scale:
-            windows.append((float(st["wall_time_s"]) - gap_s, float(st["wall_time_s"]), dict(st)))
-    windows += [(t0, t1, None) for t0, t1 in _bus_gaps(analysis, start_s, end_s, timeout_s * time_scale)]
+            windows.append((float(st["wall_time_s"]) - gap_s, float(st["wall_time_s"]), "emulator", dict(st)))
+    windows += [(t0, t1, "bus", None) for t0, t1 in _bus_gaps(analysis, start_s, end_s, timeout_s * time_scale)]
+    for ev in late:
+        t0, t1 = float(ev["last_frame_s"]), float(ev["read_s"])
+        if t1 - t0 >= timeout_s * time_scale:
+            windows.append((t0, t1, "late", dict(ev)))
     explained = np.zeros(t_fs.size, dtype=bool)
-    longest: tuple[float, float, dict[str, Any] | None] | None = None
+    longest: tuple[float, float, str, dict[str, Any] | None] | None = None
     for w in windows:
         hit = (t_fs >= w[0]) & (t_fs <= w[1] + RECOVERY_S * time_scale)
         if hit.any():
@@ -395,13 +405,17 @@ def rig_stall(analysis: LogAnalysis, stalls: Sequence[dict[str, Any]], start_s: 
                 longest = w
     if longest is None or not explained.all():
         return None
-    t0, t1, emu = longest
-    if emu is None:  # a gap on the bus: was the emulator late inside it? (the longest of its stalls that were)
-        inside_gap = [st for st in stalls if t0 <= float(st["wall_time_s"]) <= t1 + period * time_scale]
-        emu = dict(max(inside_gap, key=lambda st: float(st["late_ms"]))) if inside_gap else None
+    t0, t1, kind, record = longest
     out: dict[str, Any] = {"gap_ms": round((t1 - t0) / time_scale * 1e3, 3), "wall_time_s": round(t1, 4),
                            "timeout_ms": round(timeout_s * 1e3, 3), "failsafe_commands": int(t_fs.size),
                            "late_ms": 0.0, "ran_ms": 0.0, "queued_ms": 0.0, "tick": None, "by": "bus"}
+    if kind == "late" and record is not None:
+        out.update(by="late", held_ms=float(record["held_ms"]), message=record["message"])
+        return out
+    emu = record
+    if kind == "bus":  # a gap on the bus: was the emulator late inside it? (the longest of its stalls that were)
+        inside_gap = [st for st in stalls if t0 <= float(st["wall_time_s"]) <= t1 + period * time_scale]
+        emu = dict(max(inside_gap, key=lambda st: float(st["late_ms"]))) if inside_gap else None
     if emu is not None:
         out.update({k: emu[k] for k in ("late_ms", "ran_ms", "queued_ms", "tick")}, by="emulator")
     return out
@@ -457,14 +471,23 @@ def verdict(r: RunResult, faults_injected: bool) -> str:
         return f"DEVIATES{_why(r)}"
     n = r.loop.get("failsafe_commands_in_scenario") or 0
     if n and not faults_injected and r.rig_stall is not None:
-        return (f"RIG STALL: a {r.rig_stall['gap_ms']:.0f} ms sensor gap on the bus (the daemon's timeout "
+        return (f"RIG STALL: a {_gap_words(r.rig_stall)} (the daemon's timeout "
                 f"{r.rig_stall['timeout_ms']:.0f} ms; {_whose(r.rig_stall)}); its {n} fail-safe commands follow it")
     if n and not faults_injected:
         return f"FAIL-SAFE: {n} fail-safe commands in the scenario without an injected fault"
     return "ok"
 
 
+def _gap_words(st: dict[str, Any]) -> str:
+    """Where the stall's sensor gap was: on the bus, or between the bus and the daemon."""
+    where = "reaching the daemon" if st.get("by") == "late" else "on the bus"
+    return f"{float(st.get('gap_ms', 0.0)):.1f} ms sensor gap {where}"
+
+
 def _whose(st: dict[str, Any]) -> str:
+    if st.get("by") == "late":
+        return (f"the bus on time: {st.get('message', 'the sensor frames')} reached the daemon "
+                f"{st['held_ms']:.1f} ms after the hub took them, and the daemon withdrew its timeout as late")
     if st.get("by") == "emulator":
         return (f"the emulator's tick {st['tick']} {st['late_ms']:.1f} ms late: on a CPU {st['ran_ms']:.1f} ms, "
                 f"waiting for one {st['queued_ms']:.1f} ms")
@@ -482,7 +505,7 @@ def stall_note(r: RunResult) -> str | None:
     busy = (f"; other real-time processes on the machine during it: {', '.join(others)}" if others
             else "; no other real-time process seen on the machine")
     return (f"{run_name(r.controller, r.speed_kmh)}: repeated in slow motion x{r.time_scale:g}: at {when} a "
-            f"{st['gap_ms']:.1f} ms sensor gap on the bus ({_whose(st)}) > the daemon's {st['timeout_ms']:.0f} ms "
+            f"{_gap_words(st)} ({_whose(st)}) > the daemon's {st['timeout_ms']:.0f} ms "
             f"timeout, and the {st['failsafe_commands']} fail-safe commands were its answer{busy}")
 
 
@@ -710,7 +733,7 @@ def _repeat_after_stall(transport: Transport, first: RunResult, scenario: Scenar
     st = first.rig_stall or {}
     scale = stall_time_scale(st, first.time_scale)
     name = run_name(first.controller, first.speed_kmh)
-    print(f"affosmc bench: {name}: a {st.get('gap_ms', 0):.1f} ms sensor gap on the bus ({_whose(st)}), above "
+    print(f"affosmc bench: {name}: a {_gap_words(st)} ({_whose(st)}), above "
           f"the daemon's {st.get('timeout_ms', 0):.0f} ms timeout; {st.get('failsafe_commands', 0)} fail-safe "
           f"commands followed it: the machine stalled the rig, not the daemon; repeating in slow motion "
           f"x{scale:g}", file=sys.stderr)
