@@ -4,16 +4,19 @@ from __future__ import annotations
 
 import time
 
+import can
 import numpy as np
 import pytest
 from diag_rig import SECRET, write_secret
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from affosmc.daemon.diag import service
+from affosmc.daemon.diag import service, transport
 from affosmc.daemon.diag.description import load
 from affosmc.daemon.loop import core_from_settings
 from affosmc.daemon.settings import parse_settings
+from affosmc.dbc import registry
+from affosmc.firmware_model.params import GAIN_COLUMNS
 
 DESC = load()
 
@@ -140,3 +143,39 @@ def test_an_aborted_actuator_test_logs_why_and_releases_every_corner(
     assert diag.actuator.state == 4
     assert np.all(diag.ctl.step_override == -1.0)
     assert f"actuator test RL aborted in phase 2 of 3: {why}" in caplog.text
+
+
+def test_the_calibration_write_of_every_gain_fits_the_transport() -> None:
+    """WriteDataByIdentifier of DID 0x0200 (SID, DID, 8 bytes a gain) is the longest request: every
+    gain the controller has must fit it, or the tester's write ends in a flow-control overflow."""
+    spec = DESC.did("calibration_gains")
+    assert spec.size == 8 * len(set(GAIN_COLUMNS) - {"failsafe_step"})  # every gain, f64 each
+    longest = 3 + max(d.size for d in DESC.dids.values())
+    assert longest == 3 + spec.size <= transport.MAX_REQUEST_BYTES, (
+        f"DID 0x{spec.id:04X} write is {3 + spec.size} bytes, the ISO-TP limit {transport.MAX_REQUEST_BYTES}")
+    # the port takes a request as long as the limit (first frame, flow control, consecutive frames),
+    # and refuses one byte more with a flow-control overflow
+    assert _reassembled(transport.MAX_REQUEST_BYTES) is True
+    assert _reassembled(transport.MAX_REQUEST_BYTES + 1) is False
+
+
+def _reassembled(n: int) -> bool:
+    port = transport.IsoTpPort(registry.diag_ids())
+    ids = port.ids
+    payload = bytes((0x2E, 0x02, 0x00)) + bytes(i % 251 for i in range(n - 3))
+    port.put(_can(ids.physical_request, bytes((0x10 | n >> 8, n & 0xFF)) + payload[:6]))
+    port.process()
+    (fc,) = port.take_frames()
+    assert fc.arbitration_id == ids.physical_response
+    if fc.data[0] == 0x32:  # overflow: abort
+        return False
+    assert fc.data[0] == 0x30  # continue to send
+    for k, pos in enumerate(range(6, n, 7)):
+        port.put(_can(ids.physical_request, bytes((0x20 | (k + 1) % 16,)) + payload[pos: pos + 7]))
+        port.process()
+    assert port.request() == payload and port.errors == 0
+    return True
+
+
+def _can(arbitration_id: int, data: bytes) -> can.Message:
+    return can.Message(arbitration_id=arbitration_id, data=data.ljust(8, b"\xcc"), is_extended_id=False)

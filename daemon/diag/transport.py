@@ -25,7 +25,9 @@ from affosmc.dbc.registry import DiagIds
 LOG = logging.getLogger(__name__)
 
 INBOX_FRAMES = 64  # frames kept between two loop passes; older ones are dropped under a flood
-MAX_REQUEST_BYTES = 512  # longer requests are refused with a flow-control overflow
+# Longer requests are refused with a flow-control overflow. The longest request this ECU takes is
+# the calibration write (DID 0x0200: 3 + 8 bytes a gain, 127 gains at this limit).
+MAX_REQUEST_BYTES = 1024
 PADDING = 0xCC  # frames are padded to 8 bytes
 ISOTP_LOGGER = f"{__name__}.isotp"  # can-isotp logs every bad frame as a warning: counted instead, see errors
 logging.getLogger(ISOTP_LOGGER).setLevel(logging.ERROR)
