@@ -132,6 +132,12 @@ FAMILIES: dict[str, tuple[str, dict[str, float], dict[str, tuple[float, float, b
     "skyhook-guard-speed-exc": ("skyhook-adaptive", {}, {
         "guard_speed_mps": (11.0, 18.0, False), "guard_speed_span_mps": (0.0, 10.0, False),
         "guard_exc_mps2": (0.3, 2.0, True), "guard_span_mps2": (0.0, 3.0, False)}),
+    # The default with a second floor for the heaviest load only (its own sag threshold above the 1800 kg car's),
+    # on a band of the speed and a band of the road class e^2 / v (a floor on road D at 60 km/h, not on C or E).
+    "skyhook-guard-heavy": ("skyhook-adaptive", {}, {
+        "guard_heavy_step": (0.0, 8.0, False), "guard_heavy_sag_m": (0.031, 0.042, False),
+        "guard_heavy_speed_mps": (11.0, 20.0, False), "guard_heavy_band_mps": (0.5, 8.0, False),
+        "guard_heavy_class": (0.02, 0.2, False), "guard_heavy_class_band": (0.02, 0.4, False)}),
     # the first study's best sat at the travel weight's upper limit: the same with wider weight ranges
     "clipped-optimal-wide": ("clipped-optimal", {"lqr_tyre_est": 1.0, "lqr_weighting": 1.0}, {
         "lqr_w_tyre": (1e-4, 0.3, True), "lqr_w_travel": (1e-4, 0.3, True), "lqr_w_force": (1e-3, 0.3, True),

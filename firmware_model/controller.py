@@ -89,6 +89,12 @@ from .layout import (
     P_GUARD_CLASS,
     P_GUARD_CLASS_SPAN,
     P_GUARD_EXC_MPS2,
+    P_GUARD_HEAVY_BAND_MPS,
+    P_GUARD_HEAVY_CLASS,
+    P_GUARD_HEAVY_CLASS_BAND,
+    P_GUARD_HEAVY_SAG_M,
+    P_GUARD_HEAVY_SPEED_MPS,
+    P_GUARD_HEAVY_STEP,
     P_GUARD_SPAN_MPS2,
     P_GUARD_SPEED_MPS,
     P_GUARD_SPEED_SPAN_MPS,
@@ -135,6 +141,7 @@ from .policy import (
     excitation_gains,
     excitation_update,
     guard_floor,
+    heavy_floor,
     modal_rebuild,
     predictive_step,
     schedule_factor,
@@ -366,6 +373,14 @@ def _corner(k: int, p: np.ndarray, s: np.ndarray, out: np.ndarray, forces: np.nd
     floor = guard_floor(excitation, s[k, S_GUARD_LOAD], p[k, P_GUARD_STEP], p[k, P_GUARD_EXC_MPS2],
                         p[k, P_GUARD_SPAN_MPS2], s[k, S_SPEED_MPS], p[k, P_GUARD_CLASS],
                         p[k, P_GUARD_CLASS_SPAN], p[k, P_GUARD_SPEED_MPS], p[k, P_GUARD_SPEED_SPAN_MPS])
+    if p[k, P_GUARD_HEAVY_STEP] > 0.0:  # the heaviest load's floor (policy.heavy_floor)
+        sag = 0.0
+        for j in range(N_CORNERS):
+            sag -= 0.25 * s[j, S_STROKE_MEAN_M]
+        floor = max(floor, heavy_floor(excitation, sag, s[k, S_SPEED_MPS], p[k, P_GUARD_HEAVY_STEP],
+                                       p[k, P_GUARD_HEAVY_SAG_M], p[k, P_GUARD_HEAVY_SPEED_MPS],
+                                       p[k, P_GUARD_HEAVY_BAND_MPS], p[k, P_GUARD_HEAVY_CLASS],
+                                       p[k, P_GUARD_HEAVY_CLASS_BAND]))
     if step < floor:  # the road-holding guard (policy.guard_floor): a real damper force, still passive
         step = floor
         f_w = r * forces[step]

@@ -48,6 +48,12 @@ from .layout import (
     P_GUARD_CLASS,
     P_GUARD_CLASS_SPAN,
     P_GUARD_EXC_MPS2,
+    P_GUARD_HEAVY_BAND_MPS,
+    P_GUARD_HEAVY_CLASS,
+    P_GUARD_HEAVY_CLASS_BAND,
+    P_GUARD_HEAVY_SAG_M,
+    P_GUARD_HEAVY_SPEED_MPS,
+    P_GUARD_HEAVY_STEP,
     P_GUARD_SAG0_M,
     P_GUARD_SAG_M,
     P_GUARD_SPAN_MPS2,
@@ -155,6 +161,12 @@ GAIN_COLUMNS: dict[str, int] = {
     "g_heave_light_drop": P_G_HEAVE_LIGHT_DROP,
     "g_heave_light_speed_mps": P_G_HEAVE_LIGHT_SPEED_MPS,
     "g_heave_light_span_mps": P_G_HEAVE_LIGHT_SPAN_MPS,
+    "guard_heavy_step": P_GUARD_HEAVY_STEP,
+    "guard_heavy_sag_m": P_GUARD_HEAVY_SAG_M,
+    "guard_heavy_speed_mps": P_GUARD_HEAVY_SPEED_MPS,
+    "guard_heavy_band_mps": P_GUARD_HEAVY_BAND_MPS,
+    "guard_heavy_class": P_GUARD_HEAVY_CLASS,
+    "guard_heavy_class_band": P_GUARD_HEAVY_CLASS_BAND,
 }
 
 DEFAULT_GAINS: dict[str, float] = {
@@ -226,6 +238,17 @@ DEFAULT_GAINS: dict[str, float] = {
     "g_heave_light_drop": 0.0,  # how much lower the heave gain is on a light car at speed (0: off; <= g_heave)
     "g_heave_light_speed_mps": 0.0,  # m/s, the drop ramps in from this speed ...
     "g_heave_light_span_mps": 0.0,  # m/s, ... over this span (0: a step)
+    # A second step floor for the heaviest load only (bus or preview speed): guard_heavy_step from a mean static sag of
+    # guard_heavy_sag_m on, in a band of the speed (full from guard_heavy_speed_mps over guard_heavy_band_mps, ramps
+    # of half that width each side) and of the road class e^2 / speed (from guard_heavy_class over
+    # guard_heavy_class_band); the step is at least the larger of the two floors; while the speed is unknown, no
+    # second floor.
+    "guard_heavy_step": 0.0,  # steps, the most it raises the floor (0: off; 0..8)
+    "guard_heavy_sag_m": 0.0,  # m, ... from this mean static sag on (> 0) ...
+    "guard_heavy_speed_mps": 0.0,  # m/s, ... in full from this speed ...
+    "guard_heavy_band_mps": 0.0,  # m/s, ... over this width (> 0; ramps of half of it below and above) ...
+    "guard_heavy_class": 0.0,  # m/s^3, ... on road classes from this ...
+    "guard_heavy_class_band": 0.0,  # m/s^3, ... over this width (> 0)
 }
 
 NOMINAL_KEYS = ("mass_kg", "wheel_rate_npm", "ratio", "valve_lag_s")
@@ -309,6 +332,8 @@ def _check_gains(merged: Mapping[str, float], nominal: Mapping[str, object]) -> 
     """The gains' ranges, switches and what each needs of the others and of the nominal car."""
     if not 0 <= merged["guard_step"] <= 8:
         raise ValueError(f"gains.guard_step: must be 0..8, got {merged['guard_step']}")
+    if not 0 <= merged["guard_heavy_step"] <= 8:
+        raise ValueError(f"gains.guard_heavy_step: must be 0..8, got {merged['guard_heavy_step']}")
     if not 0 <= merged["failsafe_step"] <= 8:
         raise ValueError(f"gains.failsafe_step: must be 0..8, got {merged['failsafe_step']}")
     for key in ("fc_stroke_hz", "fc_accel_hz", "e_scale_mps2", "delta_mps2", "mpc_dt_s", "step_time_s"):
@@ -326,9 +351,9 @@ def _check_gains(merged: Mapping[str, float], nominal: Mapping[str, object]) -> 
     if merged["preview"] == 1.0 and merged["bus_speed"] == 1.0:
         raise ValueError("gains.bus_speed: not with gains.preview 1 (one source for the guard's speed)")
     if merged["bus_speed"] == 1.0 and merged["guard_class"] <= 0.0 and merged["exc_floor_band_mps2"] <= 0.0 \
-            and merged["g_heave_light_drop"] <= 0.0:
-        raise ValueError("gains.bus_speed: needs gains.guard_class > 0, gains.exc_floor_band_mps2 > 0 or "
-                         "gains.g_heave_light_drop > 0 (a term it schedules)")
+            and merged["g_heave_light_drop"] <= 0.0 and merged["guard_heavy_step"] <= 0.0:
+        raise ValueError("gains.bus_speed: needs gains.guard_class > 0, gains.exc_floor_band_mps2 > 0, "
+                         "gains.g_heave_light_drop > 0 or gains.guard_heavy_step > 0 (a term it schedules)")
     if merged["exc_floor_band_mps2"] > 0.0:
         if merged["preview"] != 1.0 and merged["bus_speed"] != 1.0:
             raise ValueError("gains.exc_floor_band_mps2: needs a speed, gains.bus_speed 1 or gains.preview 1")
@@ -346,6 +371,15 @@ def _check_gains(merged: Mapping[str, float], nominal: Mapping[str, object]) -> 
         if merged["guard_sag_m"] <= 0.0:
             raise ValueError("gains.g_heave_light_drop: needs gains.guard_sag_m > 0 (the load factor that tells a "
                              "light car)")
+    if merged["guard_heavy_step"] > 0.0:
+        if merged["preview"] != 1.0 and merged["bus_speed"] != 1.0:
+            raise ValueError("gains.guard_heavy_step: needs a speed, gains.bus_speed 1 or gains.preview 1")
+        if merged["guard_heavy_sag_m"] <= 0.0:
+            raise ValueError("gains.guard_heavy_sag_m: must be > 0 with gains.guard_heavy_step (the load it is for; "
+                             "a floor for every load is gains.guard_step)")
+        for key, what in (("guard_heavy_band_mps", "speed"), ("guard_heavy_class_band", "road-class")):
+            if merged[key] <= 0.0:
+                raise ValueError(f"gains.{key}: must be > 0 with gains.guard_heavy_step (the {what} band is empty)")
     if merged["guard_sag0_m"] > 0.0 and merged["guard_sag_m"] <= 0.0:
         raise ValueError("gains.guard_sag0_m: needs gains.guard_sag_m > 0 (the load factor it offsets)")
     if merged["guard_class"] > 0.0 and merged["preview"] != 1.0 and merged["bus_speed"] != 1.0:

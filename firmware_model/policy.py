@@ -38,7 +38,11 @@ All kernels work on one corner's rows of the controller's ``params`` and ``state
   (``S_GUARD_LOAD``, the same sag as the groundhook's schedule) x a ramp of the body-band
   excitation from ``P_GUARD_EXC_MPS2`` over ``P_GUARD_SPAN_MPS2``: a loaded car on a rough road,
   where a hard passive damper holds the road best, keeps at least that much damping. Every step is
-  a real damper force: passive.
+  a real damper force: passive. A second floor (``P_GUARD_HEAVY_STEP``, ``heavy_floor``) acts from
+  its own static sag on (``P_GUARD_HEAVY_SAG_M``: the heaviest load only) in bands of the guard's
+  speed and of the road class e^2 / speed (a loaded car on road D at 60 km/h holds the road best
+  on hard, on road C and at 40 km/h it does not); the step is at least the larger floor; none while
+  the speed is unknown.
 - **Preview speed estimate** (``P_PREVIEW``, ``preview_speed``): the rear wheels run on the front
   wheels' tracks a wheelbase later, so the rear stroke rate correlates with the front's at the lag
   wheelbase / speed; the lag of the largest running correlation (decimated by PV_DECIMATE) gives the
@@ -239,6 +243,27 @@ def guard_floor(excitation: float, load: float, max_step: float, exc0: float, sp
         road_class = excitation * excitation / speed_mps
         r = max(ramp(road_class, class0, class_span), ramp(speed_mps, v0_mps, v_span_mps) * r)
     return min(int(max_step * load * r + 0.5), N_STEPS - 1)
+
+
+@kernel
+def band(x: float, x0: float, width: float, span: float) -> float:
+    """A trapezoid of ``x``: 1 from ``x0`` to ``x0 + width``, ramping in over the ``span`` below and out over the
+    ``span`` above (steps when the span is 0)."""
+    return ramp(x, x0 - span, span) * (1.0 - ramp(x, x0 + width, span))
+
+
+@kernel
+def heavy_floor(excitation: float, sag_m: float, speed_mps: float, max_step: float, sag0_m: float, v0_mps: float,
+                width_mps: float, class0: float, class_width: float) -> int:
+    """The second step floor, for the heaviest load: ``max_step`` once the mean static sag ``sag_m`` reaches
+    ``sag0_m``, x ``band`` of the speed (in full from ``v0_mps`` over ``width_mps``, ramps of half the width each
+    side) x the road class e^2 / speed in [``class0``, ``class0 + class_width``), rounded to a step; 0 while the
+    speed is unknown (<= 0, or not a number), below the sag or when ``max_step`` is 0 (off)."""
+    if max_step <= 0.0 or not speed_mps > 0.0 or sag_m < sag0_m:
+        return 0
+    r = band(speed_mps, v0_mps, width_mps, 0.5 * width_mps)
+    r *= band(excitation * excitation / speed_mps, class0, class_width, 0.0)
+    return min(int(max_step * r + 0.5), N_STEPS - 1)
 
 
 @kernel

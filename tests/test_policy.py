@@ -24,6 +24,7 @@ from affosmc.firmware_model.policy import (
     dead_zone_floor,
     guard_floor,
     heave_light_drop,
+    heavy_floor,
     rigid_body_fit,
     schedule_factor,
 )
@@ -214,6 +215,9 @@ def test_guard_floor_follows_the_static_sag(stroke_m: float, sag0_m: float, floo
 
 
 NO_GEOMETRY = {k: v for k, v in NOMINAL.items() if k not in ("x_fwd_m", "y_left_m")}
+# The heaviest load's floor: 6 steps from 35 mm of sag, full at 14-18 m/s (ramps from 12 and to 20), every road class.
+HEAVY_FLOOR = {"bus_speed": 1.0, "guard_heavy_step": 6.0, "guard_heavy_sag_m": 0.035, "guard_heavy_speed_mps": 14.0,
+               "guard_heavy_band_mps": 4.0, "guard_heavy_class": 0.0, "guard_heavy_class_band": 100.0}
 
 
 @pytest.mark.parametrize(("law", "nominal", "gains", "message"), [
@@ -238,6 +242,13 @@ NO_GEOMETRY = {k: v for k, v in NOMINAL.items() if k not in ("x_fwd_m", "y_left_
      "gains.g_heave_light_drop: needs a speed"),
     ("skyhook", NOMINAL, {"g_heave_light_drop": 0.3, "modal": 1.0, "bus_speed": 1.0},
      "gains.g_heave_light_drop: needs gains.guard_sag_m"),
+    ("skyhook", NOMINAL, {**HEAVY_FLOOR, "guard_heavy_step": 9.0}, "gains.guard_heavy_step: must be 0..8"),
+    ("skyhook", NOMINAL, {**HEAVY_FLOOR, "bus_speed": 0.0}, "gains.guard_heavy_step: needs a speed"),
+    ("skyhook", NOMINAL, {**HEAVY_FLOOR, "guard_heavy_sag_m": 0.0}, "gains.guard_heavy_sag_m: must be > 0"),
+    ("skyhook", NOMINAL, {**HEAVY_FLOOR, "guard_heavy_band_mps": 0.0},
+     "gains.guard_heavy_band_mps: must be > 0 .* speed band"),
+    ("skyhook", NOMINAL, {**HEAVY_FLOOR, "guard_heavy_class_band": 0.0},
+     "gains.guard_heavy_class_band: must be > 0 .* road-class band"),
     ("osmc", NOMINAL, {"mpc_n": 100.0}, "gains.mpc_n"),
     ("osmc", NO_GEOMETRY, {"modal": 1.0}, "gains.modal"),
 ])
@@ -573,3 +584,67 @@ def test_the_default_with_the_heave_drop_and_no_speed_is_the_default() -> None:
     sched = {"g_heave_light_drop": 0.4, "g_heave_light_speed_mps": 8.0, "g_heave_light_span_mps": 4.0}
     np.testing.assert_array_equal(_floor_run(make_params(DEFAULT_LAW, NOMINAL, sched), -1.0),
                                   _floor_run(make_params(DEFAULT_LAW, NOMINAL), -1.0))
+
+
+@pytest.mark.numerics
+def test_heavy_floor() -> None:
+    """max_step from the sag on, x a band of the speed (ramps of half its width) x the road class e^2 / v in its
+    band, rounded; 0 while the speed is unknown or the term is off."""
+    bands = (0.035, 14.0, 4.0, 0.05, 0.2)  # from 35 mm; full 14-18 m/s, ramps from 12 and to 20; class 0.05-0.25
+    e60 = math.sqrt(0.1 * 16.0)  # road class 0.1 at 16 m/s
+    assert heavy_floor(e60, 0.045, 16.0, 5.0, *bands) == 5  # heavy, in both bands
+    assert heavy_floor(e60, 0.035, 16.0, 5.0, *bands) == 5  # from the sag on
+    assert heavy_floor(e60, 0.030, 16.0, 5.0, *bands) == 0  # below it (the 1800 kg car's 30 mm)
+    for unknown in (0.0, -1.0, math.nan):
+        assert heavy_floor(e60, 0.045, unknown, 5.0, *bands) == 0
+    assert heavy_floor(e60, 0.045, 16.0, 0.0, *bands) == 0  # off
+    assert [heavy_floor(math.sqrt(0.1 * v), 0.045, v, 6.0, *bands)
+            for v in (11.0, 13.0, 14.0, 18.0, 19.0, 21.0)] == [0, 3, 6, 6, 3, 0]  # the speed band
+    assert heavy_floor(math.sqrt(0.1 * 13.0), 0.045, 13.0, 5.0, *bands) == 3  # 2.5 rounds to 3
+    assert [heavy_floor(math.sqrt(c * 16.0), 0.045, 16.0, 6.0, *bands)
+            for c in (0.0, 0.04, 0.06, 0.2, 0.24, 0.26, 0.31)] == [0, 0, 6, 6, 6, 0, 0]  # the class band: steps
+    assert heavy_floor(e60, 0.045, 16.0, 8.0, *bands) == 8
+
+
+@pytest.mark.numerics
+@pytest.mark.parametrize(("speed_mps", "stroke_m", "floor"),
+                         [(16.0, -0.045, 6), (13.0, -0.045, 3), (19.0, -0.045, 3), (16.0, -0.03, 0),
+                          (-1.0, -0.045, 0), (10.0, -0.045, 0), (25.0, -0.045, 0)])
+def test_heavy_floor_on_the_bus_speed_rides_as_the_guard_of_that_floor(speed_mps: float, stroke_m: float,
+                                                                       floor: int) -> None:
+    """At a constant bus speed, on a car sitting ``stroke_m`` from curb ride height, the heaviest load's floor
+    gives exactly the outputs of the law with the guard's floor of that many steps (its ramps always full);
+    below its sag, out of its speed band or with the speed unknown, those of the law without it."""
+    scheduled = make_params("skyhook", NOMINAL, {"hold_n": 0.0, **HEAVY_FLOOR})
+    if floor:
+        fixed = make_params("skyhook", NOMINAL, {"hold_n": 0.0, "bus_speed": 1.0, "guard_step": float(floor),
+                                                 "guard_class": 1e-9, "guard_class_span": 0.0})
+    else:
+        fixed = make_params("skyhook", NOMINAL, {"hold_n": 0.0})
+    got = _floor_run(scheduled, speed_mps, stroke_m=stroke_m)
+    np.testing.assert_array_equal(got, _floor_run(fixed, speed_mps, stroke_m=stroke_m))
+    steps = got[50:, :, L.OUT_STEP]
+    if floor:
+        assert steps.min() == floor and steps.max() > floor  # the law still commands above the floor
+        base = _floor_run(make_params("skyhook", NOMINAL, {"hold_n": 0.0}), speed_mps, stroke_m=stroke_m)
+        assert base[50:, :, L.OUT_STEP].min() < floor
+
+
+@pytest.mark.numerics
+def test_heavy_floor_takes_the_larger_floor() -> None:
+    """With both floors the command is at least the larger: the guard's 6 steps stay under a heavy floor of 3."""
+    guard = {"hold_n": 0.0, "bus_speed": 1.0, "guard_step": 6.0, "guard_class": 1e-9, "guard_class_span": 0.0}
+    both = make_params("skyhook", NOMINAL, {**guard, **HEAVY_FLOOR, "guard_heavy_step": 3.0})
+    np.testing.assert_array_equal(_floor_run(both, 16.0, stroke_m=-0.045),
+                                  _floor_run(make_params("skyhook", NOMINAL, guard), 16.0, stroke_m=-0.045))
+
+
+@pytest.mark.numerics
+@pytest.mark.parametrize("heavy", [{k: v for k, v in HEAVY_FLOOR.items() if k != "bus_speed"}, {}])
+def test_the_default_with_the_heavy_floor_and_no_speed_is_the_default_without_it(heavy: dict[str, float]) -> None:
+    """Unknown speed, on a car sitting 45 mm low: the default law with the heaviest load's floor (its own, or
+    another) commands as the default with the floor off does; the default has the floor on."""
+    off = make_params(DEFAULT_LAW, NOMINAL, {"guard_heavy_step": 0.0})
+    np.testing.assert_array_equal(_floor_run(make_params(DEFAULT_LAW, NOMINAL, heavy), -1.0, stroke_m=-0.045),
+                                  _floor_run(off, -1.0, stroke_m=-0.045))
+    assert make_params(DEFAULT_LAW, NOMINAL)[0, GAIN_COLUMNS["guard_heavy_step"]] > 0.0
