@@ -54,14 +54,20 @@ AFFOSMC_ADAPTIVE = {"h_per_s": 27.27, "mu": 781.4, "delta_mps2": 0.1179, "hold_n
 # 3 against 8). With no speed on the bus (unknown) the guard gives no floor. The modal heave gain is lowered to
 # 1.0 on a light car (the guard's load factor 0) from 20 to 40 km/h on (docs/tuning/heave-light.md: the adoption
 # rule's pick of 16 fixed draws on the tuning seeds; seeds 1-8 2 misses against 3, seeds 201-208 4 against 5,
-# nothing new, mean a_v not worse); with the speed unknown the heave gain stays 1.425.
+# nothing new, mean a_v not worse); with the speed unknown the heave gain stays 1.425. A second floor of 5 steps
+# for the heaviest load only (from 38.5 mm of static sag: the 2000 kg car, not the 1800 kg one) in a band of
+# speeds (full 55-70 km/h, ramps of 7.5 km/h) and of road class (e^2 / v 0.07-0.17 m/s^3: road D, not C or
+# E) (docs/tuning/guard-heavy.md: the adoption rule's pick of 26 fixed draws on the tuning seeds; seeds 1-8 1 miss
+# against 2, seeds 201-208 2 against 4, nothing new, mean a_v within its paired standard error).
 SKYHOOK_ADAPTIVE = {"modal": 1.0, "c_sky_nspm": 4036.0, "hold_n": 7.65, "hold_rel": 0.3044, "exc_knee_mps2": 1.729,
                     "g_heave": 1.425, "g_roll": 0.9402, "g_pitch": 0.9482, "g_ground": 0.4607, "ground_sag_m": 0.02751,
                     "exc_floor_mps2": 0.6, "bus_speed": 1.0, "guard_step": 7.66, "guard_class": 0.3816,
                     "guard_class_span": 0.4736, "guard_speed_mps": 16.84, "guard_speed_span_mps": 8.845,
                     "guard_exc_mps2": 0.5451, "guard_span_mps2": 2.196, "guard_sag_m": 0.01976,
                     "guard_sag0_m": 0.004678, "g_heave_light_drop": 0.425, "g_heave_light_speed_mps": 5.556,
-                    "g_heave_light_span_mps": 5.556}
+                    "g_heave_light_span_mps": 5.556, "guard_heavy_step": 5.0, "guard_heavy_sag_m": 0.0385,
+                    "guard_heavy_speed_mps": 15.28, "guard_heavy_band_mps": 4.17, "guard_heavy_class": 0.07,
+                    "guard_heavy_class_band": 0.1}
 
 # The clipped-optimal law: the best of its Optuna searches (tuning seeds 101-104, 60 cells; 141 trials,
 # docs/tuning/clipped-optimal.md); c_sky is its fallback while a corner's input is invalid.
