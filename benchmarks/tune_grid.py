@@ -138,6 +138,11 @@ FAMILIES: dict[str, tuple[str, dict[str, float], dict[str, tuple[float, float, b
         "guard_heavy_step": (0.0, 8.0, False), "guard_heavy_sag_m": (0.031, 0.042, False),
         "guard_heavy_speed_mps": (11.0, 20.0, False), "guard_heavy_band_mps": (0.5, 8.0, False),
         "guard_heavy_class": (0.02, 0.2, False), "guard_heavy_class_band": (0.02, 0.4, False)}),
+    # The default with the light car's gate on a slow road-class estimate (the law asks nothing on road C, where
+    # the light car rides as well on soft).
+    "skyhook-class-gate": ("skyhook-adaptive", {}, {
+        "exc_class_gate": (0.02, 0.1, False), "exc_class_gate_span": (0.0, 0.05, False),
+        "exc_class_gate_s": (2.0, 20.0, True)}),
     # the first study's best sat at the travel weight's upper limit: the same with wider weight ranges
     "clipped-optimal-wide": ("clipped-optimal", {"lqr_tyre_est": 1.0, "lqr_weighting": 1.0}, {
         "lqr_w_tyre": (1e-4, 0.3, True), "lqr_w_travel": (1e-4, 0.3, True), "lqr_w_force": (1e-3, 0.3, True),

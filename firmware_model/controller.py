@@ -74,6 +74,8 @@ from .layout import (
     P_C_SKY_NSPM,
     P_DELTA_MPS2,
     P_E_SCALE_MPS2,
+    P_EXC_CLASS_GATE,
+    P_EXC_CLASS_GATE_SPAN,
     P_EXC_FLOOR_BAND_MPS,
     P_EXC_FLOOR_BAND_MPS2,
     P_EXC_FLOOR_MPS2,
@@ -137,6 +139,7 @@ from .layout import (
     S_ZDOT_MPS,
 )
 from .policy import (
+    class_gate,
     dead_zone_floor,
     excitation_gains,
     excitation_update,
@@ -145,6 +148,7 @@ from .policy import (
     modal_rebuild,
     predictive_step,
     schedule_factor,
+    slow_excitation,
 )
 
 TWO_PI = 2.0 * math.pi
@@ -357,6 +361,9 @@ def _corner(k: int, p: np.ndarray, s: np.ndarray, out: np.ndarray, forces: np.nd
     floor_e = dead_zone_floor(p[k, P_EXC_FLOOR_MPS2], p[k, P_EXC_FLOOR_BAND_MPS2], s[k, S_SPEED_MPS],
                               p[k, P_EXC_FLOOR_SPEED_MPS], p[k, P_EXC_FLOOR_BAND_MPS], p[k, P_EXC_FLOOR_SPEED_SPAN_MPS])
     want *= schedule_factor(excitation, p[k, P_EXC_KNEE_MPS2], floor_e)
+    if p[k, P_EXC_CLASS_GATE] > 0.0:  # the light car's gate on the slow road class (policy.class_gate)
+        want *= class_gate(slow_excitation(k, p, s, dt_s), s[k, S_SPEED_MPS], s[k, S_GUARD_LOAD],
+                           p[k, P_EXC_CLASS_GATE], p[k, P_EXC_CLASS_GATE_SPAN])
     f_w, step = clip_semi_active(want, v, r, forces)
     f_p = f_w / r
     s[k, S_WANT_MS] += s[k, S_GAIN + G_WANT] * (f_p * f_p - s[k, S_WANT_MS])

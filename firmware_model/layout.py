@@ -126,7 +126,15 @@ P_GUARD_HEAVY_SPEED_MPS = P_EXC_FLOOR_MPS2 + 21  # ... in full from this speed .
 P_GUARD_HEAVY_BAND_MPS = P_EXC_FLOOR_MPS2 + 22  # ... over this width (ramps of half of it each side) ...
 P_GUARD_HEAVY_CLASS = P_EXC_FLOOR_MPS2 + 23  # ... on road classes (e^2 / speed, m/s^3) from this ...
 P_GUARD_HEAVY_CLASS_BAND = P_EXC_FLOOR_MPS2 + 24  # ... over this width
-N_PARAM = P_EXC_FLOOR_MPS2 + 25
+# A gate on a slow road-class estimate for the light car (policy.class_gate): the law's wanted force times
+# 1 - (1 - ramp(slow class, P_EXC_CLASS_GATE, P_EXC_CLASS_GATE_SPAN)) x (1 - the guard's load factor), the slow
+# class the mean square of the body-band excitation over P_EXC_CLASS_GATE_S over the speed; open while the speed
+# is unknown or for the first EXC_SLOW_FILL_S of valid samples.
+P_EXC_CLASS_GATE = P_EXC_FLOOR_MPS2 + 25  # road class e^2 / speed (m/s^3) below which the light car asks nothing ...
+P_EXC_CLASS_GATE_SPAN = P_EXC_FLOOR_MPS2 + 26  # ... ramping to the full law at this much more (0: a step)
+P_EXC_CLASS_GATE_S = P_EXC_FLOOR_MPS2 + 27  # time constant of the slow mean square (s)
+N_PARAM = P_EXC_FLOOR_MPS2 + 28
+EXC_SLOW_FILL_S = 2.0  # the slow estimate starts once the 1 s mean square has had this long
 PV_DECIMATE = 4  # the preview estimate works on every 4th sample set
 PV_LAG_MIN = 10  # shortest lag, decimated samples (80 ms at 2 ms: 123 km/h on a 2.73 m wheelbase)
 N_PV_LAG = 150  # lags PV_LAG_MIN .. PV_LAG_MIN + N_PV_LAG - 1 (to 1.27 s at 2 ms: 7.7 km/h)
@@ -186,7 +194,9 @@ S_PV_COUNT = S_GUARD_LOAD + 2  # row 0: sample sets since the last decimated one
 S_PV_HEAD = S_GUARD_LOAD + 3  # row 0: ring buffer index of the newest front sample
 S_PV_BUF = S_GUARD_LOAD + 4  # N_PV_BUF columns: row 0 the front-left stroke rate, row 1 the front-right
 S_PV_CORR = S_PV_BUF + N_PV_BUF  # N_PV_LAG columns, row 0: running mean of rear x front at each lag
-N_STATE = S_PV_CORR + N_PV_LAG
+S_EXC_SLOW_MS = S_PV_CORR + N_PV_LAG  # slow mean square of the body-band excitation (class gate)
+S_EXC_SLOW_T_S = S_EXC_SLOW_MS + 1  # seconds of valid samples the slow estimate has seen
+N_STATE = S_EXC_SLOW_T_S + 1
 
 # Outputs, one row per corner.
 OUT_STEP = 0  # commanded step 0..8 (integer valued)

@@ -22,6 +22,9 @@ from .layout import (
     P_C_SKY_NSPM,
     P_DELTA_MPS2,
     P_E_SCALE_MPS2,
+    P_EXC_CLASS_GATE,
+    P_EXC_CLASS_GATE_S,
+    P_EXC_CLASS_GATE_SPAN,
     P_EXC_FLOOR_BAND_MPS,
     P_EXC_FLOOR_BAND_MPS2,
     P_EXC_FLOOR_MPS2,
@@ -167,6 +170,9 @@ GAIN_COLUMNS: dict[str, int] = {
     "guard_heavy_band_mps": P_GUARD_HEAVY_BAND_MPS,
     "guard_heavy_class": P_GUARD_HEAVY_CLASS,
     "guard_heavy_class_band": P_GUARD_HEAVY_CLASS_BAND,
+    "exc_class_gate": P_EXC_CLASS_GATE,
+    "exc_class_gate_span": P_EXC_CLASS_GATE_SPAN,
+    "exc_class_gate_s": P_EXC_CLASS_GATE_S,
 }
 
 DEFAULT_GAINS: dict[str, float] = {
@@ -249,6 +255,12 @@ DEFAULT_GAINS: dict[str, float] = {
     "guard_heavy_band_mps": 0.0,  # m/s, ... over this width (> 0; ramps of half of it below and above) ...
     "guard_heavy_class": 0.0,  # m/s^3, ... on road classes from this ...
     "guard_heavy_class_band": 0.0,  # m/s^3, ... over this width (> 0)
+    # A gate on a slow road-class estimate for the light car (bus or preview speed): the wanted force x 1 - (1 -
+    # ramp(slow class, exc_class_gate, exc_class_gate_span)) x (1 - the guard's load factor); the slow class the
+    # body-band excitation's mean square over exc_class_gate_s over the speed; open while the speed is unknown.
+    "exc_class_gate": 0.0,  # m/s^3, below this slow road class the light car's law asks nothing (0: off) ...
+    "exc_class_gate_span": 0.0,  # m/s^3, ... the full law from this much more (0: a step)
+    "exc_class_gate_s": 0.0,  # s, time constant of the slow mean square (> 0 with the gate)
 }
 
 NOMINAL_KEYS = ("mass_kg", "wheel_rate_npm", "ratio", "valve_lag_s")
@@ -351,9 +363,19 @@ def _check_gains(merged: Mapping[str, float], nominal: Mapping[str, object]) -> 
     if merged["preview"] == 1.0 and merged["bus_speed"] == 1.0:
         raise ValueError("gains.bus_speed: not with gains.preview 1 (one source for the guard's speed)")
     if merged["bus_speed"] == 1.0 and merged["guard_class"] <= 0.0 and merged["exc_floor_band_mps2"] <= 0.0 \
-            and merged["g_heave_light_drop"] <= 0.0 and merged["guard_heavy_step"] <= 0.0:
+            and merged["g_heave_light_drop"] <= 0.0 and merged["guard_heavy_step"] <= 0.0 \
+            and merged["exc_class_gate"] <= 0.0:
         raise ValueError("gains.bus_speed: needs gains.guard_class > 0, gains.exc_floor_band_mps2 > 0, "
-                         "gains.g_heave_light_drop > 0 or gains.guard_heavy_step > 0 (a term it schedules)")
+                         "gains.g_heave_light_drop > 0, gains.guard_heavy_step > 0 or gains.exc_class_gate > 0 "
+                         "(a term it schedules)")
+    if merged["exc_class_gate"] > 0.0:
+        if merged["preview"] != 1.0 and merged["bus_speed"] != 1.0:
+            raise ValueError("gains.exc_class_gate: needs a speed, gains.bus_speed 1 or gains.preview 1")
+        if merged["exc_class_gate_s"] <= 0.0:
+            raise ValueError("gains.exc_class_gate_s: must be > 0 with gains.exc_class_gate")
+        if merged["guard_sag_m"] <= 0.0:
+            raise ValueError("gains.exc_class_gate: needs gains.guard_sag_m > 0 (the load factor that tells a light "
+                             "car)")
     if merged["exc_floor_band_mps2"] > 0.0:
         if merged["preview"] != 1.0 and merged["bus_speed"] != 1.0:
             raise ValueError("gains.exc_floor_band_mps2: needs a speed, gains.bus_speed 1 or gains.preview 1")

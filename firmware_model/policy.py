@@ -32,7 +32,10 @@ All kernels work on one corner's rows of the controller's ``params`` and ``state
   higher in a band of speeds (in full from ``P_EXC_FLOOR_SPEED_MPS`` over ``P_EXC_FLOOR_BAND_MPS``,
   ramping in and out over ``P_EXC_FLOOR_SPEED_SPAN_MPS``): the same excitation at the corner is a
   rougher road slower or a smoother one faster (ISO 8608: the same G_d(n0) x speed), and only the
-  speed tells which; while the speed is unknown (0) the floor is ``P_EXC_FLOOR_MPS2``.
+  speed tells which; while the speed is unknown (0) the floor is ``P_EXC_FLOOR_MPS2``. With
+  ``P_EXC_CLASS_GATE`` > 0 a light car's wanted force is also gated on a slow road class
+  (``slow_excitation``: the excitation's mean square over ``P_EXC_CLASS_GATE_S``, over the speed;
+  ``class_gate``), which tells road C from road D at one speed better than the 1 s estimate.
 - **Road-holding guard** (``P_GUARD_STEP``, ``guard_floor``): a floor under the commanded step,
   ``P_GUARD_STEP`` x the load factor clip((sag - ``P_GUARD_SAG0_M``) / ``P_GUARD_SAG_M``, 0, 1)
   (``S_GUARD_LOAD``, the same sag as the groundhook's schedule) x a ramp of the body-band
@@ -80,6 +83,7 @@ import numpy as np
 from .damper_map import N_STEPS, phi, phi_all
 from .kernel import inline_kernel, kernel
 from .layout import (
+    EXC_SLOW_FILL_S,
     LAW_CLIPPED_OPTIMAL,
     N_CORNERS,
     N_LQR_W,
@@ -88,6 +92,7 @@ from .layout import (
     N_PV_LAG,
     P_ARB_RATE_NPM,
     P_C_SKY_NSPM,
+    P_EXC_CLASS_GATE_S,
     P_FIT_HEAVE,
     P_FIT_PITCH,
     P_FIT_ROLL,
@@ -134,6 +139,8 @@ from .layout import (
     S_EXC_HP_IN,
     S_EXC_LP,
     S_EXC_MS,
+    S_EXC_SLOW_MS,
+    S_EXC_SLOW_T_S,
     S_GUARD_LOAD,
     S_LQR_F_N,
     S_LQR_W,
@@ -264,6 +271,29 @@ def heavy_floor(excitation: float, sag_m: float, speed_mps: float, max_step: flo
     r = band(speed_mps, v0_mps, width_mps, 0.5 * width_mps)
     r *= band(excitation * excitation / speed_mps, class0, class_width, 0.0)
     return min(int(max_step * r + 0.5), N_STEPS - 1)
+
+
+@kernel
+def class_gate(slow_ms: float, speed_mps: float, load: float, gate: float, span: float) -> float:
+    """The light car's gate on the slow road class ``slow_ms`` / ``speed_mps`` (m/s^3): 1 - (1 - ramp(class,
+    ``gate``, ``span``)) x (1 - ``load``); 1 (open) while the speed is unknown (<= 0, or not a number), while the
+    slow estimate is not started (``slow_ms`` < 0) or ``gate`` is 0 (off). ``load`` is the guard's load factor."""
+    if gate <= 0.0 or not speed_mps > 0.0 or slow_ms < 0.0:
+        return 1.0
+    return 1.0 - (1.0 - ramp(slow_ms / speed_mps, gate, span)) * (1.0 - load)
+
+
+@kernel
+def slow_excitation(k: int, p: np.ndarray, s: np.ndarray, dt_s: float) -> float:
+    """Update corner k's slow mean square of the excitation (S_EXC_SLOW_MS; a running mean from EXC_SLOW_FILL_S of
+    valid samples on, then a mean over P_EXC_CLASS_GATE_S) and return it; -1 before it starts."""
+    t = s[k, S_EXC_SLOW_T_S] + dt_s
+    s[k, S_EXC_SLOW_T_S] = t
+    if t < EXC_SLOW_FILL_S:
+        return -1.0
+    gain = max(dt_s / p[k, P_EXC_CLASS_GATE_S], dt_s / (t - EXC_SLOW_FILL_S + dt_s))
+    s[k, S_EXC_SLOW_MS] += min(gain, 1.0) * (s[k, S_EXC_MS] - s[k, S_EXC_SLOW_MS])
+    return s[k, S_EXC_SLOW_MS]
 
 
 @kernel

@@ -21,12 +21,14 @@ from affosmc.firmware_model import layout as L
 from affosmc.firmware_model import phi, step
 from affosmc.firmware_model.params import GAIN_COLUMNS
 from affosmc.firmware_model.policy import (
+    class_gate,
     dead_zone_floor,
     guard_floor,
     heave_light_drop,
     heavy_floor,
     rigid_body_fit,
     schedule_factor,
+    slow_excitation,
 )
 from affosmc.tools.sim import Scenario, simulate
 
@@ -215,6 +217,9 @@ def test_guard_floor_follows_the_static_sag(stroke_m: float, sag0_m: float, floo
 
 
 NO_GEOMETRY = {k: v for k, v in NOMINAL.items() if k not in ("x_fwd_m", "y_left_m")}
+# The light car's gate: no force below a slow road class of 0.05 m/s^3, the full law from 0.07; a 1 s slow mean.
+CLASS_GATE = {"hold_n": 0.0, "bus_speed": 1.0, "guard_sag_m": 0.02, "exc_class_gate": 0.05,
+              "exc_class_gate_span": 0.02, "exc_class_gate_s": 1.0}
 # The heaviest load's floor: 6 steps from 35 mm of sag, full at 14-18 m/s (ramps from 12 and to 20), every road class.
 HEAVY_FLOOR = {"bus_speed": 1.0, "guard_heavy_step": 6.0, "guard_heavy_sag_m": 0.035, "guard_heavy_speed_mps": 14.0,
                "guard_heavy_band_mps": 4.0, "guard_heavy_class": 0.0, "guard_heavy_class_band": 100.0}
@@ -249,6 +254,9 @@ HEAVY_FLOOR = {"bus_speed": 1.0, "guard_heavy_step": 6.0, "guard_heavy_sag_m": 0
      "gains.guard_heavy_band_mps: must be > 0 .* speed band"),
     ("skyhook", NOMINAL, {**HEAVY_FLOOR, "guard_heavy_class_band": 0.0},
      "gains.guard_heavy_class_band: must be > 0 .* road-class band"),
+    ("skyhook", NOMINAL, {**CLASS_GATE, "bus_speed": 0.0}, "gains.exc_class_gate: needs a speed"),
+    ("skyhook", NOMINAL, {**CLASS_GATE, "exc_class_gate_s": 0.0}, "gains.exc_class_gate_s: must be > 0"),
+    ("skyhook", NOMINAL, {**CLASS_GATE, "guard_sag_m": 0.0}, "gains.exc_class_gate: needs gains.guard_sag_m"),
     ("osmc", NOMINAL, {"mpc_n": 100.0}, "gains.mpc_n"),
     ("osmc", NO_GEOMETRY, {"modal": 1.0}, "gains.modal"),
 ])
@@ -648,3 +656,64 @@ def test_the_default_with_the_heavy_floor_and_no_speed_is_the_default_without_it
     np.testing.assert_array_equal(_floor_run(make_params(DEFAULT_LAW, NOMINAL, heavy), -1.0, stroke_m=-0.045),
                                   _floor_run(off, -1.0, stroke_m=-0.045))
     assert make_params(DEFAULT_LAW, NOMINAL)[0, GAIN_COLUMNS["guard_heavy_step"]] > 0.0
+
+
+@pytest.mark.numerics
+def test_class_gate() -> None:
+    """1 - (1 - the ramp of the slow class) x (1 - load); open while the speed is unknown, before the slow estimate
+    starts (-1) or off."""
+    assert class_gate(0.5, 20.0, 0.0, 0.05, 0.02) == 0.0  # class 0.025: a light car asks nothing
+    assert class_gate(1.2, 20.0, 0.0, 0.05, 0.02) == pytest.approx(0.5)  # class 0.06: half way up the ramp
+    assert class_gate(2.0, 20.0, 0.0, 0.05, 0.02) == 1.0  # class 0.1: the full law
+    assert class_gate(0.5, 20.0, 1.0, 0.05, 0.02) == 1.0  # loaded: never gated
+    assert class_gate(0.5, 20.0, 0.25, 0.05, 0.02) == pytest.approx(0.25)
+    for unknown in (0.0, -1.0, math.nan):
+        assert class_gate(0.5, unknown, 0.0, 0.05, 0.02) == 1.0
+    assert class_gate(-1.0, 20.0, 0.0, 0.05, 0.02) == 1.0  # not started
+    assert class_gate(0.5, 20.0, 0.0, 0.0, 0.02) == 1.0  # off
+    assert class_gate(0.99, 20.0, 0.0, 0.05, 0.0) == 0.0 and class_gate(1.0, 20.0, 0.0, 0.05, 0.0) == 1.0  # a step
+
+
+@pytest.mark.numerics
+@pytest.mark.parametrize(("speed_mps", "stroke_m", "gated"),
+                         [(20.0, 0.0, True), (-1.0, 0.0, False), (20.0, -0.045, False), (1.0, 0.0, False)])
+def test_class_gate_on_the_bus_speed(speed_mps: float, stroke_m: float, gated: bool) -> None:
+    """Excitation ~0.6 m/s^2 (mean square ~0.36): at 20 m/s (class ~0.018) the light car's law asks nothing once the
+    slow estimate has started (EXC_SLOW_FILL_S): its commands are those of the law asking no force (c_sky 0); with
+    the speed unknown, on a
+    car sitting 45 mm low (the guard's load factor 1) or at 1 m/s (class ~0.36) the outputs are those of the law
+    without the gate, call by call."""
+    gated_p = make_params("skyhook", NOMINAL, CLASS_GATE)
+    plain = make_params("skyhook", NOMINAL, {k: v for k, v in CLASS_GATE.items() if not k.startswith("exc_class")
+                                             and k != "bus_speed"})
+    n = 2500
+    got = _floor_run(gated_p, speed_mps, n=n, stroke_m=stroke_m)
+    ref = _floor_run(plain, speed_mps, n=n, stroke_m=stroke_m)
+    start = round(L.EXC_SLOW_FILL_S / 0.002)
+    np.testing.assert_array_equal(got[:start], ref[:start])  # open until the slow estimate starts
+    if gated:
+        zero = _floor_run(make_params("skyhook", NOMINAL, {"hold_n": 0.0, "c_sky_nspm": 0.0}), speed_mps, n=n)
+        cols = [L.OUT_STEP, L.OUT_FORCE_N]
+        np.testing.assert_array_equal(got[start + 5:, :, cols], zero[start + 5:, :, cols])
+        assert not np.array_equal(got[start + 5:, :, cols], ref[start + 5:, :, cols])  # the gate changes the ride
+    else:
+        np.testing.assert_array_equal(got, ref)
+
+
+@pytest.mark.numerics
+def test_slow_excitation_is_a_running_mean_then_a_slow_mean() -> None:
+    """-1 for the first EXC_SLOW_FILL_S; then the running mean of the 1 s mean square, which becomes an
+    exponential mean over exc_class_gate_s once that is the shorter memory."""
+    _, p, s, _ = L.empty_arrays()
+    p[:, L.P_EXC_CLASS_GATE_S] = 1.0
+    dt = 0.002
+    s[0, L.S_EXC_MS] = 0.5
+    first = [slow_excitation(0, p, s, dt) for _ in range(round(L.EXC_SLOW_FILL_S / dt) + 1)]
+    started = sum(1 for x in first if x != -1.0)  # 1 or 2: the sum of the sample periods meets 2 s at the end
+    assert 1 <= started <= 2 and first[:-2] == [-1.0] * (len(first) - 2) and first[-1] == pytest.approx(0.5)
+    s[0, L.S_EXC_MS] = 1.0
+    got = [slow_excitation(0, p, s, dt) for _ in range(250)]  # 0.5 s more: a running mean of 0.5 and 1.0
+    assert got[-1] == pytest.approx((0.5 * started + 1.0 * 250) / (started + 250), rel=1e-6)
+    for _ in range(round(5.0 / dt)):  # 5 s later: the 1 s exponential mean has settled on 1.0
+        last = slow_excitation(0, p, s, dt)
+    assert last == pytest.approx(1.0, abs=0.01)
