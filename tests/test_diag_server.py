@@ -153,27 +153,36 @@ def test_the_calibration_write_of_every_gain_fits_the_transport() -> None:
     longest = 3 + max(d.size for d in DESC.dids.values())
     assert longest == 3 + spec.size <= transport.MAX_REQUEST_BYTES, (
         f"DID 0x{spec.id:04X} write is {3 + spec.size} bytes, the ISO-TP limit {transport.MAX_REQUEST_BYTES}")
-    # the port takes a request as long as the limit (first frame, flow control, consecutive frames),
-    # and refuses one byte more with a flow-control overflow
+    # the port takes a request as long as the limit, in blocks that fit its inbox, and refuses one
+    # byte more with a flow-control overflow
     assert _reassembled(transport.MAX_REQUEST_BYTES) is True
     assert _reassembled(transport.MAX_REQUEST_BYTES + 1) is False
 
 
 def _reassembled(n: int) -> bool:
+    """A request of ``n`` bytes sent as a tester does: a first frame, then blocks of consecutive frames,
+    each after a flow control frame of the port, each block put whole before the port runs (as a burst
+    between two loop passes would arrive). True when the port reassembled it, False when it refused it."""
     port = transport.IsoTpPort(registry.diag_ids())
     ids = port.ids
     payload = bytes((0x2E, 0x02, 0x00)) + bytes(i % 251 for i in range(n - 3))
     port.put(_can(ids.physical_request, bytes((0x10 | n >> 8, n & 0xFF)) + payload[:6]))
     port.process()
-    (fc,) = port.take_frames()
-    assert fc.arbitration_id == ids.physical_response
-    if fc.data[0] == 0x32:  # overflow: abort
-        return False
-    assert fc.data[0] == 0x30  # continue to send
-    for k, pos in enumerate(range(6, n, 7)):
-        port.put(_can(ids.physical_request, bytes((0x20 | (k + 1) % 16,)) + payload[pos: pos + 7]))
+    chunks = [payload[pos: pos + 7] for pos in range(6, n, 7)]
+    sent = 0
+    while sent < len(chunks):
+        (fc,) = port.take_frames()
+        assert fc.arbitration_id == ids.physical_response
+        if fc.data[0] == 0x32:  # overflow: abort
+            return False
+        assert fc.data[0] == 0x30 and fc.data[1] == transport.BLOCK_FRAMES  # continue to send, block size
+        block = chunks[sent: sent + transport.BLOCK_FRAMES]
+        for k, chunk in enumerate(block, start=sent):
+            port.put(_can(ids.physical_request, bytes((0x20 | (k + 1) % 16,)) + chunk))
+        sent += len(block)
         port.process()
-    assert port.request() == payload and port.errors == 0
+    assert port.take_frames() == []  # no flow control after the last block
+    assert port.request() == payload and port.errors == 0 and port.dropped == 0
     return True
 
 

@@ -5,7 +5,8 @@ The loop is the only place that touches the bus: it hands every diagnostic frame
 ``can-isotp``'s non-threaded :class:`isotp.TransportLayerLogic` runs on those queues
 (``process()`` never blocks: its receive function pops the inbox, its transmit function
 appends to the outbox). The inbox is bounded: under a flood the oldest frames are dropped
-and counted, so the work per loop pass is bounded too.
+and counted, so the work per loop pass is bounded too. A long request comes in blocks of
+``BLOCK_FRAMES`` consecutive frames, each after a flow control frame of ours, so it fits the inbox.
 
 Functional requests (``0x7DF``) are single frames only (ISO 15765-2 §9.6.2); they are
 unpacked here and answered on the physical response ID.
@@ -25,6 +26,7 @@ from affosmc.dbc.registry import DiagIds
 LOG = logging.getLogger(__name__)
 
 INBOX_FRAMES = 64  # frames kept between two loop passes; older ones are dropped under a flood
+BLOCK_FRAMES = INBOX_FRAMES // 2  # consecutive frames a tester sends per flow control frame (ISO 15765-2 BS)
 # Longer requests are refused with a flow-control overflow. The longest request this ECU takes is
 # the calibration write (DID 0x0200: 3 + 8 bytes a gain, 127 gains at this limit).
 MAX_REQUEST_BYTES = 1024
@@ -34,7 +36,10 @@ logging.getLogger(ISOTP_LOGGER).setLevel(logging.ERROR)
 
 PARAMS: dict[str, Any] = {
     "stmin": 0,  # ms the tester waits between consecutive frames to us
-    "blocksize": 0,  # no further flow control frames: the inbox bounds what we keep
+    # The tester sends this many consecutive frames, then waits for our next flow control frame, which
+    # goes out once the loop has taken them: a long request (the calibration write is 70-150 frames)
+    # never outruns the bounded inbox, however long the loop's diagnostic budget keeps it waiting.
+    "blocksize": BLOCK_FRAMES,
     "tx_padding": PADDING,
     "tx_data_min_length": 8,
     "max_frame_size": MAX_REQUEST_BYTES,
