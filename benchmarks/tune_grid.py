@@ -143,6 +143,11 @@ FAMILIES: dict[str, tuple[str, dict[str, float], dict[str, tuple[float, float, b
     "skyhook-class-gate": ("skyhook-adaptive", {}, {
         "exc_class_gate": (0.02, 0.1, False), "exc_class_gate_span": (0.0, 0.05, False),
         "exc_class_gate_s": (2.0, 20.0, True)}),
+    # the same with a closed gate commanding passive soft's step (exc_class_gate_soft 1; 2: also closed before the
+    # slow estimate starts; docs/tuning/class-gate.md)
+    "skyhook-class-gate-soft": ("skyhook-adaptive", {"exc_class_gate_soft": 1.0}, {
+        "exc_class_gate": (0.02, 0.1, False), "exc_class_gate_span": (0.0, 0.05, False),
+        "exc_class_gate_s": (2.0, 20.0, True)}),
     # the first study's best sat at the travel weight's upper limit: the same with wider weight ranges
     "clipped-optimal-wide": ("clipped-optimal", {"lqr_tyre_est": 1.0, "lqr_weighting": 1.0}, {
         "lqr_w_tyre": (1e-4, 0.3, True), "lqr_w_travel": (1e-4, 0.3, True), "lqr_w_force": (1e-3, 0.3, True),

@@ -75,6 +75,7 @@ from .layout import (
     P_DELTA_MPS2,
     P_E_SCALE_MPS2,
     P_EXC_CLASS_GATE,
+    P_EXC_CLASS_GATE_SOFT,
     P_EXC_CLASS_GATE_SPAN,
     P_EXC_FLOOR_BAND_MPS,
     P_EXC_FLOOR_BAND_MPS2,
@@ -361,9 +362,15 @@ def _corner(k: int, p: np.ndarray, s: np.ndarray, out: np.ndarray, forces: np.nd
     floor_e = dead_zone_floor(p[k, P_EXC_FLOOR_MPS2], p[k, P_EXC_FLOOR_BAND_MPS2], s[k, S_SPEED_MPS],
                               p[k, P_EXC_FLOOR_SPEED_MPS], p[k, P_EXC_FLOOR_BAND_MPS], p[k, P_EXC_FLOOR_SPEED_SPAN_MPS])
     want *= schedule_factor(excitation, p[k, P_EXC_KNEE_MPS2], floor_e)
+    closed = False  # the gate closed and set to ride soft: step 0 whatever the hold or the map
     if p[k, P_EXC_CLASS_GATE] > 0.0:  # the light car's gate on the slow road class (policy.class_gate)
-        want *= class_gate(slow_excitation(k, p, s, dt_s), s[k, S_SPEED_MPS], s[k, S_GUARD_LOAD],
-                           p[k, P_EXC_CLASS_GATE], p[k, P_EXC_CLASS_GATE_SPAN])
+        slow_ms = slow_excitation(k, p, s, dt_s)
+        if slow_ms < 0.0 and p[k, P_EXC_CLASS_GATE_SOFT] == 2.0:  # not started: taken as the smoothest road
+            slow_ms = 0.0
+        gate = class_gate(slow_ms, s[k, S_SPEED_MPS], s[k, S_GUARD_LOAD], p[k, P_EXC_CLASS_GATE],
+                          p[k, P_EXC_CLASS_GATE_SPAN])
+        want *= gate
+        closed = gate <= 0.0 and p[k, P_EXC_CLASS_GATE_SOFT] > 0.0
     f_w, step = clip_semi_active(want, v, r, forces)
     f_p = f_w / r
     s[k, S_WANT_MS] += s[k, S_GAIN + G_WANT] * (f_p * f_p - s[k, S_WANT_MS])
@@ -377,6 +384,9 @@ def _corner(k: int, p: np.ndarray, s: np.ndarray, out: np.ndarray, forces: np.nd
     else:
         hold = p[k, P_HOLD_N] + p[k, P_HOLD_REL] * math.sqrt(s[k, S_WANT_MS])
         step = _hold(forces, step, int(s[k, S_STEP]), f_p, hold)
+    if closed:  # passive soft's step, not the step of least force at this piston speed (the map is not monotonic)
+        step = 0
+        f_w = r * forces[0]
     floor = guard_floor(excitation, s[k, S_GUARD_LOAD], p[k, P_GUARD_STEP], p[k, P_GUARD_EXC_MPS2],
                         p[k, P_GUARD_SPAN_MPS2], s[k, S_SPEED_MPS], p[k, P_GUARD_CLASS],
                         p[k, P_GUARD_CLASS_SPAN], p[k, P_GUARD_SPEED_MPS], p[k, P_GUARD_SPEED_SPAN_MPS])

@@ -133,7 +133,12 @@ P_GUARD_HEAVY_CLASS_BAND = P_EXC_FLOOR_MPS2 + 24  # ... over this width
 P_EXC_CLASS_GATE = P_EXC_FLOOR_MPS2 + 25  # road class e^2 / speed (m/s^3) below which the light car asks nothing ...
 P_EXC_CLASS_GATE_SPAN = P_EXC_FLOOR_MPS2 + 26  # ... ramping to the full law at this much more (0: a step)
 P_EXC_CLASS_GATE_S = P_EXC_FLOOR_MPS2 + 27  # time constant of the slow mean square (s)
-N_PARAM = P_EXC_FLOOR_MPS2 + 28
+# 1: where the gate is closed (its factor 0) the command is step 0, passive soft's, at once; 2: that, and before
+# the slow estimate starts the class is taken as 0 (closed on a light car, not open); 0: the command of a law
+# asking no force, the step of least force at the piston speed (not step 0 at low speed: the map is not monotonic
+# there) or, through the hold, a step the law set while the gate was open.
+P_EXC_CLASS_GATE_SOFT = P_EXC_FLOOR_MPS2 + 28
+N_PARAM = P_EXC_FLOOR_MPS2 + 29
 EXC_SLOW_FILL_S = 2.0  # the slow estimate starts once the 1 s mean square has had this long
 PV_DECIMATE = 4  # the preview estimate works on every 4th sample set
 PV_LAG_MIN = 10  # shortest lag, decimated samples (80 ms at 2 ms: 123 km/h on a 2.73 m wheelbase)

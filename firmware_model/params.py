@@ -24,6 +24,7 @@ from .layout import (
     P_E_SCALE_MPS2,
     P_EXC_CLASS_GATE,
     P_EXC_CLASS_GATE_S,
+    P_EXC_CLASS_GATE_SOFT,
     P_EXC_CLASS_GATE_SPAN,
     P_EXC_FLOOR_BAND_MPS,
     P_EXC_FLOOR_BAND_MPS2,
@@ -173,6 +174,7 @@ GAIN_COLUMNS: dict[str, int] = {
     "exc_class_gate": P_EXC_CLASS_GATE,
     "exc_class_gate_span": P_EXC_CLASS_GATE_SPAN,
     "exc_class_gate_s": P_EXC_CLASS_GATE_S,
+    "exc_class_gate_soft": P_EXC_CLASS_GATE_SOFT,
 }
 
 DEFAULT_GAINS: dict[str, float] = {
@@ -261,6 +263,9 @@ DEFAULT_GAINS: dict[str, float] = {
     "exc_class_gate": 0.0,  # m/s^3, below this slow road class the light car's law asks nothing (0: off) ...
     "exc_class_gate_span": 0.0,  # m/s^3, ... the full law from this much more (0: a step)
     "exc_class_gate_s": 0.0,  # s, time constant of the slow mean square (> 0 with the gate)
+    # 1: a closed gate commands step 0 (passive soft's) at once; 2: also closed on a light car before the slow
+    # estimate starts; 0: a closed gate commands as a law asking no force (the hold, the least-force step)
+    "exc_class_gate_soft": 0.0,
 }
 
 NOMINAL_KEYS = ("mass_kg", "wheel_rate_npm", "ratio", "valve_lag_s")
@@ -376,6 +381,10 @@ def _check_gains(merged: Mapping[str, float], nominal: Mapping[str, object]) -> 
         if merged["guard_sag_m"] <= 0.0:
             raise ValueError("gains.exc_class_gate: needs gains.guard_sag_m > 0 (the load factor that tells a light "
                              "car)")
+    if merged["exc_class_gate_soft"] not in (0.0, 1.0, 2.0):
+        raise ValueError("gains.exc_class_gate_soft: must be 0, 1 or 2")
+    if merged["exc_class_gate_soft"] > 0.0 and merged["exc_class_gate"] <= 0.0:
+        raise ValueError("gains.exc_class_gate_soft: needs gains.exc_class_gate > 0")
     if merged["exc_floor_band_mps2"] > 0.0:
         if merged["preview"] != 1.0 and merged["bus_speed"] != 1.0:
             raise ValueError("gains.exc_floor_band_mps2: needs a speed, gains.bus_speed 1 or gains.preview 1")

@@ -35,7 +35,10 @@ All kernels work on one corner's rows of the controller's ``params`` and ``state
   speed tells which; while the speed is unknown (0) the floor is ``P_EXC_FLOOR_MPS2``. With
   ``P_EXC_CLASS_GATE`` > 0 a light car's wanted force is also gated on a slow road class
   (``slow_excitation``: the excitation's mean square over ``P_EXC_CLASS_GATE_S``, over the speed;
-  ``class_gate``), which tells road C from road D at one speed better than the 1 s estimate.
+  ``class_gate``), which tells road C from road D at one speed better than the 1 s estimate. With
+  ``P_EXC_CLASS_GATE_SOFT`` a closed gate commands step 0 (passive soft's), not the law asking no force
+  (the step of least force at the piston speed, which the hold keeps); 2: closed too before the slow
+  estimate starts.
 - **Road-holding guard** (``P_GUARD_STEP``, ``guard_floor``): a floor under the commanded step,
   ``P_GUARD_STEP`` x the load factor clip((sag - ``P_GUARD_SAG0_M``) / ``P_GUARD_SAG_M``, 0, 1)
   (``S_GUARD_LOAD``, the same sag as the groundhook's schedule) x a ramp of the body-band

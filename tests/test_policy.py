@@ -257,6 +257,8 @@ HEAVY_FLOOR = {"bus_speed": 1.0, "guard_heavy_step": 6.0, "guard_heavy_sag_m": 0
     ("skyhook", NOMINAL, {**CLASS_GATE, "bus_speed": 0.0}, "gains.exc_class_gate: needs a speed"),
     ("skyhook", NOMINAL, {**CLASS_GATE, "exc_class_gate_s": 0.0}, "gains.exc_class_gate_s: must be > 0"),
     ("skyhook", NOMINAL, {**CLASS_GATE, "guard_sag_m": 0.0}, "gains.exc_class_gate: needs gains.guard_sag_m"),
+    ("skyhook", NOMINAL, {**CLASS_GATE, "exc_class_gate_soft": 0.5}, "gains.exc_class_gate_soft: must be 0, 1 or 2"),
+    ("skyhook", NOMINAL, {"exc_class_gate_soft": 1.0}, "gains.exc_class_gate_soft: needs gains.exc_class_gate > 0"),
     ("osmc", NOMINAL, {"mpc_n": 100.0}, "gains.mpc_n"),
     ("osmc", NO_GEOMETRY, {"modal": 1.0}, "gains.modal"),
 ])
@@ -698,6 +700,50 @@ def test_class_gate_on_the_bus_speed(speed_mps: float, stroke_m: float, gated: b
         assert not np.array_equal(got[start + 5:, :, cols], ref[start + 5:, :, cols])  # the gate changes the ride
     else:
         np.testing.assert_array_equal(got, ref)
+
+
+def _held_run(p: np.ndarray, speed_mps: float, stroke_m: float = 0.0, n: int = 2500) -> np.ndarray:
+    """Commands (n, 4) at a constant bus speed: a body-band excitation of ~0.9 m/s^2 RMS (above the default's dead
+    zone; class ~0.04 m/s^3 at 20 m/s), the piston speed small (the stroke +-2 mm at 1.3 Hz), the actuator following
+    the command."""
+    inp, _, st, out = L.empty_arrays()
+    rng = np.random.default_rng(5)
+    cmds = np.empty((n, 4))
+    actual = np.full(4, 4.0)
+    for i in range(n):
+        t = i * 0.002
+        inp[:, L.IN_ACCEL_MPS2] = 1.3 * np.sin(2 * np.pi * 1.3 * t + np.arange(4)) + rng.normal(0, 0.02, 4)
+        inp[:, L.IN_STROKE_M] = 0.002 * np.sin(2 * np.pi * 1.3 * t + 1.0 + np.arange(4)) + stroke_m
+        inp[:, L.IN_VALID] = 1.0
+        inp[:, L.IN_ACTUAL_STEP] = actual
+        inp[:, L.IN_SPEED_MPS] = speed_mps
+        step(t, 0.002, inp, p, st, out)
+        cmds[i] = out[:, L.OUT_STEP]
+        assert np.all(out[:, L.OUT_FORCE_N] * out[:, L.OUT_SDOT_MPS] >= 0.0), "passivity"
+        actual += np.clip(cmds[i] - actual, -1.0, 1.0)
+    return cmds
+
+
+@pytest.mark.numerics
+def test_a_closed_class_gate_commands_passive_softs_step() -> None:
+    """The default law with the gate (0.05 m/s^3, 1 s slow mean) on a light car at 20 m/s, class well under the gate
+    once the slow estimate has started: with exc_class_gate_soft 0 the law asking no force keeps commanding steps
+    above 0 (the hold keeps the step it had; the step of least force at a low piston speed is not step 0); with 1
+    every command from then on is step 0, passive soft's; with 2 also before the slow estimate starts. On a car
+    sitting 45 mm low (the guard's load factor 1) the gain changes nothing."""
+    gate = {"exc_class_gate": 0.05, "exc_class_gate_span": 0.02, "exc_class_gate_s": 1.0}
+    runs = {soft: _held_run(make_params(DEFAULT_LAW, NOMINAL, {**gate, "exc_class_gate_soft": soft}), 20.0)
+            for soft in (0.0, 1.0, 2.0)}
+    start = round(L.EXC_SLOW_FILL_S / 0.002)
+    assert runs[0.0][:start].max() > 0  # the law acts while the gate is open, before the slow estimate starts
+    assert runs[0.0][start + 5:].max() > 0  # closed, but not passive soft's step
+    np.testing.assert_array_equal(runs[1.0][:start - 2], runs[0.0][:start - 2])  # the same until the gate closes
+    assert np.all(runs[1.0][start + 5:] == 0)
+    assert np.all(runs[2.0] == 0)  # the class taken as 0 before the start: closed from the first call
+    loaded = {soft: _held_run(make_params(DEFAULT_LAW, NOMINAL, {**gate, "exc_class_gate_soft": soft}), 20.0,
+                              stroke_m=-0.045) for soft in (0.0, 2.0)}
+    np.testing.assert_array_equal(loaded[2.0], loaded[0.0])
+    assert loaded[0.0].max() > 0
 
 
 @pytest.mark.numerics
