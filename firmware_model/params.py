@@ -374,8 +374,7 @@ def _check_gains(merged: Mapping[str, float], nominal: Mapping[str, object]) -> 
                          "gains.g_heave_light_drop > 0, gains.guard_heavy_step > 0 or gains.exc_class_gate > 0 "
                          "(a term it schedules)")
     if merged["exc_class_gate"] > 0.0:
-        if merged["preview"] != 1.0 and merged["bus_speed"] != 1.0:
-            raise ValueError("gains.exc_class_gate: needs a speed, gains.bus_speed 1 or gains.preview 1")
+        _needs_speed(merged, "exc_class_gate")
         if merged["exc_class_gate_s"] <= 0.0:
             raise ValueError("gains.exc_class_gate_s: must be > 0 with gains.exc_class_gate")
         if merged["guard_sag_m"] <= 0.0:
@@ -386,8 +385,7 @@ def _check_gains(merged: Mapping[str, float], nominal: Mapping[str, object]) -> 
     if merged["exc_class_gate_soft"] > 0.0 and merged["exc_class_gate"] <= 0.0:
         raise ValueError("gains.exc_class_gate_soft: needs gains.exc_class_gate > 0")
     if merged["exc_floor_band_mps2"] > 0.0:
-        if merged["preview"] != 1.0 and merged["bus_speed"] != 1.0:
-            raise ValueError("gains.exc_floor_band_mps2: needs a speed, gains.bus_speed 1 or gains.preview 1")
+        _needs_speed(merged, "exc_floor_band_mps2")
         if merged["exc_knee_mps2"] <= 0.0:
             raise ValueError("gains.exc_floor_band_mps2: needs gains.exc_knee_mps2 > 0 (the schedule the dead "
                              "zone gates)")
@@ -397,14 +395,12 @@ def _check_gains(merged: Mapping[str, float], nominal: Mapping[str, object]) -> 
         if merged["g_heave_light_drop"] > merged["g_heave"]:
             raise ValueError(f"gains.g_heave_light_drop: must be <= gains.g_heave ({merged['g_heave']}), "
                              f"got {merged['g_heave_light_drop']}")
-        if merged["preview"] != 1.0 and merged["bus_speed"] != 1.0:
-            raise ValueError("gains.g_heave_light_drop: needs a speed, gains.bus_speed 1 or gains.preview 1")
+        _needs_speed(merged, "g_heave_light_drop")
         if merged["guard_sag_m"] <= 0.0:
             raise ValueError("gains.g_heave_light_drop: needs gains.guard_sag_m > 0 (the load factor that tells a "
                              "light car)")
     if merged["guard_heavy_step"] > 0.0:
-        if merged["preview"] != 1.0 and merged["bus_speed"] != 1.0:
-            raise ValueError("gains.guard_heavy_step: needs a speed, gains.bus_speed 1 or gains.preview 1")
+        _needs_speed(merged, "guard_heavy_step")
         if merged["guard_heavy_sag_m"] <= 0.0:
             raise ValueError("gains.guard_heavy_sag_m: must be > 0 with gains.guard_heavy_step (the load it is for; "
                              "a floor for every load is gains.guard_step)")
@@ -425,6 +421,12 @@ _CORNER_COLUMNS = (P_MASS_KG, P_WHEEL_RATE_NPM, P_RATIO, P_VALVE_LAG_S, *(col fo
                    P_X_FWD_M, P_Y_LEFT_M, P_FIT_HEAVE, P_FIT_ROLL, P_FIT_PITCH)
 if set(_CORNER_COLUMNS) & {*GAIN_COLUMNS.values(), P_LAW, P_PASSIVE_STEP}:
     raise ImportError("firmware_model.params: a gain column is also a per-corner column")
+
+
+def _needs_speed(merged: Mapping[str, float], key: str) -> None:
+    """A term scheduled on the vehicle speed needs a source of it: the bus's or the preview estimate."""
+    if merged["preview"] != 1.0 and merged["bus_speed"] != 1.0:
+        raise ValueError(f"gains.{key}: needs a speed, gains.bus_speed 1 or gains.preview 1")
 
 
 def _per_corner(value: Sequence[float] | float) -> list[float]:

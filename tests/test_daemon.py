@@ -154,6 +154,13 @@ def test_actuator_status_feeds_actual_step(warm: None) -> None:
 SLOW_MOTION = 1000.0
 
 
+def _wait_for_samples(ctl: DaemonCore, n: int, timeout_s: float = 10.0) -> None:
+    """Until the daemon in its thread has read ``n`` sample sets, or ``timeout_s`` (the asserts say which)."""
+    deadline = time.monotonic() + timeout_s
+    while ctl.sup.samples < n and time.monotonic() < deadline:
+        time.sleep(0.01)
+
+
 def test_run_on_virtual_bus(warm: None) -> None:
     """The loop owns a python-can virtual bus in a thread, a feeder sends 200 sample sets 1 ms apart:
     every set read, a command after each even counter and none withheld, the final SHUTDOWN command,
@@ -182,9 +189,7 @@ def test_run_on_virtual_bus(warm: None) -> None:
             time.sleep(0.001)
             while (m := feeder.recv(0)) is not None:
                 received.append(m)
-        deadline = time.monotonic() + 10.0
-        while ctl.sup.samples < n_sets and time.monotonic() < deadline:
-            time.sleep(0.01)
+        _wait_for_samples(ctl, n_sets)
     finally:
         stop.requested = True
         thread.join(10.0)
@@ -257,9 +262,7 @@ def test_a_daemon_not_run_after_its_receive_reads_its_frames_before_a_timeout(wa
             for msg in sensor_frames(n):
                 feeder.send(msg)
             time.sleep(0.02)
-        deadline = time.monotonic() + 10.0
-        while ctl.sup.samples < n_sets and time.monotonic() < deadline:
-            time.sleep(0.01)
+        _wait_for_samples(ctl, n_sets)
     finally:
         stop.requested = True
         thread.join(10.0)
