@@ -126,6 +126,7 @@ from .layout import (
     S_INIT,
     S_LAST_T_S,
     S_LQR_F_N,
+    S_SAG_M,
     S_SDDOT_MPS2,
     S_SDOT_BODY_MPS,
     S_SDOT_MPS,
@@ -391,10 +392,7 @@ def _corner(k: int, p: np.ndarray, s: np.ndarray, out: np.ndarray, forces: np.nd
                         p[k, P_GUARD_SPAN_MPS2], s[k, S_SPEED_MPS], p[k, P_GUARD_CLASS],
                         p[k, P_GUARD_CLASS_SPAN], p[k, P_GUARD_SPEED_MPS], p[k, P_GUARD_SPEED_SPAN_MPS])
     if p[k, P_GUARD_HEAVY_STEP] > 0.0:  # the heaviest load's floor (policy.heavy_floor)
-        sag = 0.0
-        for j in range(N_CORNERS):
-            sag -= 0.25 * s[j, S_STROKE_MEAN_M]
-        floor = max(floor, heavy_floor(excitation, sag, s[k, S_SPEED_MPS], p[k, P_GUARD_HEAVY_STEP],
+        floor = max(floor, heavy_floor(excitation, s[k, S_SAG_M], s[k, S_SPEED_MPS], p[k, P_GUARD_HEAVY_STEP],
                                        p[k, P_GUARD_HEAVY_SAG_M], p[k, P_GUARD_HEAVY_SPEED_MPS],
                                        p[k, P_GUARD_HEAVY_BAND_MPS], p[k, P_GUARD_HEAVY_CLASS],
                                        p[k, P_GUARD_HEAVY_CLASS_BAND]))

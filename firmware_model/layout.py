@@ -201,7 +201,8 @@ S_PV_BUF = S_GUARD_LOAD + 4  # N_PV_BUF columns: row 0 the front-left stroke rat
 S_PV_CORR = S_PV_BUF + N_PV_BUF  # N_PV_LAG columns, row 0: running mean of rear x front at each lag
 S_EXC_SLOW_MS = S_PV_CORR + N_PV_LAG  # slow mean square of the body-band excitation (class gate)
 S_EXC_SLOW_T_S = S_EXC_SLOW_MS + 1  # seconds of valid samples the slow estimate has seen
-N_STATE = S_EXC_SLOW_T_S + 1
+S_SAG_M = S_EXC_SLOW_T_S + 1  # m, the mean static sag of the four strokes' slow means (this call; from curb height)
+N_STATE = S_SAG_M + 1
 
 # Outputs, one row per corner.
 OUT_STEP = 0  # commanded step 0..8 (integer valued)

@@ -153,6 +153,7 @@ from .layout import (
     S_PV_CORR,
     S_PV_COUNT,
     S_PV_HEAD,
+    S_SAG_M,
     S_SDDOT_MPS2,
     S_SDOT_MPS,
     S_SPEED_MPS,
@@ -361,6 +362,7 @@ def modal_rebuild(inputs_valid: np.ndarray, p: np.ndarray, s: np.ndarray, dt_s: 
         guard_load = min(max((sag - p[0, P_GUARD_SAG0_M]) / p[0, P_GUARD_SAG_M], 0.0), 1.0)
     for k in range(N_CORNERS):
         s[k, S_GUARD_LOAD] = guard_load
+        s[k, S_SAG_M] = sag
     if p[0, P_PREVIEW] == 1.0 and valid_all:
         preview_speed(p, s, dt_s)
     modal = p[0, P_MODAL] == 1.0 and valid_all
