@@ -153,6 +153,15 @@ FAMILIES: dict[str, tuple[str, dict[str, float], dict[str, tuple[float, float, b
         "lqr_w_tyre": (1e-4, 0.3, True), "lqr_w_travel": (1e-4, 0.3, True), "lqr_w_force": (1e-3, 0.3, True),
         "lqr_c_ref_nspm": (0.0, 4000.0, False), "hold_n": (1.0, 300.0, True), "hold_rel": (0.0, 1.0, False),
         "exc_knee_mps2": (0.5, 4.0, True)}),
+    # the default with a law asking no force commanding step 0, passive soft's, instead of the step of least force
+    # at the piston speed (idle_soft 1: in the dead zone; 2: also as the hold's target where the law cannot help;
+    # 3: at once in both cases; the draws are the four values)
+    "skyhook-idle-soft": ("skyhook-adaptive", {}, {"idle_soft": (0.0, 3.0, False)}),
+    # that (idle_soft 2) with the travel guard: a step floor while the stroke moves out into its own tail
+    "skyhook-travel-guard": ("skyhook-adaptive", {"idle_soft": 2.0}, {  # (the class gate in --start draws)
+        "travel_guard_k": (1.5, 4.0, False), "travel_guard_step": (1.0, 8.0, False),
+        "travel_guard_lead_s": (0.0, 0.04, False), "travel_guard_min_m": (0.0, 0.01, False),
+        "travel_guard_exc_mps2": (0.0, 2.0, False)}),
 }
 FRACTIONS = {"k_min_frac": ("k_min_kg", "k_max_kg")}  # searched name -> (gain, the gain it is a fraction of)
 

@@ -105,6 +105,7 @@ from .layout import (
     P_H_PER_S,
     P_HOLD_N,
     P_HOLD_REL,
+    P_IDLE_SOFT,
     P_K_MAX_KG,
     P_K_MIN_KG,
     P_LAW,
@@ -113,6 +114,8 @@ from .layout import (
     P_PASSIVE_STEP,
     P_POLICY,
     P_RATIO,
+    P_TRAVEL_GUARD_EXC_MPS2,
+    P_TRAVEL_GUARD_K,
     P_VALVE_LAG_S,
     P_WHEEL_RATE_NPM,
     POLICY_PREDICTIVE,
@@ -151,6 +154,7 @@ from .policy import (
     predictive_step,
     schedule_factor,
     slow_excitation,
+    travel_floor,
 )
 
 TWO_PI = 2.0 * math.pi
@@ -212,6 +216,16 @@ def clip_semi_active(f_wheel_n: float, v_mps: float, ratio: float,
     elif abs(f_piston) > abs(hi):
         f_piston = hi
     return ratio * f_piston, nearest_step(forces_n, f_piston)
+
+
+@inline_kernel
+def cannot_help(f_wheel_n: float, v_mps: float, ratio: float, forces_n: np.ndarray) -> bool:
+    """True where eq. (18) can give no part of ``f_wheel_n``: it opposes the piston speed ``v_mps``, or
+    it is below the least force of the nine steps (``clip_semi_active`` then takes the least-force step)."""
+    if f_wheel_n * v_mps <= 0.0:
+        return True
+    lo, _ = force_range(forces_n)
+    return abs(f_wheel_n / ratio) <= abs(lo)
 
 
 @inline_kernel
@@ -372,7 +386,14 @@ def _corner(k: int, p: np.ndarray, s: np.ndarray, out: np.ndarray, forces: np.nd
                           p[k, P_EXC_CLASS_GATE_SPAN])
         want *= gate
         closed = gate <= 0.0 and p[k, P_EXC_CLASS_GATE_SOFT] > 0.0
+    idle = p[k, P_IDLE_SOFT]
+    if idle > 0.0 and want == 0.0:  # the dead zone (or a gate) asks nothing: ride as passive soft
+        closed = True
     f_w, step = clip_semi_active(want, v, r, forces)
+    if idle >= 2.0 and not closed and cannot_help(want, v, r, forces):  # the softest valve, not the least force now
+        step = 0
+        f_w = r * forces[0]
+        closed = idle == 3.0
     f_p = f_w / r
     s[k, S_WANT_MS] += s[k, S_GAIN + G_WANT] * (f_p * f_p - s[k, S_WANT_MS])
     if p[k, P_POLICY] == POLICY_PREDICTIVE:
@@ -396,6 +417,10 @@ def _corner(k: int, p: np.ndarray, s: np.ndarray, out: np.ndarray, forces: np.nd
                                        p[k, P_GUARD_HEAVY_SAG_M], p[k, P_GUARD_HEAVY_SPEED_MPS],
                                        p[k, P_GUARD_HEAVY_BAND_MPS], p[k, P_GUARD_HEAVY_CLASS],
                                        p[k, P_GUARD_HEAVY_CLASS_BAND]))
+    if p[k, P_TRAVEL_GUARD_K] > 0.0:  # the travel guard (policy.travel_floor): the stroke moving out into its tail
+        tail = travel_floor(k, p, s, dt_s, step)
+        if excitation > max(floor_e, p[k, P_TRAVEL_GUARD_EXC_MPS2]):  # not where the law rides as soft
+            floor = max(floor, tail)
     if step < floor:  # the road-holding guard (policy.guard_floor): a real damper force, still passive
         step = floor
         f_w = r * forces[step]

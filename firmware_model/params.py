@@ -67,6 +67,7 @@ from .layout import (
     P_H_PER_S,
     P_HOLD_N,
     P_HOLD_REL,
+    P_IDLE_SOFT,
     P_K_MAX_KG,
     P_K_MIN_KG,
     P_LAW,
@@ -94,6 +95,12 @@ from .layout import (
     P_PREVIEW,
     P_RATIO,
     P_STEP_TIME_S,
+    P_TRAVEL_GUARD_EXC_MPS2,
+    P_TRAVEL_GUARD_K,
+    P_TRAVEL_GUARD_LEAD_S,
+    P_TRAVEL_GUARD_MIN_M,
+    P_TRAVEL_GUARD_STEP,
+    P_TRAVEL_GUARD_WINDOW_S,
     P_TYRE_RATE_NPM,
     P_UNSPRUNG_KG,
     P_VALVE_LAG_S,
@@ -175,6 +182,13 @@ GAIN_COLUMNS: dict[str, int] = {
     "exc_class_gate_span": P_EXC_CLASS_GATE_SPAN,
     "exc_class_gate_s": P_EXC_CLASS_GATE_S,
     "exc_class_gate_soft": P_EXC_CLASS_GATE_SOFT,
+    "idle_soft": P_IDLE_SOFT,
+    "travel_guard_k": P_TRAVEL_GUARD_K,
+    "travel_guard_step": P_TRAVEL_GUARD_STEP,
+    "travel_guard_lead_s": P_TRAVEL_GUARD_LEAD_S,
+    "travel_guard_min_m": P_TRAVEL_GUARD_MIN_M,
+    "travel_guard_exc_mps2": P_TRAVEL_GUARD_EXC_MPS2,
+    "travel_guard_window_s": P_TRAVEL_GUARD_WINDOW_S,
 }
 
 DEFAULT_GAINS: dict[str, float] = {
@@ -266,6 +280,16 @@ DEFAULT_GAINS: dict[str, float] = {
     # 1: a closed gate commands step 0 (passive soft's) at once; 2: also closed on a light car before the slow
     # estimate starts; 0: a closed gate commands as a law asking no force (the hold, the least-force step)
     "exc_class_gate_soft": 0.0,
+    # what a law asking no force commands: 0 the step of least force at the piston speed (through the hold);
+    # 1 step 0 at once where the wanted force is 0 (the dead zone); 2 also step 0 as the hold's target where the
+    # law cannot help (force against the piston speed or below the least force); 3 step 0 at once in both cases
+    "idle_soft": 0.0,
+    "travel_guard_k": 0.0,  # the travel guard's tail, RMS deflections of the stroke about its slow mean (0: off) ...
+    "travel_guard_step": 0.0,  # ... the step floor while the stroke moves out beyond it ...
+    "travel_guard_lead_s": 0.0,  # s, ... the deflection taken this far ahead at the stroke rate ...
+    "travel_guard_min_m": 0.0,  # m, ... and beyond at least this much damper stroke ...
+    "travel_guard_exc_mps2": 0.0,  # m/s^2, ... from this excitation on (0: wherever the law is out of its dead zone)
+    "travel_guard_window_s": 0.0,  # s, ... and only this long after the law's own step was above 0 (0: at any time)
 }
 
 NOMINAL_KEYS = ("mass_kg", "wheel_rate_npm", "ratio", "valve_lag_s")
@@ -380,6 +404,10 @@ def _check_gains(merged: Mapping[str, float], nominal: Mapping[str, object]) -> 
         if merged["guard_sag_m"] <= 0.0:
             raise ValueError("gains.exc_class_gate: needs gains.guard_sag_m > 0 (the load factor that tells a light "
                              "car)")
+    if merged["travel_guard_k"] > 0.0 and not 0.0 < merged["travel_guard_step"] <= 8.0:
+        raise ValueError("gains.travel_guard_step: must be in (0, 8] with gains.travel_guard_k > 0")
+    if merged["idle_soft"] not in (0.0, 1.0, 2.0, 3.0):
+        raise ValueError("gains.idle_soft: must be 0, 1, 2 or 3")
     if merged["exc_class_gate_soft"] not in (0.0, 1.0, 2.0):
         raise ValueError("gains.exc_class_gate_soft: must be 0, 1 or 2")
     if merged["exc_class_gate_soft"] > 0.0 and merged["exc_class_gate"] <= 0.0:

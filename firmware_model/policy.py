@@ -39,6 +39,14 @@ All kernels work on one corner's rows of the controller's ``params`` and ``state
   ``P_EXC_CLASS_GATE_SOFT`` a closed gate commands step 0 (passive soft's), not the law asking no force
   (the step of least force at the piston speed, which the hold keeps); 2: closed too before the slow
   estimate starts.
+- **Passive soft's step when the law asks nothing** (``P_IDLE_SOFT``, in ``controller._corner``): a law asking no
+  force, or one the damper cannot give (``controller.cannot_help``), otherwise commands the step of least force at the
+  piston speed, which wanders over steps 0-4 at low piston speed for a newton or two; with 1 the dead zone commands
+  step 0 at once, with 2 also the law that cannot help (as the hold's target), with 3 both at once.
+- **Travel guard** (``P_TRAVEL_GUARD_*``, ``travel_floor``): a step floor while the stroke moves out into its own
+  tail (beyond k RMS deflections about its slow mean, a lead ahead), out of the dead zone and, with a window, only
+  shortly after the law's own step was above 0: where a law rides nearly as soft, soft's largest excursions set
+  the travel max.
 - **Road-holding guard** (``P_GUARD_STEP``, ``guard_floor``): a floor under the commanded step,
   ``P_GUARD_STEP`` x the load factor clip((sag - ``P_GUARD_SAG0_M``) / ``P_GUARD_SAG_M``, 0, 1)
   (``S_GUARD_LOAD``, the same sag as the groundhook's schedule) x a ramp of the body-band
@@ -87,6 +95,7 @@ from .damper_map import N_STEPS, phi, phi_all
 from .kernel import inline_kernel, kernel
 from .layout import (
     EXC_SLOW_FILL_S,
+    G_BIAS,
     LAW_CLIPPED_OPTIMAL,
     N_CORNERS,
     N_LQR_W,
@@ -127,6 +136,11 @@ from .layout import (
     P_PREVIEW,
     P_RATIO,
     P_STEP_TIME_S,
+    P_TRAVEL_GUARD_K,
+    P_TRAVEL_GUARD_LEAD_S,
+    P_TRAVEL_GUARD_MIN_M,
+    P_TRAVEL_GUARD_STEP,
+    P_TRAVEL_GUARD_WINDOW_S,
     P_TYRE_RATE_NPM,
     P_UNSPRUNG_KG,
     P_VALVE_LAG_S,
@@ -138,13 +152,17 @@ from .layout import (
     PV_MEAN_S,
     S_ACCEL_MPS2,
     S_CAND,
+    S_DEFL_MS,
+    S_DEFL_T_S,
     S_EXC_HP,
     S_EXC_HP_IN,
     S_EXC_LP,
     S_EXC_MS,
     S_EXC_SLOW_MS,
     S_EXC_SLOW_T_S,
+    S_GAIN,
     S_GUARD_LOAD,
+    S_LAW_ACTIVE_S,
     S_LQR_F_N,
     S_LQR_W,
     S_LQR_W_IN,
@@ -298,6 +316,35 @@ def slow_excitation(k: int, p: np.ndarray, s: np.ndarray, dt_s: float) -> float:
     gain = max(dt_s / p[k, P_EXC_CLASS_GATE_S], dt_s / (t - EXC_SLOW_FILL_S + dt_s))
     s[k, S_EXC_SLOW_MS] += min(gain, 1.0) * (s[k, S_EXC_MS] - s[k, S_EXC_SLOW_MS])
     return s[k, S_EXC_SLOW_MS]
+
+
+@kernel
+def travel_floor(k: int, p: np.ndarray, s: np.ndarray, dt_s: float, law_step: int) -> int:
+    """The travel guard's step floor of corner k (``P_TRAVEL_GUARD_STEP``; 0 when off or not in the tail).
+
+    Updates the mean square of the stroke about its slow mean (S_DEFL_MS: a running mean for the first
+    1 / (2 pi P_FC_BIAS_HZ) of valid samples, then the slow mean's own filter), and returns the floor while the
+    stroke moves out (deflection and stroke rate of one sign) with the deflection ``P_TRAVEL_GUARD_LEAD_S`` ahead
+    beyond ``P_TRAVEL_GUARD_K`` RMS deflections and beyond ``P_TRAVEL_GUARD_MIN_M``. Its own tail, not an
+    absolute travel: where the law rides nearly as passive soft, soft's largest excursions are the moments that
+    set the travel max, and a step more there keeps the law's below soft's. With ``P_TRAVEL_GUARD_WINDOW_S`` > 0
+    only that long after the law's own step (``law_step``, before the floors) was last above 0 (S_LAW_ACTIVE_S, the
+    time left, 0 at the start): a law that stays on soft stays soft to the bit. The controller applies it out of
+    the dead zone only (``P_EXC_FLOOR_MPS2``, and from ``P_TRAVEL_GUARD_EXC_MPS2``)."""
+    window = p[k, P_TRAVEL_GUARD_WINDOW_S]
+    s[k, S_LAW_ACTIVE_S] = window if law_step > 0 else max(s[k, S_LAW_ACTIVE_S] - dt_s, 0.0)
+    d = s[k, S_STROKE_PREV_M] - s[k, S_STROKE_MEAN_M]
+    t = s[k, S_DEFL_T_S] + dt_s
+    s[k, S_DEFL_T_S] = t
+    gain = max(s[k, S_GAIN + G_BIAS], dt_s / t)
+    s[k, S_DEFL_MS] += min(gain, 1.0) * (d * d - s[k, S_DEFL_MS])
+    sdot = s[k, S_SDOT_MPS]
+    if d * sdot <= 0.0 or (window > 0.0 and s[k, S_LAW_ACTIVE_S] <= 0.0):
+        return 0
+    ahead = abs(d + p[k, P_TRAVEL_GUARD_LEAD_S] * sdot)
+    if ahead <= p[k, P_TRAVEL_GUARD_MIN_M] or ahead * ahead <= p[k, P_TRAVEL_GUARD_K] ** 2 * s[k, S_DEFL_MS]:
+        return 0
+    return min(int(p[k, P_TRAVEL_GUARD_STEP] + 0.5), N_STEPS - 1)
 
 
 @kernel

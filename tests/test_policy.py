@@ -29,6 +29,7 @@ from affosmc.firmware_model.policy import (
     rigid_body_fit,
     schedule_factor,
     slow_excitation,
+    travel_floor,
 )
 from affosmc.tools.sim import Scenario, simulate
 
@@ -53,6 +54,9 @@ POLICIES = {
     "guard": {"guard_step": 5.0, "guard_exc_mps2": 0.1, "guard_span_mps2": 0.5},
     "preview-guard": {"preview": 1.0, "guard_step": 6.0, "guard_class": 0.01, "guard_class_span": 0.05,
                       "guard_speed_mps": 5.0, "guard_exc_mps2": 0.1},
+    "idle-soft": {"exc_knee_mps2": 0.3, "exc_floor_mps2": 0.2, "idle_soft": 3.0},
+    "travel-guard": {"idle_soft": 2.0, "travel_guard_k": 2.0, "travel_guard_step": 6.0, "travel_guard_lead_s": 0.02,
+                     "travel_guard_min_m": 0.0005, "travel_guard_window_s": 1.0},
 }
 
 
@@ -259,6 +263,11 @@ HEAVY_FLOOR = {"bus_speed": 1.0, "guard_heavy_step": 6.0, "guard_heavy_sag_m": 0
     ("skyhook", NOMINAL, {**CLASS_GATE, "guard_sag_m": 0.0}, "gains.exc_class_gate: needs gains.guard_sag_m"),
     ("skyhook", NOMINAL, {**CLASS_GATE, "exc_class_gate_soft": 0.5}, "gains.exc_class_gate_soft: must be 0, 1 or 2"),
     ("skyhook", NOMINAL, {"exc_class_gate_soft": 1.0}, "gains.exc_class_gate_soft: needs gains.exc_class_gate > 0"),
+    ("skyhook", NOMINAL, {"idle_soft": 1.5}, "gains.idle_soft: must be 0, 1, 2 or 3"),
+    ("skyhook", NOMINAL, {"travel_guard_k": 2.0}, "gains.travel_guard_step: must be in"),
+    ("skyhook", NOMINAL, {"travel_guard_k": 2.0, "travel_guard_step": 9.0}, "gains.travel_guard_step: must be in"),
+    ("skyhook", NOMINAL, {"travel_guard_k": -1.0}, "gains.travel_guard_k: must be a finite number >= 0"),
+    ("skyhook", NOMINAL, {"travel_guard_window_s": -0.5}, "gains.travel_guard_window_s: must be a finite number >= 0"),
     ("osmc", NOMINAL, {"mpc_n": 100.0}, "gains.mpc_n"),
     ("osmc", NO_GEOMETRY, {"modal": 1.0}, "gains.modal"),
 ])
@@ -763,3 +772,105 @@ def test_slow_excitation_is_a_running_mean_then_a_slow_mean() -> None:
     for _ in range(round(5.0 / dt)):  # 5 s later: the 1 s exponential mean has settled on 1.0
         last = slow_excitation(0, p, s, dt)
     assert last == pytest.approx(1.0, abs=0.01)
+
+
+def _idle_run(p: np.ndarray, accel_mps2: float, n: int = 2000, quiet_from: int | None = None,
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Commands, the law's body velocity and the piston speed (n, 4) at 10 m/s on the bus: a body-band acceleration
+    of ``accel_mps2`` amplitude (0.1 m/s^2 from call ``quiet_from`` on), the stroke +-2 mm at 1.3 Hz out of phase
+    with it, the actuator following."""
+    inp, _, st, out = L.empty_arrays()
+    rng = np.random.default_rng(3)
+    cmds, zdot, sdot = np.empty((n, 4)), np.empty((n, 4)), np.empty((n, 4))
+    actual = np.zeros(4)
+    for i in range(n):
+        t = i * 0.002
+        amplitude = accel_mps2 if quiet_from is None or i < quiet_from else 0.1
+        inp[:, L.IN_ACCEL_MPS2] = amplitude * np.sin(2 * np.pi * 1.3 * t + np.arange(4)) + rng.normal(0, 0.02, 4)
+        inp[:, L.IN_STROKE_M] = 0.002 * np.sin(2 * np.pi * 1.3 * t + 2.5 + np.arange(4))
+        inp[:, L.IN_VALID] = 1.0
+        inp[:, L.IN_ACTUAL_STEP] = actual
+        inp[:, L.IN_SPEED_MPS] = 10.0
+        step(t, 0.002, inp, p, st, out)
+        cmds[i], zdot[i], sdot[i] = out[:, L.OUT_STEP], out[:, L.OUT_ZDOT_MPS], out[:, L.OUT_SDOT_MPS]
+        assert np.all(out[:, L.OUT_FORCE_N] * out[:, L.OUT_SDOT_MPS] >= 0.0), "passivity"
+        actual += np.clip(cmds[i] - actual, -1.0, 1.0)
+    return cmds, zdot, sdot
+
+
+@pytest.mark.numerics
+def test_idle_soft_rides_passive_softs_step_where_the_law_asks_no_force() -> None:
+    """The law acts for 3 s, then the road goes quiet, below the default's dead zone, where the law asks no force: with
+    idle_soft 0 it still commands steps above 0 there (the hold keeps a step the law had, or the step of least force
+    at the piston speed, not step 0 at a slow piston: Table 2 is not monotonic in the step there); with 1 every
+    command is step 0 once the excitation estimate is under the dead zone. Out of the dead zone, with 3, every call
+    where the law's force (the sign of its body velocity) opposes the piston speed commands step 0; with 0 some such
+    calls do not."""
+    quiet = {idle: _idle_run(make_params(DEFAULT_LAW, NOMINAL, {"idle_soft": idle}), 1.5, n=4000, quiet_from=1500)[0]
+             for idle in (0.0, 1.0)}
+    assert quiet[0.0][:1500].max() > 0 and quiet[1.0][:1500].max() > 0  # the law acts first
+    assert quiet[0.0][3000:].max() > 0
+    assert np.all(quiet[1.0][3000:] == 0)
+    for idle in (0.0, 3.0):
+        cmds, zdot, sdot = _idle_run(make_params(DEFAULT_LAW, NOMINAL, {"idle_soft": idle}), 1.5)
+        against = (zdot * sdot < 0.0)[500:]
+        assert against.sum() > 100 and (cmds[500:][~against] > 0).any()  # the law acts where it can help
+        if idle == 3.0:
+            assert np.all(cmds[500:][against] == 0)
+        else:
+            assert (cmds[500:][against] > 0).any()
+
+
+@pytest.mark.numerics
+def test_travel_floor_acts_on_the_stroke_moving_out_into_its_tail() -> None:
+    """The deflection's mean square is a running mean, then the slow mean's filter; the floor is the guard's step while
+    the deflection ahead (lead x stroke rate) is beyond k RMS deflections and the least deflection with the stroke
+    moving out, 0 moving in, inside the tail or under the least deflection; with a window, only that long after the
+    law's own step was above 0."""
+    _, p, s, _ = L.empty_arrays()
+    dt = 0.002
+    p[:, L.P_TRAVEL_GUARD_K] = 2.0
+    p[:, L.P_TRAVEL_GUARD_STEP] = 6.0
+    p[:, L.P_TRAVEL_GUARD_LEAD_S] = 0.02
+    p[:, L.P_TRAVEL_GUARD_MIN_M] = 0.004
+    s[:, L.S_GAIN + L.G_BIAS] = 1.0 - math.exp(-2.0 * math.pi * 0.05 * dt)
+    s[0, L.S_STROKE_MEAN_M] = -0.03  # a loaded car: the deflection is about the slow mean, not curb height
+    s[0, L.S_SDOT_MPS] = 0.0
+    for _ in range(100):  # +-2 mm about the mean, alternately: a running mean square of 4e-6 m^2
+        for d in (0.002, -0.002):
+            s[0, L.S_STROKE_PREV_M] = -0.03 + d
+            assert travel_floor(0, p, s, dt, 0) == 0  # not moving
+    assert s[0, L.S_DEFL_MS] == pytest.approx(4e-6, rel=1e-9)
+
+    def floor(d_m: float, sdot_mps: float, law_step: int = 0) -> int:
+        s[0, L.S_STROKE_PREV_M] = -0.03 + d_m
+        s[0, L.S_SDOT_MPS] = sdot_mps
+        s[0, L.S_DEFL_MS] = 4e-6  # RMS 2 mm: the tail from 4 mm
+        return travel_floor(0, p, s, dt, law_step)
+
+    assert floor(0.005, 0.1) == 6 and floor(-0.005, -0.1) == 6  # out in compression and in rebound
+    assert floor(0.005, -0.1) == 0  # moving back in
+    assert floor(0.003, 0.1) == 6  # 3 mm + 20 ms x 0.1 m/s ahead: 5 mm
+    assert floor(0.003, 0.01) == 0  # 3.2 mm ahead: inside the tail
+    p[0, L.P_TRAVEL_GUARD_MIN_M] = 0.006
+    assert floor(0.005, 0.01) == 0  # beyond 2 RMS but under the least deflection
+    p[0, L.P_TRAVEL_GUARD_MIN_M] = 0.004
+    p[0, L.P_TRAVEL_GUARD_WINDOW_S] = 0.01
+    assert floor(0.005, 0.1) == 0  # the law has not left step 0: no floor
+    assert floor(0.005, 0.1, law_step=2) == 6
+    for _ in range(4):  # 8 ms later: still in the window
+        assert floor(0.005, 0.1) == 6
+    assert floor(0.005, 0.1) == 0  # 10 ms after the law's step 2: out of it
+
+
+@pytest.mark.numerics
+def test_the_travel_guard_raises_the_step_only_out_of_the_dead_zone() -> None:
+    """The default law with a guard that the drive's strokes reach: below the dead zone the commands are those without
+    it (passive soft's with idle_soft 1), out of it the guard raises some commands to its step."""
+    guard = {"idle_soft": 1.0, "travel_guard_k": 1.0, "travel_guard_step": 7.0, "travel_guard_lead_s": 0.02,
+             "travel_guard_min_m": 0.0005}
+    quiet = _idle_run(make_params(DEFAULT_LAW, NOMINAL, guard), 0.2)[0]
+    assert np.all(quiet == 0)
+    off = _idle_run(make_params(DEFAULT_LAW, NOMINAL, {"idle_soft": 1.0}), 1.5)[0]
+    on = _idle_run(make_params(DEFAULT_LAW, NOMINAL, guard), 1.5)[0]
+    assert (on[500:] >= 7).sum() > (off[500:] >= 7).sum()
