@@ -20,9 +20,15 @@ from typing import Any
 from grid_verdict import verdicts
 
 
-def misses(cells: list[dict[str, Any]]) -> set[tuple[str, str, float, str]]:
-    return {(c["plant"], c["road"], c["speed"], k) for c in cells for k, ok in verdicts(c).items()
-            if k != "gap" and ok is False}
+def misses(cells: list[dict[str, Any]], travel_margin: float = 0.0) -> set[tuple[str, str, float, str]]:
+    """The (cell, target) pairs missed; with ``travel_margin`` a travel max above 1 - margin x passive soft's counts
+    as missed too, unless it is soft's own to the bit (a law that rode as soft there)."""
+    out = {(c["plant"], c["road"], c["speed"], k) for c in cells for k, ok in verdicts(c).items()
+           if k != "gap" and ok is False}
+    if travel_margin > 0.0:
+        out |= {(c["plant"], c["road"], c["speed"], "travel") for c in cells
+                if c["travel"] != 1.0 and c["travel"] > 1.0 - travel_margin}
+    return out
 
 
 def paired(cells: list[dict[str, Any]], ref: list[dict[str, Any]]) -> tuple[float, float]:
@@ -37,17 +43,20 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("record")
     ap.add_argument("--reference", type=int, default=0, help="line (0-based) of the reference draw")
+    ap.add_argument("--travel-margin", type=float, default=0.0,
+                    help="count a travel max within this fraction below passive soft's as missed (a tie on tuning "
+                         "seeds is a coin toss on held-out ones), unless it is soft's to the bit")
     args = ap.parse_args(argv)
     rows = [json.loads(line) for line in Path(args.record).read_text().splitlines() if line.strip()]
     ref = rows[args.reference]
-    ref_miss = misses(ref["cells"])
+    ref_miss = misses(ref["cells"], args.travel_margin)
     print(f"reference (line {args.reference}): mean {ref['mean_av']:.5f}, {len(ref_miss)} misses: "
           + ", ".join(f"{p} {r} {s:.0f} {k}" for p, r, s, k in sorted(ref_miss)))
     ok = []
     for i, row in enumerate(rows):
         if i == args.reference:
             continue
-        m = misses(row["cells"])
+        m = misses(row["cells"], args.travel_margin)
         dm, se = paired(row["cells"], ref["cells"])
         new = sorted(m - ref_miss)
         gone = sorted(ref_miss - m)
