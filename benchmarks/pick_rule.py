@@ -6,6 +6,9 @@ does not, and its mean a_v ratio is not worse than the reference's by more than 
 the paired difference over the cells. Among those: the fewest misses, then the lowest mean.
 
     python benchmarks/pick_rule.py docs/tuning/grid-skyhook-heave-light.jsonl --reference 0
+
+With ``--travel-margin M`` a travel max within M below passive soft's counts as missed too (for the reference as
+well), unless it is soft's own to the bit: a tie on the tuning seeds lands either side of soft's on held-out ones.
 """
 
 from __future__ import annotations

@@ -156,9 +156,10 @@ FAMILIES: dict[str, tuple[str, dict[str, float], dict[str, tuple[float, float, b
     # the default with a law asking no force commanding step 0, passive soft's, instead of the step of least force
     # at the piston speed (idle_soft 1: in the dead zone; 2: also as the hold's target where the law cannot help;
     # 3: at once in both cases; the draws are the four values)
-    "skyhook-idle-soft": ("skyhook-adaptive", {}, {"idle_soft": (0.0, 3.0, False)}),
-    # that (idle_soft 2) with the travel guard: a step floor while the stroke moves out into its own tail
-    "skyhook-travel-guard": ("skyhook-adaptive", {"idle_soft": 2.0}, {  # (idle_soft 0 and the class gate: --start draws)
+    "skyhook-idle-soft": ("skyhook-adaptive", {}, {}),  # nothing to draw: the values 0-3 as --start draws
+    # that (idle_soft 2) with the travel guard: a step floor while the stroke moves out into its own tail (idle_soft 0
+    # and the class gate were searched as --start draws)
+    "skyhook-travel-guard": ("skyhook-adaptive", {"idle_soft": 2.0}, {
         "travel_guard_k": (1.5, 4.0, False), "travel_guard_step": (1.0, 8.0, False),
         "travel_guard_lead_s": (0.0, 0.04, False), "travel_guard_min_m": (0.0, 0.01, False),
         "travel_guard_exc_mps2": (0.0, 2.0, False)}),

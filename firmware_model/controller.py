@@ -376,8 +376,10 @@ def _corner(k: int, p: np.ndarray, s: np.ndarray, out: np.ndarray, forces: np.nd
             want = u_o + gain * e
     floor_e = dead_zone_floor(p[k, P_EXC_FLOOR_MPS2], p[k, P_EXC_FLOOR_BAND_MPS2], s[k, S_SPEED_MPS],
                               p[k, P_EXC_FLOOR_SPEED_MPS], p[k, P_EXC_FLOOR_BAND_MPS], p[k, P_EXC_FLOOR_SPEED_SPAN_MPS])
-    want *= schedule_factor(excitation, p[k, P_EXC_KNEE_MPS2], floor_e)
+    factor = schedule_factor(excitation, p[k, P_EXC_KNEE_MPS2], floor_e)
+    want *= factor
     closed = False  # the gate closed and set to ride soft: step 0 whatever the hold or the map
+    gate = 1.0
     if p[k, P_EXC_CLASS_GATE] > 0.0:  # the light car's gate on the slow road class (policy.class_gate)
         slow_ms = slow_excitation(k, p, s, dt_s)
         if slow_ms < 0.0 and p[k, P_EXC_CLASS_GATE_SOFT] == 2.0:  # not started: taken as the smoothest road
@@ -387,13 +389,14 @@ def _corner(k: int, p: np.ndarray, s: np.ndarray, out: np.ndarray, forces: np.nd
         want *= gate
         closed = gate <= 0.0 and p[k, P_EXC_CLASS_GATE_SOFT] > 0.0
     idle = p[k, P_IDLE_SOFT]
-    if idle > 0.0 and want == 0.0:  # the dead zone (or a gate) asks nothing: ride as passive soft
+    if idle > 0.0 and (factor == 0.0 or gate <= 0.0):  # the dead zone or a closed gate: ride as passive soft
         closed = True
     f_w, step = clip_semi_active(want, v, r, forces)
     if idle >= 2.0 and not closed and cannot_help(want, v, r, forces):  # the softest valve, not the least force now
         step = 0
         f_w = r * forces[0]
         closed = idle == 3.0
+    own = step  # the law's own target, before the hold and the floors (the travel guard's window)
     f_p = f_w / r
     s[k, S_WANT_MS] += s[k, S_GAIN + G_WANT] * (f_p * f_p - s[k, S_WANT_MS])
     if p[k, P_POLICY] == POLICY_PREDICTIVE:
@@ -403,11 +406,13 @@ def _corner(k: int, p: np.ndarray, s: np.ndarray, out: np.ndarray, forces: np.nd
                                min(max(now, 0), N_STEPS - 1), forces)
         phi_all(v, forces)
         f_w = r * forces[step]
+        own = step
     else:
         hold = p[k, P_HOLD_N] + p[k, P_HOLD_REL] * math.sqrt(s[k, S_WANT_MS])
         step = _hold(forces, step, int(s[k, S_STEP]), f_p, hold)
     if closed:  # passive soft's step, not the step of least force at this piston speed (the map is not monotonic)
         step = 0
+        own = 0
         f_w = r * forces[0]
     floor = guard_floor(excitation, s[k, S_GUARD_LOAD], p[k, P_GUARD_STEP], p[k, P_GUARD_EXC_MPS2],
                         p[k, P_GUARD_SPAN_MPS2], s[k, S_SPEED_MPS], p[k, P_GUARD_CLASS],
@@ -418,8 +423,8 @@ def _corner(k: int, p: np.ndarray, s: np.ndarray, out: np.ndarray, forces: np.nd
                                        p[k, P_GUARD_HEAVY_BAND_MPS], p[k, P_GUARD_HEAVY_CLASS],
                                        p[k, P_GUARD_HEAVY_CLASS_BAND]))
     if p[k, P_TRAVEL_GUARD_K] > 0.0:  # the travel guard (policy.travel_floor): the stroke moving out into its tail
-        tail = travel_floor(k, p, s, dt_s, step)
-        if excitation > max(floor_e, p[k, P_TRAVEL_GUARD_EXC_MPS2]):  # not where the law rides as soft
+        tail = travel_floor(k, p, s, dt_s, own)
+        if not closed and excitation > max(floor_e, p[k, P_TRAVEL_GUARD_EXC_MPS2]):  # not where the law rides soft
             floor = max(floor, tail)
     if step < floor:  # the road-holding guard (policy.guard_floor): a real damper force, still passive
         step = floor

@@ -138,11 +138,12 @@ P_EXC_CLASS_GATE_S = P_EXC_FLOOR_MPS2 + 27  # time constant of the slow mean squ
 # asking no force, the step of least force at the piston speed (not step 0 at low speed: the map is not monotonic
 # there) or, through the hold, a step the law set while the gate was open.
 P_EXC_CLASS_GATE_SOFT = P_EXC_FLOOR_MPS2 + 28
-# What a law asking no force commands (policy.idle_soft). 0: the step of least force at the piston speed (Table 2
-# is not monotonic in the step at low piston speed: step 2 or 4 there, up to 10 N below step 0) through the hold;
-# 1: where the wanted force is 0 after the schedule and the gates (the dead zone) step 0, passive soft's, at once;
-# 2: that, and where the law cannot help (its force opposes the piston speed, or is below the least force) step 0
-# as the target, through the hold; 3: step 0 at once in both cases.
+# What a law asking no force commands (controller._corner, controller.cannot_help). 0: the step of least force at
+# the piston speed through the hold (Table 2 is not monotonic in the step: in compression step 2, 2-10 N below step
+# 0, at almost every speed; in slow rebound step 2 or 4, about 1 N below); 1: in the dead zone (the schedule's factor
+# 0) or where the class gate is closed, step 0, passive soft's, at once; 2: that, and where the law cannot help (its
+# force opposes the piston speed, or is below the least force) step 0 as the target, through the hold; 3: step 0
+# at once in both cases.
 P_IDLE_SOFT = P_EXC_FLOOR_MPS2 + 29
 # The travel guard (policy.travel_floor): a step floor while the stroke moves out into its own tail, the deflection
 # about the stroke's slow mean, ahead by a lead, beyond a multiple of its RMS (a running mean square on the slow
@@ -152,7 +153,7 @@ P_TRAVEL_GUARD_STEP = P_EXC_FLOOR_MPS2 + 31  # ... the floor there (a step) ...
 P_TRAVEL_GUARD_LEAD_S = P_EXC_FLOOR_MPS2 + 32  # ... the deflection taken this far ahead at the stroke rate (s) ...
 P_TRAVEL_GUARD_MIN_M = P_EXC_FLOOR_MPS2 + 33  # ... and at least this much (damper stroke, m) ...
 P_TRAVEL_GUARD_EXC_MPS2 = P_EXC_FLOOR_MPS2 + 34  # ... from this excitation on (m/s^2; 0: out of the dead zone) ...
-P_TRAVEL_GUARD_WINDOW_S = P_EXC_FLOOR_MPS2 + 35  # ... and only this long after the law's own step was above 0 (0: any)
+P_TRAVEL_GUARD_WINDOW_S = P_EXC_FLOOR_MPS2 + 35  # ... and only this long after the law's own target was above 0
 N_PARAM = P_EXC_FLOOR_MPS2 + 36
 EXC_SLOW_FILL_S = 2.0  # the slow estimate starts once the 1 s mean square has had this long
 PV_DECIMATE = 4  # the preview estimate works on every 4th sample set
@@ -219,7 +220,7 @@ S_EXC_SLOW_T_S = S_EXC_SLOW_MS + 1  # seconds of valid samples the slow estimate
 S_SAG_M = S_EXC_SLOW_T_S + 1  # m, the mean static sag of the four strokes' slow means (this call; from curb height)
 S_DEFL_MS = S_SAG_M + 1  # m^2, mean square of the stroke about its slow mean (travel guard)
 S_DEFL_T_S = S_DEFL_MS + 1  # seconds of valid samples in it (a running mean until 1 / (2 pi P_FC_BIAS_HZ))
-S_LAW_ACTIVE_S = S_DEFL_T_S + 1  # s left of the travel guard's window since the law's own step was last above 0
+S_LAW_ACTIVE_S = S_DEFL_T_S + 1  # s left of the travel guard's window since the law's own target was last above 0
 N_STATE = S_LAW_ACTIVE_S + 1
 
 # Outputs, one row per corner.

@@ -281,15 +281,15 @@ DEFAULT_GAINS: dict[str, float] = {
     # estimate starts; 0: a closed gate commands as a law asking no force (the hold, the least-force step)
     "exc_class_gate_soft": 0.0,
     # what a law asking no force commands: 0 the step of least force at the piston speed (through the hold);
-    # 1 step 0 at once where the wanted force is 0 (the dead zone); 2 also step 0 as the hold's target where the
-    # law cannot help (force against the piston speed or below the least force); 3 step 0 at once in both cases
+    # 1 step 0 at once in the dead zone and where the class gate is closed; 2 also step 0 as the hold's target where
+    # the law cannot help (force against the piston speed or below the least force); 3 step 0 at once in both cases
     "idle_soft": 0.0,
     "travel_guard_k": 0.0,  # the travel guard's tail, RMS deflections of the stroke about its slow mean (0: off) ...
     "travel_guard_step": 0.0,  # ... the step floor while the stroke moves out beyond it ...
     "travel_guard_lead_s": 0.0,  # s, ... the deflection taken this far ahead at the stroke rate ...
     "travel_guard_min_m": 0.0,  # m, ... and beyond at least this much damper stroke ...
     "travel_guard_exc_mps2": 0.0,  # m/s^2, ... from this excitation on (0: wherever the law is out of its dead zone)
-    "travel_guard_window_s": 0.0,  # s, ... and only this long after the law's own step was above 0 (0: at any time)
+    "travel_guard_window_s": 0.0,  # s, ... and only this long after the law's own target was above 0 (0: any time)
 }
 
 NOMINAL_KEYS = ("mass_kg", "wheel_rate_npm", "ratio", "valve_lag_s")
@@ -404,10 +404,16 @@ def _check_gains(merged: Mapping[str, float], nominal: Mapping[str, object]) -> 
         if merged["guard_sag_m"] <= 0.0:
             raise ValueError("gains.exc_class_gate: needs gains.guard_sag_m > 0 (the load factor that tells a light "
                              "car)")
-    if merged["travel_guard_k"] > 0.0 and not 0.0 < merged["travel_guard_step"] <= 8.0:
-        raise ValueError("gains.travel_guard_step: must be in (0, 8] with gains.travel_guard_k > 0")
+    if merged["travel_guard_k"] > 0.0 and not 1.0 <= merged["travel_guard_step"] <= 8.0:
+        raise ValueError(f"gains.travel_guard_step: must be 1..8 with gains.travel_guard_k > 0, got "
+                         f"{merged['travel_guard_step']}")
+    if merged["travel_guard_k"] <= 0.0:
+        for key in ("travel_guard_step", "travel_guard_lead_s", "travel_guard_min_m", "travel_guard_exc_mps2",
+                    "travel_guard_window_s"):
+            if merged[key] > 0.0:
+                raise ValueError(f"gains.{key}: needs gains.travel_guard_k > 0")
     if merged["idle_soft"] not in (0.0, 1.0, 2.0, 3.0):
-        raise ValueError("gains.idle_soft: must be 0, 1, 2 or 3")
+        raise ValueError(f"gains.idle_soft: must be 0, 1, 2 or 3, got {merged['idle_soft']}")
     if merged["exc_class_gate_soft"] not in (0.0, 1.0, 2.0):
         raise ValueError("gains.exc_class_gate_soft: must be 0, 1 or 2")
     if merged["exc_class_gate_soft"] > 0.0 and merged["exc_class_gate"] <= 0.0:

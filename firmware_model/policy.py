@@ -41,11 +41,12 @@ All kernels work on one corner's rows of the controller's ``params`` and ``state
   estimate starts.
 - **Passive soft's step when the law asks nothing** (``P_IDLE_SOFT``, in ``controller._corner``): a law asking no
   force, or one the damper cannot give (``controller.cannot_help``), otherwise commands the step of least force at the
-  piston speed, which wanders over steps 0-4 at low piston speed for a newton or two; with 1 the dead zone commands
-  step 0 at once, with 2 also the law that cannot help (as the hold's target), with 3 both at once.
+  piston speed, which wanders over steps 0-4 for a few newtons (step 2 in compression, step 0, 2 or 4 in rebound);
+  with 1 the dead zone and a closed class gate command step 0 at once, with 2 also the law that cannot help (as the
+  hold's target), with 3 both at once.
 - **Travel guard** (``P_TRAVEL_GUARD_*``, ``travel_floor``): a step floor while the stroke moves out into its own
   tail (beyond k RMS deflections about its slow mean, a lead ahead), out of the dead zone and, with a window, only
-  shortly after the law's own step was above 0: where a law rides nearly as soft, soft's largest excursions set
+  shortly after the law's own target was above 0: where a law rides nearly as soft, soft's largest excursions set
   the travel max.
 - **Road-holding guard** (``P_GUARD_STEP``, ``guard_floor``): a floor under the commanded step,
   ``P_GUARD_STEP`` x the load factor clip((sag - ``P_GUARD_SAG0_M``) / ``P_GUARD_SAG_M``, 0, 1)
@@ -320,7 +321,8 @@ def slow_excitation(k: int, p: np.ndarray, s: np.ndarray, dt_s: float) -> float:
 
 @kernel
 def travel_floor(k: int, p: np.ndarray, s: np.ndarray, dt_s: float, law_step: int) -> int:
-    """The travel guard's step floor of corner k (``P_TRAVEL_GUARD_STEP``; 0 when off or not in the tail).
+    """The travel guard's step floor of corner k (``P_TRAVEL_GUARD_STEP``; 0 outside the tail). The controller calls
+    it only with ``P_TRAVEL_GUARD_K`` > 0.
 
     Updates the mean square of the stroke about its slow mean (S_DEFL_MS: a running mean for the first
     1 / (2 pi P_FC_BIAS_HZ) of valid samples, then the slow mean's own filter), and returns the floor while the
@@ -328,9 +330,10 @@ def travel_floor(k: int, p: np.ndarray, s: np.ndarray, dt_s: float, law_step: in
     beyond ``P_TRAVEL_GUARD_K`` RMS deflections and beyond ``P_TRAVEL_GUARD_MIN_M``. Its own tail, not an
     absolute travel: where the law rides nearly as passive soft, soft's largest excursions are the moments that
     set the travel max, and a step more there keeps the law's below soft's. With ``P_TRAVEL_GUARD_WINDOW_S`` > 0
-    only that long after the law's own step (``law_step``, before the floors) was last above 0 (S_LAW_ACTIVE_S, the
-    time left, 0 at the start): a law that stays on soft stays soft to the bit. The controller applies it out of
-    the dead zone only (``P_EXC_FLOOR_MPS2``, and from ``P_TRAVEL_GUARD_EXC_MPS2``)."""
+    only that long after the law's own target (``law_step``: before the hold and the floors) was last above 0
+    (S_LAW_ACTIVE_S, the time left, 0 at the start): a law that stays on soft stays soft to the bit. The controller
+    applies it out of the dead zone only (``P_EXC_FLOOR_MPS2``, and from ``P_TRAVEL_GUARD_EXC_MPS2``), and not where
+    a closed gate or ``P_IDLE_SOFT`` has set step 0."""
     window = p[k, P_TRAVEL_GUARD_WINDOW_S]
     s[k, S_LAW_ACTIVE_S] = window if law_step > 0 else max(s[k, S_LAW_ACTIVE_S] - dt_s, 0.0)
     d = s[k, S_STROKE_PREV_M] - s[k, S_STROKE_MEAN_M]

@@ -19,6 +19,8 @@ from affosmc.emulator.plant import load_vehicle
 from affosmc.emulator.stepper import stepper_step
 from affosmc.firmware_model import layout as L
 from affosmc.firmware_model import phi, step
+from affosmc.firmware_model.controller import cannot_help
+from affosmc.firmware_model.damper_map import phi_all
 from affosmc.firmware_model.params import GAIN_COLUMNS
 from affosmc.firmware_model.policy import (
     class_gate,
@@ -264,10 +266,13 @@ HEAVY_FLOOR = {"bus_speed": 1.0, "guard_heavy_step": 6.0, "guard_heavy_sag_m": 0
     ("skyhook", NOMINAL, {**CLASS_GATE, "exc_class_gate_soft": 0.5}, "gains.exc_class_gate_soft: must be 0, 1 or 2"),
     ("skyhook", NOMINAL, {"exc_class_gate_soft": 1.0}, "gains.exc_class_gate_soft: needs gains.exc_class_gate > 0"),
     ("skyhook", NOMINAL, {"idle_soft": 1.5}, "gains.idle_soft: must be 0, 1, 2 or 3"),
-    ("skyhook", NOMINAL, {"travel_guard_k": 2.0}, "gains.travel_guard_step: must be in"),
-    ("skyhook", NOMINAL, {"travel_guard_k": 2.0, "travel_guard_step": 9.0}, "gains.travel_guard_step: must be in"),
+    ("skyhook", NOMINAL, {"travel_guard_k": 2.0}, "gains.travel_guard_step: must be 1..8"),
+    ("skyhook", NOMINAL, {"travel_guard_k": 2.0, "travel_guard_step": 9.0}, "gains.travel_guard_step: must be 1..8"),
+    ("skyhook", NOMINAL, {"travel_guard_k": 2.0, "travel_guard_step": 0.4}, "gains.travel_guard_step: must be 1..8"),
+    ("skyhook", NOMINAL, {"travel_guard_window_s": 1.0}, "gains.travel_guard_window_s: needs gains.travel_guard_k"),
     ("skyhook", NOMINAL, {"travel_guard_k": -1.0}, "gains.travel_guard_k: must be a finite number >= 0"),
-    ("skyhook", NOMINAL, {"travel_guard_window_s": -0.5}, "gains.travel_guard_window_s: must be a finite number >= 0"),
+    ("skyhook", NOMINAL, {"travel_guard_k": 2.0, "travel_guard_step": 4.0, "travel_guard_window_s": -0.5},
+     "gains.travel_guard_window_s: must be a finite number >= 0"),
     ("osmc", NOMINAL, {"mpc_n": 100.0}, "gains.mpc_n"),
     ("osmc", NO_GEOMETRY, {"modal": 1.0}, "gains.modal"),
 ])
@@ -805,42 +810,54 @@ def test_idle_soft_rides_passive_softs_step_where_the_law_asks_no_force() -> Non
     at the piston speed, not step 0 at a slow piston: Table 2 is not monotonic in the step there); with 1 every
     command is step 0 once the excitation estimate is under the dead zone. Out of the dead zone, with 3, every call
     where the law's force (the sign of its body velocity) opposes the piston speed commands step 0; with 0 some such
-    calls do not."""
+    calls do not; with 2 step 0 is the hold's target there."""
     quiet = {idle: _idle_run(make_params(DEFAULT_LAW, NOMINAL, {"idle_soft": idle}), 1.5, n=4000, quiet_from=1500)[0]
              for idle in (0.0, 1.0)}
     assert quiet[0.0][:1500].max() > 0 and quiet[1.0][:1500].max() > 0  # the law acts first
     assert quiet[0.0][3000:].max() > 0
     assert np.all(quiet[1.0][3000:] == 0)
-    for idle in (0.0, 3.0):
+    for idle in (0.0, 2.0, 3.0):
         cmds, zdot, sdot = _idle_run(make_params(DEFAULT_LAW, NOMINAL, {"idle_soft": idle}), 1.5)
         against = (zdot * sdot < 0.0)[500:]
-        assert against.sum() > 100 and (cmds[500:][~against] > 0).any()  # the law acts where it can help
+        now, before = cmds[500:], cmds[499:-1]
+        assert against.sum() > 100 and (now[~against] > 0).any()  # the law acts where it can help
         if idle == 3.0:
-            assert np.all(cmds[500:][against] == 0)
-        else:
-            assert (cmds[500:][against] > 0).any()
+            assert np.all(now[against] == 0)
+        elif idle == 2.0:  # step 0 is the target: the hold keeps the step it had, or moves to 0
+            assert np.all((now[against] == 0) | (now[against] == before[against]))
+            assert (now[against] == 0).any() and (now[against] > 0).any()
+        else:  # the step of least force: some moves to a step above 0 where the law cannot help
+            assert ((now[against] != before[against]) & (now[against] > 0)).any()
 
 
 @pytest.mark.numerics
 def test_travel_floor_acts_on_the_stroke_moving_out_into_its_tail() -> None:
     """The deflection's mean square is a running mean, then the slow mean's filter; the floor is the guard's step while
     the deflection ahead (lead x stroke rate) is beyond k RMS deflections and the least deflection with the stroke
-    moving out, 0 moving in, inside the tail or under the least deflection; with a window, only that long after the
+    moving out; 0 moving in, inside the tail or under the least deflection; with a window, only that long after the
     law's own step was above 0."""
     _, p, s, _ = L.empty_arrays()
     dt = 0.002
     p[:, L.P_TRAVEL_GUARD_K] = 2.0
     p[:, L.P_TRAVEL_GUARD_STEP] = 6.0
     p[:, L.P_TRAVEL_GUARD_LEAD_S] = 0.02
-    p[:, L.P_TRAVEL_GUARD_MIN_M] = 0.004
-    s[:, L.S_GAIN + L.G_BIAS] = 1.0 - math.exp(-2.0 * math.pi * 0.05 * dt)
+    p[:, L.P_TRAVEL_GUARD_MIN_M] = 0.001
+    g = 1.0 - math.exp(-2.0 * math.pi * 0.05 * dt)
+    s[:, L.S_GAIN + L.G_BIAS] = g
     s[0, L.S_STROKE_MEAN_M] = -0.03  # a loaded car: the deflection is about the slow mean, not curb height
     s[0, L.S_SDOT_MPS] = 0.0
-    for _ in range(100):  # +-2 mm about the mean, alternately: a running mean square of 4e-6 m^2
+    for _ in range(500):  # +-2 mm about the mean, alternately, for 2 s: a running mean square of 4e-6 m^2
         for d in (0.002, -0.002):
             s[0, L.S_STROKE_PREV_M] = -0.03 + d
             assert travel_floor(0, p, s, dt, 0) == 0  # not moving
     assert s[0, L.S_DEFL_MS] == pytest.approx(4e-6, rel=1e-9)
+    s[0, L.S_STROKE_PREV_M] = -0.03 + 0.004
+    for _ in range(1000):  # past 1 / (2 pi 0.05 Hz) = 3.2 s: the slow mean's filter from 4e-6 toward 16e-6
+        travel_floor(0, p, s, dt, 0)
+    before = s[0, L.S_DEFL_MS]
+    for _ in range(500):  # 500 calls more at the filter's gain
+        travel_floor(0, p, s, dt, 0)
+    assert s[0, L.S_DEFL_MS] == pytest.approx(16e-6 + (before - 16e-6) * (1.0 - g) ** 500, rel=1e-9)
 
     def floor(d_m: float, sdot_mps: float, law_step: int = 0) -> int:
         s[0, L.S_STROKE_PREV_M] = -0.03 + d_m
@@ -848,19 +865,31 @@ def test_travel_floor_acts_on_the_stroke_moving_out_into_its_tail() -> None:
         s[0, L.S_DEFL_MS] = 4e-6  # RMS 2 mm: the tail from 4 mm
         return travel_floor(0, p, s, dt, law_step)
 
-    assert floor(0.005, 0.1) == 6 and floor(-0.005, -0.1) == 6  # out in compression and in rebound
-    assert floor(0.005, -0.1) == 0  # moving back in
+    assert floor(0.005, 0.1) == 6 and floor(-0.005, -0.1) == 6  # out in rebound and in compression
+    assert floor(0.005, -0.01) == 0  # 4.8 mm ahead, beyond the tail, but moving back in
     assert floor(0.003, 0.1) == 6  # 3 mm + 20 ms x 0.1 m/s ahead: 5 mm
-    assert floor(0.003, 0.01) == 0  # 3.2 mm ahead: inside the tail
+    assert floor(0.003, 0.01) == 0  # 3.2 mm ahead: inside the tail of 4 mm, beyond the least deflection of 1 mm
     p[0, L.P_TRAVEL_GUARD_MIN_M] = 0.006
-    assert floor(0.005, 0.01) == 0  # beyond 2 RMS but under the least deflection
-    p[0, L.P_TRAVEL_GUARD_MIN_M] = 0.004
-    p[0, L.P_TRAVEL_GUARD_WINDOW_S] = 0.01
+    assert floor(0.005, 0.01) == 0  # 5.2 mm ahead: beyond the tail, under the least deflection
+    p[0, L.P_TRAVEL_GUARD_MIN_M] = 0.001
+    p[0, L.P_TRAVEL_GUARD_WINDOW_S] = 0.009
     assert floor(0.005, 0.1) == 0  # the law has not left step 0: no floor
     assert floor(0.005, 0.1, law_step=2) == 6
-    for _ in range(4):  # 8 ms later: still in the window
+    for _ in range(4):  # 2-8 ms later: in the window
         assert floor(0.005, 0.1) == 6
     assert floor(0.005, 0.1) == 0  # 10 ms after the law's step 2: out of it
+
+
+@pytest.mark.numerics
+def test_cannot_help_is_a_force_against_the_piston_speed_or_below_the_least_force() -> None:
+    forces = np.empty(9)
+    phi_all(0.1, forces)  # rebound: every step's force > 0
+    least = min(forces)
+    r = 0.65
+    assert cannot_help(-100.0, 0.1, r, forces)  # against the piston speed
+    assert cannot_help(0.0, 0.1, r, forces)
+    assert cannot_help(0.9 * least * r, 0.1, r, forces)  # below the least force of the nine steps
+    assert not cannot_help(1.1 * least * r, 0.1, r, forces)
 
 
 @pytest.mark.numerics
