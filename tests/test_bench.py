@@ -6,7 +6,6 @@ import json
 from pathlib import Path
 
 import live_helpers as H
-import numpy as np
 import pytest
 
 from affosmc.cli import main
@@ -49,17 +48,8 @@ def time_scale() -> float:
 
 def _longest_sensor_gap_s(r: bench.RunResult) -> float:
     """The longest gap between sensor frames of one message on the bus inside the scenario (wall s)."""
-    a = r.analysis
-    assert a is not None
-    start = float(a.series[registry.EMU_TRUTH].t_s[0])
-    end = min(start + SCENARIO.duration_s * r.time_scale, float(a.series[registry.SENSOR_ACCEL].t_s[-1]))
-    gaps = [0.0]
-    for name in (registry.SENSOR_ACCEL, registry.SENSOR_STROKE):
-        t = a.series[name].t_s
-        t = t[(t >= start) & (t <= end)]
-        if t.size > 1:
-            gaps.append(float(np.diff(t).max()))
-    return max(gaps)
+    assert r.analysis is not None and r.window_s is not None
+    return bench.longest_sensor_gap(r.analysis, *r.window_s)[0]
 
 
 @pytest.fixture(scope="module")
@@ -117,7 +107,8 @@ def test_passive_heave_matches_the_simulator(runs: dict[str, bench.RunResult]) -
     """A correctness check of the bench: same physics, same seed, same timing as ``affosmc sim``."""
     r = runs["passive-soft"]
     row, _ = sim.simulate("passive-soft", 20.0, SCENARIO)
-    assert r.loop["failsafe_commands_in_scenario"] == 0  # no daemon sensor timeout in the scenario
+    # no daemon sensor timeout in the scenario; if there is one, what the run's records say about it
+    assert r.loop["failsafe_commands_in_scenario"] == 0, bench.failsafe_evidence(r)
     assert r.row["heave_rms_mps2"] == pytest.approx(row["heave_rms_mps2"], rel=0.01)
 
 

@@ -183,3 +183,21 @@ def test_the_sched_probe_without_proc_gives_zeros(tmp_path: Any) -> None:
     probe.sample()
     assert probe.explain() == (0.0, 0.0)
     probe.close()
+
+
+def test_an_unexplained_failsafe_verdict_gives_the_runs_evidence() -> None:
+    # a 30 ms sensor gap at 1000.5 s (wall), fail-safe from 1000.52 to 1000.56, in x2 slow motion from 1000.0
+    log = _commands(1000.52, 1000.56, sensor_gap=(1000.5, 1000.53))
+    r = bench.RunResult("skyhook-adaptive", 10.0, bench.Path("run-7"), REMOTE, time_scale=2.0, analysis=log)
+    r.row, r.sim_heave_rms_mps2, r.window_s = {"heave_rms_mps2": 1.0}, 1.0, (1000.0, 1002.0)
+    r.loop = {"failsafe_commands_in_scenario": 11, "emulator_max_lateness_ms": 3.5}
+    r.daemon_stats = {"late_timeout_events": [{}], "latency_max_us": 2500.0}
+    gap_s, at_s, name = bench.longest_sensor_gap(log, 1000.0, 1002.0)
+    assert gap_s == pytest.approx(0.030, abs=1e-6) and at_s == pytest.approx(1000.5, abs=PERIOD_S)
+    assert name == registry.SENSOR_ACCEL
+    v = bench.verdict(r, False)
+    assert v.startswith("FAIL-SAFE: 11 fail-safe commands")
+    for words in ("0.260-0.280 s into the scenario", "30.0 ms wall (15.0 ms scenario", "at 0.250 s",
+                  "at most 3.5 ms late", "1 daemon timeouts withdrawn", "slowest loop pass 2.5 ms", "files in run-7"):
+        assert words in v, words
+    assert "no log analysed" in bench.failsafe_evidence(bench.RunResult("osmc", 10.0, bench.Path("x"), REMOTE))

@@ -86,6 +86,7 @@ class RunResult:
     cpu_s: dict[str, float] = field(default_factory=dict)  # CPU s of each process over its life; "wall" s
     time_scale: float = 1.0  # wall s per scenario s of this run
     rig_stall: dict[str, Any] | None = None  # the emulator's own stall that explains every fail-safe command
+    window_s: tuple[float, float] | None = None  # the scenario's start and end in log time (wall s)
     repeated: RunResult | None = None  # the run this one repeats, disturbed by a stall of the emulator
 
     @property
@@ -330,6 +331,7 @@ def _evaluate(result: RunResult, stats_file: Path, trace_file: Path, scenario: S
     # when the emulator stops) are not starvation, even when the first truth frame came in late.
     sensors = result.analysis.series[registry.SENSOR_ACCEL].t_s
     end = min(start + scenario.duration_s * time_scale, float(sensors[-1]) if sensors.size else start)
+    result.window_s = (start, end)
     result.loop["failsafe_commands_in_scenario"] = failsafe_commands(result.analysis, start, end)
     result.loop["emulator_max_lateness_ms"] = 1e3 * float(result.emulator_summary.get("max_lateness_s") or 0.0)
     timeout_s = sensor_timeout_s(result.transport)
@@ -346,6 +348,50 @@ def sensor_timeout_s(transport_kind: str) -> float:
 # After a sensor gap the daemon sends fail-safe commands until the streams are valid again: its
 # state machines need recover_good_samples sample sets (50 ms by default); scenario s, with margin.
 RECOVERY_S = 2 * SupervisionConfig().recover_good_samples * registry.spec(registry.SENSOR_ACCEL).cycle_time_s
+
+
+def longest_sensor_gap(analysis: LogAnalysis, start_s: float, end_s: float) -> tuple[float, float, str]:
+    """The longest gap between two frames of one sensor message inside the scenario: (wall s, its start, message)."""
+    best = (0.0, start_s, "")
+    for name in (registry.SENSOR_ACCEL, registry.SENSOR_STROKE):
+        t = analysis.series[name].t_s
+        t = t[(t >= start_s) & (t <= end_s)]
+        if t.size > 1:
+            i = int(np.argmax(np.diff(t)))
+            if t[i + 1] - t[i] > best[0]:
+                best = (float(t[i + 1] - t[i]), float(t[i]), name)
+    return best
+
+
+def failsafe_evidence(r: RunResult) -> str:
+    """What a run's records say about its fail-safe commands, when the rig does not explain them.
+
+    When they came (scenario s), the longest sensor gap on the bus against the daemon's timeout, the
+    emulator's worst lateness, the daemon's timeouts withdrawn as late and its slowest loop pass, and the
+    run's directory, so a failed run on a shared machine says whether the sensors, the hub or the daemon
+    was late after its files are gone.
+    """
+    if r.analysis is None or r.window_s is None:
+        return f"no log analysed; files in {r.directory}"
+    start, end = r.window_s
+    cmd = r.analysis.series[registry.DAMPER_COMMAND]
+    col = registry.spec(registry.DAMPER_COMMAND).signals.index(registry.mode_signal(registry.DAMPER_COMMAND))
+    inside = (cmd.t_s >= start) & (cmd.t_s <= end) & (cmd.values[:, col] == int(registry.ControllerMode.FAILSAFE))
+    t_fs = (cmd.t_s[inside] - start) / r.time_scale
+    gap_s, gap_at, name = longest_sensor_gap(r.analysis, start, end)
+    timeout_ms = 1e3 * sensor_timeout_s(r.transport)
+    parts = []
+    if t_fs.size:
+        parts.append(f"fail-safe commands {t_fs[0]:.3f}-{t_fs[-1]:.3f} s into the scenario")
+    parts.append(f"longest sensor gap on the bus {1e3 * gap_s:.1f} ms wall ({1e3 * gap_s / r.time_scale:.1f} ms "
+                 f"scenario, the timeout {timeout_ms:.1f} ms) in {name or 'no sensor message'} at "
+                 f"{(gap_at - start) / r.time_scale:.3f} s")
+    parts.append(f"the emulator at most {float(r.loop.get('emulator_max_lateness_ms') or 0.0):.1f} ms late")
+    parts.append(f"{len(r.daemon_stats.get('late_timeout_events') or [])} daemon timeouts withdrawn as late")
+    if r.daemon_stats.get("latency_max_us") is not None:
+        parts.append(f"the daemon's slowest loop pass {1e-3 * float(r.daemon_stats['latency_max_us']):.1f} ms")
+    parts.append(f"files in {r.directory}")
+    return "; ".join(parts)
 
 
 def _bus_gaps(analysis: LogAnalysis, start_s: float, end_s: float, min_gap_s: float) -> list[tuple[float, float]]:
@@ -474,7 +520,7 @@ def verdict(r: RunResult, faults_injected: bool) -> str:
         return (f"RIG STALL: a {_gap_words(r.rig_stall)} (the daemon's timeout "
                 f"{r.rig_stall['timeout_ms']:.0f} ms; {_whose(r.rig_stall)}); its {n} fail-safe commands follow it")
     if n and not faults_injected:
-        return f"FAIL-SAFE: {n} fail-safe commands in the scenario without an injected fault"
+        return f"FAIL-SAFE: {n} fail-safe commands in the scenario without an injected fault ({failsafe_evidence(r)})"
     return "ok"
 
 
