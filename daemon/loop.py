@@ -131,6 +131,8 @@ class DaemonCore:
         self.samples_skipped = 0  # complete sets fed but not computed (several fed before one compute)
         self.commands_skipped = 0  # commands not sent: their set behind a backlog with newer frames queued
         self.stale_commands = 0  # commands not sent: their data older than max_data_age_s
+        self.stale_failsafe_commands = 0  # fail-safe commands sent instead, no fresh set's for a sensor timeout
+        self._last_fresh_s: float | None = None  # now_s of the last command from a set fresh enough
         self._pending_sets = 0  # sets fed since the last compute
         self._pending_delta = 0  # counter steps they advanced
 
@@ -301,7 +303,14 @@ class DaemonCore:
                 self.commands_skipped += 1
             elif age_s > self.max_data_age_s:
                 self.stale_commands += 1
+                if self._last_fresh_s is None or now_s - self._last_fresh_s > self.backlog_age_s:
+                    # every set too old to control on for a sensor timeout (the daemon stalls on and on,
+                    # or the bus's timestamps run behind its clock): as good as no sensors
+                    self.stale_failsafe_commands += 1
+                    self.steps[:] = self.failsafe_step
+                    out.append(self.failsafe_frame(now_s))
             else:
+                self._last_fresh_s = now_s
                 out.append(self.command_frame(now_s))
         if self.sample_index // self.status_every != prev_index // self.status_every:
             out.extend(self.status_frames(now_s))
@@ -346,10 +355,17 @@ def core_from_settings(settings: Mapping[str, Any]) -> DaemonCore:
         return DaemonCore(params, law, supervision, settings["failsafe_step"], None)
     try:  # a user's DBC: anything wrong with it is a configuration error, not a crash
         db = registry.load_file(settings["dbc"])
-        return DaemonCore(params, law, supervision, settings["failsafe_step"], db)
+        core = DaemonCore(params, law, supervision, settings["failsafe_step"], db)
     except Exception as exc:  # cantools parse errors, missing messages/signals/attributes
         what = f"missing {exc}" if isinstance(exc, KeyError) else str(exc)
         raise ConfigError("dbc", f"{settings['dbc']}: unusable: {what}") from exc
+    if settings["diag"]["enabled"]:
+        try:
+            registry.diag_ids(db)
+        except KeyError as exc:
+            raise ConfigError("dbc", f"{settings['dbc']}: no diagnostic message with role {exc} (diag.enabled needs "
+                                     "PhysicalRequest, PhysicalResponse and FunctionalRequest)") from exc
+    return core
 
 
 # --- statistics ---------------------------------------------------------------------------
@@ -441,6 +457,9 @@ class Stats:
             "period_jitter_p99_us": self.jitter_s.percentile(99) * 1e6,
             "period_jitter_max_us": self.jitter_s.maximum * 1e6,
             "sensor_timeouts": sup.sensor_timeouts,
+            "pairing_timeouts": sup.pairing_timeouts,
+            "sets_paired_late": sup.sets_paired_late,
+            "stale_failsafe_commands": ctl.stale_failsafe_commands,
             "actuator_timeouts": sup.actuator_timeouts,
             "speed_mps": sup.speed_mps,  # vehicle speed (VehicleMotion), -1 unknown
             "speed_timeouts": sup.speed_timeouts,
@@ -654,11 +673,13 @@ def _shutdown(bus: can.BusABC) -> None:
 
 
 def _compute(link: Link, ctl: DaemonCore, stats: Stats, now: float, age: float, t0: float, behind: bool) -> None:
+    stale_failsafe = ctl.stale_failsafe_commands
     frames = ctl.compute(now, age, behind)
     ctl.loop_time_max_s = max(ctl.loop_time_max_s, time.perf_counter() - t0)
     for out in frames:
         link.send(out)
-    if frames and frames[0].arbitration_id == ctl.cmd.frame_id:
+    # the control path's latency: a fail-safe command instead of a stale set's is not one of its commands
+    if frames and frames[0].arbitration_id == ctl.cmd.frame_id and ctl.stale_failsafe_commands == stale_failsafe:
         latency = time.time() - ctl.sup.set_timestamp
         processing = time.perf_counter() - t0
         stats.add_command(now, latency, ctl.command_period_s, processing)

@@ -94,11 +94,15 @@ def _prepare(settings: Mapping[str, Any]) -> DaemonCore:
     return ctl
 
 
-def _reload_hook(reloader: Reloader, notifier: Notifier) -> Callable[[DaemonCore], None]:
-    """SIGHUP: RELOADING=1, re-read and apply the configuration, READY=1 (systemctl reload waits for it)."""
+def _reload_hook(reloader: Reloader, notifier: Notifier, diag: Any = None) -> Callable[[DaemonCore], None]:
+    """SIGHUP: RELOADING=1, re-read and apply the configuration, READY=1 (systemctl reload waits for it).
+
+    The diagnostic service follows the law and car the reload applied (its calibration writes build on them).
+    """
     def hook(ctl: DaemonCore) -> None:
         notifier.reloading()
-        reloader.reload(ctl)
+        if reloader.reload(ctl) and diag is not None:
+            diag.follow(reloader.settings)
         notifier.ready()
     return hook
 
@@ -158,7 +162,7 @@ def _run_options(settings: Mapping[str, Any], config_path: str, ctl: DaemonCore,
         watchdog=notifier.watchdog if notifier.watchdog_interval_s > 0 else None,
         watchdog_interval_s=notifier.watchdog_interval_s, status=notifier.status,
         time_scale=run_opts["time_scale"], attachment=diag,
-        reload=_reload_hook(Reloader(config_path, settings), notifier),
+        reload=_reload_hook(Reloader(config_path, settings), notifier, diag),
         reopen=lambda: open_bus(settings["bus"], frame_ids(ctl, diag)),
         reconnect_s=settings["bus"]["reconnect_s"],
     )

@@ -62,6 +62,10 @@ class Reloader:
         except ConfigError as exc:
             LOG.error("reload: config error: %s: %s; keeping the running configuration", exc.path, exc.problem)
             return False
+        except Exception:  # a file no check foresaw must not take the running loop down
+            LOG.exception("reload: %s could not be read as a configuration; keeping the running configuration",
+                          self.path)
+            return False
         changed = changed_keys(self.settings, new)
         live = [k for k in changed if is_live(k)]
         fixed = [k for k in changed if not is_live(k)]

@@ -109,12 +109,16 @@ DAEMON_SCHEMA = Section(
 )
 
 
+MAX_CPUS = 4096  # the kernel's largest CPU set (CONFIG_NR_CPUS); a CPU absent on the machine is a warning at start
+
+
 def _check_affinity(cpus: list[Any] | None) -> None:
     if cpus is None:
         return
     for i, cpu in enumerate(cpus):
-        if not isinstance(cpu, int) or isinstance(cpu, bool) or cpu < 0:
-            raise ConfigError(f"realtime.cpu_affinity[{i}]", f"expected a CPU number >= 0, got {cpu!r}")
+        if not isinstance(cpu, int) or isinstance(cpu, bool) or not 0 <= cpu < MAX_CPUS:
+            got = repr(cpu) if len(repr(cpu)) <= 24 else f"{repr(cpu)[:20]}..."
+            raise ConfigError(f"realtime.cpu_affinity[{i}]", f"expected a CPU number 0..{MAX_CPUS - 1}, got {got}")
 
 
 def _check_window(section: dict[str, Any]) -> None:

@@ -146,9 +146,16 @@ class _Stream:
     rejects: int = 0  # frames rejected since start (DLC, CRC, counter), for the DTC monitors
     frame: Any = None  # the last accepted frame itself (what the latest sample set was built from)
     saved: Any = None  # sensor messages: (state machine snapshot, last counter) at a timeout that may be withdrawn
+    # The accepted frame before the last one: a sample set pairs with it when the other message's frame of
+    # the same counter comes one cycle late (after this one's next frame).
+    prev_values: FloatArray = field(init=False)
+    prev_counter: int = -1
+    prev_timestamp: float = 0.0
 
     def __post_init__(self) -> None:
         self.values = np.zeros(len(self.codec.signals))
+        self.prev_values = np.zeros(len(self.codec.signals))
+        self._before = np.zeros(len(self.codec.signals))
         self.checker = self.codec.checker(self.max_gap)
         self.sm = E2EStateMachine(self.window)
 
@@ -199,6 +206,10 @@ class Supervisor:
         self.samples = 0  # complete sample sets
         self.samples_missed = 0  # sample sets lost between complete sets (counter gaps)
         self.sensor_timeouts = 0  # message timeouts (SensorAccel and SensorStroke counted apart)
+        self.unpaired = False  # both sensor messages arrive but no sample set completed for a sensor timeout
+        self.pairing_timeouts = 0  # times that happened
+        self.sets_paired_late = 0  # sets completed with the other message's frame before its last (one cycle late)
+        self._pairing_since_s: float | None = None  # bus time of the last complete set, or of a message's return
         # Of those, timeouts the bus did not have: the next frame's bus time was within the timeout of
         # the last one, it reached the daemon late (a stalled receiver, a late hub), not the sender.
         self.late_timeouts = 0
@@ -261,8 +272,9 @@ class Supervisor:
         return sum(v for k, v in self.rejected.items() if k != FOREIGN)
 
     def sensors_lost(self) -> bool:
-        """True while either sensor message is timed out (as of the last ``update``)."""
-        return self.accel.timed_out or self.stroke.timed_out
+        """True while either sensor message is timed out, or both arrive but no complete sample set came
+        for a sensor timeout (``unpaired``), as of the last ``update``."""
+        return self.accel.timed_out or self.stroke.timed_out or self.unpaired
 
     def states(self) -> dict[str, str]:
         """E2E state of every supervised message and corner, by name (stats, STATUS)."""
@@ -289,6 +301,8 @@ class Supervisor:
         for stream in (self.accel, self.stroke):
             if self._due(stream, now_s, local):
                 self._time_out(stream, now_s)
+        if not local:
+            self._check_pairing(now_s)
         if self._expire(self.status, now_s, local):
             self.actuator_timeouts += 1
             self.actual_step[:] = -1.0
@@ -298,6 +312,24 @@ class Supervisor:
             self.speed_timeouts += 1
             self.speed_mps = UNKNOWN_SPEED
             self._speed_good = None  # nothing recent to check the rate of change against
+
+    def _check_pairing(self, now_s: float) -> None:
+        """Both sensor messages arrive, yet no sample set completed for a sensor timeout (bus time): their
+        counters never meet. As good as no sensors: lost until a set completes, and the messages' state
+        machines start again as after a timeout (a run of good frames before a corner is valid)."""
+        a, s = self.accel, self.stroke
+        since = self._pairing_since_s
+        if self.unpaired or a.timed_out or s.timed_out or since is None or now_s - since <= a.timeout_s:
+            return
+        self.unpaired = True
+        self.pairing_timeouts += 1
+        a.sm.reset()
+        s.sm.reset()
+        self.set_counter = -1
+        self._paired_counter = -1
+        self._has_good[:] = [False] * N_CORNERS
+        self._judge_validity()
+        LOG.debug("no complete sample set since %.6f s (counters %d / %d): sensors lost", since, a.counter, s.counter)
 
     def local_timeout_due(self, now_s: float) -> bool:
         """A sensor message would time out on the receiver's clock as of ``now_s`` (``update(local=True)``).
@@ -425,7 +457,14 @@ class Supervisor:
         if late:
             stream.checker.last_counter = stream.saved[1]
         previous = stream.checker.last_counter
+        before = stream._before
+        before[:] = stream.values
         status = stream.codec.decode_checked(data, stream.checker, stream.values)
+        if status.accepted:  # the frame before it, for a set whose other frame comes one cycle late
+            stream._before, stream.prev_values = stream.prev_values, before
+            # none after a timeout: the last frame before it is no partner for a set of the new sequence
+            stream.prev_counter = -1 if stream.timed_out else stream.counter
+            stream.prev_timestamp = stream.timestamp
         if not status.accepted:
             if late:
                 stream.checker.reset()
@@ -440,6 +479,8 @@ class Supervisor:
 
     def _accept(self, stream: _Stream, now_s: float, frame: Any, received_s: float) -> None:
         """A frame that passed its checks: the stream's receive state and its state machine's OK."""
+        if stream.timed_out and stream in (self.accel, self.stroke):
+            self._pairing_since_s = now_s  # a sensor message back: its sets have a timeout's time to pair
         stream.saved = None
         stream.counter = stream.checker.last_counter if stream.checker.last_counter is not None else -1
         stream.last_ok_s = now_s
@@ -510,25 +551,39 @@ class Supervisor:
             self.speed_mps = UNKNOWN_SPEED
 
     def _try_pair(self, stream: _Stream) -> bool:
+        """A complete sample set when the other sensor message has a frame of this frame's counter: its
+        last one, or the one before when it ran a cycle ahead."""
         other = self.stroke if stream is self.accel else self.accel
         counter = stream.counter
-        if other.counter != counter or counter == self._paired_counter or other.timed_out:
+        if counter == self._paired_counter or other.timed_out:
+            return False
+        if other.counter == counter:
+            other_values, other_stamp = other.values, other.timestamp
+        elif other.prev_counter == counter and other.prev_counter >= 0:
+            other_values, other_stamp = other.prev_values, other.prev_timestamp
+            self.sets_paired_late += 1
+        else:
             return False
         self._paired_counter = counter
+        self.unpaired = False
+        self._pairing_since_s = stream.last_ok_s
         delta = 1 if self.set_counter < 0 else (counter - self.set_counter) % COUNTER_MODULO
         self.set_delta = max(delta, 1)
         self.samples_missed += self.set_delta - 1 if self.set_counter >= 0 else 0
         self.set_counter = counter
-        self.set_timestamp = max(stream.timestamp, other.timestamp)
+        self.set_timestamp = max(stream.timestamp, other_stamp)
         self.samples += 1
-        self._judge_corners()
+        if stream is self.accel:
+            self._judge_corners(stream.values, other_values)
+        else:
+            self._judge_corners(other_values, stream.values)
         self._judge_validity()
         return True
 
-    def _judge_corners(self) -> None:
+    def _judge_corners(self, accel_values: FloatArray, stroke_values: FloatArray) -> None:
         c = self.config
-        accel = self.accel.values[self._accel_idx].tolist()
-        stroke = self.stroke.values[self._stroke_idx].tolist()
+        accel = accel_values[self._accel_idx].tolist()
+        stroke = stroke_values[self._stroke_idx].tolist()
         good_a, good_s, since_good, has_good = self._good_accel, self._good_stroke, self._since_good, self._has_good
         a_max, s_min, s_max = c.accel_limit_mps2, c.stroke_min_m, c.stroke_max_m
         delta, period = self.set_delta, self.sample_period_s

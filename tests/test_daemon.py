@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 import uuid
@@ -318,6 +319,42 @@ def test_lost_even_sample_set_still_gets_its_command(warm: None) -> None:
         out += ctl.process(21 * PERIOD_S, msg)
     assert len(commands(out)) == 1 and ctl.commands_sent == sent + 1
     assert ctl.sup.samples_missed == 1
+
+
+def test_sets_too_old_for_a_sensor_timeout_send_fail_safe_commands(warm: None) -> None:
+    """Every set stale (the bus's timestamps behind the daemon's clock, a daemon stalling on and on): no command
+    from the data, and once no fresh set's command went out for a sensor timeout, fail-safe commands instead."""
+    ctl = core_from_settings(parse_settings({"bus": {"interface": "virtual", "channel": "x"},
+                                             "supervision": {"recover_good_samples": 2}}))
+    fresh = commands(drive(ctl, 20))
+    assert fresh and all(v[0] != int(registry.ControllerMode.FAILSAFE) for v in fresh[-3:])
+    sent: list[tuple[float, np.ndarray]] = []
+    for n in range(20, 60):
+        now = n * PERIOD_S
+        for msg in sensor_frames(n):
+            if ctl.feed(now, msg):
+                sent += [(now, v) for v in commands(ctl.compute(now, age_s=0.5))]
+    first = 18 * PERIOD_S  # the last fresh command's set (a command every second set: the even counters)
+    assert ctl.stale_commands == 20 and ctl.stale_failsafe_commands == len(sent) > 0
+    assert all(t - first > ctl.sup.accel.timeout_s for t, _ in sent)  # none before a sensor timeout
+    assert all(v[0] == int(registry.ControllerMode.FAILSAFE) and np.all(v[1:] == ctl.failsafe_step) for _, v in sent)
+    assert len(sent) >= 20 - math.ceil(ctl.sup.accel.timeout_s / ctl.command_period_s) - 1  # every command set on
+    assert commands(drive(ctl, 2, start=60))  # fresh sets again: commands from the data
+    assert ctl.stale_failsafe_commands == len(sent)
+
+
+def test_sensor_frames_whose_counters_never_meet_get_the_timers_fail_safe(warm: None) -> None:
+    ctl = core_from_settings(parse_settings({"bus": {"interface": "virtual", "channel": "x"}}))
+    drive(ctl, 20)
+    out: list[can.Message] = []
+    for n in range(20, 40):  # SensorStroke two cycles behind SensorAccel: nothing pairs, nothing times out
+        now = n * PERIOD_S
+        acc, _ = sensor_frames(n)
+        _, stroke = sensor_frames(n - 2)
+        out += ctl.process(now, acc) + ctl.process(now, stroke) + ctl.tick(now + 0.0005)
+    fail_safe = commands(out)
+    assert ctl.sup.pairing_timeouts == 1 and ctl.sup.sensor_timeouts == 0 and ctl.failsafe_commands > 0
+    assert len(fail_safe) >= 5 and all(np.all(v[1:] == ctl.failsafe_step) for v in fail_safe[-5:])
 
 
 def test_stats_windows_are_bounded() -> None:

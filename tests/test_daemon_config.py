@@ -41,6 +41,11 @@ BAD = {
     "daemon_bad_vehicle_content.yaml": "vehicle",
     "daemon_bad_e2e_window.yaml": "supervision.e2e_max_errors_invalid",
     "daemon_bad_e2e_min_ok.yaml": "supervision.recover_good_samples",
+    "daemon_bad_not_utf8.yaml": "daemon_bad_not_utf8.yaml:2",
+    "daemon_bad_huge_int.yaml": "failsafe_step",
+    "daemon_bad_nested.yaml": "daemon_bad_nested.yaml",
+    "daemon_bad_cpu_affinity_huge.yaml": "realtime.cpu_affinity[1]",
+    "daemon_bad_dbc_no_diag.yaml": "dbc",
 }
 
 

@@ -15,9 +15,11 @@ import time
 from pathlib import Path
 
 import numpy as np
+import pytest
 import yaml
 from test_daemon import drive, sensor_frames
 
+from affosmc.daemon import reload as reload_module
 from affosmc.daemon.loop import core_from_settings
 from affosmc.daemon.reload import Reloader, changed_keys
 from affosmc.daemon.settings import load_settings
@@ -71,6 +73,38 @@ def test_bad_file_keeps_the_running_config(tmp_path: Path) -> None:
     assert not Reloader(str(path), settings).reload(ctl)
     np.testing.assert_array_equal(ctl.params, before)
     assert ctl.process(0.0, sensor_frames(0)[0]) == []  # still runs
+
+
+@pytest.mark.parametrize("tail", [b"# caf\xe9\n", b"failsafe_step: 1" + b"0" * 400 + b"\n",
+                                  b"x: " + b"[" * 5000 + b"]" * 5000 + b"\n"])
+def test_a_file_no_schema_check_foresees_keeps_the_running_config(tmp_path: Path, tail: bytes) -> None:
+    """Not UTF-8, an integer beyond any range, nesting beyond the parser's depth: a reload refuses each."""
+    path = tmp_path / "d.yaml"
+    _write(path)
+    settings = load_settings(path)
+    ctl = core_from_settings(settings)
+    before = ctl.params.copy()
+    path.write_bytes(path.read_bytes() + tail)
+    assert not Reloader(str(path), settings).reload(ctl)
+    np.testing.assert_array_equal(ctl.params, before)
+    assert ctl.process(0.0, sensor_frames(0)[0]) == []  # still runs
+
+
+def test_an_unexpected_error_in_a_reload_keeps_the_running_config(tmp_path: Path,
+                                                                  monkeypatch: pytest.MonkeyPatch) -> None:
+    path = tmp_path / "d.yaml"
+    _write(path)
+    settings = load_settings(path)
+    ctl = core_from_settings(settings)
+
+    def broken(_: str) -> None:
+        raise MemoryError("no room for the file")
+
+    before, mode = ctl.params.copy(), ctl.mode
+    monkeypatch.setattr(reload_module, "load_settings", broken)
+    assert not Reloader(str(path), settings).reload(ctl)
+    np.testing.assert_array_equal(ctl.params, before)
+    assert ctl.mode == mode
 
 
 def test_changed_keys_by_path() -> None:

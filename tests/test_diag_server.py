@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
 import can
 import numpy as np
@@ -14,9 +15,11 @@ from hypothesis import strategies as st
 from affosmc.daemon.diag import service, transport
 from affosmc.daemon.diag.description import load
 from affosmc.daemon.loop import core_from_settings
-from affosmc.daemon.settings import parse_settings
+from affosmc.daemon.main import _reload_hook
+from affosmc.daemon.reload import Reloader
+from affosmc.daemon.settings import load_settings, parse_settings
 from affosmc.dbc import registry
-from affosmc.firmware_model.params import GAIN_COLUMNS
+from affosmc.firmware_model.params import GAIN_COLUMNS, P_LAW
 
 DESC = load()
 
@@ -188,3 +191,31 @@ def _reassembled(n: int) -> bool:
 
 def _can(arbitration_id: int, data: bytes) -> can.Message:
     return can.Message(arbitration_id=arbitration_id, data=data.ljust(8, b"\xcc"), is_extended_id=False)
+
+
+def test_a_calibration_write_after_a_reload_keeps_the_reloaded_law(tmp_path: Path) -> None:
+    """SIGHUP to another law, then a calibration write: the write builds on the law running now."""
+    tmp = tmp_path
+    cfg = tmp / "d.yaml"
+    base = (f"bus: {{interface: virtual, channel: x}}\n"
+            f"diag: {{store: {tmp}/diag.sqlite, secret_file: {write_secret(tmp / 'secret')}}}\n")
+    cfg.write_text(base + "controller: {law: skyhook-adaptive}\n")
+    settings = load_settings(cfg)
+    ctl = core_from_settings(settings)
+    svc = service.from_settings(settings, ctl, 0.0, config_path=str(cfg))
+    try:
+        cfg.write_text(base + "controller: {law: passive-hard}\n")
+        notifier = type("Quiet", (), {"reloading": lambda self: None, "ready": lambda self: None})()
+        _reload_hook(Reloader(str(cfg), settings), notifier, svc)(ctl)
+        reloaded = float(ctl.params[0, P_LAW])
+        did = DESC.did("calibration_gains").id.to_bytes(2, "big")
+        current = ask(svc, 1.0, b"\x22" + did)
+        assert current is not None and current[0] == 0x62
+        assert ask(svc, 1.0, b"\x10\x03") is not None
+        seed = ask(svc, 1.0, b"\x27\x01")
+        assert seed is not None
+        assert ask(svc, 1.0, b"\x27\x02" + service.compute_key(SECRET, seed[2:])) == b"\x67\x02"
+        assert ask(svc, 1.0, b"\x2e" + did + current[3:]) == b"\x6e" + did
+        assert float(ctl.params[0, P_LAW]) == reloaded  # not the law the daemon started with
+    finally:
+        svc.close()

@@ -74,6 +74,49 @@ def test_unpaired_frames_do_not_make_a_set() -> None:
     assert sup.samples == 1
 
 
+def test_a_set_pairs_when_the_stroke_frame_comes_one_cycle_late() -> None:
+    """SensorStroke of set n after SensorAccel of set n + 1: each set still pairs, with its own values."""
+    sup = make(recover=2)
+    sup.feed(0.0, frame(ACC, [0.1] * 4, 0))
+    for n in range(1, 30):
+        t = n * PERIOD_S
+        assert not sup.feed(t, frame(ACC, [0.1 + 0.03 * n] * 4, n % COUNTER_MODULO))  # set n's first frame
+        assert sup.feed(t, frame(STR, [0.001 * (n - 1)] * 4, (n - 1) % COUNTER_MODULO))  # completes set n - 1
+        assert sup.set_counter == (n - 1) % COUNTER_MODULO
+        assert sup.accel_mps2[0] == pytest.approx(0.1 + 0.03 * (n - 1), abs=0.015)  # set n - 1's acceleration
+        assert sup.stroke_m[0] == pytest.approx(0.001 * (n - 1), abs=3e-5)
+    assert sup.samples == 29 and sup.samples_missed == 0 and sup.sets_paired_late == 29
+    assert sup.valid.all() and not sup.sensors_lost() and sup.pairing_timeouts == 0
+
+
+def test_counters_that_never_meet_are_lost_sensors_until_a_set_pairs() -> None:
+    """Both messages arrive, every frame passes its checks, yet no set completes: fail-safe after a sensor timeout."""
+    sup = make(recover=3)
+    n = _warm(sup)
+    timeout_s = sup.accel.timeout_s
+    last = (n - 1) * PERIOD_S
+    i = n
+    while i * PERIOD_S - last <= timeout_s:  # stroke two cycles behind: no pairing, no timeout of either
+        sup.feed(i * PERIOD_S, frame(ACC, [0.0] * 4, i % COUNTER_MODULO))
+        assert not sup.feed(i * PERIOD_S, frame(STR, [0.0] * 4, (i - 2) % COUNTER_MODULO))
+        assert not sup.sensors_lost() and sup.valid.all()
+        i += 1
+    sup.feed(i * PERIOD_S, frame(ACC, [0.0] * 4, i % COUNTER_MODULO))
+    assert sup.sensors_lost() and sup.unpaired and not sup.valid.any() and sup.pairing_timeouts == 1
+    assert not sup.accel.timed_out and not sup.stroke.timed_out  # both arrive: not a message timeout
+    sup.update(i * PERIOD_S + 0.5 * PERIOD_S, local=True)  # nor does the receiver's clock clear it
+    assert sup.sensors_lost()
+    valid = []
+    for k in range(4):  # the stroke one cycle behind now (it skips one): sets pair; valid after a good run
+        if k:
+            sup.feed((i + k) * PERIOD_S, frame(ACC, [0.0] * 4, (i + k) % COUNTER_MODULO))
+        assert sup.feed((i + k) * PERIOD_S, frame(STR, [0.0] * 4, (i + k - 1) % COUNTER_MODULO))
+        assert not sup.unpaired and not sup.sensors_lost()
+        valid.append(bool(sup.valid.all()))
+    assert valid == [False, False, True, True]  # the third good frame of each message since the loss (recover=3)
+    assert sup.pairing_timeouts == 1
+
+
 def _warm(sup: Supervisor, n: int = 10) -> int:
     for i in range(n):
         sample_set(sup, i)

@@ -69,12 +69,18 @@ def _type_name(kind: type | tuple[type, ...]) -> str:
     return " or ".join(names.get(k, k.__name__) for k in kinds)
 
 
+# No setting needs an integer beyond a float's exact range; a larger one cannot be compared as a number.
+_LARGEST_INT = 2**53
+
+
 def _check_value(path: str, spec: Field, value: Any) -> Any:
     if value is None:
         if spec.nullable:
             return None
         raise ConfigError(path, "must not be empty")
     kinds = spec.kind if isinstance(spec.kind, tuple) else (spec.kind,)
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) > _LARGEST_INT:
+        raise ConfigError(path, f"out of range, got an integer of {len(str(abs(value)))} digits")
     if float in kinds and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
     if isinstance(value, bool) and bool not in kinds:
@@ -222,11 +228,16 @@ def load_yaml(path: str | pathlib.Path) -> Any:
     """The parsed YAML of ``path``; a missing file or a syntax error is a ConfigError."""
     p = pathlib.Path(path)
     try:
-        text = p.read_text()
+        text = p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(str(p), f"cannot read: {exc.strerror or exc}") from exc
+    except UnicodeDecodeError as exc:
+        line = exc.object[:exc.start].count(b"\n") + 1
+        raise ConfigError(f"{p}:{line}", f"not UTF-8 text (byte 0x{exc.object[exc.start]:02x})") from exc
     try:
         return yaml.load(text, Loader=_UniqueKeyLoader)
+    except RecursionError as exc:
+        raise ConfigError(str(p), "invalid YAML: nested too deeply") from exc
     except DuplicateKeyError as exc:
         raise ConfigError(str(p), str(exc)) from exc
     except yaml.YAMLError as exc:

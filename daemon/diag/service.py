@@ -347,6 +347,17 @@ class DiagService:
 
     # --- calibration ------------------------------------------------------------------------------
 
+    def follow(self, settings: Mapping[str, Any]) -> None:
+        """The law and nominal car of settings a reload applied: calibration writes and resets build on them."""
+        try:
+            nominal = controller_nominal(dict(settings))
+        except ConfigError as exc:  # validated by the reload already; keep the last good one if not
+            LOG.error("diag: the reloaded vehicle is unusable (%s: %s); calibration keeps the previous car",
+                      exc.path, exc.problem)
+            return
+        self.law = settings["controller"]["law"]
+        self.nominal = nominal
+
     def check_gains(self, gains: Mapping[str, float]) -> np.ndarray:
         """The parameter array for ``gains``, checked by the config schema and ``make_params``.
 

@@ -1,0 +1,2 @@
+bus: {interface: virtual, channel: x}
+# a comment in another encoding: café
