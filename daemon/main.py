@@ -120,7 +120,11 @@ def run(args: argparse.Namespace) -> int:
     applied = _apply_realtime(settings["realtime"])
     notifier = Notifier()
     stats = Stats()
-    diag = start_diagnostics(settings, ctl, stats, args.config)
+    try:
+        diag = start_diagnostics(settings, ctl, stats, args.config)
+    except ConfigError as exc:  # the diagnostic store's file cannot be used
+        print(f"affosmc: config error: {exc.path}: {exc.problem}", file=sys.stderr)
+        return EX_CONFIG
     try:
         bus = open_bus(settings["bus"], frame_ids(ctl, diag))
     except BusUnavailableError as exc:

@@ -219,3 +219,45 @@ def test_a_calibration_write_after_a_reload_keeps_the_reloaded_law(tmp_path: Pat
         assert float(ctl.params[0, P_LAW]) == reloaded  # not the law the daemon started with
     finally:
         svc.close()
+
+
+def test_a_tester_that_floods_without_waiting_for_answers_is_dropped_not_queued(tmp_path: Path) -> None:
+    """Requests sent while an answer is still on its way are dropped and counted: the answers never pile up."""
+    settings = parse_settings({"bus": {"interface": "virtual", "channel": "unused"},
+                               "diag": {"store": str(tmp_path / "diag.sqlite")}})
+    svc = service.from_settings(settings, core_from_settings(settings), 0.0)
+    ids = registry.diag_ids()
+    tester_present = can.Message(arbitration_id=ids.physical_request, data=b"\x02\x3e\x00\xcc\xcc\xcc\xcc\xcc",
+                                 is_extended_id=False)
+    answered = 0
+    try:
+        for n in range(200):
+            t = 1.0 + n * 0.001
+            for _ in range(10):  # ten requests a pass: a tester that does not wait for its answers
+                svc.on_frame(t, tester_present)
+            answered += sum(f.arbitration_id == ids.physical_response for f in svc.poll(t))
+            assert svc.port.tl.tx_queue.qsize() <= 1 and svc.port.tl.rx_queue.qsize() <= 10  # this pass's at most
+        in_flight = 1 if svc.port.tl.transmitting() else 0  # the last answer may still be on its way
+        assert answered + in_flight == svc.server.requests > 0  # every request handled is answered
+        assert svc.server.requests + svc.port.busy_dropped + svc.port.dropped + svc.port.tl.rx_queue.qsize() == 2000
+        assert svc.port.busy_dropped > 0
+        # a tester that waits for each answer loses nothing
+        def answers(t: float) -> list[bytes]:
+            got: list[bytes] = []
+            deadline = time.monotonic() + 5.0
+            while time.monotonic() < deadline:  # the transport paces its frames on its own clock
+                got += [bytes(f.data[:3]) for f in svc.poll(t) if f.arbitration_id == ids.physical_response]
+                if not svc.port.tl.transmitting():
+                    return got
+                time.sleep(0.001)
+            raise AssertionError("an answer still on its way after 5 s")
+
+        answers(2.0)  # the flood's last answer out
+        before = svc.port.busy_dropped
+        for n in range(20):
+            t = 2.1 + n * 0.01
+            svc.on_frame(t, tester_present)
+            assert answers(t) == [b"\x02\x7e\x00"]
+        assert svc.port.busy_dropped == before
+    finally:
+        svc.close()

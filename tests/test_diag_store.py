@@ -2,10 +2,14 @@
 
 from __future__ import annotations
 
+import sqlite3
 import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
+from affosmc.base.config import ConfigError
 from affosmc.daemon.diag import dtc as D
 from affosmc.daemon.diag import store as S
 
@@ -40,6 +44,32 @@ def test_not_a_database_is_replaced(tmp_path: Path) -> None:
     path.write_bytes(b"this is not sqlite" * 100)
     store = S.Store(str(path))
     assert store.replaced is not None and store.load().active_version == 0
+
+
+def test_a_store_locked_by_another_process_is_refused_not_moved(tmp_path: Path,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    """Locked, or a folder: the file is not damaged, so its DTCs and calibration stay where they are."""
+    path = tmp_path / "diag.sqlite"
+    w = S.Writer(str(path))
+    w.put_dtc(S.DtcRecord(0xD10187, D.CDTC, 1, 5, b"\x01\x00"))
+    w.close()
+    monkeypatch.setattr(S, "OPEN_TIMEOUT_S", 0.05)
+    holder = sqlite3.connect(str(path), isolation_level=None)
+    holder.execute("BEGIN EXCLUSIVE")  # another daemon on the same file, mid-transaction
+    try:
+        with pytest.raises(ConfigError) as err:
+            S.Store(str(path))
+        assert err.value.path == "diag.store" and "locked" in err.value.problem
+    finally:
+        holder.execute("ROLLBACK")
+        holder.close()
+    assert sorted(p.name for p in tmp_path.iterdir() if "corrupt" in p.name) == []
+    assert 0xD10187 in S.Store(str(path)).load().dtcs
+    folder = tmp_path / "a-folder"
+    folder.mkdir()
+    with pytest.raises(ConfigError) as err:
+        S.Store(str(folder))
+    assert err.value.path == "diag.store" and folder.is_dir()
 
 
 def test_status_bits_through_failure_confirmation_and_a_new_cycle() -> None:

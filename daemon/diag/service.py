@@ -217,6 +217,8 @@ class DiagService:
         port, server = self.port, self.server
         if port.busy:
             port.process()
+        if port.tl.transmitting():  # still sending an answer: a tester that does not wait for it is
+            port.drop_requests()  # flooding; what it sent meanwhile is dropped (and counted), not queued
         for _ in range(MAX_REQUESTS_PER_POLL):
             if not self._left(t0):
                 self.budget_exceeded += 1
@@ -231,6 +233,8 @@ class DiagService:
             response = server.handle(now_s, request, functional)
             if response is not None:
                 port.send(response)
+                if port.tl.transmitting():
+                    port.drop_requests()
         for response in server.poll(now_s):
             port.send(response)
         self._finish_jobs()
@@ -336,7 +340,7 @@ class DiagService:
                     "frames_rejected": sup.rejected_total,
                     "processing_p99_us": st.processing_s.percentile(99) * 1e6 if st else 0,
                     "jitter_p99_us": st.jitter_s.percentile(99) * 1e6 if st else 0,
-                    "diag_frames_dropped": self.port.dropped}
+                    "diag_frames_dropped": self.port.dropped + self.port.busy_dropped}
         if name == "vehicle_motion":
             return {"speed_kmh": self._speed_field(), "standstill": int(self.standstill(self._now_s))}
         if name == "calibration_gains":

@@ -25,6 +25,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
+from affosmc.base.config import ConfigError
+
 LOG = logging.getLogger(__name__)
 
 SCHEMA_VERSION = 1
@@ -94,9 +96,12 @@ class Ticket:
         self.done = True  # last: the reader sees a complete ticket
 
 
+OPEN_TIMEOUT_S = 5.0  # s a connection waits for another one's lock before it gives up
+
+
 def connect(path: str) -> sqlite3.Connection:
     """A connection in WAL mode with synchronous=FULL, schema created."""
-    conn = sqlite3.connect(path, timeout=5.0, isolation_level=None)
+    conn = sqlite3.connect(path, timeout=OPEN_TIMEOUT_S, isolation_level=None)
     conn.execute("PRAGMA journal_mode=WAL")
     conn.execute("PRAGMA synchronous=FULL")
     conn.executescript(_SCHEMA)
@@ -110,7 +115,7 @@ def _healthy(path: str) -> str | None:
     if not os.path.exists(path):
         return None
     try:
-        conn = sqlite3.connect(path, timeout=5.0)
+        conn = sqlite3.connect(path, timeout=OPEN_TIMEOUT_S)
         try:
             rows = conn.execute("PRAGMA integrity_check").fetchall()
             if _has_table(conn, "dtc"):
@@ -118,8 +123,22 @@ def _healthy(path: str) -> str | None:
         finally:
             conn.close()
     except sqlite3.Error as exc:
-        return str(exc)
+        if _is_corruption(exc):
+            return str(exc)
+        raise  # locked by another process, a folder, no permission: not the file's fault, nothing moved
     return None if rows == [("ok",)] else "; ".join(str(r[0]) for r in rows[:3])
+
+
+_CORRUPTION_CODES = (11, 26)  # SQLITE_CORRUPT, SQLITE_NOTADB (primary result codes)
+
+
+def _is_corruption(exc: sqlite3.Error) -> bool:
+    """The file itself is damaged or not a database (not: busy, locked, cannot open, read-only)."""
+    code = getattr(exc, "sqlite_errorcode", None)  # Python 3.11 on
+    if code is not None:
+        return (int(code) & 0xFF) in _CORRUPTION_CODES
+    text = str(exc)
+    return "malformed" in text or "not a database" in text
 
 
 def _has_table(conn: sqlite3.Connection, name: str) -> bool:
@@ -133,7 +152,11 @@ class Store:
         self.path = path
         self.replaced: str | None = None  # where a corrupt store was moved, when one was
         os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-        problem = _healthy(path)
+        try:
+            problem = _healthy(path)
+        except sqlite3.Error as exc:
+            raise ConfigError("diag.store", f"{path}: cannot open it ({exc}): another daemon using it, a folder, "
+                                            "or no permission; nothing was moved") from exc
         if problem is not None:
             aside = f"{path}.corrupt-{int(time.time())}"
             for suffix in ("", "-wal", "-shm"):
@@ -142,7 +165,10 @@ class Store:
             self.replaced = aside
             LOG.error("diagnostic store %s failed its integrity check (%s): moved to %s, starting empty",
                       path, problem, aside)
-        connect(path).close()
+        try:
+            connect(path).close()
+        except sqlite3.Error as exc:
+            raise ConfigError("diag.store", f"{path}: cannot use it ({exc})") from exc
 
     def load(self) -> Loaded:
         """Everything committed so far."""

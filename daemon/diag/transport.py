@@ -65,6 +65,9 @@ def single_frame_payload(data: bytes) -> bytes | None:
     return bytes(data[1: 1 + length])
 
 
+FUNCTIONAL_REQUESTS = 8  # functional requests kept between two passes (the oldest dropped beyond)
+
+
 class IsoTpPort:
     """One ISO-TP endpoint of the ECU over the loop's frames (see the module doc)."""
 
@@ -73,8 +76,9 @@ class IsoTpPort:
         self._inbox: collections.deque[can.Message] = collections.deque()
         self._inbox_frames = inbox_frames
         self._outbox: list[can.Message] = []
-        self.functional: collections.deque[bytes] = collections.deque(maxlen=8)
-        self.dropped = 0  # frames dropped because the inbox was full
+        self.functional: collections.deque[bytes] = collections.deque(maxlen=FUNCTIONAL_REQUESTS)
+        self.dropped = 0  # frames dropped because the inbox was full, functional requests beyond the last 8
+        self.busy_dropped = 0  # complete requests dropped: they came while an answer was still being sent
         self.errors = 0  # ISO-TP protocol errors (timeouts, wrong sequence, overflow)
         address = isotp.Address(isotp.AddressingMode.Normal_11bits, txid=ids.physical_response,
                                 rxid=ids.physical_request)
@@ -90,6 +94,8 @@ class IsoTpPort:
         if msg.arbitration_id == self.ids.functional_request:
             payload = single_frame_payload(bytes(msg.data))
             if payload is not None:
+                if len(self.functional) == FUNCTIONAL_REQUESTS:
+                    self.dropped += 1  # the oldest goes
                 self.functional.append(payload)
             return
         if len(self._inbox) >= self._inbox_frames:
@@ -109,6 +115,13 @@ class IsoTpPort:
         """The next complete physical request, or None."""
         data = self.tl.recv(block=False)
         return None if data is None else bytes(data)
+
+    def drop_requests(self) -> None:
+        """Drop every complete request received so far (physical and functional), counted in ``busy_dropped``."""
+        while self.tl.recv(block=False) is not None:
+            self.busy_dropped += 1
+        self.busy_dropped += len(self.functional)
+        self.functional.clear()
 
     def send(self, payload: bytes) -> None:
         """Queue a response (sent by the next ``process``)."""
