@@ -163,6 +163,10 @@ def _vehicle(settings: dict[str, Any]) -> dict[str, Any]:
         raise ConfigError("vehicle", f"{exc.path}: {exc.problem}") from exc
     if not isinstance(car, dict):
         raise ConfigError("vehicle", f"{path}: top level must be a mapping")
+    try:
+        vehicle.check_keys(car)
+    except ValueError as exc:
+        raise ConfigError("vehicle", f"{path}: {exc}") from exc
     return car
 
 

@@ -114,7 +114,24 @@ def parse_settings(data: Any) -> dict[str, Any]:
     """Validated emulator settings with defaults filled in (raises ConfigError)."""
     settings = validate(data, EMULATOR_SCHEMA)
     settings["faults"] = [parse_fault(entry, f"faults[{i}]") for i, entry in enumerate(settings["faults"])]
+    check_vehicle(settings["vehicle"])
     return settings
+
+
+def check_vehicle(path: str | None) -> None:
+    """The vehicle file builds the plant, the sensors and the steppers (raises ConfigError naming ``vehicle``)."""
+    if path is None:
+        return
+    from affosmc.emulator import plant, sensors, stepper  # the plant's modules only when a file asks for them
+
+    try:
+        car = plant.load_vehicle(path)
+        plant.build_plant_params(car)
+        sensors.build_sensor_params(car)
+        stepper.build_stepper_params(car)
+    except (ValueError, KeyError, TypeError, IndexError, AttributeError, OSError) as exc:
+        what = f"missing key {exc}" if isinstance(exc, KeyError) else str(exc)
+        raise ConfigError("vehicle", f"{path}: cannot use vehicle file: {what}") from exc
 
 
 def load_settings(path: str | pathlib.Path) -> dict[str, Any]:

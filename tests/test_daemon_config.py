@@ -46,6 +46,7 @@ BAD = {
     "daemon_bad_nested.yaml": "daemon_bad_nested.yaml",
     "daemon_bad_cpu_affinity_huge.yaml": "realtime.cpu_affinity[1]",
     "daemon_bad_dbc_no_diag.yaml": "dbc",
+    "daemon_bad_vehicle_unknown_key.yaml": "vehicle",
 }
 
 

@@ -12,6 +12,7 @@ from diag_rig import SECRET, write_secret
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from affosmc.base.laws import law_mode
 from affosmc.daemon.diag import service, transport
 from affosmc.daemon.diag.description import load
 from affosmc.daemon.loop import core_from_settings
@@ -208,6 +209,7 @@ def test_a_calibration_write_after_a_reload_keeps_the_reloaded_law(tmp_path: Pat
         notifier = type("Quiet", (), {"reloading": lambda self: None, "ready": lambda self: None})()
         _reload_hook(Reloader(str(cfg), settings), notifier, svc)(ctl)
         reloaded = float(ctl.params[0, P_LAW])
+        assert svc._law_values()["law"] == int(law_mode("passive-hard"))  # DID active_law tells the new law
         did = DESC.did("calibration_gains").id.to_bytes(2, "big")
         current = ask(svc, 1.0, b"\x22" + did)
         assert current is not None and current[0] == 0x62

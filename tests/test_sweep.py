@@ -28,7 +28,7 @@ from distributed import WorkerPlugin
 
 from affosmc import cli
 from affosmc.base.config import ConfigError
-from affosmc.base.exits import EX_CONFIG
+from affosmc.base.exits import EX_CONFIG, EX_UNAVAILABLE
 from affosmc.base.laws import CONTROLLERS
 from affosmc.emulator.scenario import Scenario
 from affosmc.tools.metrics import METRIC_KEYS
@@ -94,6 +94,15 @@ def test_a_bad_grid_names_its_key_and_exits_78(tmp_path: pathlib.Path, capsys: p
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith(f"affosmc: config error: {key}: ")
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("scheduler", ["no-port-here", "tcp://"])
+def test_a_scheduler_that_is_no_address_exits_69_in_one_line(tmp_path: pathlib.Path, scheduler: str,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    path = write_grid(tmp_path / "g.yaml", SMALL)
+    assert cli.main(["sweep", str(path), "--out", str(tmp_path / "out"), "--scheduler", scheduler]) == EX_UNAVAILABLE
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith(f"affosmc sweep: scheduler unavailable: {scheduler}: ") and "Traceback" not in err[-1]
 
 
 def test_gains_of_a_grid_come_inline_or_from_a_gains_file(tmp_path: pathlib.Path) -> None:

@@ -40,7 +40,29 @@ def load_vehicle(path: str | Path | None = None) -> dict[str, Any]:
     data = copy.deepcopy(_parse(text))
     if not isinstance(data, dict):
         raise ValueError("vehicle: top level must be a mapping")
+    if path is not None:
+        check_keys(data)
     return data
+
+
+def check_keys(data: dict[str, Any]) -> None:
+    """Every section and key of ``data`` is one the packaged ``vehicle.yaml`` has (ValueError naming the first
+    that is not): a misspelled key would otherwise leave its value at a default, or unused, without a word."""
+    reference = _parse(resources.files("affosmc.base").joinpath("vehicle.yaml").read_text("utf-8"))
+    _check_keys(data, reference, "")
+
+
+def _check_keys(node: Any, reference: Any, where: str) -> None:
+    if not isinstance(reference, dict):
+        return
+    if not isinstance(node, dict):
+        raise ValueError(f"vehicle: '{where}' must be a mapping, got {type(node).__name__}")
+    for key in node:
+        path = f"{where}.{key}" if where else str(key)
+        if key not in reference:
+            known = ", ".join(map(str, reference))
+            raise ValueError(f"vehicle: unknown key '{path}' (known here: {known})")
+        _check_keys(node[key], reference[key], path)
 
 
 def number(vehicle: dict[str, Any], key: str, lo: float | None = 0.0, lo_open: bool = True,

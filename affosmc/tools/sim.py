@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from affosmc.base.config import ConfigError
+from affosmc.base.config import ConfigError, Section
 from affosmc.base.exits import EX_CONFIG
 from affosmc.base.gains import load_gains_file
 from affosmc.base.laws import CONTROLLERS, IDEAL_SEMI_ACTIVE, PASSIVE, REFERENCE, make_params
@@ -30,6 +30,7 @@ from affosmc.emulator.hil import SENSOR_PERIOD_S, START_STEP
 from affosmc.emulator.road import KINDS, scenario_road
 from affosmc.emulator.scenario import Scenario
 from affosmc.emulator.sensors import build_sensor_params, make_sensor_errors
+from affosmc.emulator.settings import SCENARIO as EMULATOR_SCENARIO
 from affosmc.emulator.stepper import build_stepper_params, make_stepper_state
 from affosmc.emulator.trace import N_T, RunTrace, make_trace
 from affosmc.tools.figures import FIG_CONTROLLERS, FORMATS, output_dir, write_plots
@@ -141,14 +142,35 @@ ROADS = tuple(k for k in KINDS if k != "flat")
 MIN_DURATION_S = 2 * Scenario.settle_s  # s: the metrics leave out the settle time at the start
 
 
+def _limits(key: str) -> tuple[float, float]:
+    """The emulator's range for scenario ``key``: what the bench's emulator would accept."""
+    spec = EMULATOR_SCENARIO.fields[key]
+    assert not isinstance(spec, Section) and spec.minimum is not None and spec.maximum is not None
+    return float(spec.minimum), float(spec.maximum)
+
+
 def _speeds(text: str) -> tuple[float, ...]:
+    parts = [s.strip() for s in text.split(",")]
     try:
-        speeds = tuple(float(s) for s in text.split(",") if s.strip())
+        speeds = tuple(float(s) for s in parts)
     except ValueError as exc:
-        raise argparse.ArgumentTypeError(f"speeds must be numbers in km/h, got {text!r}") from exc
-    if not speeds or any(s <= 0 for s in speeds):
-        raise argparse.ArgumentTypeError(f"speeds must be > 0 km/h, got {text!r}")
+        raise argparse.ArgumentTypeError(f"speeds must be numbers in km/h, comma-separated, got {text!r}") from exc
+    lo, hi = _limits("speed_kmh")
+    if not all(math.isfinite(s) and lo <= s <= hi for s in speeds):
+        raise argparse.ArgumentTypeError(f"speeds must be {lo:g}..{hi:g} km/h, got {text!r}")
     return speeds
+
+
+def _ranged(key: str, unit: str) -> Any:
+    """An argparse type: a finite number within the emulator's range for scenario ``key``."""
+    lo, hi = _limits(key)
+
+    def parse(text: str) -> float:
+        value = _finite(text)
+        if not lo <= value <= hi:
+            raise argparse.ArgumentTypeError(f"must be {lo:g}..{hi:g}{unit}, got {text}")
+        return value
+    return parse
 
 
 def _road(text: str) -> str:
@@ -187,13 +209,6 @@ def _seed(text: str) -> int:
     return value
 
 
-def _load_kg(text: str) -> float:
-    value = _finite(text)
-    if not 1000.0 <= value <= 3000.0:
-        raise argparse.ArgumentTypeError(f"must be 1000..3000 kg, got {text}")
-    return value
-
-
 def _controllers(text: str) -> list[str]:
     if text == "all":
         return list(CONTROLLERS)
@@ -219,12 +234,13 @@ def add_scenario_arguments(parser: argparse.ArgumentParser, defaults: Scenario) 
                              f"(default: {defaults.duration_s:g})")
     parser.add_argument("--seed", type=_seed, default=defaults.seed, metavar="N",
                         help=f"road and sensor noise seed, 0..2^32-1 (default: {defaults.seed})")
-    parser.add_argument("--load-kg", type=_load_kg, default=defaults.load_kg, metavar="KG",
+    parser.add_argument("--load-kg", type=_ranged("load_kg", " kg"), default=defaults.load_kg, metavar="KG",
                         help=f"plant's total mass (default: {defaults.load_kg:g}, curb 1410)")
-    parser.add_argument("--damper-deviation", type=_finite, default=defaults.damper_deviation, metavar="FRACTION",
+    parser.add_argument("--damper-deviation", type=_ranged("damper_deviation", ""), default=defaults.damper_deviation,
+                        metavar="FRACTION",
                         help="plant dampers' force factor minus one, e.g. -0.1 = 10 %% weak "
                              f"(default: {defaults.damper_deviation:g})")
-    parser.add_argument("--friction-n", type=_finite, default=defaults.friction_n, metavar="N",
+    parser.add_argument("--friction-n", type=_ranged("friction_n", " N"), default=defaults.friction_n, metavar="N",
                         help=f"plant's dry friction per damper (default: {defaults.friction_n:g})")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     parser.add_argument("--wide", action="store_true", help="every column in the table (default: fits 100 columns)")

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import os
 import sys
 from typing import Any
@@ -76,11 +77,24 @@ def bus_config(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def _did(text: str) -> int:
+    """A DID of the description, by name (``corner_live.FL``) or by hex number; ValueError otherwise."""
     desc = load()
     for d in desc.dids.values():
         if text in (d.name, f"{d.name}.{registry.CORNERS[d.corner]}" if d.corner is not None else ""):
             return d.id
-    return int(text, 16)
+    try:
+        did = int(text, 16)
+    except ValueError:
+        did = -1
+    if did not in {d.id for d in desc.dids.values()}:
+        names = ", ".join(sorted({d.name for d in desc.dids.values()}))
+        raise ValueError(f"unknown DID {text!r}: a name ({names}) or the hex number of one") from None
+    return did
+
+
+# Actions that unlock the ECU first: without the secret the key would be empty, a failed attempt that
+# counts towards the ECU's lockout (kept across its restarts).
+NEEDS_SECRET = ("unlock", "write-gains", "rollback", "actuator-test")
 
 
 def _secret(path: str | None) -> bytes | None:
@@ -135,9 +149,17 @@ def run(args: argparse.Namespace) -> int:
     try:
         config = bus_config(args)
         secret = _secret(args.secret_file)
-    except (ConfigError, OSError) as exc:
+        if args.action == "read":
+            _did(args.did)  # an unknown DID is the user's, before any bus traffic
+    except (ConfigError, OSError, ValueError) as exc:
         print(f"affosmc diag: {exc}", file=sys.stderr)
         return EX_USAGE
+    if args.action in NEEDS_SECRET and not secret:
+        print(f"affosmc diag: {args.action} needs the SecurityAccess secret (--secret-file or "
+              "$AFFOSMC_DIAG_SECRET_FILE): an empty key would count as a failed attempt towards the ECU's lockout",
+              file=sys.stderr)
+        return EX_USAGE
+    logging.getLogger("UdsClient").setLevel(logging.CRITICAL)  # its errors are ours to tell, once
     try:
         bus = can.Bus(**config)
     except Exception as exc:  # every driver raises its own kind
@@ -151,6 +173,8 @@ def run(args: argparse.Namespace) -> int:
             udsoncan.exceptions.InvalidResponseException, udsoncan.exceptions.UnexpectedResponseException) as exc:
         print(f"affosmc diag: {exc}", file=sys.stderr)
         return EX_FAIL
+    except BrokenPipeError:
+        raise  # the reader went away (`| head`): the command line's handler ends quietly
     except (ConfigError, KeyError, ValueError, OSError) as exc:
         print(f"affosmc diag: {exc}", file=sys.stderr)
         return EX_USAGE

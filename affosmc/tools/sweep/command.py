@@ -22,11 +22,11 @@ from collections.abc import Sequence
 from typing import Any
 
 from affosmc.base.config import ConfigError
-from affosmc.base.exits import EX_CONFIG, EX_FAIL, EX_OK
+from affosmc.base.exits import EX_CONFIG, EX_FAIL, EX_OK, EX_UNAVAILABLE
 from affosmc.base.vehicle import load_vehicle
 
 from . import results
-from .engine import ClusterInfo, batch_size, dask_client, make_batches, run_batches
+from .engine import ClusterInfo, SchedulerUnavailableError, batch_size, dask_client, make_batches, run_batches
 from .grid import Grid, load_grid
 from .progress import Progress
 from .runs import RunSpec, grid_specs, run_key, vehicle_hash
@@ -130,6 +130,19 @@ def write_outputs(grid: Grid, rows: list[dict[str, Any]], out: pathlib.Path, fmt
     return paths
 
 
+def _compute(args: argparse.Namespace, sweeper: Sweeper, todo: list[tuple[RunSpec, str]]) -> str:
+    """The missing runs on the cluster; what the cluster was (raises SchedulerUnavailableError)."""
+    with dask_client(args.scheduler, args.workers) as (client, info):
+        where = info.describe()
+        print(f"computing on {where}", file=sys.stderr)
+        progress = Progress(len(todo), "runs")
+        try:
+            sweeper.compute(client, info, todo, args.batch, progress)
+        finally:
+            progress.close()
+    return where
+
+
 def run(args: argparse.Namespace) -> int:
     try:
         grid = load_grid(args.grid)
@@ -150,14 +163,11 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.monotonic()
     where = "nothing to compute"
     if todo:
-        with dask_client(args.scheduler, args.workers) as (client, info):
-            where = info.describe()
-            print(f"computing on {where}", file=sys.stderr)
-            progress = Progress(len(todo), "runs")
-            try:
-                sweeper.compute(client, info, todo, args.batch, progress)
-            finally:
-                progress.close()
+        try:
+            where = _compute(args, sweeper, todo)
+        except SchedulerUnavailableError as exc:
+            print(f"affosmc sweep: scheduler unavailable: {exc}", file=sys.stderr)
+            return EX_UNAVAILABLE
     wall = time.monotonic() - t0
     rows = collect(sweeper.store, keys)
     extra = {"runs": len(specs), "reused": len(specs) - len(todo), "computed": sweeper.computed,

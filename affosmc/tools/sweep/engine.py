@@ -62,12 +62,19 @@ def scheduler_address(option: str | None) -> str | None:
     return option or os.environ.get(SCHEDULER_ENV) or None
 
 
+class SchedulerUnavailableError(Exception):
+    """The ``--scheduler`` (or ``DASK_SCHEDULER_ADDRESS``) cannot be reached or is not an address."""
+
+
 @contextmanager
 def dask_client(scheduler: str | None = None, workers: int | None = None) -> Iterator[tuple[Client, ClusterInfo]]:
     """A connected client (warm-up plugin registered) and a description of its cluster."""
     address = scheduler_address(scheduler)
     if address:
-        client = Client(address, timeout="30s")
+        try:
+            client = Client(address, timeout="30s")
+        except (OSError, ValueError, TimeoutError) as exc:  # no scheduler there, or not an address
+            raise SchedulerUnavailableError(f"{address}: {exc}") from exc
         try:
             client.register_plugin(WarmNumba())
             n = len(client.scheduler_info(n_workers=-1).get("workers", {}))

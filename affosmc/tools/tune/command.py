@@ -39,12 +39,12 @@ from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock
 from optuna.trial import TrialState
 
 from affosmc.base.config import ConfigError
-from affosmc.base.exits import EX_CONFIG, EX_FAIL, EX_OK, EX_USAGE
+from affosmc.base.exits import EX_CONFIG, EX_FAIL, EX_OK, EX_UNAVAILABLE, EX_USAGE
 from affosmc.base.gains import load_gains_file, write_gains_file
 from affosmc.base.laws import PASSIVE
 from affosmc.base.vehicle import load_vehicle
 from affosmc.tools.sweep.command import Sweeper, add_cluster_arguments, collect
-from affosmc.tools.sweep.engine import ClusterInfo, batch_size, dask_client, make_batches
+from affosmc.tools.sweep.engine import ClusterInfo, SchedulerUnavailableError, batch_size, dask_client, make_batches
 from affosmc.tools.sweep.grid import Grid, load_grid
 from affosmc.tools.sweep.progress import Progress
 from affosmc.tools.sweep.runs import RunSpec, cell_specs, compute_batch
@@ -346,7 +346,11 @@ def run(args: argparse.Namespace) -> int:
     folder = pathlib.Path(args.study or f"tune-runs/{pathlib.Path(args.grid).stem}-{args.law}")
     folder.mkdir(parents=True, exist_ok=True)
     storage_path = pathlib.Path(args.storage) if args.storage else folder / "study.journal"
-    study = _search(args, grid, fixed, folder, storage_path)
+    try:
+        study = _search(args, grid, fixed, folder, storage_path)
+    except SchedulerUnavailableError as exc:
+        print(f"affosmc tune: scheduler unavailable: {exc}", file=sys.stderr)
+        return EX_UNAVAILABLE
     if study is None:
         return EX_FAIL
     return _write_best(args, grid, study, folder, storage_path)
