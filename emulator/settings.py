@@ -13,6 +13,7 @@ from typing import Any
 
 from affosmc.base.config import ConfigError, Field, Section, bus_section, existing_file, load_yaml, validate
 from affosmc.dbc import registry
+from affosmc.emulator import plant, sensors, stepper
 from affosmc.emulator.faults import ALL, EMULATOR_MESSAGES, GARBAGE_KINDS, KIND_KEYS, KINDS
 from affosmc.emulator.scenario import Scenario
 
@@ -122,8 +123,6 @@ def check_vehicle(path: str | None) -> None:
     """The vehicle file builds the plant, the sensors and the steppers (raises ConfigError naming ``vehicle``)."""
     if path is None:
         return
-    from affosmc.emulator import plant, sensors, stepper  # the plant's modules only when a file asks for them
-
     try:
         car = plant.load_vehicle(path)
         plant.build_plant_params(car)

@@ -238,26 +238,33 @@ def test_a_tester_that_floods_without_waiting_for_answers_is_dropped_not_queued(
             for _ in range(10):  # ten requests a pass: a tester that does not wait for its answers
                 svc.on_frame(t, tester_present)
             answered += sum(f.arbitration_id == ids.physical_response for f in svc.poll(t))
-            assert svc.port.tl.tx_queue.qsize() <= 1 and svc.port.tl.rx_queue.qsize() <= 10  # this pass's at most
+            assert svc.port.tl.tx_queue.qsize() <= 1 and svc.port.tl.rx_queue.qsize() <= transport.PENDING_REQUESTS
         in_flight = 1 if svc.port.tl.transmitting() else 0  # the last answer may still be on its way
         assert answered + in_flight == svc.server.requests > 0  # every request handled is answered
         assert svc.server.requests + svc.port.busy_dropped + svc.port.dropped + svc.port.tl.rx_queue.qsize() == 2000
         assert svc.port.busy_dropped > 0
         # a tester that waits for each answer loses nothing
         def answers(t: float) -> list[bytes]:
+            """Poll a sample period apart (each with its budget) until the request is answered and sent."""
             got: list[bytes] = []
             deadline = time.monotonic() + 5.0
             while time.monotonic() < deadline:  # the transport paces its frames on its own clock
                 got += [bytes(f.data[:3]) for f in svc.poll(t) if f.arbitration_id == ids.physical_response]
-                if not svc.port.tl.transmitting():
+                if got and not svc.port.tl.transmitting():
                     return got
+                t += 0.002
                 time.sleep(0.001)
-            raise AssertionError("an answer still on its way after 5 s")
+            raise AssertionError(f"no answer sent within 5 s (got {got})")
 
-        answers(2.0)  # the flood's last answer out
+        t, deadline = 2.0, time.monotonic() + 5.0
+        while svc.port.busy or svc.port.tl.rx_queue.qsize():  # what the flood left: answered, sent or dropped
+            assert time.monotonic() < deadline
+            svc.poll(t)
+            t += 0.002
+            time.sleep(0.001)
         before = svc.port.busy_dropped
         for n in range(20):
-            t = 2.1 + n * 0.01
+            t = 3.0 + n
             svc.on_frame(t, tester_present)
             assert answers(t) == [b"\x02\x7e\x00"]
         assert svc.port.busy_dropped == before

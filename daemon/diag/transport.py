@@ -66,6 +66,7 @@ def single_frame_payload(data: bytes) -> bytes | None:
 
 
 FUNCTIONAL_REQUESTS = 8  # functional requests kept between two passes (the oldest dropped beyond)
+PENDING_REQUESTS = 8  # complete physical requests kept between two passes (the oldest dropped beyond)
 
 
 class IsoTpPort:
@@ -110,6 +111,9 @@ class IsoTpPort:
 
     def process(self) -> None:
         self.tl.process(rx_timeout=0.0)
+        while self.tl.rx_queue.qsize() > PENDING_REQUESTS:  # more than a tester can have asked and waited for
+            self.tl.recv(block=False)  # the oldest goes
+            self.busy_dropped += 1
 
     def request(self) -> bytes | None:
         """The next complete physical request, or None."""
