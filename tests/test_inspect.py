@@ -108,6 +108,20 @@ def test_counts_bad_lines_crc_dlc_and_unknown_ids(tmp_path: Path) -> None:
     assert a.unknown_ids == {0x7FF: 1}
 
 
+def test_diagnostic_frames_and_error_frames_are_not_unknown_ids(tmp_path: Path) -> None:
+    path = tmp_path / "diag.log"
+    path.write_text("(1.000000) vcan0 7E0#023E00CCCCCCCCCC\n(1.001000) vcan0 7E8#027E00CCCCCCCCCC\n"
+                    "(1.002000) vcan0 7DF#023E80CCCCCCCCCC\n(1.003000) vcan0 20000004#0004000000000000\n"
+                    "(1.004000) vcan0 123#00\n")
+    a = report.analyse_file(str(path))
+    assert a.unknown_ids == {0x123: 1} and a.error_frames == 1
+    assert a.diag_frames == {"DiagFunctionalRequest": 1, "DiagRequest": 1, "DiagResponse": 1}
+    msg = parse_line("(1.0) vcan0 20000004#0004000000000000")
+    assert msg is not None and msg.is_error_frame and msg.arbitration_id == 0x4 and not msg.is_extended_id
+    data = parse_line("(1.0) vcan0 10000004#00")  # an extended data frame, not an error frame
+    assert data is not None and not data.is_error_frame and data.is_extended_id
+
+
 def test_cli_reports_corruption_without_crashing(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["inspect", str(_corrupt(tmp_path))]) == 0
     out = capsys.readouterr().out

@@ -61,9 +61,30 @@ def parse_line(line: str) -> can.Message | None:
         return None
     except (ValueError, IndexError) as exc:
         raise ValueError(f"malformed frame: {exc}") from None
+    if not msg.is_error_frame and _error_flag(text):
+        # candump marks an error frame by CAN_ERR_FLAG in the ID; python-can's reader sees it only with
+        # the bus-error class bit, and else reads the class bits as an extended data frame's ID
+        msg = can.Message(timestamp=msg.timestamp, arbitration_id=msg.arbitration_id & CAN_ERR_MASK,
+                          is_extended_id=False, is_error_frame=True, data=msg.data, channel=msg.channel)
     if not msg.is_error_frame and not msg.is_fd and len(msg.data) > 8:
         raise ValueError(f"classical CAN frame with {len(msg.data)} data bytes")
     return msg
+
+
+CAN_ERR_FLAG = 0x20000000  # linux/can.h: the ID of an error frame
+CAN_ERR_MASK = 0x1FFFFFFF
+
+
+def _error_flag(text: str) -> bool:
+    """The candump line's ID has CAN_ERR_FLAG set (8 hex digits)."""
+    fields = text.split()
+    if len(fields) < 3 or "#" not in fields[2]:
+        return False
+    ident = fields[2].split("#", 1)[0]
+    try:
+        return len(ident) == 8 and bool(int(ident, 16) & CAN_ERR_FLAG)
+    except ValueError:
+        return False
 
 
 def iter_lines(lines: Iterable[str], bad: list[BadLine]) -> Iterator[can.Message]:

@@ -99,6 +99,8 @@ class LogAnalysis:
     unknown_ids: dict[int, int]
     bad_lines: list[BadLine]
     series: dict[str, Series] = field(repr=False)
+    diag_frames: dict[str, int] = field(default_factory=dict)  # frames of the DBC's diagnostic (ISO-TP) messages
+    error_frames: int = 0  # CAN error frames in the log
     bits_on_wire: int = 0  # worst-case stuffed bits of the frames inside the measured span
     bitrate_bps: int = registry.BITRATE_BPS
     # (time, m/s) of the EmuTruth frames that carry a speed in the layout before VehicleMotion (old logs)
@@ -136,6 +138,8 @@ class _Tally:
     times: dict[str, list[float]]  # every frame of the message, good or bad
     rows: dict[str, tuple[list[float], list[int], list[np.ndarray]]]  # time, counter, values of the good ones
     unknown: Counter[int] = field(default_factory=Counter)  # frames of IDs the DBC does not have
+    diag: Counter[str] = field(default_factory=Counter)  # frames of the DBC's diagnostic messages, by name
+    error_frames: int = 0
     t_all: list[float] = field(default_factory=list)
     bits_each: list[int] = field(default_factory=list)  # worst-case stuffed bits
     legacy_speed: list[tuple[float, float]] = field(default_factory=list)  # EmuTruth of old logs: time, m/s
@@ -180,6 +184,7 @@ def analyse(contents: LogContents, path: str = "") -> LogAnalysis:
     legacy = np.asarray(tally.legacy_speed, dtype=np.float64).reshape(-1, 2)
     return LogAnalysis(path=path, lines=contents.lines, frames=len(contents.frames), duration_s=duration,
                        stats=tally.stats, unknown_ids=dict(sorted(tally.unknown.items())),
+                       diag_frames=dict(sorted(tally.diag.items())), error_frames=tally.error_frames,
                        bad_lines=contents.bad_lines, series=series, bits_on_wire=bits,
                        bitrate_bps=registry.bitrate_bps(), legacy_speed=(legacy[:, 0], legacy[:, 1]),
                        speed_frames=tally.speed_frames)
@@ -191,8 +196,17 @@ def _tally(frames: Sequence[Any], all_codecs: Mapping[str, FrameCodec]) -> _Tall
     stats = {c.name: MessageStats(c.name, c.frame_id, c.cycle_time_s, dbc_rate_hz=1.0 / c.cycle_time_s)
              for c in sorted(all_codecs.values(), key=lambda c: c.frame_id)}
     tally = _Tally(stats, {n: [] for n in stats}, {n: ([], [], []) for n in stats})
+    diag = {m.frame_id: str(m.name) for m in registry.database().messages if registry.diag_role(m) != "None"}
     for msg in frames:
-        if msg.is_error_frame or msg.is_remote_frame:
+        if msg.is_error_frame:
+            tally.error_frames += 1
+            continue
+        if msg.is_remote_frame:
+            continue
+        if not msg.is_extended_id and msg.arbitration_id in diag:  # ISO-TP frames: no E2E to check
+            tally.diag[diag[msg.arbitration_id]] += 1
+            tally.t_all.append(float(msg.timestamp))
+            tally.bits_each.append(frame_bits_worst(len(msg.data)))
             continue
         tally.add(msg, by_id.get(msg.arbitration_id) if not msg.is_extended_id else None)
     return tally
@@ -579,6 +593,10 @@ def format_stats(analysis: LogAnalysis) -> str:
         out.append("unknown IDs: " + ", ".join(f"0x{i:X} ({n})" for i, n in analysis.unknown_ids.items()))
     else:
         out.append("unknown IDs: none")
+    if analysis.diag_frames:
+        out.append("diagnostic frames: " + ", ".join(f"{n} {c}" for n, c in analysis.diag_frames.items()))
+    if analysis.error_frames:
+        out.append(f"error frames: {analysis.error_frames}")
     out.append(f"bad lines: {len(analysis.bad_lines)}")
     for bad in analysis.bad_lines[:5]:
         out.append(f"  line {bad.line_no}: {bad.reason}: {bad.text[:60]!r}")
@@ -595,6 +613,7 @@ def analysis_json(analysis: LogAnalysis) -> dict[str, Any]:
         "duration_s": analysis.duration_s, "busload_percent": analysis.busload_percent,
         "messages": {n: asdict(s) for n, s in analysis.stats.items()},
         "unknown_ids": {f"0x{i:X}": n for i, n in analysis.unknown_ids.items()},
+        "diag_frames": dict(analysis.diag_frames), "error_frames": analysis.error_frames,
         "bad_lines": [asdict(b) for b in analysis.bad_lines],
     }
 
