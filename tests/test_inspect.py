@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import gzip
 import json
 from pathlib import Path
 
@@ -150,6 +151,20 @@ def test_parse_line_forms() -> None:
     assert parse_line("   \n") is None
     with pytest.raises(ValueError):
         parse_line("(1.5) vcan0 101#29C71E603000007D00")  # 9 bytes
+
+
+def test_a_gzip_log_cut_short_gives_its_frames_up_to_the_cut(tmp_path: Path) -> None:
+    whole = tmp_path / "run.log.gz"
+    whole.write_bytes(gzip.compress(LOG_FILE.read_bytes()))
+    full = read_log(whole)
+    assert len(full.frames) == len(read_log(LOG_FILE).frames) and not full.bad_lines
+    cut = tmp_path / "cut.log.gz"
+    cut.write_bytes(whole.read_bytes()[: whole.stat().st_size // 2])
+    part = read_log(cut)
+    assert 0 < len(part.frames) < len(full.frames)
+    assert [(f.arbitration_id, bytes(f.data)) for f in part.frames] == [
+        (f.arbitration_id, bytes(f.data)) for f in full.frames[: len(part.frames)]]
+    assert len(part.bad_lines) == 1 and "ends early" in part.bad_lines[0].reason
 
 
 def test_read_log_counts_lines() -> None:

@@ -13,9 +13,11 @@ line is counted and reported (:class:`BadLine`) instead of ending the read.
 
 from __future__ import annotations
 
+import gzip
 import io
 import logging
 import threading
+import zlib
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -119,10 +121,10 @@ def read_log(path: str | Path) -> LogContents:
     when it holds no frame or python-can cannot read it."""
     fmt = log_format(path)
     gz = Path(path).suffix.lower() == ".gz"
-    if fmt not in MESSAGE_READERS or (fmt == ".log" and not gz):
+    if fmt not in MESSAGE_READERS or fmt == ".log":
         if fmt in NOT_LOGS:
             raise NotALogError(f"{path}: not a CAN log but {NOT_LOGS[fmt]} (readable: {READABLE})")
-        return _read_candump(path)
+        return _read_candump(path, gz)
     try:
         with can.LogReader(str(path)) as reader:
             frames = list(reader)
@@ -140,11 +142,19 @@ NOT_LOGS = {".dbc": "a CAN database (DBC)", ".arxml": "an AUTOSAR database (ARXM
             ".yml": "a YAML file", ".npz": "a NumPy archive (an emulator trace? use --truth)", ".json": "a JSON file"}
 
 
-def _read_candump(path: str | Path) -> LogContents:
+def _read_candump(path: str | Path, gz: bool = False) -> LogContents:
+    """A candump -L file, plain or gzip'd, line by line: a file cut short (a recorder killed, a copy
+    interrupted) gives the frames up to the cut and one bad line for the rest."""
     out = LogContents()
-    with open(path, encoding="ascii", errors="replace") as fh:
+    opener = gzip.open if gz else open
+    with opener(path, "rt", encoding="ascii", errors="replace") as fh:
         counted = _Counting(fh)
-        out.frames = list(iter_lines(counted, out.bad_lines))
+        try:
+            for msg in iter_lines(counted, out.bad_lines):
+                out.frames.append(msg)
+        except (EOFError, gzip.BadGzipFile, zlib.error) as exc:
+            out.bad_lines.append(BadLine(counted.n + 1, "", f"the compressed file ends early ({exc}): "
+                                                            "the rest of the log is lost"))
         out.lines = counted.n
     if not out.frames and out.bad_lines:
         first = out.bad_lines[0]
