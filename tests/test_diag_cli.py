@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import uuid
 
 import can
@@ -26,3 +27,13 @@ def test_a_mistake_is_refused_before_any_frame(argv: list[str], words: str, caps
         assert ecu_side.recv(0.05) is None  # nothing reached the bus: no failed attempt counted at the ECU
     err = capsys.readouterr().err.strip()
     assert code == EX_USAGE and words in err and len(err.splitlines()) == 1 and "Traceback" not in err
+
+
+def test_dtc_lists_what_happened_by_default_and_every_dtc_on_request() -> None:
+    parser = argparse.ArgumentParser()
+    cli.add_arguments(parser)
+    assert parser.parse_args(["dtc"]).mask == 0xAF  # not the two "not completed" bits every DTC has after a clear
+    assert parser.parse_args(["dtc", "--mask", "FF"]).mask == 0xFF
+    for bad in ("0", "100", "zz"):
+        with pytest.raises(SystemExit):
+            parser.parse_args(["dtc", "--mask", bad])

@@ -42,6 +42,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub.add_parser("info", help="identification, law, calibration version, loop statistics, live corners")
     dtc = sub.add_parser("dtc", help="stored DTCs with status and snapshot")
     dtc.add_argument("--clear", action="store_true", help="clear all DTCs")
+    dtc.add_argument("--mask", type=_mask, default=REPORTED_STATUS, metavar="HEX",
+                     help=f"report the DTCs whose status has any of these bits (default {REPORTED_STATUS:02X}: "
+                          "failed now, this cycle or since the last clear, pending, confirmed, warning lamp; "
+                          "FF: every DTC the ECU supports)")
     read = sub.add_parser("read", help="read one DID (hex, e.g. F190, or its name)")
     read.add_argument("did")
     write = sub.add_parser("write-gains", help="write calibration gains from a YAML mapping (name: value)")
@@ -74,6 +78,22 @@ def bus_config(args: argparse.Namespace) -> dict[str, Any]:
         raise ConfigError("bus", "give --config FILE or --interface and --channel")
     config.pop("can_filters", None)
     return config
+
+
+# ISO 14229-1 DTC status bits that say something happened: testFailed, testFailedThisOperationCycle,
+# pendingDTC, confirmedDTC, testFailedSinceLastClear, warningIndicatorRequested (0xAF); not the two
+# "test not completed" bits, which every supported DTC has after a clear.
+REPORTED_STATUS = 0xAF
+
+
+def _mask(text: str) -> int:
+    try:
+        value = int(text, 16)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a hex byte, got {text!r}") from None
+    if not 0 < value <= 0xFF:
+        raise argparse.ArgumentTypeError(f"must be 01..FF, got {text}")
+    return value
 
 
 def _did(text: str) -> int:
@@ -111,7 +131,7 @@ def _action(client: Any, args: argparse.Namespace) -> Any:
         if args.clear:
             client.clear_dtc(0xFFFFFF)
             return {"cleared": True}
-        return tester.dtcs(client)
+        return tester.dtcs(client, args.mask)
     if args.action == "read":
         did = _did(args.did)
         return client.read_data_by_identifier([did]).service_data.values[did]
