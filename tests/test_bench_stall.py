@@ -201,3 +201,14 @@ def test_an_unexplained_failsafe_verdict_gives_the_runs_evidence() -> None:
                   "at most 3.5 ms late", "1 daemon timeouts withdrawn", "slowest loop pass 2.5 ms", "files in run-7"):
         assert words in v, words
     assert "no log analysed" in bench.failsafe_evidence(bench.RunResult("osmc", 10.0, bench.Path("x"), REMOTE))
+
+
+def test_the_loop_table_fits_100_columns_and_wide_has_every_column() -> None:
+    r = bench.RunResult("skyhook-adaptive", 10.0, bench.Path("."), REMOTE, time_scale=5.0)
+    r.loop = {"latency_p50_us": 310.0, "latency_p99_us": 900.0, "latency_max_us": 25000.0,
+              "period_jitter_p99_us": 400.0, "samples_missed": 0, "frames_lost": 3, "failsafe_commands_in_scenario": 0,
+              "emulator_max_lateness_ms": 1.5, "foreign_realtime": ["pid 1"]}
+    narrow, wide = bench.loop_lines([r]), bench.loop_lines([r], wide=True)
+    assert max(len(line) for line in narrow) <= 100 < max(len(line) for line in wide)
+    assert "jitter p99" not in narrow[0] and "other rt" in wide[0] and narrow[1].split()[-1] == "5"
+    assert wide[1].split()[1:5] == ["310", "900", "25000", "400"]

@@ -567,20 +567,28 @@ def consistency_lines(results: list[RunResult], faults_injected: bool = False) -
     return out
 
 
-def loop_lines(results: list[RunResult]) -> list[str]:
-    out = [f"{'run':<24}{'p50 us':>8}{'p99 us':>8}{'max us':>8}{'jitter p99':>11}{'missed':>7}{'lost':>6}"
-           f"{'rejected':>9}{'bus %':>7}{'failsafe':>9}{'emu late ms':>12}{'x':>4}{'other rt':>9}"]
+def loop_lines(results: list[RunResult], wide: bool = False) -> list[str]:
+    """The loop figures per run; without ``wide`` the columns that fit 100 (no jitter, lost, other rt)."""
+    cols: list[tuple[str, int, Any]] = [
+        ("p50 us", 8, lambda r, lp: f"{lp.get('latency_p50_us') or 0:.0f}"),
+        ("p99 us", 8, lambda r, lp: f"{lp.get('latency_p99_us') or 0:.0f}"),
+        ("max us", 8, lambda r, lp: f"{lp.get('latency_max_us') or 0:.0f}"),
+        ("jitter p99", 11, lambda r, lp: f"{lp.get('period_jitter_p99_us') or 0:.0f}"),
+        ("missed", 7, lambda r, lp: f"{lp.get('samples_missed') or 0}"),
+        ("lost", 6, lambda r, lp: f"{lp.get('frames_lost') or 0}"),
+        ("rejected", 9, lambda r, lp: f"{sum((r.daemon_stats.get('rejected') or {}).values())}"),
+        ("bus %", 7, lambda r, lp: f"{(r.analysis.busload_percent if r.analysis else None) or 0:.2f}"),
+        ("failsafe", 9, lambda r, lp: f"{lp.get('failsafe_commands_in_scenario') or 0}"),
+        ("emu late ms", 12, lambda r, lp: f"{lp.get('emulator_max_lateness_ms') or 0:.1f}"),
+        ("x", 4, lambda r, lp: f"{r.time_scale:g}"),
+        ("other rt", 9, lambda r, lp: f"{len(lp.get('foreign_realtime') or [])}"),
+    ]
+    if not wide:
+        cols = [c for c in cols if c[0] not in ("jitter p99", "lost", "other rt")]
+    out = [f"{'run':<24}" + "".join(f"{name:>{w}}" for name, w, _ in cols)]
     for r in results:
-        lp = r.loop
-        rejected = sum((r.daemon_stats.get("rejected") or {}).values())
-        load = r.analysis.busload_percent if r.analysis else None
-        out.append(f"{run_name(r.controller, r.speed_kmh):<24}{lp.get('latency_p50_us') or 0:>8.0f}"
-                   f"{lp.get('latency_p99_us') or 0:>8.0f}{lp.get('latency_max_us') or 0:>8.0f}"
-                   f"{lp.get('period_jitter_p99_us') or 0:>11.0f}{lp.get('samples_missed') or 0:>7}"
-                   f"{lp.get('frames_lost') or 0:>6}{rejected:>9}{load or 0:>7.2f}"
-                   f"{lp.get('failsafe_commands_in_scenario') or 0:>9}"
-                   f"{lp.get('emulator_max_lateness_ms') or 0:>12.1f}{r.time_scale:>4g}"
-                   f"{len(lp.get('foreign_realtime') or []):>9}")
+        out.append(f"{run_name(r.controller, r.speed_kmh):<24}"
+                   + "".join(f"{cell(r, r.loop):>{w}}" for _, w, cell in cols))
     return out
 
 
@@ -817,4 +825,4 @@ def _print_tables(transport: Transport, plan: _Plan, rows: list[dict[str, Any]],
         print(f"{REFERENCE} is simulator-only (ideal actuator): its row and gap_closed come from affosmc sim")
     print("\n".join(consistency_lines(results, bool(plan.faults))))
     print()
-    print("\n".join(loop_lines(results)))
+    print("\n".join(loop_lines(results, wide)))
