@@ -5,7 +5,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 STAMP := $(VENV)/.installed
 
-.PHONY: bench test lint sim test-vcan check-unit clean
+.PHONY: bench test lint test-vcan check-unit clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)

@@ -88,8 +88,8 @@ DAEMON_SCHEMA = Section(
                 # SecurityAccess secret (mode 0600/0400); null: $CREDENTIALS_DIRECTORY/diag-secret
                 # (LoadCredential= in the unit), else security access is refused.
                 "secret_file": Field(str, default=None, nullable=True),
-                "vin": Field(str, default=""),
-                "serial_number": Field(str, default=""),
+                "vin": Field(str, default="", check=lambda v: _ascii_id(v, 17, exact=True)),  # DID F190
+                "serial_number": Field(str, default="", check=lambda v: _ascii_id(v, 16)),  # DID F18C
                 "security_attempts": Field(int, default=3, minimum=1, maximum=10),
                 "security_delay_s": Field(float, default=10.0, minimum=0.0, maximum=86400.0),
                 "confirm_threshold": Field(int, default=5, minimum=1, maximum=255),  # failed reports (20 ms)
@@ -107,6 +107,17 @@ DAEMON_SCHEMA = Section(
         ),
     }
 )
+
+
+def _ascii_id(value: str, length: int, exact: bool = False) -> str | None:
+    """Field check of an identifier a DID carries as ``length`` ASCII characters (empty: not set)."""
+    if not value:
+        return None
+    if not value.isascii() or not value.isprintable():
+        return f"must be printable ASCII, got {value!r}"
+    if len(value) > length or (exact and len(value) != length):
+        return f"must be {'' if exact else 'at most '}{length} characters, got {len(value)}"
+    return None
 
 
 MAX_CPUS = 4096  # the kernel's largest CPU set (CONFIG_NR_CPUS); a CPU absent on the machine is a warning at start

@@ -47,6 +47,7 @@ BAD = {
     "daemon_bad_cpu_affinity_huge.yaml": "realtime.cpu_affinity[1]",
     "daemon_bad_dbc_no_diag.yaml": "dbc",
     "daemon_bad_vehicle_unknown_key.yaml": "vehicle",
+    "daemon_bad_vin.yaml": "diag.vin",
 }
 
 

@@ -47,6 +47,7 @@ from affosmc.emulator.trace import N_T, T_HEAVE, T_PITCH, T_TYRE, RunTrace
 from affosmc.tools.canlog import READABLE, BadLine, LogContents, NotALogError, read_log
 from affosmc.tools.figures import FORMATS, output_dir, write_plots
 from affosmc.tools.metrics import format_table, trace_metrics
+from affosmc.tools.sim import road_arg, speed_arg
 
 BODY_SIGNALS = (registry.HEAVE_ACCEL, registry.ROLL_ACCEL, registry.PITCH_ACCEL)  # EmuTruth
 TIMEOUT_CYCLES = 3  # a gap longer than this many cycle times is a timeout
@@ -624,9 +625,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--plot", metavar="DIR", type=output_dir,
                         help="write Fig. 9-12 style figures into DIR (fail-safe commands shaded)")
     parser.add_argument("--plot-format", choices=FORMATS, default="png", help="figure file format (default: png)")
-    parser.add_argument("--road", default=None, help="the road, for the figures' titles (default: from the "
+    parser.add_argument("--road", type=road_arg, default=None, metavar="A..E|bump|pothole",
+                        help="the road, for the figures' titles (default: from the "
                         "emulator.yaml beside the log, as bench writes it)")
-    parser.add_argument("--speed", type=float, default=None, metavar="KMH",
+    parser.add_argument("--speed", type=speed_arg, default=None, metavar="KMH",
                         help="the vehicle speed (km/h), in place of the log's (default: from VehicleMotion; "
                         "needed for figures of a log without one)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the tables")

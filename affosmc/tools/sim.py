@@ -173,6 +173,19 @@ def _ranged(key: str, unit: str) -> Any:
     return parse
 
 
+def speed_arg(text: str) -> float:
+    """An argparse type: one vehicle speed in the emulator's range (km/h)."""
+    speeds = _speeds(text)
+    if len(speeds) != 1:
+        raise argparse.ArgumentTypeError(f"expected one speed in km/h, got {text!r}")
+    return speeds[0]
+
+
+def road_arg(text: str) -> str:
+    """An argparse type: a road name in any case."""
+    return _road(text)
+
+
 def _road(text: str) -> str:
     """A road name in any case: ``d`` -> ``D``, ``Bump`` -> ``bump``."""
     for kind in ROADS:
