@@ -155,7 +155,7 @@ class _Stream:
     def __post_init__(self) -> None:
         self.values = np.zeros(len(self.codec.signals))
         self.prev_values = np.zeros(len(self.codec.signals))
-        self._before = np.zeros(len(self.codec.signals))
+        self._spare = np.zeros(len(self.codec.signals))  # the next frame is decoded into it
         self.checker = self.codec.checker(self.max_gap)
         self.sm = E2EStateMachine(self.window)
 
@@ -443,7 +443,8 @@ class Supervisor:
         return stream
 
     def _check(self, stream: _Stream, now_s: float, frame: Any) -> bool:
-        """The frame's DLC, CRC and counter, decoded into ``stream.values``; a failure counted (False)."""
+        """The frame's DLC, CRC and counter, decoded into ``stream.values`` (a new array each time: the last
+        one's becomes ``prev_values``); a failure counted (False)."""
         data = bytes(frame.data if frame.data is not None else b"")
         dlc = getattr(frame, "dlc", len(data))
         if dlc != len(data):
@@ -457,11 +458,10 @@ class Supervisor:
         if late:
             stream.checker.last_counter = stream.saved[1]
         previous = stream.checker.last_counter
-        before = stream._before
-        before[:] = stream.values
-        status = stream.codec.decode_checked(data, stream.checker, stream.values)
-        if status.accepted:  # the frame before it, for a set whose other frame comes one cycle late
-            stream._before, stream.prev_values = stream.prev_values, before
+        spare = stream._spare
+        status = stream.codec.decode_checked(data, stream.checker, spare)  # written only when accepted
+        if status.accepted:  # the last frame's values become the one before (no copy: the buffers turn)
+            stream._spare, stream.prev_values, stream.values = stream.prev_values, stream.values, spare
             # none after a timeout: the last frame before it is no partner for a set of the new sequence
             stream.prev_counter = -1 if stream.timed_out else stream.counter
             stream.prev_timestamp = stream.timestamp
