@@ -75,6 +75,19 @@ def test_shipped_examples_are_valid(capsys: pytest.CaptureFixture[str]) -> None:
         assert capsys.readouterr().out.strip() == "ok"
 
 
+def test_vehicle_and_grid_files_are_checked_as_such(monkeypatch: pytest.MonkeyPatch,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    monkeypatch.chdir(ROOT)
+    assert check_config.check("affosmc/base/vehicle.yaml") == "vehicle"
+    assert check_config.check("config/grid.example.yaml") == "grid"
+    for bad in ("tests/configs/vehicle_bad_no_wheelbase.yaml", "tests/configs/vehicle_bad_misspelled_section.yaml"):
+        with pytest.raises(ConfigError) as err:
+            check_config.check(bad)
+        assert err.value.path == "vehicle"
+    assert check_config.run(check_config.argparse.Namespace(file="config/grid.example.yaml")) == 0
+    assert capsys.readouterr().out.strip() == "ok (grid file)"
+
+
 def test_kind_detection() -> None:
     assert check_config.kind_of({"scenario": {}}) == "emulator"
     assert check_config.kind_of({"bus": {}}) == "daemon"

@@ -1,10 +1,11 @@
-"""``affosmc check-config FILE``: validate a daemon or emulator configuration file.
+"""``affosmc check-config FILE``: validate a daemon, emulator, vehicle or grid file.
 
 An emulator configuration has a top-level ``scenario`` key (or another key only the
-emulator has, such as ``stepper`` or ``faults``); anything else is checked as a daemon
-configuration (``affosmc.daemon.settings``). Prints ``ok`` and exits 0, or prints
-one line ``affosmc: config error: <key.path>: <problem>`` and exits 78 (EX_CONFIG). No
-numba kernel is compiled and no bus is opened.
+emulator has, such as ``stepper`` or ``faults``); a vehicle file (``affosmc example-config
+vehicle``) a ``geometry`` or ``suspension`` section; a sweep/tune grid ``roads``, ``laws`` or
+``plants``; anything else is checked as a daemon configuration (``affosmc.daemon.settings``).
+Prints ``ok`` and exits 0, or prints one line ``affosmc: config error: <key.path>: <problem>``
+and exits 78 (EX_CONFIG). No numba kernel is compiled and no bus is opened.
 """
 
 from __future__ import annotations
@@ -20,12 +21,13 @@ from affosmc.base.exits import EX_CONFIG
 from affosmc.daemon.loop import core_from_settings
 from affosmc.daemon.settings import parse_settings
 from affosmc.emulator import settings as emulator_settings
+from affosmc.tools.sweep.grid import load_grid
 
 LOG = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("file", metavar="FILE", help="daemon or emulator YAML configuration")
+    parser.add_argument("file", metavar="FILE", help="daemon, emulator, vehicle or grid YAML file")
 
 
 # Top-level keys only an emulator configuration has (``scenario`` is the documented marker).
@@ -33,10 +35,21 @@ EMULATOR_KEYS = ("scenario", "stepper", "faults", "truth", "trace_file", "start_
                  "wait_timeout_s", "late_tolerance_s")
 
 
+# Top-level keys of a vehicle file and of a grid file that no daemon or emulator configuration has.
+VEHICLE_KEYS = ("geometry", "suspension", "tyre", "bump_stop")
+GRID_KEYS = ("roads", "laws", "plants", "speeds_kmh", "tuning_seeds")
+
+
 def kind_of(data: Any) -> str:
-    """``"emulator"`` for a mapping with a top-level ``scenario`` (or other emulator-only) key, else ``"daemon"``."""
-    if isinstance(data, Mapping) and any(key in data for key in EMULATOR_KEYS):
+    """``"emulator"``, ``"vehicle"`` or ``"grid"`` by the top-level keys only they have, else ``"daemon"``."""
+    if not isinstance(data, Mapping):
+        return "daemon"
+    if "bus" not in data and any(key in data for key in VEHICLE_KEYS):  # before the emulator: it has a stepper too
+        return "vehicle"
+    if any(key in data for key in EMULATOR_KEYS):
         return "emulator"
+    if "bus" not in data and any(key in data for key in GRID_KEYS):
+        return "grid"
     return "daemon"
 
 
@@ -46,6 +59,10 @@ def check(path: str) -> str:
     kind = kind_of(data)
     if kind == "emulator":
         emulator_settings.load_settings(path)
+    elif kind == "vehicle":
+        emulator_settings.check_vehicle(path)  # every key known, and the plant, sensors and steppers build
+    elif kind == "grid":
+        load_grid(path)
     else:
         core_from_settings(parse_settings(data))  # builds every codec: no bus, no JIT
     return kind
@@ -57,6 +74,6 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"affosmc: config error: {exc.path}: {exc.problem}", file=sys.stderr)
         return EX_CONFIG
-    print("ok")
+    print("ok" if kind in ("daemon", "emulator") else f"ok ({kind} file)")
     LOG.debug("%s: %s configuration", args.file, kind)
     return 0
