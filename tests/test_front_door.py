@@ -137,6 +137,13 @@ def test_unit_names_the_given_executable(capsys: pytest.CaptureFixture[str]) -> 
     assert "ExecStartPre=/usr/local/bin/affosmc check-config" in text and "/opt/affosmc/.venv" not in text
 
 
+def test_unit_refuses_a_relative_executable(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["unit", "--exec", "bin/affosmc"])
+    err = capsys.readouterr()
+    assert exc.value.code == 2 and "must be an absolute path" in err.err and "ExecStart" not in err.out
+
+
 @pytest.mark.parametrize(("name", "parse"), [("car", parse_settings), ("daemon", parse_settings),
                                              ("emulator", parse_emulator_settings)])
 def test_example_configs_ship_and_validate(name: str, parse: object, capsys: pytest.CaptureFixture[str]) -> None:

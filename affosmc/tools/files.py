@@ -50,10 +50,18 @@ def running_executable() -> str:
     return str(Path(found).absolute()) if found else UNIT_EXEC
 
 
+def _absolute(text: str) -> str:
+    """systemd takes only an absolute ExecStart= path."""
+    if not Path(text).is_absolute():
+        raise argparse.ArgumentTypeError(f"must be an absolute path (systemd needs one), got {text!r}; "
+                                         f"e.g. {Path(text).absolute()}")
+    return text
+
+
 def add_command_arguments(command: str, parser: argparse.ArgumentParser) -> None:
     if command == "unit":
-        parser.add_argument("--exec", metavar="PATH", default=None,
-                            help="the affosmc executable for ExecStart= (default: this one)")
+        parser.add_argument("--exec", metavar="PATH", default=None, type=_absolute,
+                            help="the affosmc executable for ExecStart=, an absolute path (default: this one)")
     else:
         parser.add_argument("name", choices=tuple(EXAMPLES),
                             help="; ".join(f"{k}: {v[2]}" for k, v in EXAMPLES.items()))
