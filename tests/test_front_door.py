@@ -165,3 +165,13 @@ def test_failsafe_spans_of_the_committed_log() -> None:
     spans = failsafe_spans(analyse_file(LOG))
     assert spans and all(a < b for a, b in spans)
     assert all(b1 < a2 for (_a1, b1), (a2, _b2) in itertools.pairwise(spans))
+
+
+def test_plot_controllers_not_run_are_named_not_silently_dropped(tmp_path: Path,
+                                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    pytest.importorskip("matplotlib")
+    code = main(["sim", "--controller", "passive-soft", "--speed", "10", "--duration", "5", "--plot", str(tmp_path),
+                 "--plot-controllers", "passive-soft,affosmc"])
+    err = capsys.readouterr().err
+    assert code == EX_OK
+    assert "--plot-controllers affosmc: not among the --controller runs, not drawn" in err

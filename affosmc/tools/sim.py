@@ -280,11 +280,16 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
 
 def run(args: argparse.Namespace) -> int:
     scenario = scenario_from_args(args)
+    if args.plot:
+        unrun = [c for c in args.plot_controllers if c not in args.controller]
+        if unrun:
+            print(f"affosmc sim: --plot-controllers {','.join(unrun)}: not among the --controller runs, not drawn",
+                  file=sys.stderr)
     if getattr(args, "gains", None):
         try:
             scenario.gains = load_gains_file(args.gains, "--gains")
         except ConfigError as exc:
-            print(f"affosmc: config error: {exc.path}: {exc.problem}", file=sys.stderr)
+            print(f"affosmc sim: config error: {exc.path}: {exc.problem}", file=sys.stderr)
             return EX_CONFIG
     rows, traces = run_study(args.controller, scenario, keep_traces=bool(args.plot))
     if args.json:
