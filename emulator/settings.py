@@ -113,10 +113,22 @@ def _check_signal(fault: dict[str, Any], path: str) -> None:
 
 def parse_settings(data: Any) -> dict[str, Any]:
     """Validated emulator settings with defaults filled in (raises ConfigError)."""
-    settings = validate(data, EMULATOR_SCHEMA)
+    settings = validate(_road_in_any_case(data), EMULATOR_SCHEMA)
     settings["faults"] = [parse_fault(entry, f"faults[{i}]") for i, entry in enumerate(settings["faults"])]
     check_vehicle(settings["vehicle"])
     return settings
+
+
+def _road_in_any_case(data: Any) -> Any:
+    """``scenario.road`` in any case, as ``affosmc sim --road`` takes it (``d`` is ``D``, ``Bump`` ``bump``)."""
+    scenario = data.get("scenario") if isinstance(data, dict) else None
+    if not isinstance(scenario, dict) or not isinstance(scenario.get("road"), str):
+        return data
+    road = scenario["road"]
+    for kind in ROADS:
+        if road.strip().lower() == kind.lower():
+            return {**data, "scenario": {**scenario, "road": kind}}
+    return data
 
 
 def check_vehicle(path: str | None) -> None:

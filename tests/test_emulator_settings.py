@@ -111,3 +111,8 @@ def test_fault_entry_must_be_a_mapping() -> None:
         parse_settings({"bus": BUS, "faults": ["drop"]})
     with pytest.raises(ConfigError, match=r"faults\[0\]\.kind"):
         parse_settings({"bus": BUS, "faults": [{"kind": "meteor"}]})
+
+
+def test_the_road_is_taken_in_any_case_as_sim_takes_it() -> None:
+    assert parse_settings({"bus": BUS, "scenario": {"road": "d"}})["scenario"]["road"] == "D"
+    assert parse_settings({"bus": BUS, "scenario": {"road": "Bump"}})["scenario"]["road"] == "bump"
