@@ -107,7 +107,7 @@ def _stats(values: Sequence[Any]) -> dict[str, float | int | None]:
     vals = np.array([float(v) for v in values if v is not None and math.isfinite(float(v))])
     if vals.size == 0:
         return {"mean": None, "std": None, "n": 0}
-    std = float(vals.std(ddof=1)) if vals.size > 1 else 0.0
+    std = float(vals.std(ddof=1)) if vals.size > 1 else None  # one seed has no spread to report
     return {"mean": float(vals.mean()), "std": std, "n": int(vals.size)}
 
 
