@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import errno
 import gc
+import importlib.util
 import json
 import logging
 import math
@@ -359,7 +360,7 @@ def core_from_settings(settings: Mapping[str, Any]) -> DaemonCore:
     except Exception as exc:  # cantools parse errors, missing messages/signals/attributes
         what = f"missing {exc}" if isinstance(exc, KeyError) else str(exc)
         raise ConfigError("dbc", f"{settings['dbc']}: unusable: {what}") from exc
-    if settings["diag"]["enabled"]:
+    if settings["diag"]["enabled"] and importlib.util.find_spec("isotp") is not None:  # the server can start
         try:
             registry.diag_ids(db)
         except KeyError as exc:

@@ -25,6 +25,7 @@ from affosmc.base import realtime
 from affosmc.base.config import ConfigError
 from affosmc.base.exits import EX_CONFIG, EX_UNAVAILABLE
 from affosmc.base.logs import setup_logging
+from affosmc.daemon.diag.store import StoreBusyError
 from affosmc.daemon.loop import (
     BusUnavailableError,
     DaemonCore,
@@ -125,6 +126,9 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:  # the diagnostic store's file cannot be used
         print(f"affosmc: config error: {exc.path}: {exc.problem}", file=sys.stderr)
         return EX_CONFIG
+    except StoreBusyError as exc:  # held by another process: it may let go; systemd restarts on 69
+        print(f"affosmc: diagnostic store unavailable: {exc}", file=sys.stderr)
+        return EX_UNAVAILABLE
     try:
         bus = open_bus(settings["bus"], frame_ids(ctl, diag))
     except BusUnavailableError as exc:

@@ -389,7 +389,8 @@ class Supervisor:
         a, s = self.accel, self.stroke
         valid = self.valid
         any_valid = False
-        if a.sm.state == _VALID and s.sm.state == _VALID and not a.timed_out and not s.timed_out:
+        if (a.sm.state == _VALID and s.sm.state == _VALID and not a.timed_out and not s.timed_out
+                and not self.unpaired):
             for k, sm in enumerate(self.corner_sm):
                 ok = sm.state == _VALID
                 valid[k] = 1.0 if ok else 0.0
@@ -565,7 +566,10 @@ class Supervisor:
         else:
             return False
         self._paired_counter = counter
-        self.unpaired = False
+        if self.unpaired:  # sets again: the messages' good run starts now, as after a timeout
+            self.unpaired = False
+            self.accel.sm.reset()
+            self.stroke.sm.reset()
         self._pairing_since_s = stream.last_ok_s
         delta = 1 if self.set_counter < 0 else (counter - self.set_counter) % COUNTER_MODULO
         self.set_delta = max(delta, 1)

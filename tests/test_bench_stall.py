@@ -198,7 +198,9 @@ def test_an_unexplained_failsafe_verdict_gives_the_runs_evidence() -> None:
     v = bench.verdict(r, False)
     assert v.startswith("FAIL-SAFE: 11 fail-safe commands")
     for words in ("0.260-0.280 s into the scenario", "30.0 ms wall (15.0 ms scenario", "at 0.250 s",
-                  "at most 3.5 ms late", "1 daemon timeouts withdrawn", "slowest loop pass 2.5 ms", "files in run-7"):
+                  "at most 3.5 ms late", "1 daemon timeouts withdrawn",
+                  "largest command latency (sensor frame on the bus to its command) 2.5 ms",
+                  "files in run-7"):
         assert words in v, words
     assert "no log analysed" in bench.failsafe_evidence(bench.RunResult("osmc", 10.0, bench.Path("x"), REMOTE))
 

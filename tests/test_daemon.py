@@ -344,8 +344,10 @@ def test_sets_too_old_for_a_sensor_timeout_send_fail_safe_commands(warm: None) -
 
 
 def test_sensor_frames_whose_counters_never_meet_get_the_timers_fail_safe(warm: None) -> None:
-    ctl = core_from_settings(parse_settings({"bus": {"interface": "virtual", "channel": "x"}}))
+    ctl = core_from_settings(parse_settings({"bus": {"interface": "virtual", "channel": "x"},
+                                             "supervision": {"recover_good_samples": 2}}))
     drive(ctl, 20)
+    assert ctl.sup.valid.all() and ctl.current_mode() == ctl.mode
     out: list[can.Message] = []
     for n in range(20, 40):  # SensorStroke two cycles behind SensorAccel: nothing pairs, nothing times out
         now = n * PERIOD_S
@@ -355,6 +357,8 @@ def test_sensor_frames_whose_counters_never_meet_get_the_timers_fail_safe(warm: 
     fail_safe = commands(out)
     assert ctl.sup.pairing_timeouts == 1 and ctl.sup.sensor_timeouts == 0 and ctl.failsafe_commands > 0
     assert len(fail_safe) >= 5 and all(np.all(v[1:] == ctl.failsafe_step) for v in fail_safe[-5:])
+    failsafe_mode = int(registry.ControllerMode.FAILSAFE)
+    assert all(v[0] == failsafe_mode for v in fail_safe[-5:]) and ctl.current_mode() == failsafe_mode
 
 
 def test_stats_windows_are_bounded() -> None:

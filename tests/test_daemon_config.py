@@ -8,9 +8,12 @@ import sys
 
 import pytest
 
-from affosmc.base.config import ConfigError
+from affosmc.base import vehicle
+from affosmc.base.config import ConfigError, load_yaml
 from affosmc.base.exits import EX_CONFIG
-from affosmc.daemon.settings import load_settings
+from affosmc.daemon import loop
+from affosmc.daemon.settings import load_settings, parse_settings
+from affosmc.emulator.settings import parse_settings as parse_emulator
 from affosmc.tools import check_config
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
@@ -114,3 +117,28 @@ def test_emulator_configs_are_told_apart() -> None:
     with pytest.raises(ConfigError) as err:
         check_config.check(str(CONFIGS / "emulator_bad_road.yaml"))
     assert err.value.path == "scenario.road"
+
+
+def test_a_dbc_without_diagnostic_messages_runs_where_no_uds_server_can_start(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Without can-isotp (the ECU install without [diag]) the daemon runs no UDS server: its DBC needs no Diag IDs."""
+    monkeypatch.chdir(ROOT)
+    data = load_yaml(CONFIGS / "daemon_bad_dbc_no_diag.yaml")
+    real = loop.importlib.util.find_spec
+    monkeypatch.setattr(loop.importlib.util, "find_spec", lambda name, *a: None if name == "isotp" else real(name, *a))
+    assert loop.core_from_settings(parse_settings(data)).sup is not None
+
+
+def test_a_large_seed_is_a_seed_and_a_number_beyond_any_float_is_refused() -> None:
+    bus = {"interface": "virtual", "channel": "x"}
+    assert parse_emulator({"bus": bus, "scenario": {"seed": 2**64 - 1}})["scenario"]["seed"] == 2**64 - 1
+    with pytest.raises(ConfigError) as err:
+        parse_emulator({"bus": bus, "scenario": {"seed": 10**400}})
+    assert err.value.path == "scenario.seed" and "out of range" in err.value.problem
+
+
+def test_an_empty_vehicle_section_takes_the_defaults(tmp_path: pathlib.Path) -> None:
+    text = (ROOT / "affosmc" / "base" / "vehicle.yaml").read_text()
+    car = tmp_path / "car.yaml"
+    car.write_text(text.split("\nlimits:")[0] + "\nlimits:\n")  # the section left empty
+    loaded = vehicle.load_vehicle(car)
+    assert loaded["limits"] is None and vehicle.rate_limits(loaded)["body_jerk_max_mps3"] == 2500.0

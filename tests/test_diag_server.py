@@ -224,7 +224,8 @@ def test_a_calibration_write_after_a_reload_keeps_the_reloaded_law(tmp_path: Pat
 
 
 def test_a_tester_that_floods_without_waiting_for_answers_is_dropped_not_queued(tmp_path: Path) -> None:
-    """Requests sent while an answer is still on its way are dropped and counted: the answers never pile up."""
+    """A tester that does not wait: at most a few answers queue behind the pacing and a few requests wait; the
+    oldest beyond are dropped and counted, so the answers never pile up."""
     settings = parse_settings({"bus": {"interface": "virtual", "channel": "unused"},
                                "diag": {"store": str(tmp_path / "diag.sqlite")}})
     svc = service.from_settings(settings, core_from_settings(settings), 0.0)
@@ -238,9 +239,9 @@ def test_a_tester_that_floods_without_waiting_for_answers_is_dropped_not_queued(
             for _ in range(10):  # ten requests a pass: a tester that does not wait for its answers
                 svc.on_frame(t, tester_present)
             answered += sum(f.arbitration_id == ids.physical_response for f in svc.poll(t))
-            assert svc.port.tl.tx_queue.qsize() <= 1 and svc.port.tl.rx_queue.qsize() <= transport.PENDING_REQUESTS
-        in_flight = 1 if svc.port.tl.transmitting() else 0  # the last answer may still be on its way
-        assert answered + in_flight == svc.server.requests > 0  # every request handled is answered
+            assert svc.port.queued_answers() <= service.MAX_QUEUED_ANSWERS
+            assert svc.port.tl.rx_queue.qsize() <= transport.PENDING_REQUESTS
+        assert answered + svc.port.queued_answers() == svc.server.requests > 0  # every request handled is answered
         assert svc.server.requests + svc.port.busy_dropped + svc.port.dropped + svc.port.tl.rx_queue.qsize() == 2000
         assert svc.port.busy_dropped > 0
         # a tester that waits for each answer loses nothing
@@ -268,5 +269,28 @@ def test_a_tester_that_floods_without_waiting_for_answers_is_dropped_not_queued(
             svc.on_frame(t, tester_present)
             assert answers(t) == [b"\x02\x7e\x00"]
         assert svc.port.busy_dropped == before
+    finally:
+        svc.close()
+
+
+def test_a_functional_request_beside_a_physical_one_is_answered_too(tmp_path: Path) -> None:
+    """TesterPresent on the functional ID (a keep-alive) in the same pass as a physical request: both served."""
+    settings = parse_settings({"bus": {"interface": "virtual", "channel": "unused"},
+                               "diag": {"store": str(tmp_path / "diag.sqlite")}})
+    svc = service.from_settings(settings, core_from_settings(settings), 0.0)
+    ids = registry.diag_ids()
+    try:
+        svc.on_frame(1.0, can.Message(arbitration_id=ids.physical_request, data=b"\x02\x3e\x00\xcc\xcc\xcc\xcc\xcc",
+                                      is_extended_id=False))
+        svc.on_frame(1.0, can.Message(arbitration_id=ids.functional_request, data=b"\x02\x3e\x00\xcc\xcc\xcc\xcc\xcc",
+                                      is_extended_id=False))
+        got: list[bytes] = []
+        t, deadline = 1.0, time.monotonic() + 5.0
+        while len(got) < 2 and time.monotonic() < deadline:  # the transport paces its frames on its own clock
+            got += [bytes(f.data[:3]) for f in svc.poll(t) if f.arbitration_id == ids.physical_response]
+            t += 0.002
+            time.sleep(0.001)
+        assert got == [b"\x02\x7e\x00"] * 2 and svc.server.requests == 2
+        assert svc.port.busy_dropped == svc.port.dropped == 0
     finally:
         svc.close()

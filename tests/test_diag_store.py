@@ -57,9 +57,9 @@ def test_a_store_locked_by_another_process_is_refused_not_moved(tmp_path: Path,
     holder = sqlite3.connect(str(path), isolation_level=None)
     holder.execute("BEGIN EXCLUSIVE")  # another daemon on the same file, mid-transaction
     try:
-        with pytest.raises(ConfigError) as err:
+        with pytest.raises(S.StoreBusyError) as busy:
             S.Store(str(path))
-        assert err.value.path == "diag.store" and "locked" in err.value.problem
+        assert "write lock" in str(busy.value)
     finally:
         holder.execute("ROLLBACK")
         holder.close()

@@ -106,14 +106,19 @@ def test_counters_that_never_meet_are_lost_sensors_until_a_set_pairs() -> None:
     assert not sup.accel.timed_out and not sup.stroke.timed_out  # both arrive: not a message timeout
     sup.update(i * PERIOD_S + 0.5 * PERIOD_S, local=True)  # nor does the receiver's clock clear it
     assert sup.sensors_lost()
+    for _ in range(10):  # still apart, far longer than a good run: lost, and no corner valid
+        i += 1
+        sup.feed(i * PERIOD_S, frame(ACC, [0.0] * 4, i % COUNTER_MODULO))
+        assert not sup.feed(i * PERIOD_S, frame(STR, [0.0] * 4, (i - 2) % COUNTER_MODULO))
+        assert sup.sensors_lost() and not sup.valid.any() and not sup.any_valid
     valid = []
-    for k in range(4):  # the stroke one cycle behind now (it skips one): sets pair; valid after a good run
+    for k in range(5):  # the stroke one cycle behind now (it skips one): sets pair; valid after a good run
         if k:
             sup.feed((i + k) * PERIOD_S, frame(ACC, [0.0] * 4, (i + k) % COUNTER_MODULO))
         assert sup.feed((i + k) * PERIOD_S, frame(STR, [0.0] * 4, (i + k - 1) % COUNTER_MODULO))
         assert not sup.unpaired and not sup.sensors_lost()
         valid.append(bool(sup.valid.all()))
-    assert valid == [False, False, True, True]  # the third good frame of each message since the loss (recover=3)
+    assert valid == [False, False, False, True, True]  # 3 good frames of each once sets pair again (recover=3)
     assert sup.pairing_timeouts == 1
 
 

@@ -19,6 +19,7 @@ import importlib
 import inspect
 import math
 import pathlib
+import sys
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -69,8 +70,8 @@ def _type_name(kind: type | tuple[type, ...]) -> str:
     return " or ".join(names.get(k, k.__name__) for k in kinds)
 
 
-# No setting needs an integer beyond a float's exact range; a larger one cannot be compared as a number.
-_LARGEST_INT = 2**53
+# An integer beyond a float's range cannot be compared with a limit as a number (OverflowError).
+_LARGEST_NUMBER = sys.float_info.max
 
 
 def _check_value(path: str, spec: Field, value: Any) -> Any:
@@ -79,7 +80,7 @@ def _check_value(path: str, spec: Field, value: Any) -> Any:
             return None
         raise ConfigError(path, "must not be empty")
     kinds = spec.kind if isinstance(spec.kind, tuple) else (spec.kind,)
-    if isinstance(value, int) and not isinstance(value, bool) and abs(value) > _LARGEST_INT:
+    if isinstance(value, int) and not isinstance(value, bool) and abs(value) > _LARGEST_NUMBER:
         raise ConfigError(path, f"out of range, got an integer of {len(str(abs(value)))} digits")
     if float in kinds and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)

@@ -53,7 +53,7 @@ def check_keys(data: dict[str, Any]) -> None:
 
 
 def _check_keys(node: Any, reference: Any, where: str) -> None:
-    if not isinstance(reference, dict):
+    if not isinstance(reference, dict) or node is None:  # an empty section: the plant's own checks decide
         return
     if not isinstance(node, dict):
         raise ValueError(f"vehicle: '{where}' must be a mapping, got {type(node).__name__}")

@@ -367,7 +367,7 @@ def failsafe_evidence(r: RunResult) -> str:
     """What a run's records say about its fail-safe commands, when the rig does not explain them.
 
     When they came (scenario s), the longest sensor gap on the bus against the daemon's timeout, the
-    emulator's worst lateness, the daemon's timeouts withdrawn as late and its slowest loop pass, and the
+    emulator's worst lateness, the daemon's timeouts withdrawn as late and its largest command latency, and the
     run's directory, so a failed run on a shared machine says whether the sensors, the hub or the daemon
     was late after its files are gone.
     """
@@ -389,7 +389,8 @@ def failsafe_evidence(r: RunResult) -> str:
     parts.append(f"the emulator at most {float(r.loop.get('emulator_max_lateness_ms') or 0.0):.1f} ms late")
     parts.append(f"{len(r.daemon_stats.get('late_timeout_events') or [])} daemon timeouts withdrawn as late")
     if r.daemon_stats.get("latency_max_us") is not None:
-        parts.append(f"the daemon's slowest loop pass {1e-3 * float(r.daemon_stats['latency_max_us']):.1f} ms")
+        parts.append(f"the daemon's largest command latency (sensor frame on the bus to its command) "
+                     f"{1e-3 * float(r.daemon_stats['latency_max_us']):.1f} ms")
     parts.append(f"files in {r.directory}")
     return "; ".join(parts)
 

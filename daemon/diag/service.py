@@ -58,6 +58,7 @@ LOG = logging.getLogger(__name__)
 
 MONITOR_PERIOD_S = 0.02  # s, DTC monitors (the ControllerStatus period)
 MAX_REQUESTS_PER_POLL = 4
+MAX_QUEUED_ANSWERS = 4  # answers waiting for the transport's pacing before no more requests are served
 STANDSTILL_MPS = 0.5 / 3.6  # m/s (0.5 km/h), below this the vehicle speed (DaemonCore.sup.speed_mps) is standstill
 STILL_ACCEL_MPS2 = 0.3  # m/s^2, |body acceleration| below this on every corner ...
 STILL_SDOT_MPS = 0.01  # m/s, ... and |stroke speed| below this ...
@@ -217,12 +218,12 @@ class DiagService:
         port, server = self.port, self.server
         if port.busy:
             port.process()
-        if port.tl.transmitting():  # still sending an answer: a tester that does not wait for it is
-            port.drop_requests()  # flooding; what it sent meanwhile is dropped (and counted), not queued
         for _ in range(MAX_REQUESTS_PER_POLL):
             if not self._left(t0):
                 self.budget_exceeded += 1
                 break
+            if port.queued_answers() >= MAX_QUEUED_ANSWERS:  # a tester that does not wait for its answers:
+                break  # its requests wait (at most PENDING_REQUESTS, then the oldest are dropped and counted)
             request = port.request()
             functional = False
             if request is None and port.functional:
@@ -233,8 +234,6 @@ class DiagService:
             response = server.handle(now_s, request, functional)
             if response is not None:
                 port.send(response)
-                if port.tl.transmitting():
-                    port.drop_requests()
         for response in server.poll(now_s):
             port.send(response)
         self._finish_jobs()

@@ -130,6 +130,18 @@ def _healthy(path: str) -> str | None:
 
 
 _CORRUPTION_CODES = (11, 26)  # SQLITE_CORRUPT, SQLITE_NOTADB (primary result codes)
+_BUSY_CODES = (5, 6)  # SQLITE_BUSY, SQLITE_LOCKED
+
+
+class StoreBusyError(Exception):
+    """Another process holds the store's write lock: it may let go (systemd restarts the daemon: exit 69)."""
+
+
+def _is_busy(exc: sqlite3.Error) -> bool:
+    code = getattr(exc, "sqlite_errorcode", None)  # Python 3.11 on
+    if code is not None:
+        return (int(code) & 0xFF) in _BUSY_CODES
+    return "locked" in str(exc) or "busy" in str(exc)
 
 
 def _is_corruption(exc: sqlite3.Error) -> bool:
@@ -155,8 +167,11 @@ class Store:
         try:
             problem = _healthy(path)
         except sqlite3.Error as exc:
-            raise ConfigError("diag.store", f"{path}: cannot open it ({exc}): another daemon using it, a folder, "
-                                            "or no permission; nothing was moved") from exc
+            if _is_busy(exc):
+                raise StoreBusyError(f"diag.store {path}: another process held a write lock on it for "
+                                     f"{OPEN_TIMEOUT_S:g} s ({exc}); nothing was moved") from exc
+            raise ConfigError("diag.store", f"{path}: cannot open it ({exc}): a folder, or no permission; "
+                                            "nothing was moved") from exc
         if problem is not None:
             aside = f"{path}.corrupt-{int(time.time())}"
             for suffix in ("", "-wal", "-shm"):
@@ -168,6 +183,9 @@ class Store:
         try:
             connect(path).close()
         except sqlite3.Error as exc:
+            if _is_busy(exc):
+                raise StoreBusyError(f"diag.store {path}: another process held a write lock on it for "
+                                     f"{OPEN_TIMEOUT_S:g} s ({exc})") from exc
             raise ConfigError("diag.store", f"{path}: cannot use it ({exc})") from exc
 
     def load(self) -> Loaded:

@@ -79,7 +79,7 @@ class IsoTpPort:
         self._outbox: list[can.Message] = []
         self.functional: collections.deque[bytes] = collections.deque(maxlen=FUNCTIONAL_REQUESTS)
         self.dropped = 0  # frames dropped because the inbox was full, functional requests beyond the last 8
-        self.busy_dropped = 0  # complete requests dropped: they came while an answer was still being sent
+        self.busy_dropped = 0  # complete requests dropped: more than PENDING_REQUESTS waited (a flooding tester)
         self.errors = 0  # ISO-TP protocol errors (timeouts, wrong sequence, overflow)
         address = isotp.Address(isotp.AddressingMode.Normal_11bits, txid=ids.physical_response,
                                 rxid=ids.physical_request)
@@ -120,12 +120,11 @@ class IsoTpPort:
         data = self.tl.recv(block=False)
         return None if data is None else bytes(data)
 
-    def drop_requests(self) -> None:
-        """Drop every complete request received so far (physical and functional), counted in ``busy_dropped``."""
-        while self.tl.recv(block=False) is not None:
-            self.busy_dropped += 1
-        self.busy_dropped += len(self.functional)
-        self.functional.clear()
+    def queued_answers(self) -> int:
+        """Answers queued and not yet sent, the one being sent (or held back by the pacing) included."""
+        tl = self.tl
+        sending = tl.tx_state != tl.TxState.IDLE or tl.tx_standby_msg is not None
+        return tl.tx_queue.qsize() + (1 if sending else 0)
 
     def send(self, payload: bytes) -> None:
         """Queue a response (sent by the next ``process``)."""
