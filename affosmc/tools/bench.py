@@ -568,28 +568,33 @@ def consistency_lines(results: list[RunResult], faults_injected: bool = False) -
     return out
 
 
+# The loop table's columns: heading, width, and the run's figure (a loop key with its format, or a function).
+_LOOP_COLUMNS: tuple[tuple[str, int, Any], ...] = (
+    ("p50 us", 8, ("latency_p50_us", ".0f")), ("p99 us", 8, ("latency_p99_us", ".0f")),
+    ("max us", 8, ("latency_max_us", ".0f")), ("jitter p99", 11, ("period_jitter_p99_us", ".0f")),
+    ("missed", 7, ("samples_missed", "d")), ("lost", 6, ("frames_lost", "d")),
+    ("rejected", 9, lambda r: f"{sum((r.daemon_stats.get('rejected') or {}).values())}"),
+    ("bus %", 7, lambda r: f"{(r.analysis.busload_percent if r.analysis else None) or 0:.2f}"),
+    ("failsafe", 9, ("failsafe_commands_in_scenario", "d")), ("emu late ms", 12, ("emulator_max_lateness_ms", ".1f")),
+    ("x", 4, lambda r: f"{r.time_scale:g}"), ("other rt", 9, lambda r: f"{len(r.loop.get('foreign_realtime') or [])}"),
+)
+_WIDE_ONLY = ("jitter p99", "lost", "other rt")
+
+
+def _loop_cell(r: RunResult, figure: Any) -> str:
+    if callable(figure):
+        return str(figure(r))
+    key, spec = figure
+    return format(r.loop.get(key) or 0, spec)
+
+
 def loop_lines(results: list[RunResult], wide: bool = False) -> list[str]:
     """The loop figures per run; without ``wide`` the columns that fit 100 (no jitter, lost, other rt)."""
-    cols: list[tuple[str, int, Any]] = [
-        ("p50 us", 8, lambda r, lp: f"{lp.get('latency_p50_us') or 0:.0f}"),
-        ("p99 us", 8, lambda r, lp: f"{lp.get('latency_p99_us') or 0:.0f}"),
-        ("max us", 8, lambda r, lp: f"{lp.get('latency_max_us') or 0:.0f}"),
-        ("jitter p99", 11, lambda r, lp: f"{lp.get('period_jitter_p99_us') or 0:.0f}"),
-        ("missed", 7, lambda r, lp: f"{lp.get('samples_missed') or 0}"),
-        ("lost", 6, lambda r, lp: f"{lp.get('frames_lost') or 0}"),
-        ("rejected", 9, lambda r, lp: f"{sum((r.daemon_stats.get('rejected') or {}).values())}"),
-        ("bus %", 7, lambda r, lp: f"{(r.analysis.busload_percent if r.analysis else None) or 0:.2f}"),
-        ("failsafe", 9, lambda r, lp: f"{lp.get('failsafe_commands_in_scenario') or 0}"),
-        ("emu late ms", 12, lambda r, lp: f"{lp.get('emulator_max_lateness_ms') or 0:.1f}"),
-        ("x", 4, lambda r, lp: f"{r.time_scale:g}"),
-        ("other rt", 9, lambda r, lp: f"{len(lp.get('foreign_realtime') or [])}"),
-    ]
-    if not wide:
-        cols = [c for c in cols if c[0] not in ("jitter p99", "lost", "other rt")]
+    cols = [c for c in _LOOP_COLUMNS if wide or c[0] not in _WIDE_ONLY]
     out = [f"{'run':<24}" + "".join(f"{name:>{w}}" for name, w, _ in cols)]
     for r in results:
         out.append(f"{run_name(r.controller, r.speed_kmh):<24}"
-                   + "".join(f"{cell(r, r.loop):>{w}}" for _, w, cell in cols))
+                   + "".join(f"{_loop_cell(r, figure):>{w}}" for _, w, figure in cols))
     return out
 
 
