@@ -40,7 +40,7 @@ NUMERICS_FILES := $(shell grep -lw numerics tests/test_*.py)
 test: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
-	$(PY) tools/lint_imports.py
+	$(VENV)/bin/lint-imports --no-cache
 	PYTHONDONTWRITEBYTECODE= PYTHONPATH=tests $(PY) -c "import live_helpers; live_helpers.compile_kernels()"
 	exec $(PY) tools/run_beside.py \
 		--low "parallel tier" '$(PYTEST) -q -m "not live" -n 2 --dist loadgroup --no-loadscope-reorder' \
@@ -70,7 +70,7 @@ check-unit: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(VENV)/bin/mypy
-	$(PY) tools/lint_imports.py
+	$(VENV)/bin/lint-imports --no-cache
 
 clean:
 	rm -rf $(VENV) build *.egg-info

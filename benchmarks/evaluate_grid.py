@@ -34,7 +34,7 @@ import numpy as np
 
 ROADS = ("B", "C", "D", "E", "bump", "pothole")
 SPEEDS_KMH = (10.0, 20.0, 40.0, 60.0, 80.0)
-PLANTS: dict[str, dict[str, float]] = {  # as config/grid.full.yaml of the sweep issue
+PLANTS: dict[str, dict[str, Any]] = {  # as config/grid.full.yaml of the sweep issue
     "nominal": {"load_kg": 1410.0, "damper_deviation": 0.0, "friction_n": 75.0},
     "paper": {"load_kg": 1800.0, "damper_deviation": -0.10, "friction_n": 75.0},
     "loaded-weak": {"load_kg": 2000.0, "damper_deviation": -0.10, "friction_n": 100.0},

@@ -158,7 +158,7 @@ def _apply_realtime(rt: Mapping[str, Any]) -> list[str]:
     return applied
 
 
-def _run_options(settings: Mapping[str, Any], config_path: str, ctl: DaemonCore, notifier: Notifier,
+def _run_options(settings: dict[str, Any], config_path: str, ctl: DaemonCore, notifier: Notifier,
                  diag: Any) -> RunOptions:
     """What the loop needs from the settings, the notifier (watchdog, status, reload) and diagnostics."""
     run_opts = settings["run"]

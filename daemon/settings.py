@@ -8,6 +8,7 @@ default; ``affosmc check-config`` and the daemon use the same ``load_settings``.
 from __future__ import annotations
 
 import pathlib
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -166,7 +167,7 @@ def load_settings(path: str | pathlib.Path) -> dict[str, Any]:
     return parse_settings(load_yaml(path), pathlib.Path(path).parent)
 
 
-def _vehicle(settings: dict[str, Any]) -> dict[str, Any]:
+def _vehicle(settings: Mapping[str, Any]) -> dict[str, Any]:
     path = settings["vehicle"]
     try:
         car = vehicle.load_vehicle() if path is None else load_yaml(path)
@@ -181,7 +182,7 @@ def _vehicle(settings: dict[str, Any]) -> dict[str, Any]:
     return car
 
 
-def supervision_config(settings: dict[str, Any]) -> SupervisionConfig:
+def supervision_config(settings: Mapping[str, Any]) -> SupervisionConfig:
     """The supervision settings with the rate limits of the vehicle file (``limits``)."""
     try:
         limits = vehicle.rate_limits(_vehicle(settings))
@@ -192,7 +193,7 @@ def supervision_config(settings: dict[str, Any]) -> SupervisionConfig:
                                            stroke_rate_limit_mps=limits["stroke_rate_max_mps"])
 
 
-def controller_nominal(settings: dict[str, Any]) -> dict[str, Any]:
+def controller_nominal(settings: Mapping[str, Any]) -> dict[str, Any]:
     """The controller's nominal car of validated settings (raises ConfigError naming ``vehicle``)."""
     path = settings["vehicle"]
     car = _vehicle(settings)
@@ -202,7 +203,7 @@ def controller_nominal(settings: dict[str, Any]) -> dict[str, Any]:
         raise ConfigError("vehicle", f"{path}: cannot use vehicle file: {exc}") from exc
 
 
-def controller_params(settings: dict[str, Any]) -> np.ndarray:
+def controller_params(settings: Mapping[str, Any]) -> np.ndarray:
     """The firmware parameter array of validated settings (nominal car from ``vehicle``).
 
     Raises ConfigError naming ``vehicle`` or ``controller.gains`` when they cannot work.

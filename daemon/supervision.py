@@ -473,8 +473,9 @@ class Supervisor:
             return False
         if late:
             self._withdraw_timeout(stream, float(getattr(frame, "timestamp", 0.0) or 0.0))
-        if self._per_cycle and previous is not None:  # cycles of the sender missed since its last good frame
-            for _ in range((stream.checker.last_counter - previous) % COUNTER_MODULO - 1):
+        last = stream.checker.last_counter  # accepted: not None
+        if self._per_cycle and previous is not None and last is not None:  # sender cycles missed since then
+            for _ in range((last - previous) % COUNTER_MODULO - 1):
                 stream.sm.add(False)
         return True
 

@@ -13,6 +13,7 @@ positive = nose down), wheel heights z_w (m, up). Body height above corner i:
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -218,8 +219,8 @@ class _Body(NamedTuple):
 
 
 def build_plant_params(vehicle: dict[str, Any], load_kg: float | None = None,
-                       damper_deviation: float | np.ndarray | None = None,
-                       friction_n: float | np.ndarray | None = None) -> np.ndarray:
+                       damper_deviation: float | Sequence[float] | np.ndarray | None = None,
+                       friction_n: float | Sequence[float] | np.ndarray | None = None) -> np.ndarray:
     """Flat float64 parameter array (index constants ``P_*``) of the plant.
 
     ``load_kg``: the plant's TOTAL mass (default: curb mass); the part above curb is added to
@@ -268,8 +269,8 @@ def _springs(vehicle: dict[str, Any]) -> _Springs:
     return _Springs(ks, r, karb, kt, ct)
 
 
-def _damper(vehicle: dict[str, Any], damper_deviation: float | np.ndarray | None,
-            friction_n: float | np.ndarray | None) -> _Damper:
+def _damper(vehicle: dict[str, Any], damper_deviation: float | Sequence[float] | np.ndarray | None,
+            friction_n: float | Sequence[float] | np.ndarray | None) -> _Damper:
     """Damper parameters; ``damper_deviation`` and ``friction_n`` override the vehicle file's."""
     veps = number(vehicle, "damper.friction_v_eps_mps")
     bump = [number(vehicle, f"bump_stop.{key}") for key in BUMP_STOP_KEYS]

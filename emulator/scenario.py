@@ -18,7 +18,7 @@ class Scenario:
     duration_s: float = 60.0
     seed: int = 1
     load_kg: float = 1800.0  # plant's total mass (curb 1410)
-    damper_deviation: float = -0.10  # plant dampers 10 % weak
-    friction_n: float = 75.0  # plant's dry friction per damper
+    damper_deviation: float | tuple[float, ...] = -0.10  # plant dampers 10 % weak (or per corner, FL FR RL RR)
+    friction_n: float | tuple[float, ...] = 75.0  # N, plant's dry friction per damper (or per corner)
     settle_s: float = 2.0  # start of the run left out of the metrics
     gains: dict[str, float] = field(default_factory=dict)

@@ -90,7 +90,7 @@ def make_trace(trace: np.ndarray, p: np.ndarray, controller: str, speed_kmh: flo
         return trace[:, first] if count == 1 else trace[:, first:first + count]
 
     return RunTrace(
-        t_s=np.arange(n) * SENSOR_PERIOD_S,
+        t_s=np.asarray(np.arange(n) * SENSOR_PERIOD_S, dtype=np.float64),
         heave_mps2=columns(T_HEAVE),
         roll_radps2=columns(T_ROLL),
         pitch_radps2=columns(T_PITCH),

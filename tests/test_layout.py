@@ -71,6 +71,15 @@ def test_a_wrong_import_breaks_a_contract(tmp_path: pathlib.Path, module: str, l
     assert any(contract in ln for ln in broken), proc.stdout[-3000:]
 
 
+def test_the_checkout_is_laid_out_by_import_name() -> None:
+    """affosmc/daemon -> ../daemon and the other three: what lint-imports and mypy walk is the whole tree."""
+    mapping = lint_imports.tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["package-dir"]
+    for folder in FOLDERS[1:]:
+        link = ROOT / "affosmc" / folder
+        assert mapping[f"affosmc.{folder}"] == folder
+        assert link.is_symlink() and link.resolve() == (ROOT / folder).resolve(), link
+
+
 def test_every_package_folder_is_listed_in_pyproject() -> None:
     """A folder with an ``__init__.py`` missing from ``packages`` would be left out of the wheel
     and of the import-linter tree."""

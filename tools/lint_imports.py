@@ -1,10 +1,9 @@
-"""Check the import-linter contracts of pyproject.toml (``make test`` runs it).
+"""The sources laid out by import name in a temporary tree, and import-linter run on it.
 
-The folders are mapped under ``affosmc`` by ``package-dir`` (``daemon/`` is ``affosmc.daemon``),
-and import-linter finds a package's modules by walking its one folder. So this copies every
-package's ``.py`` files into a temporary tree laid out by import name, puts it first on
-``sys.path``, and runs ``lint-imports`` from there. Exit status: import-linter's (0 when every contract
-is kept).
+``tests/test_layout.py`` plants wrong imports in such a copy to show that each contract can fail,
+without touching the checkout. ``make test`` runs the bare ``lint-imports`` on the checkout itself:
+the links ``affosmc/daemon`` -> ``../daemon`` (and the other three) give it the same layout. Exit
+status: import-linter's (0 when every contract is kept).
 """
 
 from __future__ import annotations

@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import functools
 import math
+from collections.abc import Sequence
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -83,7 +84,7 @@ def number(vehicle: dict[str, Any], key: str, lo: float | None = 0.0, lo_open: b
     return val
 
 
-def per_corner(value: float | np.ndarray | list[float], name: str, lo: float, lo_open: bool
+def per_corner(value: float | np.ndarray | Sequence[float], name: str, lo: float, lo_open: bool
                 ) -> np.ndarray:
     arr = np.asarray(value, dtype=np.float64)
     if arr.ndim == 0:

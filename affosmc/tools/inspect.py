@@ -261,7 +261,7 @@ def sample_index(counter: np.ndarray, t_s: np.ndarray | None = None, period_s: f
     frames' times ``t_s`` and the (wall) sample period, each step is the counter step mod 16
     nearest the time step.
     """
-    delta = np.diff(counter.astype(np.int64)) % COUNTER_MODULO
+    delta = np.mod(np.diff(np.asarray(counter, dtype=np.int64)), COUNTER_MODULO)
     if t_s is not None and period_s > 0.0 and delta.size:
         coarse = np.diff(np.asarray(t_s, dtype=float)) / period_s
         delta = delta + COUNTER_MODULO * np.maximum(np.round((coarse - delta) / COUNTER_MODULO), 0).astype(np.int64)
@@ -407,7 +407,8 @@ def log_trace(analysis: LogAnalysis, truth: Truth | None = None, controller: str
     else:
         sources["speed"] = "given"
     run = RunTrace(
-        t_s=np.arange(grid.n) * grid.period_s, heave_mps2=body[:, 0], roll_radps2=body[:, 1],
+        t_s=np.asarray(np.arange(grid.n) * grid.period_s, dtype=np.float64),
+        heave_mps2=body[:, 0], roll_radps2=body[:, 1],
         pitch_radps2=body[:, 2], corner_accel_mps2=grid.corner_accel, ref_accel_mps2=ref_accel,
         travel_m=grid.travel, tyre_force_n=tyre, static_load_n=static, step=steps, error_mps2=error,
         controller=controller, speed_kmh=round(speed_kmh, 1), road=road)

@@ -15,6 +15,7 @@ the security secret, and the actuator test.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import hmac
 import importlib.metadata
@@ -252,7 +253,8 @@ class DiagService:
         self._track_motion(now_s)
         for code, failed in self.monitors.evaluate(now_s):
             spec = self.desc.dtc(code)
-            changed = self.dtcs.report(code, failed, lambda s=spec: self.snapshot(s.corner if s else None))
+            corner = spec.corner if spec else None
+            changed = self.dtcs.report(code, failed, functools.partial(self.snapshot, corner))
             if changed is not None:
                 self.writer.put_dtc(changed)
 
