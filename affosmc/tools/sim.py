@@ -182,12 +182,7 @@ def speed_arg(text: str) -> float:
 
 
 def road_arg(text: str) -> str:
-    """An argparse type: a road name in any case."""
-    return _road(text)
-
-
-def _road(text: str) -> str:
-    """A road name in any case: ``d`` -> ``D``, ``Bump`` -> ``bump``."""
+    """An argparse type: a road name in any case: ``d`` -> ``D``, ``Bump`` -> ``bump``."""
     for kind in ROADS:
         if text.strip().lower() == kind.lower():
             return kind
@@ -240,7 +235,7 @@ def add_scenario_arguments(parser: argparse.ArgumentParser, defaults: Scenario) 
                              "the bound), comma-separated names, or all (default: all)")
     parser.add_argument("--speed", type=_speeds, default=defaults.speeds_kmh, metavar="KMH[,KMH...]",
                         help="vehicle speed(s), km/h (default: 10,20 as in the paper)")
-    parser.add_argument("--road", type=_road, default=defaults.road, metavar="A..E|bump|pothole",
+    parser.add_argument("--road", type=road_arg, default=defaults.road, metavar="A..E|bump|pothole",
                         help=f"ISO 8608 class A..E, bump or pothole, any case (default: {defaults.road})")
     parser.add_argument("--duration", type=_duration, default=defaults.duration_s, metavar="S",
                         help=f"simulated seconds per run, more than {MIN_DURATION_S:g} "

@@ -137,24 +137,33 @@ class StoreBusyError(Exception):
     """Another process holds the store's write lock: it may let go (systemd restarts the daemon: exit 69)."""
 
 
-def _is_busy(exc: sqlite3.Error) -> bool:
-    code = getattr(exc, "sqlite_errorcode", None)  # Python 3.11 on
+def _is_kind(exc: sqlite3.Error, codes: tuple[int, ...], words: tuple[str, ...]) -> bool:
+    """``exc``'s primary result code is one of ``codes`` (Python 3.11 on), else its text has one of ``words``."""
+    code = getattr(exc, "sqlite_errorcode", None)
     if code is not None:
-        return (int(code) & 0xFF) in _BUSY_CODES
-    return "locked" in str(exc) or "busy" in str(exc)
+        return (int(code) & 0xFF) in codes
+    return any(word in str(exc) for word in words)
+
+
+def _is_busy(exc: sqlite3.Error) -> bool:
+    return _is_kind(exc, _BUSY_CODES, ("locked", "busy"))
 
 
 def _is_corruption(exc: sqlite3.Error) -> bool:
     """The file itself is damaged or not a database (not: busy, locked, cannot open, read-only)."""
-    code = getattr(exc, "sqlite_errorcode", None)  # Python 3.11 on
-    if code is not None:
-        return (int(code) & 0xFF) in _CORRUPTION_CODES
-    text = str(exc)
-    return "malformed" in text or "not a database" in text
+    return _is_kind(exc, _CORRUPTION_CODES, ("malformed", "not a database"))
 
 
 def _has_table(conn: sqlite3.Connection, name: str) -> bool:
     return conn.execute("SELECT 1 FROM sqlite_master WHERE type='table' AND name=?", (name,)).fetchone() is not None
+
+
+def _unusable(path: str, exc: sqlite3.Error) -> Exception:
+    """Why a store that is not damaged cannot be opened: held by another process, or not openable here."""
+    if _is_busy(exc):
+        return StoreBusyError(f"diag.store {path}: another process held a write lock on it for "
+                              f"{OPEN_TIMEOUT_S:g} s ({exc})")
+    return ConfigError("diag.store", f"{path}: cannot open it ({exc}): a folder, or no permission")
 
 
 class Store:
@@ -167,11 +176,7 @@ class Store:
         try:
             problem = _healthy(path)
         except sqlite3.Error as exc:
-            if _is_busy(exc):
-                raise StoreBusyError(f"diag.store {path}: another process held a write lock on it for "
-                                     f"{OPEN_TIMEOUT_S:g} s ({exc}); nothing was moved") from exc
-            raise ConfigError("diag.store", f"{path}: cannot open it ({exc}): a folder, or no permission; "
-                                            "nothing was moved") from exc
+            raise _unusable(path, exc) from exc
         if problem is not None:
             aside = f"{path}.corrupt-{int(time.time())}"
             for suffix in ("", "-wal", "-shm"):
@@ -183,10 +188,7 @@ class Store:
         try:
             connect(path).close()
         except sqlite3.Error as exc:
-            if _is_busy(exc):
-                raise StoreBusyError(f"diag.store {path}: another process held a write lock on it for "
-                                     f"{OPEN_TIMEOUT_S:g} s ({exc})") from exc
-            raise ConfigError("diag.store", f"{path}: cannot use it ({exc})") from exc
+            raise _unusable(path, exc) from exc
 
     def load(self) -> Loaded:
         """Everything committed so far."""
