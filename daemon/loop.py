@@ -413,6 +413,10 @@ class Stats:
     # The latest timeouts withdrawn as late (the frames were on the bus in time and reached the daemon
     # after its timeout): where the sensor frames were held, for a bench to line up with its log.
     late_timeout_events: deque[dict[str, Any]] = field(default_factory=lambda: deque(maxlen=LATE_TIMEOUT_EVENTS))
+    # The p99 figures as of the latest ``as_dict`` (each stats line, ``log.stats_interval_s``), for the
+    # diagnostics (DID 0x0110): a percentile partitions a window of 65 536 values, too slow for a request.
+    processing_p99_s: float = 0.0
+    jitter_p99_s: float = 0.0
 
     def add_late_timeout(self, withdrawn: tuple[str, float, float] | None, read_s: float, time_scale: float) -> None:
         """A timeout withdrawn as late: ``withdrawn`` as ``Supervisor.last_withdrawn``, read at ``read_s``
@@ -434,6 +438,8 @@ class Stats:
     def as_dict(self, ctl: DaemonCore) -> dict[str, Any]:
         elapsed = max(time.monotonic() - self.started_s, 1e-9)
         sup = ctl.sup
+        self.processing_p99_s = self.processing_s.percentile(99)
+        self.jitter_p99_s = self.jitter_s.percentile(99)
         return {
             "elapsed_s": elapsed,
             "cpu_s": time.process_time() - self.cpu_start_s,
@@ -453,9 +459,9 @@ class Stats:
             "latency_p99_us": self.latency_s.percentile(99) * 1e6,
             "latency_max_us": self.latency_s.maximum * 1e6,
             "processing_p50_us": self.processing_s.percentile(50) * 1e6,
-            "processing_p99_us": self.processing_s.percentile(99) * 1e6,
+            "processing_p99_us": self.processing_p99_s * 1e6,
             "processing_max_us": self.processing_s.maximum * 1e6,
-            "period_jitter_p99_us": self.jitter_s.percentile(99) * 1e6,
+            "period_jitter_p99_us": self.jitter_p99_s * 1e6,
             "period_jitter_max_us": self.jitter_s.maximum * 1e6,
             "sensor_timeouts": sup.sensor_timeouts,
             "pairing_timeouts": sup.pairing_timeouts,

@@ -15,7 +15,8 @@ from hypothesis import strategies as st
 from affosmc.base.laws import law_mode
 from affosmc.daemon.diag import service, transport
 from affosmc.daemon.diag.description import load
-from affosmc.daemon.loop import core_from_settings
+from affosmc.daemon.diag.server import MAX_DIDS_PER_READ
+from affosmc.daemon.loop import Stats, Window, core_from_settings
 from affosmc.daemon.main import _reload_hook
 from affosmc.daemon.reload import Reloader
 from affosmc.daemon.settings import load_settings, parse_settings
@@ -292,5 +293,47 @@ def test_a_functional_request_beside_a_physical_one_is_answered_too(tmp_path: Pa
             time.sleep(0.001)
         assert got == [b"\x02\x7e\x00"] * 2 and svc.server.requests == 2
         assert svc.port.busy_dropped == svc.port.dropped == 0
+    finally:
+        svc.close()
+
+
+def test_a_loop_statistics_read_serves_the_p99_of_the_latest_stats_line_and_computes_none(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """DID 0x0110 on the loop thread: no percentile of the 65 536-sample windows per request (each one is a
+    partition of the window, about a millisecond against the 400 us budget); the p99 figures are those the
+    latest stats line computed. A request repeating a DID reads it once."""
+    settings = parse_settings({"bus": {"interface": "virtual", "channel": "unused"},
+                               "diag": {"store": str(tmp_path / "diag.sqlite")}})
+    ctl = core_from_settings(settings)
+    stats = Stats()
+    for k in range(stats.processing_s._buf.size):
+        stats.processing_s.add((k % 1000) * 1e-6)
+        stats.jitter_s.add((k % 100) * 1e-6)
+    expected = [round(float(np.percentile(np.arange(stats.processing_s._buf.size) % n, 99))) for n in (1000, 100)]
+    svc = service.from_settings(settings, ctl, 0.0, stats)
+    spec = DESC.did("loop_statistics")
+    did = spec.id.to_bytes(2, "big")
+    try:
+        stats.as_dict(ctl)  # a stats line
+        percentiles: list[float] = []
+        real = Window.percentile
+        monkeypatch.setattr(Window, "percentile", lambda self, q: percentiles.append(q) or real(self, q))
+        reads: list[int] = []
+        read_did = svc.read_did
+        monkeypatch.setattr(svc, "read_did", lambda d: reads.append(d) or read_did(d))
+        resp = svc.server.handle(1.0, b"\x22" + did * MAX_DIDS_PER_READ)
+        assert resp is not None and resp[0] == 0x62
+        records = [resp[1 + n * (2 + spec.size): 1 + (n + 1) * (2 + spec.size)] for n in range(MAX_DIDS_PER_READ)]
+        assert len(resp) == 1 + MAX_DIDS_PER_READ * (2 + spec.size) and len(set(records)) == 1
+        assert records[0][:2] == did
+        values = spec.decode(records[0][2:])
+        assert [values["processing_p99_us"], values["jitter_p99_us"]] == expected
+        assert percentiles == [] and reads == [spec.id]  # one read, no percentile
+        # the next stats line's figures are the next reads' figures
+        for _ in range(stats.jitter_s._buf.size):
+            stats.jitter_s.add(500e-6)
+        assert spec.decode(svc.read_did(spec.id))["jitter_p99_us"] == expected[1]
+        stats.as_dict(ctl)
+        assert spec.decode(svc.read_did(spec.id))["jitter_p99_us"] == 500
     finally:
         svc.close()

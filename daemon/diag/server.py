@@ -299,14 +299,13 @@ class UdsServer:
     def _read_did(self, _now_s: float, req: bytes) -> bytes:
         if len(req) < 3 or len(req) % 2 != 1 or (len(req) - 1) // 2 > MAX_DIDS_PER_READ:
             raise NrcError(INCORRECT_LENGTH)
-        out = b""
-        for i in range(1, len(req), 2):
-            did = int.from_bytes(req[i: i + 2], "big")
-            if did in self.desc.dids:
-                out += req[i: i + 2] + self.ecu.read_did(did)
-        if not out:
+        asked = [int.from_bytes(req[i: i + 2], "big") for i in range(1, len(req), 2)]
+        known = [did for did in asked if did in self.desc.dids]  # unknown ones are left out of the answer
+        if not known:
             raise NrcError(REQUEST_OUT_OF_RANGE)
-        return out
+        # Each DID is read once however often the request repeats it: the work is bounded by the distinct DIDs.
+        data = {did: self.ecu.read_did(did) for did in dict.fromkeys(known)}
+        return b"".join(did.to_bytes(2, "big") + data[did] for did in known)
 
     def _write_did(self, now_s: float, req: bytes) -> bytes | None:
         if len(req) < 4:

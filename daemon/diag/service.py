@@ -339,8 +339,9 @@ class DiagService:
             return {"samples": sup.samples, "samples_missed": sup.samples_missed,
                     "commands_sent": ctl.commands_sent, "overruns": ctl.overruns,
                     "frames_rejected": sup.rejected_total,
-                    "processing_p99_us": st.processing_s.percentile(99) * 1e6 if st else 0,
-                    "jitter_p99_us": st.jitter_s.percentile(99) * 1e6 if st else 0,
+                    # as of the latest stats line: no percentile of a window on a request's path
+                    "processing_p99_us": st.processing_p99_s * 1e6 if st else 0,
+                    "jitter_p99_us": st.jitter_p99_s * 1e6 if st else 0,
                     "diag_frames_dropped": self.port.dropped + self.port.busy_dropped}
         if name == "vehicle_motion":
             return {"speed_kmh": self._speed_field(), "standstill": int(self.standstill(self._now_s))}

@@ -57,7 +57,7 @@ dids:
       - {name: fail_safe, type: u8}                  # 1 = corner in fail-safe
   - id: 0x0110
     name: loop_statistics
-    text: Loop statistics since start
+    text: Loop statistics since start; the p99 figures are those of the latest stats line (every logging.stats_interval_s, over the last 65 536 commands)
     fields:
       - {name: samples, type: u32}
       - {name: samples_missed, type: u32}
