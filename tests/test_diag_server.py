@@ -15,7 +15,7 @@ from hypothesis import strategies as st
 from affosmc.base.laws import law_mode
 from affosmc.daemon.diag import service, transport
 from affosmc.daemon.diag.description import load
-from affosmc.daemon.diag.server import MAX_DIDS_PER_READ
+from affosmc.daemon.diag.server import MAX_DIDS_PER_READ, MAX_RESPONSE_BYTES
 from affosmc.daemon.loop import Stats, Window, core_from_settings
 from affosmc.daemon.main import _reload_hook
 from affosmc.daemon.reload import Reloader
@@ -337,3 +337,50 @@ def test_a_loop_statistics_read_serves_the_p99_of_the_latest_stats_line_and_comp
         assert spec.decode(svc.read_did(spec.id))["jitter_p99_us"] == 500
     finally:
         svc.close()
+
+
+def _answer_frames(svc: service.DiagService, t: float, request: bytes) -> list[bytes]:
+    """The frames on the physical response ID for a single-frame ``request``, poll by poll a sample period
+    apart, the tester's flow control given after a first frame, until the answer is sent."""
+    ids = registry.diag_ids()
+    svc.on_frame(t, _can(ids.physical_request, bytes((len(request),)) + request))
+    got: list[bytes] = []
+    deadline = time.monotonic() + 5.0
+    while time.monotonic() < deadline:
+        for f in svc.poll(t):
+            if f.arbitration_id == ids.physical_response:
+                got.append(bytes(f.data))
+                if f.data[0] >> 4 == 1:  # a first frame: continue to send, no block size
+                    svc.on_frame(t, _can(ids.physical_request, b"\x30\x00\x00"))
+        if got and not svc.port.busy:
+            return got
+        t += 0.002
+        time.sleep(0.001)
+    raise AssertionError(f"no answer sent within 5 s (got {got})")
+
+
+def test_an_answer_longer_than_its_share_of_p2_is_preceded_by_response_pending(tmp_path: Path) -> None:
+    """A tester times P2 to the end of the answer (udsoncan does): the calibration gains' 595 bytes take
+    about 55 ms at the transport's 100 kbit/s, longer than the announced P2 (50 ms). Such an answer gets a
+    0x78 first, so the tester waits P2* for it; short answers come without."""
+    settings = parse_settings({"bus": {"interface": "virtual", "channel": "unused"},
+                               "diag": {"store": str(tmp_path / "diag.sqlite")}})
+    svc = service.from_settings(settings, core_from_settings(settings), 0.0)
+    gains = DESC.did("calibration_gains")
+    try:
+        assert transport.paced_s(3 + gains.size) > DESC.p2_s  # the case this is about
+        frames = _answer_frames(svc, 1.0, b"\x22" + gains.id.to_bytes(2, "big"))
+        assert frames[0] == bytes.fromhex("03 7f 22 78 cc cc cc cc")
+        n = 3 + gains.size
+        assert frames[1][:5] == bytes((0x10 | n >> 8, n & 0xFF, 0x62)) + gains.id.to_bytes(2, "big")
+        assert len(frames) == 2 + -(-(n - 6) // 7)  # the whole answer follows
+        short = _answer_frames(svc, 2.0, b"\x22\xf1\x90")
+        assert short[0][:5] == bytes.fromhex("10 14 62 f1 90") and b"\x7f\x22\x78" not in b"".join(short)
+        assert transport.paced_s(20) <= DESC.p2_s * service.LONG_ANSWER_P2
+    finally:
+        svc.close()
+
+
+def test_the_longest_answer_ends_within_p2_star_after_its_response_pending() -> None:
+    """The longest answer ISO-TP carries on classical CAN (4095 bytes) is paced within P2* (after its 0x78)."""
+    assert transport.paced_s(MAX_RESPONSE_BYTES) + DESC.p2_s <= DESC.p2_star_s

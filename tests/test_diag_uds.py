@@ -10,11 +10,14 @@ import time
 from pathlib import Path
 
 import can
+import isotp
 import numpy as np
 import pytest
 import udsoncan
 from diag_rig import SECRET, SENSOR_TIMEOUT_S, Rig
 from live_helpers import slow_motion
+from udsoncan.client import Client
+from udsoncan.connections import PythonIsoTpConnection
 from udsoncan.exceptions import NegativeResponseException
 
 from affosmc.base.laws import DEFAULT_LAW, law_mode
@@ -210,6 +213,31 @@ def test_functional_requests_are_answered_and_unsupported_ones_are_silent(tmp_pa
         assert ask(b"\x3e\x80") == []  # suppressed positive response
         assert ask(b"\x85\x01") == []  # serviceNotSupported is not sent to a functional request
         assert ask(b"\x22\xf1") == [bytes.fromhex("03 7f 22 13 cc cc cc cc")]  # wrong length is
+
+
+@pytest.mark.live  # the daemon loop in real time against the P2 it announces (50 ms)
+def test_a_stock_udsoncan_client_on_the_announced_timing_reads_the_long_answers(tmp_path: Path) -> None:
+    """udsoncan's default config takes P2 and P2* from the session change (use_server_timing) and times P2
+    to the end of an answer: the calibration gains (595 bytes, about 55 ms of pacing) come after a 0x78."""
+    config = dict(udsoncan.configs.default_client_config)
+    assert config["use_server_timing"]
+    config["data_identifiers"] = {d: tester.SpecCodec(s) for d, s in DESC.dids.items()}
+    ids = registry.diag_ids()
+    address = isotp.Address(isotp.AddressingMode.Normal_11bits, txid=ids.physical_request,
+                            rxid=ids.physical_response)
+    with Rig(tmp_path) as rig:
+        rig.wait_valid()
+        stack = isotp.CanStack(rig.tester_bus(), address=address, params=tester.ISOTP_PARAMS)
+        with Client(PythonIsoTpConnection(stack), config=config) as c:
+            c.change_session(SESSION_EXTENDED)
+            assert c.session_timing.p2_server_max == DESC.p2_s
+            assert c.session_timing.p2_star_server_max == DESC.p2_star_s
+            for _ in range(3):
+                gains = c.read_data_by_identifier([GAINS_DID]).service_data.values[GAINS_DID]
+                assert gains["mu"] == pytest.approx(rig.ctl.params[0, MU])
+            every = c.read_data_by_identifier(sorted(DESC.dids)).service_data.values  # about 800 bytes
+            assert set(every) == set(DESC.dids) and every[GAINS_DID] == gains
+            assert c.read_data_by_identifier([VERSION_DID]).service_data.values[VERSION_DID]["active_version"] == 0
 
 
 def test_udsoncan_is_the_tester_only() -> None:

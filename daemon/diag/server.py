@@ -55,6 +55,7 @@ SUBFUNCTION_SIDS = {DSC, ECU_RESET, SECURITY, ROUTINE, TESTER_PRESENT}  # bit 7 
 EXTENDED_ONLY = {SECURITY, WDBI, ROUTINE}
 SOFT_RESET = 0x03
 MAX_DIDS_PER_READ = 16
+MAX_RESPONSE_BYTES = 4095  # the longest ISO-TP message on classical CAN (ISO 15765-2: 12-bit length)
 PENDING_REPEAT_S = 2.0  # s, a further 0x78 while a write is still not committed (< P2*)
 PENDING_LIMIT_S = 30.0  # s, give up on a write the store never finished
 

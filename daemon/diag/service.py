@@ -35,6 +35,7 @@ import numpy as np
 from affosmc.base.config import ConfigError, validate
 from affosmc.base.laws import law_mode, make_params
 from affosmc.daemon.diag import store as S
+from affosmc.daemon.diag import transport
 from affosmc.daemon.diag.description import Description, RoutineSpec, gain_names, load
 from affosmc.daemon.diag.dtc import DtcMemory
 from affosmc.daemon.diag.monitors import Monitors
@@ -44,9 +45,11 @@ from affosmc.daemon.diag.server import (
     INCORRECT_LENGTH,
     REQUEST_OUT_OF_RANGE,
     REQUEST_SEQUENCE_ERROR,
+    RESPONSE_PENDING,
     Job,
     NrcError,
     UdsServer,
+    negative,
 )
 from affosmc.daemon.diag.transport import IsoTpPort
 from affosmc.daemon.loop import DaemonCore, Stats
@@ -59,6 +62,9 @@ LOG = logging.getLogger(__name__)
 
 MONITOR_PERIOD_S = 0.02  # s, DTC monitors (the ControllerStatus period)
 MAX_REQUESTS_PER_POLL = 4
+# An answer whose pacing (transport.paced_s) takes longer than this share of P2 is preceded by a 0x78:
+# the rest of P2 is for the loop's passes, the pacing window and the tester's flow control.
+LONG_ANSWER_P2 = 0.5
 MAX_QUEUED_ANSWERS = 4  # answers waiting for the transport's pacing before no more requests are served
 STANDSTILL_MPS = 0.5 / 3.6  # m/s (0.5 km/h), below this the vehicle speed (DaemonCore.sup.speed_mps) is standstill
 STILL_ACCEL_MPS2 = 0.3  # m/s^2, |body acceleration| below this on every corner ...
@@ -234,6 +240,10 @@ class DiagService:
             self.requests += 1
             response = server.handle(now_s, request, functional)
             if response is not None:
+                if response[0] != 0x7F and transport.paced_s(len(response)) > self.desc.p2_s * LONG_ANSWER_P2:
+                    # A tester times P2 to the answer's end: this one's pacing alone would take most of it,
+                    # so it waits P2* instead (ISO 14229-1 allows 0x78 before any final answer).
+                    port.send(negative(request[0], RESPONSE_PENDING))
                 port.send(response)
         for response in server.poll(now_s):
             port.send(response)

@@ -55,6 +55,13 @@ PARAMS: dict[str, Any] = {
 }
 
 
+def paced_s(n_bytes: int) -> float:
+    """s the transport's pacing takes to send an answer of ``n_bytes`` (8-byte frames at the rate limit):
+    a single frame up to 7 bytes, else a first frame of 6 and consecutive frames of 7 each."""
+    frames = 1 if n_bytes <= 7 else 1 + -(-(n_bytes - 6) // 7)
+    return frames * 8 * 8 / PARAMS["rate_limit_max_bitrate"]
+
+
 def single_frame_payload(data: bytes) -> bytes | None:
     """The payload of an ISO-TP single frame (classical CAN), or None when it is not one."""
     if not data:

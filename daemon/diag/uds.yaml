@@ -12,7 +12,7 @@ addressing:  # DBC message roles (attribute DiagAddressing); the IDs are the DBC
   physical_response: PhysicalResponse
   functional_request: FunctionalRequest
 timing:
-  p2_ms: 50        # server answers (or sends 0x78) within P2
+  p2_ms: 50        # server answers (or sends 0x78) within P2; an answer paced longer than P2/2 gets a 0x78 first
   p2_star_ms: 5000 # after a 0x78, the final answer within P2*
   s3_ms: 5000      # a non-default session falls back to default after S3 without a request
 sessions:
