@@ -384,3 +384,54 @@ def test_an_answer_longer_than_its_share_of_p2_is_preceded_by_response_pending(t
 def test_the_longest_answer_ends_within_p2_star_after_its_response_pending() -> None:
     """The longest answer ISO-TP carries on classical CAN (4095 bytes) is paced within P2* (after its 0x78)."""
     assert transport.paced_s(MAX_RESPONSE_BYTES) + DESC.p2_s <= DESC.p2_star_s
+
+
+def test_a_keep_alive_while_a_write_is_pending_is_not_answered(tmp_path: Path) -> None:
+    """A tester keeps the session with TesterPresent (suppressed, often functional) while it waits for a
+    write's final answer: it restarts S3 and gets no answer, or the tester would take an answer on the
+    physical response ID (0x21) for the write's. Functional requests get no 0x21; a physical request does."""
+    settings = parse_settings({"bus": {"interface": "virtual", "channel": "unused"},
+                               "diag": {"store": str(tmp_path / "diag.sqlite")}})
+    svc = service.from_settings(settings, core_from_settings(settings), 0.0)
+    server = svc.server
+    try:
+        assert server.handle(1.0, b"\x14\xff\xff\xff") == b"\x7f\x14\x78"
+        assert server.pending is not None  # until a poll finds the commit (a second 0x78 at 3.0)
+        assert server.handle(1.2, b"\x3e\x80", functional=True) is None
+        assert server.last_request_s == 1.2  # S3 restarts
+        assert server.handle(1.4, b"\x3e\x80") is None
+        assert server.handle(1.6, b"\x3e\x00", functional=True) is None
+        assert server.handle(1.6, b"\x22\xf1\x90", functional=True) is None
+        assert server.handle(1.6, b"\x22\xf1\x90") == b"\x7f\x22\x21"  # a physical request: busy
+        assert server.handle(1.6, b"\x3e\x00") == b"\x7f\x3e\x21"
+        assert _settle(svc, 1.6, b"\x7f\x14\x78") == b"\x54"  # the write's answer, nothing in between
+        assert server.pending is None
+        assert server.handle(1.8, b"\x3e\x00", functional=True) == b"\x7e\x00"  # answered again
+    finally:
+        svc.close()
+
+
+def test_a_functional_keep_alive_while_a_write_is_pending_sends_no_frame(tmp_path: Path) -> None:
+    """The same on the bus: 3E 80 on the functional ID while a DTC clear is pending puts nothing on the
+    physical response ID; the clear's final answer comes next."""
+    settings = parse_settings({"bus": {"interface": "virtual", "channel": "unused"},
+                               "diag": {"store": str(tmp_path / "diag.sqlite")}})
+    svc = service.from_settings(settings, core_from_settings(settings), 0.0)
+    ids = registry.diag_ids()
+    try:
+        svc.on_frame(1.0, _can(ids.physical_request, b"\x04\x14\xff\xff\xff"))
+        got: list[bytes] = []
+        t = 1.0
+        while not got:  # the 0x78 (the frames go out a pass or two later, as the budget allows)
+            got += [bytes(f.data) for f in svc.poll(t) if f.arbitration_id == ids.physical_response]
+            t += 0.002
+        assert got == [bytes.fromhex("03 7f 14 78 cc cc cc cc")] and svc.server.pending is not None
+        svc.on_frame(t, _can(ids.functional_request, b"\x02\x3e\x80"))
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and len(got) < 2:
+            got += [bytes(f.data) for f in svc.poll(t) if f.arbitration_id == ids.physical_response]
+            t += 0.002
+            time.sleep(0.001)
+        assert got[1:] == [bytes.fromhex("01 54 cc cc cc cc cc cc")] and svc.server.requests == 2
+    finally:
+        svc.close()

@@ -140,6 +140,10 @@ class UdsServer:
         sid = request[0]
         try:
             if self.pending is not None:
+                # The tester waits for the pending answer on the physical response ID: nothing else goes there
+                # for a keep-alive (TesterPresent, suppressed: it restarts S3) or a functional request.
+                if functional or _suppressed_tester_present(request):
+                    return None
                 raise NrcError(BUSY_REPEAT)
             return self._dispatch(now_s, sid, bytes(request), functional)
         except NrcError as nrc:
@@ -402,6 +406,10 @@ class UdsServer:
         if sub == 0x02:
             return head + self.ecu.stop_routine(routine, now_s)
         return head + self.ecu.routine_results(routine)
+
+
+def _suppressed_tester_present(request: bytes) -> bool:
+    return len(request) == 2 and request[0] == TESTER_PRESENT and request[1] == 0x80
 
 
 def _dtc_bytes(code: int, status: int) -> bytes:
