@@ -3,13 +3,20 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import json
+import types
 import uuid
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
 
 import can
 import pytest
 
-from affosmc.base.exits import EX_USAGE
-from affosmc.tools.diag import cli
+from affosmc.base.exits import EX_FAIL, EX_USAGE
+from affosmc.daemon.diag import service
+from affosmc.tools.diag import cli, tester
 
 
 @pytest.mark.parametrize("argv, words", [
@@ -37,3 +44,60 @@ def test_dtc_lists_what_happened_by_default_and_every_dtc_on_request() -> None:
     for bad in ("0", "100", "zz"):
         with pytest.raises(SystemExit):
             parser.parse_args(["dtc", "--mask", bad])
+
+
+class _RoutineClient:
+    """A udsoncan client stand-in whose actuator test ends in ``state``."""
+
+    def __init__(self, state: int) -> None:
+        self.state = state
+        self.calls: list[str] = []
+
+    def change_session(self, _session: int) -> None:
+        self.calls.append("session")
+
+    def unlock_security_access(self, _level: int) -> None:
+        self.calls.append("unlock")
+
+    def start_routine(self, _rid: int, _record: bytes) -> None:
+        self.calls.append("start")
+
+    def tester_present(self) -> None:
+        pass
+
+    def get_routine_result(self, _rid: int) -> Any:
+        record = bytes((self.state, 1, 3 if self.state == 2 else 1))
+        return types.SimpleNamespace(service_data=types.SimpleNamespace(routine_status_record=record))
+
+
+@pytest.mark.parametrize("state, word, code", [(2, "passed", 0), (3, "failed", EX_FAIL), (4, "aborted", EX_FAIL),
+                                               (1, "running", EX_FAIL)])
+@pytest.mark.parametrize("as_json", [False, True])
+def test_actuator_test_says_how_it_ended_and_fails_unless_it_passed(
+        state: int, word: str, code: int, as_json: bool, tmp_path: Path, capsys: pytest.CaptureFixture[str],
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    client = _RoutineClient(state)
+
+    @contextlib.contextmanager
+    def open_client(*_args: Any, **_kwargs: Any) -> Iterator[_RoutineClient]:
+        yield client
+
+    monkeypatch.setattr(tester, "open_client", open_client)
+    monkeypatch.setattr(tester.time, "sleep", lambda _s: None)
+    secret = tmp_path / "secret"
+    secret.write_bytes(b"s")
+    real = tester.actuator_test
+    monkeypatch.setattr(tester, "actuator_test", lambda c, corner: real(c, corner, timeout_s=0.0))
+    argv = ["--interface", "virtual", "--channel", f"diag-cli-{uuid.uuid4().hex}", "--secret-file", str(secret),
+            *(["--json"] if as_json else []), "actuator-test", "FR"]
+    assert cli.main(argv) == code
+    out = capsys.readouterr().out
+    if as_json:
+        assert json.loads(out) == {"state": state, "result": word, "corner": 1, "phases_passed": 3 if state == 2 else 1}
+    else:
+        assert out.startswith(f"actuator test FR: {word} (") and len(out.splitlines()) == 1
+    assert client.calls == ["session", "unlock", "start"]
+
+
+def test_the_tester_counts_the_phases_the_daemon_runs() -> None:
+    assert tester.ACTUATOR_PHASES == len(service.ACTUATOR_PHASES)

@@ -125,7 +125,7 @@ def test_services_nrcs_calibration_and_dtcs(tmp_path: Path) -> None:
             _wait(lambda: _read(c, motion_did)["standstill"] == 1, 10.0 * scale)
             assert _nrc(c.start_routine, 0x0201, b"\x07") == 0x31  # no corner 7
             result = tester.actuator_test(c, 1, timeout_s=5.0 * scale)
-            assert result == {"state": 2, "corner": 1, "phases_passed": 3}
+            assert result == {"state": 2, "result": "passed", "corner": 1, "phases_passed": 3}
             # soft reset: default session again, calibration re-read
             c.ecu_reset(0x03)
             assert rig.diag.server.session == SESSION_DEFAULT and not rig.diag.server.unlocked

@@ -4,7 +4,7 @@ actuator-test CORNER | unlock``: a UDS tester over any python-can bus.
 The bus: ``--config FILE`` takes the ``bus`` section of a daemon or emulator YAML, or
 ``--interface``/``--channel`` (plus ``--bus-arg key=value``) name it directly. The secret for
 SecurityAccess is read from ``--secret-file`` (default ``$AFFOSMC_DIAG_SECRET_FILE``).
-Exit codes: 0 ok, 1 negative response or timeout, 2 usage, 69 no bus.
+Exit codes: 0 ok, 1 negative response or timeout, or an actuator test that did not pass, 2 usage, 69 no bus.
 """
 
 from __future__ import annotations
@@ -148,9 +148,13 @@ def _action(client: Any, args: argparse.Namespace) -> Any:
     return {"unlocked": True}
 
 
-def _print(result: Any, as_json: bool) -> None:
+def _print(result: Any, as_json: bool, action: str = "") -> None:
     if as_json:
         print(json.dumps(result, indent=2, default=str))
+    elif action == "actuator-test":
+        corner = registry.CORNERS[result["corner"]] if result["corner"] < len(registry.CORNERS) else result["corner"]
+        print(f"actuator test {corner}: {result['result']} ({result['phases_passed']} of {tester.ACTUATOR_PHASES} "
+              f"phases reached, state {result['state']})")
     elif isinstance(result, list):
         for row in result:
             print(f"{row['label']} {row['code']} status 0x{row['status']:02X} {row['name']}")
@@ -187,7 +191,10 @@ def run(args: argparse.Namespace) -> int:
         return EX_UNAVAILABLE
     try:
         with tester.open_client(bus, secret, timeout_s=args.timeout) as client:
-            _print(_action(client, args), args.json)
+            result = _action(client, args)
+            _print(result, args.json, args.action)
+        if args.action == "actuator-test" and result["state"] != tester.ACTUATOR_PASSED:
+            return EX_FAIL  # failed, aborted, or not ended in time
         return 0
     except (udsoncan.exceptions.NegativeResponseException, udsoncan.exceptions.TimeoutException,
             udsoncan.exceptions.InvalidResponseException, udsoncan.exceptions.UnexpectedResponseException) as exc:

@@ -145,8 +145,15 @@ def rollback(client: Any, version: int) -> int:
     return int.from_bytes(resp.service_data.routine_status_record[:2], "big")
 
 
-def actuator_test(client: Any, corner: int, timeout_s: float = 5.0) -> dict[str, int]:
-    """Run the actuator test on ``corner`` and wait for its result."""
+# The actuator test's result state (routine 0x0201's first result byte), in words.
+ACTUATOR_STATES = {0: "idle", 1: "running", 2: "passed", 3: "failed", 4: "aborted"}
+ACTUATOR_PASSED = 2
+ACTUATOR_PHASES = 3  # A -> E -> A (the daemon's diag.service.ACTUATOR_PHASES)
+
+
+def actuator_test(client: Any, corner: int, timeout_s: float = 5.0) -> dict[str, Any]:
+    """Run the actuator test on ``corner`` and wait for its result (``state`` as the ECU reports it,
+    ``result`` in words: passed, failed, aborted; running when it had not ended after ``timeout_s``)."""
     routine = load().routine("actuator_test")
     unlock(client)
     client.start_routine(routine.id, bytes((corner,)))
@@ -155,6 +162,7 @@ def actuator_test(client: Any, corner: int, timeout_s: float = 5.0) -> dict[str,
         time.sleep(0.1)
         client.tester_present()
         record = client.get_routine_result(routine.id).service_data.routine_status_record
-        result = {"state": record[0], "corner": record[1], "phases_passed": record[2]}
+        result = {"state": record[0], "result": ACTUATOR_STATES.get(record[0], f"state {record[0]}"),
+                  "corner": record[1], "phases_passed": record[2]}
         if result["state"] != 1 or time.monotonic() > deadline:
             return result
