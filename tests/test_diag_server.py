@@ -435,3 +435,32 @@ def test_a_functional_keep_alive_while_a_write_is_pending_sends_no_frame(tmp_pat
         assert got[1:] == [bytes.fromhex("01 54 cc cc cc cc cc cc")] and svc.server.requests == 2
     finally:
         svc.close()
+
+
+def test_a_read_whose_answer_is_longer_than_iso_tp_carries_is_refused_with_response_too_long(
+        diag: service.DiagService, monkeypatch: pytest.MonkeyPatch) -> None:
+    """ISO-TP on classical CAN carries 4095 bytes: a ReadDataByIdentifier whose answer would be longer
+    gets 0x14 (responseTooLong), before anything is read, instead of an answer cut short."""
+    gains = DESC.did("calibration_gains")
+    did = gains.id.to_bytes(2, "big")
+    fits = (MAX_RESPONSE_BYTES - 1) // (2 + gains.size)  # 6 records of 602 bytes
+    ok = ask(diag, 1.0, b"\x22" + did * fits)
+    assert ok is not None and ok[0] == 0x62 and len(ok) == 1 + fits * (2 + gains.size) <= MAX_RESPONSE_BYTES
+    reads: list[int] = []
+    read_did = diag.read_did
+    monkeypatch.setattr(diag, "read_did", lambda d: reads.append(d) or read_did(d))
+    assert ask(diag, 1.0, b"\x22" + did * (fits + 1)) == b"\x7f\x22\x14"
+    assert ask(diag, 1.0, b"\x22" + did * MAX_DIDS_PER_READ) == b"\x7f\x22\x14"
+    assert ask(diag, 1.0, b"\x22" + did * (fits + 1), functional=True) == b"\x7f\x22\x14"  # not one of the silent
+    assert reads == []
+    assert DESC.nrcs[0x14] == "responseTooLong"
+
+
+def test_the_transport_sends_the_longest_answer_whole_and_refuses_a_longer_one() -> None:
+    port = transport.IsoTpPort(registry.diag_ids())
+    port.send(b"\x62" + bytes(MAX_RESPONSE_BYTES - 1))
+    port.process()
+    (first,) = port.take_frames()
+    assert bytes(first.data[:2]) == bytes((0x10 | MAX_RESPONSE_BYTES >> 8, MAX_RESPONSE_BYTES & 0xFF))
+    with pytest.raises(ValueError, match="4096-byte answer"):
+        port.send(bytes(MAX_RESPONSE_BYTES + 1))

@@ -8,7 +8,8 @@ as a :class:`Job` whose ticket the writer thread completes, so the server answer
 and the final response when the data is committed.
 
 Services: DiagnosticSessionControl 0x10, ECUReset 0x11 (soft), ClearDiagnosticInformation 0x14,
-ReadDTCInformation 0x19 (0x01, 0x02, 0x04, 0x0A), ReadDataByIdentifier 0x22, SecurityAccess 0x27,
+ReadDTCInformation 0x19 (0x01, 0x02, 0x04, 0x0A), ReadDataByIdentifier 0x22 (0x14 when the answer would
+exceed the 4095 bytes of ISO-TP), SecurityAccess 0x27,
 WriteDataByIdentifier 0x2E, RoutineControl 0x31, TesterPresent 0x3E. NRC order follows
 ISO 14229-1 §7.5 (service → session → length → sub-function → security → range → conditions).
 """
@@ -33,6 +34,7 @@ GENERAL_REJECT = 0x10
 SERVICE_NOT_SUPPORTED = 0x11
 SUBFUNCTION_NOT_SUPPORTED = 0x12
 INCORRECT_LENGTH = 0x13
+RESPONSE_TOO_LONG = 0x14
 BUSY_REPEAT = 0x21
 CONDITIONS_NOT_CORRECT = 0x22
 REQUEST_SEQUENCE_ERROR = 0x24
@@ -145,7 +147,10 @@ class UdsServer:
                 if functional or _suppressed_tester_present(request):
                     return None
                 raise NrcError(BUSY_REPEAT)
-            return self._dispatch(now_s, sid, bytes(request), functional)
+            response = self._dispatch(now_s, sid, bytes(request), functional)
+            if response is not None and len(response) > MAX_RESPONSE_BYTES:
+                raise NrcError(RESPONSE_TOO_LONG)  # never a cut answer
+            return response
         except NrcError as nrc:
             if functional and nrc.code in FUNCTIONAL_SILENT:
                 return None
@@ -308,6 +313,8 @@ class UdsServer:
         known = [did for did in asked if did in self.desc.dids]  # unknown ones are left out of the answer
         if not known:
             raise NrcError(REQUEST_OUT_OF_RANGE)
+        if 1 + sum(2 + self.desc.dids[did].size for did in known) > MAX_RESPONSE_BYTES:
+            raise NrcError(RESPONSE_TOO_LONG)  # known from the sizes: nothing is read
         # Each DID is read once however often the request repeats it: the work is bounded by the distinct DIDs.
         data = {did: self.ecu.read_did(did) for did in dict.fromkeys(known)}
         return b"".join(did.to_bytes(2, "big") + data[did] for did in known)

@@ -21,6 +21,7 @@ from typing import Any
 import can
 import isotp
 
+from affosmc.daemon.diag.server import MAX_RESPONSE_BYTES
 from affosmc.dbc.registry import DiagIds
 
 LOG = logging.getLogger(__name__)
@@ -134,9 +135,10 @@ class IsoTpPort:
         return tl.tx_queue.qsize() + (1 if sending else 0)
 
     def send(self, payload: bytes) -> None:
-        """Queue a response (sent by the next ``process``)."""
-        if len(payload) > 4095:
-            payload = payload[:4095]
+        """Queue a response (sent by the next ``process``); ValueError when it is longer than ISO-TP carries
+        (the server answers 0x14 instead: never a cut answer)."""
+        if len(payload) > MAX_RESPONSE_BYTES:
+            raise ValueError(f"a {len(payload)}-byte answer: ISO-TP carries {MAX_RESPONSE_BYTES} bytes at most")
         self.tl.send(payload)
 
     def take_frames(self) -> list[can.Message]:

@@ -143,6 +143,7 @@ nrcs:
   0x11: serviceNotSupported
   0x12: subFunctionNotSupported
   0x13: incorrectMessageLengthOrInvalidFormat
+  0x14: responseTooLong
   0x21: busyRepeatRequest
   0x22: conditionsNotCorrect
   0x24: requestSequenceError
