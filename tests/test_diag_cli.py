@@ -101,3 +101,27 @@ def test_actuator_test_says_how_it_ended_and_fails_unless_it_passed(
 
 def test_the_tester_counts_the_phases_the_daemon_runs() -> None:
     assert tester.ACTUATOR_PHASES == len(service.ACTUATOR_PHASES)
+
+
+@pytest.mark.parametrize("version", ["70000", "-1", "65536", "v2"])
+def test_a_rollback_version_out_of_range_is_a_usage_error_before_any_frame(
+        version: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Routine 0x0202 takes a u16: anything else is refused by the command line, not after the ECU was
+    unlocked (a struct.error traceback)."""
+    secret = tmp_path / "secret"
+    secret.write_bytes(b"s")
+    channel = f"diag-cli-{uuid.uuid4().hex}"
+    with can.Bus(interface="virtual", channel=channel) as ecu_side:
+        with pytest.raises(SystemExit) as exit_:
+            cli.main(["--interface", "virtual", "--channel", channel, "--secret-file", str(secret),
+                      "--timeout", "0.2", "rollback", version])
+        assert ecu_side.recv(0.05) is None
+    err = capsys.readouterr().err
+    assert exit_.value.code == EX_USAGE and "Traceback" not in err
+    assert f"argument version: {'must be 0..65535' if version != 'v2' else 'expected a version number'}" in err
+
+
+def test_a_rollback_version_in_range_is_taken() -> None:
+    parser = argparse.ArgumentParser()
+    cli.add_arguments(parser)
+    assert [parser.parse_args(["rollback", v]).version for v in ("0", "65535", "7")] == [0, 65535, 7]

@@ -51,7 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     write = sub.add_parser("write-gains", help="write calibration gains from a YAML mapping (name: value)")
     write.add_argument("file")
     back = sub.add_parser("rollback", help="make an earlier calibration version active (0 = YAML default)")
-    back.add_argument("version", type=int)
+    back.add_argument("version", type=_version, help="0..65535")
     act = sub.add_parser("actuator-test", help="drive one damper A -> E -> A (vehicle at standstill)")
     act.add_argument("corner", choices=registry.CORNERS)
     sub.add_parser("unlock", help="extended session and security access (checks the secret)")
@@ -93,6 +93,17 @@ def _mask(text: str) -> int:
         raise argparse.ArgumentTypeError(f"expected a hex byte, got {text!r}") from None
     if not 0 < value <= 0xFF:
         raise argparse.ArgumentTypeError(f"must be 01..FF, got {text}")
+    return value
+
+
+def _version(text: str) -> int:
+    """A calibration version (routine 0x0202's u16)."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a version number, got {text!r}") from None
+    if not 0 <= value <= 0xFFFF:
+        raise argparse.ArgumentTypeError(f"must be 0..65535, got {text}")
     return value
 
 
