@@ -9,10 +9,11 @@ import types
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Any, ClassVar
 
 import can
 import pytest
+import udsoncan
 
 from affosmc.base.exits import EX_FAIL, EX_USAGE
 from affosmc.daemon.diag import service
@@ -125,3 +126,73 @@ def test_a_rollback_version_in_range_is_taken() -> None:
     parser = argparse.ArgumentParser()
     cli.add_arguments(parser)
     assert [parser.parse_args(["rollback", v]).version for v in ("0", "65535", "7")] == [0, 65535, 7]
+
+
+class _DtcClient:
+    """A udsoncan client stand-in: an ECU whose DTC 0xD10187 failed since the clear and 0xD10287 passed
+    (status 0x00, which no status mask matches)."""
+
+    STATUS: ClassVar[dict[int, int]] = {0xD10187: 0x28, 0xD10287: 0x00}
+
+    def __init__(self) -> None:
+        self.calls: list[Any] = []
+
+    def _dtcs(self, codes: list[int]) -> Any:
+        out = []
+        for code in codes:
+            dtc = udsoncan.Dtc(code)
+            dtc.status.set_byte(self.STATUS[code])
+            out.append(dtc)
+        return types.SimpleNamespace(service_data=types.SimpleNamespace(dtcs=out))
+
+    def get_supported_dtc(self) -> Any:
+        self.calls.append("supported")
+        return self._dtcs(sorted(self.STATUS))
+
+    def get_dtc_by_status_mask(self, mask: int) -> Any:
+        self.calls.append(("mask", mask))
+        return self._dtcs([c for c in sorted(self.STATUS) if self.STATUS[c] & mask])
+
+    def get_dtc_snapshot_by_dtc_number(self, code: int, record_number: int) -> Any:
+        self.calls.append(("snapshot", code))
+        dtc = udsoncan.Dtc(code)
+        dtc.snapshots = [types.SimpleNamespace(did=0xDD02, data={"speed_kmh": 12.5})]
+        return types.SimpleNamespace(service_data=types.SimpleNamespace(dtcs=[dtc]))
+
+
+def _dtc_cli(argv: list[str], monkeypatch: pytest.MonkeyPatch) -> tuple[int, _DtcClient]:
+    client = _DtcClient()
+
+    @contextlib.contextmanager
+    def open_client(*_args: Any, **_kwargs: Any) -> Iterator[_DtcClient]:
+        yield client
+
+    monkeypatch.setattr(tester, "open_client", open_client)
+    code = cli.main(["--interface", "virtual", "--channel", f"diag-cli-{uuid.uuid4().hex}", *argv])
+    return code, client
+
+
+def test_dtc_supported_lists_every_dtc_even_one_that_passed(capsys: pytest.CaptureFixture[str],
+                                                            monkeypatch: pytest.MonkeyPatch) -> None:
+    """After a clear and a passed test a DTC's status is 0x00: --mask FF leaves it out, --supported
+    (ReadDTCInformation 0x0A) lists it; the snapshot is asked for only where one was taken."""
+    code, client = _dtc_cli(["dtc", "--mask", "FF"], monkeypatch)
+    out = capsys.readouterr().out
+    assert code == 0 and "D10187" in out and "D10287" not in out and client.calls[0] == ("mask", 0xFF)
+    code, client = _dtc_cli(["dtc", "--supported"], monkeypatch)
+    lines = capsys.readouterr().out.splitlines()
+    assert code == 0 and client.calls == ["supported", ("snapshot", 0xD10187)]
+    assert lines[0].startswith("U1101-87 D10187 status 0x28 sensor_accel_lost")
+    assert lines[2] == "U1102-87 D10287 status 0x00 sensor_stroke_lost" and len(lines) == 3
+    code, _client = _dtc_cli(["--json", "dtc", "--supported"], monkeypatch)
+    rows = json.loads(capsys.readouterr().out)
+    assert [(r["code"], r["status"], r["snapshot"]) for r in rows] == [
+        ("D10187", 0x28, {"DD02": {"speed_kmh": 12.5}}), ("D10287", 0x00, {})]
+
+
+def test_dtc_supported_and_a_mask_do_not_go_together() -> None:
+    parser = argparse.ArgumentParser()
+    cli.add_arguments(parser)
+    assert parser.parse_args(["dtc", "--supported"]).supported
+    with pytest.raises(SystemExit):
+        parser.parse_args(["dtc", "--supported", "--mask", "FF"])

@@ -240,6 +240,22 @@ def test_a_stock_udsoncan_client_on_the_announced_timing_reads_the_long_answers(
             assert c.read_data_by_identifier([VERSION_DID]).service_data.values[VERSION_DID]["active_version"] == 0
 
 
+@pytest.mark.live  # the daemon loop in real time against udsoncan's P2 timeout (2 s)
+def test_every_supported_dtc_is_listed_even_one_tested_and_passed(tmp_path: Path) -> None:
+    """After a clear, a DTC whose monitor reports passed has status 0x00: no status mask matches it, and
+    ReadDTCInformation reportSupportedDTC (``dtc --supported``) lists it with the others."""
+    with Rig(tmp_path) as rig:
+        rig.wait_valid()
+        with tester.open_client(rig.tester_bus(), SECRET) as c:
+            c.clear_dtc(0xFFFFFF)
+            passed = 0xD10187  # SensorAccel comes in time
+            _wait(lambda: rig.diag.dtcs.records[passed].status == 0)
+            assert passed not in {int(row["code"], 16) for row in tester.dtcs(c, 0xFF)}
+            rows = tester.dtcs(c, supported=True)
+            assert [int(row["code"], 16) for row in rows] == sorted(d.code for d in DESC.dtcs)
+            assert {int(row["code"], 16): row["status"] for row in rows}[passed] == 0
+
+
 def test_udsoncan_is_the_tester_only() -> None:
     code = ("import sys, affosmc.daemon.main, affosmc.daemon.diag.service; "
             "assert 'udsoncan' not in sys.modules, 'the daemon imports udsoncan'")

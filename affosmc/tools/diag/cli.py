@@ -1,4 +1,4 @@
-"""``affosmc diag info | dtc [--clear] | read DID | write-gains FILE | rollback VERSION |
+"""``affosmc diag info | dtc [--clear | --mask HEX | --supported] | read DID | write-gains FILE | rollback VERSION |
 actuator-test CORNER | unlock``: a UDS tester over any python-can bus.
 
 The bus: ``--config FILE`` takes the ``bus`` section of a daemon or emulator YAML, or
@@ -42,10 +42,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     sub.add_parser("info", help="identification, law, calibration version, loop statistics, live corners")
     dtc = sub.add_parser("dtc", help="stored DTCs with status and snapshot")
     dtc.add_argument("--clear", action="store_true", help="clear all DTCs")
-    dtc.add_argument("--mask", type=_mask, default=REPORTED_STATUS, metavar="HEX",
-                     help=f"report the DTCs whose status has any of these bits (default {REPORTED_STATUS:02X}: "
-                          "failed now, this cycle or since the last clear, pending, confirmed, warning lamp; "
-                          "FF: every DTC the ECU supports)")
+    which = dtc.add_mutually_exclusive_group()
+    which.add_argument("--mask", type=_mask, default=REPORTED_STATUS, metavar="HEX",
+                       help=f"report the DTCs whose status has any of these bits (default {REPORTED_STATUS:02X}: "
+                            "failed now, this cycle or since the last clear, pending, confirmed, warning lamp; "
+                            "FF: any bit, which a DTC tested and passed since the last clear does not have)")
+    which.add_argument("--supported", action="store_true",
+                       help="every DTC the ECU supports, whatever its status (0x00: tested, passed)")
     read = sub.add_parser("read", help="read one DID (hex, e.g. F190, or its name)")
     read.add_argument("did")
     write = sub.add_parser("write-gains", help="write calibration gains from a YAML mapping (name: value)")
@@ -142,7 +145,7 @@ def _action(client: Any, args: argparse.Namespace) -> Any:
         if args.clear:
             client.clear_dtc(0xFFFFFF)
             return {"cleared": True}
-        return tester.dtcs(client, args.mask)
+        return tester.dtcs(client, args.mask, supported=args.supported)
     if args.action == "read":
         did = _did(args.did)
         return client.read_data_by_identifier([did]).service_data.values[did]

@@ -22,6 +22,7 @@ from udsoncan.client import Client
 from udsoncan.connections import PythonIsoTpConnection
 
 from affosmc.daemon.diag.description import SESSION_EXTENDED, Description, DidSpec, load
+from affosmc.daemon.diag.dtc import TFSLC
 from affosmc.dbc import registry
 
 ISOTP_PARAMS: dict[str, Any] = {"stmin": 0, "blocksize": 0, "tx_padding": 0xCC, "tx_data_min_length": 8,
@@ -101,17 +102,22 @@ def info(client: Any, desc: Description | None = None) -> dict[str, Any]:
     return out
 
 
-def dtcs(client: Any, mask: int = 0xFF) -> list[dict[str, Any]]:
-    """DTCs whose status matches ``mask``, each with its snapshot when it has one."""
+def dtcs(client: Any, mask: int = 0xFF, supported: bool = False) -> list[dict[str, Any]]:
+    """DTCs whose status matches ``mask``, each with its snapshot when it has one; ``supported``: every DTC
+    the ECU supports whatever its status (ReadDTCInformation reportSupportedDTC, 0x0A), a passed one with
+    status 0x00, which no mask matches."""
     desc = load()
-    resp = client.get_dtc_by_status_mask(mask)
+    resp = client.get_supported_dtc() if supported else client.get_dtc_by_status_mask(mask)
     out = []
     for dtc in resp.service_data.dtcs:
         spec = desc.dtc(dtc.id)
+        status = dtc.status.get_byte_as_int()
         entry: dict[str, Any] = {"code": f"{dtc.id:06X}", "label": spec.label if spec else "?",
-                                 "name": spec.name if spec else "?", "status": dtc.status.get_byte_as_int()}
-        snap = client.get_dtc_snapshot_by_dtc_number(dtc.id, record_number=desc.snapshot_record)
-        records = snap.service_data.dtcs[0].snapshots if snap.service_data.dtcs else []
+                                 "name": spec.name if spec else "?", "status": status}
+        records: list[Any] = []
+        if not supported or status & TFSLC:  # the snapshot is taken at the first failure since the last clear
+            snap = client.get_dtc_snapshot_by_dtc_number(dtc.id, record_number=desc.snapshot_record)
+            records = snap.service_data.dtcs[0].snapshots if snap.service_data.dtcs else []
         entry["snapshot"] = {f"{s.did:04X}": s.data for s in records}
         out.append(entry)
     return out
