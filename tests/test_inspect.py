@@ -196,3 +196,47 @@ def test_figures_without_a_vehicle_speed_are_a_usage_error(tmp_path: Path, capsy
     assert main(["inspect", str(path), "--plot", str(tmp_path / "fig")]) == 2
     assert "--speed KMH gives it" in capsys.readouterr().err
     assert not (tmp_path / "fig").exists() or not any((tmp_path / "fig").iterdir())
+
+
+def _frame_lines(name: str) -> list[int]:
+    """Line numbers (0-based) of message ``name``'s frames in the committed log."""
+    tag = f" {FrameCodec(name).frame_id:03X}#"
+    return [i for i, ln in enumerate(LOG_FILE.read_text().splitlines()) if tag in ln]
+
+
+def test_a_stray_frame_with_a_good_crc_is_refused_by_its_counter(tmp_path: Path) -> None:
+    """A SensorStroke frame of another sender, CRC good, counter out of sequence: the daemon's check
+    refuses it (and the sender's next frame, checked against it); its values never reach the trace,
+    and the sample-set grid keeps its length."""
+    lines = LOG_FILE.read_text().splitlines()
+    codec = FrameCodec(registry.SENSOR_STROKE)
+    at = _frame_lines(registry.SENSOR_STROKE)[2000]  # inside the scenario
+    t_s = float(lines[at].split(")")[0][1:])
+    _values, counter, ok = codec.decode(bytes.fromhex(lines[at].split("#")[1].split()[0]))
+    assert ok
+    stray = codec.encode(np.full(4, 0.09), (counter + 8) % COUNTER_MODULO)  # 90 mm on every corner
+    path = tmp_path / "stray.log"
+    path.write_text("\n".join([*lines[:at + 1], f"({t_s + 1e-5:.6f}) vcan0 {codec.frame_id:03X}#{stray.hex().upper()}",
+                               *lines[at + 1:]]) + "\n")
+    clean = report.analyse_file(LOG_FILE)
+    dirty = report.analyse_file(path)
+    trace_clean, _ = report.log_trace(clean)
+    trace_dirty, _ = report.log_trace(dirty)
+    assert trace_dirty.t_s.size == trace_clean.t_s.size
+    assert np.max(np.abs(trace_dirty.travel_m)) < 0.05  # the stray's 90 mm not used
+    assert np.max(np.abs(trace_dirty.travel_m - trace_clean.travel_m)) < 0.002  # the refused set held
+    st = dirty.stats[registry.SENSOR_STROKE]
+    assert st.frames_lost == 0 and st.counter_gaps == 0
+    assert st.wrong_sequence == 2  # the stray, and the sender's next frame checked against it
+
+
+def test_two_frames_swapped_are_one_reordered_frame_not_lost_ones(tmp_path: Path) -> None:
+    lines = LOG_FILE.read_text().splitlines()
+    a, b = _frame_lines(registry.DAMPER_COMMAND)[300:302]
+    (stamp_a, frame_a), (stamp_b, frame_b) = (lines[i].split(") ", 1) for i in (a, b))
+    lines[a], lines[b] = f"{stamp_a}) {frame_b}", f"{stamp_b}) {frame_a}"  # the later command first
+    path = tmp_path / "swap.log"
+    path.write_text("\n".join(lines) + "\n")
+    st = report.analyse_file(path).stats[registry.DAMPER_COMMAND]
+    assert (st.frames_lost, st.counter_gaps) == (0, 0)
+    assert (st.reordered, st.wrong_sequence) == (1, 1)

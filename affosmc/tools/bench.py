@@ -318,7 +318,7 @@ def _evaluate(result: RunResult, stats_file: Path, trace_file: Path, scenario: S
         raise BenchError(f"no daemon stats file {stats_file}: {exc}") from exc
     truth = load_truth(trace_file)
     result.emulator_summary = truth.summary
-    result.analysis = analyse_file(result.log)
+    result.analysis = analyse_file(result.log, time_scale)
     trace, sources = log_trace(result.analysis, truth, controller=result.controller,
                                speed_kmh=result.speed_kmh, road=scenario.road, time_scale=time_scale)
     result.trace = trace

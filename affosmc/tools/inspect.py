@@ -1,10 +1,14 @@
 """``affosmc inspect LOG``: decode a candump -L log with the DBC and report on it.
 
-Per message: frame count, rate against the DBC cycle time, counter gaps (frames lost), CRC and
-DLC errors, timeouts (gaps longer than ``TIMEOUT_CYCLES`` cycle times); frames with unknown IDs
-and unreadable lines are counted. From the decoded signals it rebuilds a
-:class:`affosmc.emulator.trace.RunTrace` on the sample-set grid (SensorAccel/SensorStroke, 500 Hz) and
-computes the comfort metrics of ``affosmc sim``:
+Per message: frame count, rate against the DBC cycle time, counter gaps (frames lost), repeats,
+frames out of sequence, CRC and DLC errors, timeouts (gaps longer than ``TIMEOUT_CYCLES`` cycle
+times); frames with unknown IDs and unreadable lines are counted. Only the frames a receiver
+accepts are used (:class:`_Receivers`): each message's frames go through the E2E check of the
+daemon's supervision (the :class:`affosmc.daemon.supervision.Supervisor` itself for the messages
+the daemon reads, its counter checker with its ``counter_max_gap`` for the others), so a stray
+frame whose CRC happens to pass but whose counter is out of sequence is counted, not used.
+From the decoded signals it rebuilds a :class:`affosmc.emulator.trace.RunTrace` on the sample-set
+grid (SensorAccel/SensorStroke, 500 Hz) and computes the comfort metrics of ``affosmc sim``:
 
 - heave/roll/pitch: the emulator's truth trace (``--truth``) when given, else EmuTruth frames
   (25 Hz, held; 50 Hz in logs recorded before VehicleMotion), else a least-squares fit of the
@@ -41,6 +45,7 @@ from affosmc.daemon.supervision import Supervisor
 from affosmc.dbc import registry
 from affosmc.dbc.busload import frame_bits_worst
 from affosmc.dbc.codec import FrameCodec, codecs
+from affosmc.dbc.e2e import REPEATED, WRONG_SEQUENCE, CounterChecker, E2EStatus
 from affosmc.emulator import plant as P
 from affosmc.emulator.hil import SENSOR_PERIOD_S, START_STEP
 from affosmc.emulator.trace import N_T, T_HEAVE, T_PITCH, T_TYRE, RunTrace
@@ -66,9 +71,11 @@ class MessageStats:
     count: int = 0
     rate_hz: float | None = None  # measured: (count - 1) / (last - first)
     dbc_rate_hz: float = 0.0
-    counter_gaps: int = 0  # counter steps other than +1 (repeats excluded)
-    frames_lost: int = 0  # frames missing by the counter (mod 16: a gap of 16+ frames shows as a timeout)
-    repeats: int = 0
+    counter_gaps: int = 0  # steps between accepted frames that skip sender frames (frames lost)
+    frames_lost: int = 0  # sender frames missing by the counter (a gap of 16+ frames resolved by the time)
+    repeats: int = 0  # good CRC, the counter of the frame accepted last: refused (repeated)
+    wrong_sequence: int = 0  # good CRC, a counter jump beyond counter_max_gap: refused, as the daemon's
+    reordered: int = 0  # of those, frames that came after a later frame of their message (not lost)
     crc_errors: int = 0
     dlc_errors: int = 0
     timeouts: int = 0  # gaps > TIMEOUT_CYCLES cycle times
@@ -77,7 +84,7 @@ class MessageStats:
 
 @dataclass
 class Series:
-    """Decoded frames of one message with good DLC and CRC, in log order."""
+    """Decoded frames of one message that the receiver accepts (DLC, CRC, counter), in log order."""
 
     t_s: np.ndarray  # (n,) log timestamps
     counter: np.ndarray  # (n,) int
@@ -117,18 +124,80 @@ class LogAnalysis:
         return 100.0 * self.bits_on_wire / self.duration_s / self.bitrate_bps
 
 
-def _counter_stats(st: MessageStats, t: np.ndarray, ctr: np.ndarray) -> None:
-    """Counter gaps, frames lost, repeats and timeouts of one message's accepted frames."""
+def _counter_stats(st: MessageStats, t: np.ndarray, ctr: np.ndarray, refused: Sequence[tuple[int, int, bool]],
+                   time_scale: float = 1.0) -> None:
+    """Counter gaps, frames lost, reordered frames and timeouts of one message's accepted frames.
+
+    ``refused``: the frames with a good CRC that the counter check refused, each as (accepted
+    frames before it, its counter, whether the frame before it was accepted). A refused frame whose
+    counter is one that the accepted frames around it skip was on the bus: that sender frame is
+    not lost (a reordered one when it came after the later frame, else a frame of the sender
+    refused after a stray one).
+    """
     if t.size < 2:
         return
     dt = np.diff(t)
-    delta = np.diff(ctr) % COUNTER_MODULO
-    st.repeats = int(np.sum(delta == 0))
-    jumps = delta[delta > 1]
-    st.counter_gaps = int(jumps.size)
-    st.frames_lost = int(np.sum(jumps - 1))
-    st.timeouts = int(np.sum(dt > TIMEOUT_CYCLES * st.cycle_s))
+    idx = sample_index(ctr, t, st.cycle_s * time_scale)
+    holes = {int(i): set(range(int(idx[i]) + 1, int(idx[i + 1]))) for i in np.flatnonzero(np.diff(idx) > 1)}
+    first = int(ctr[0])
+    for before, counter, after_accepted in refused:
+        for step in (before - 2, before - 1):  # the step into the last accepted frame, the one out of it
+            hole = holes.get(step, set())
+            match = [h for h in sorted(hole) if (first + h) % COUNTER_MODULO == counter]
+            if match:
+                hole.discard(match[0])
+                st.reordered += int(step == before - 2 and after_accepted)
+                break
+    st.counter_gaps = sum(1 for h in holes.values() if h)
+    st.frames_lost = sum(len(h) for h in holes.values())
+    st.timeouts = int(np.sum(dt > TIMEOUT_CYCLES * st.cycle_s * time_scale))
     st.max_gap_s = float(np.max(dt))
+
+
+class _Receivers:
+    """Which frames of a log a receiver accepts, by the daemon's own E2E check.
+
+    The messages the daemon reads (the sensors, DamperStatus, VehicleMotion) go through one
+    :class:`Supervisor` with the default settings, on the controller's time (log time /
+    ``time_scale``): its counter checks, and its timeouts after which a stream starts a new
+    sequence. Every other message gets the supervision's :class:`CounterChecker` with its
+    ``counter_max_gap`` (the emulator checks DamperCommand with the same default), which starts a
+    new sequence after a gap of more than ``TIMEOUT_CYCLES`` cycles.
+    """
+
+    def __init__(self, all_codecs: Mapping[str, FrameCodec], time_scale: float = 1.0) -> None:
+        self.time_scale = time_scale
+        self.sup = Supervisor()
+        sup = self.sup
+        self.streams = {s.codec.frame_id: s for s in (sup.accel, sup.stroke, sup.status, sup.speed) if s is not None}
+        max_gap = sup.config.counter_max_gap
+        self.checkers: dict[str, CounterChecker] = {
+            c.name: c.checker(max_gap) for c in all_codecs.values() if c.frame_id not in self.streams}
+        self.last_ok_s: dict[str, float] = {}
+
+    def judge(self, msg: Any, codec: FrameCodec, counter: int, crc_ok: bool) -> E2EStatus:
+        """The receiver's verdict on one frame of ``codec``'s message (any frame: good or bad)."""
+        t = float(msg.timestamp)
+        stream = self.streams.get(codec.frame_id)
+        if stream is not None:
+            accepted, repeated = stream.accepted, self.sup.rejected[REPEATED]
+            wrong = self.sup.rejected[WRONG_SEQUENCE]
+            self.sup.feed(t / self.time_scale, msg)
+            if stream.accepted != accepted:
+                return E2EStatus.OK
+            if self.sup.rejected[REPEATED] != repeated:
+                return E2EStatus.REPEATED
+            if self.sup.rejected[WRONG_SEQUENCE] != wrong:
+                return E2EStatus.WRONG_SEQUENCE
+            return E2EStatus.BAD_CRC if len(msg.data) == codec.dlc else E2EStatus.BAD_DLC
+        checker = self.checkers[codec.name]
+        last = self.last_ok_s.get(codec.name)
+        if last is not None and t - last > TIMEOUT_CYCLES * codec.cycle_time_s * self.time_scale:
+            checker.reset()  # the sender stopped: its next frame starts a new sequence
+        status = checker.check_fields(len(msg.data), counter, crc_ok)
+        if status.accepted:
+            self.last_ok_s[codec.name] = t
+        return status
 
 
 @dataclass
@@ -137,7 +206,11 @@ class _Tally:
 
     stats: dict[str, MessageStats]  # by message, in frame ID order
     times: dict[str, list[float]]  # every frame of the message, good or bad
-    rows: dict[str, tuple[list[float], list[int], list[np.ndarray]]]  # time, counter, values of the good ones
+    rows: dict[str, tuple[list[float], list[int], list[np.ndarray]]]  # time, counter, values of the accepted ones
+    receivers: _Receivers
+    # good-CRC frames the counter check refused: (accepted frames before it, counter, the one before accepted)
+    refused: dict[str, list[tuple[int, int, bool]]] = field(default_factory=dict)
+    last_accepted: dict[str, bool] = field(default_factory=dict)  # the message's last good-CRC frame was accepted
     unknown: Counter[int] = field(default_factory=Counter)  # frames of IDs the DBC does not have
     diag: Counter[str] = field(default_factory=Counter)  # frames of the DBC's diagnostic messages, by name
     error_frames: int = 0
@@ -160,27 +233,39 @@ class _Tally:
         if codec.name == registry.VEHICLE_MOTION:
             self.speed_frames.append(msg)
         if len(msg.data) != codec.dlc:
+            self.receivers.judge(msg, codec, -1, False)
             st.dlc_errors += 1
             return
         values, counter, crc_ok = codec.decode(bytes(msg.data))
+        status = self.receivers.judge(msg, codec, counter, crc_ok)
         if not crc_ok:
             st.crc_errors += 1
             return
+        ts, cs, vs = self.rows[codec.name]
+        if not status.accepted:
+            if status == E2EStatus.REPEATED:
+                st.repeats += 1
+            else:
+                st.wrong_sequence += 1
+                self.refused.setdefault(codec.name, []).append(
+                    (len(ts), counter, self.last_accepted.get(codec.name, False)))
+            self.last_accepted[codec.name] = False
+            return
+        self.last_accepted[codec.name] = True
         if codec.name == registry.EMU_TRUTH:
             legacy = registry.legacy_truth_speed_mps(bytes(msg.data))
             if legacy is not None:
                 self.legacy_speed.append((t, legacy))
-        ts, cs, vs = self.rows[codec.name]
         ts.append(t)
         cs.append(counter)
         vs.append(values)
 
 
-def analyse(contents: LogContents, path: str = "") -> LogAnalysis:
-    """Per-message statistics and decoded series of a read log."""
+def analyse(contents: LogContents, path: str = "", time_scale: float = 1.0) -> LogAnalysis:
+    """Per-message statistics and decoded series of a read log (``time_scale``: wall s per scenario s)."""
     all_codecs = codecs()
-    tally = _tally(contents.frames, all_codecs)
-    series = {name: _series(tally, name, len(all_codecs[name].signals)) for name in tally.stats}
+    tally = _tally(contents.frames, all_codecs, time_scale)
+    series = {name: _series(tally, name, len(all_codecs[name].signals), time_scale) for name in tally.stats}
     bits, duration = _measured_span(tally, series)
     legacy = np.asarray(tally.legacy_speed, dtype=np.float64).reshape(-1, 2)
     return LogAnalysis(path=path, lines=contents.lines, frames=len(contents.frames), duration_s=duration,
@@ -191,12 +276,13 @@ def analyse(contents: LogContents, path: str = "") -> LogAnalysis:
                        speed_frames=tally.speed_frames)
 
 
-def _tally(frames: Sequence[Any], all_codecs: Mapping[str, FrameCodec]) -> _Tally:
+def _tally(frames: Sequence[Any], all_codecs: Mapping[str, FrameCodec], time_scale: float = 1.0) -> _Tally:
     """Every data frame of the log counted, checked and decoded (error and remote frames skipped)."""
     by_id: dict[int, FrameCodec] = {c.frame_id: c for c in all_codecs.values()}
     stats = {c.name: MessageStats(c.name, c.frame_id, c.cycle_time_s, dbc_rate_hz=1.0 / c.cycle_time_s)
              for c in sorted(all_codecs.values(), key=lambda c: c.frame_id)}
-    tally = _Tally(stats, {n: [] for n in stats}, {n: ([], [], []) for n in stats})
+    tally = _Tally(stats, {n: [] for n in stats}, {n: ([], [], []) for n in stats},
+                   _Receivers(all_codecs, time_scale))
     diag = {m.frame_id: str(m.name) for m in registry.database().messages if registry.diag_role(m) != "None"}
     for msg in frames:
         if msg.is_error_frame:
@@ -213,8 +299,8 @@ def _tally(frames: Sequence[Any], all_codecs: Mapping[str, FrameCodec]) -> _Tall
     return tally
 
 
-def _series(tally: _Tally, name: str, n_signals: int) -> Series:
-    """The good frames of message ``name`` as a Series; its measured rate and counter figures set."""
+def _series(tally: _Tally, name: str, n_signals: int, time_scale: float = 1.0) -> Series:
+    """The accepted frames of message ``name`` as a Series; its measured rate and counter figures set."""
     st = tally.stats[name]
     tt = np.asarray(tally.times[name])
     if tt.size >= 2 and tt[-1] > tt[0]:
@@ -222,7 +308,7 @@ def _series(tally: _Tally, name: str, n_signals: int) -> Series:
     ts, cs, vs = tally.rows[name]
     s = Series(np.asarray(ts, dtype=np.float64), np.asarray(cs, dtype=np.int64),
                np.asarray(vs, dtype=np.float64).reshape(len(vs), n_signals))
-    _counter_stats(st, s.t_s, s.counter)
+    _counter_stats(st, s.t_s, s.counter, tally.refused.get(name, []), time_scale)
     return s
 
 
@@ -244,9 +330,9 @@ def _sensor_window(series: Mapping[str, Series]) -> tuple[float, float] | None:
     return (float(t[0]), float(t[-1])) if t.size >= 2 and t[-1] > t[0] else None
 
 
-def analyse_file(path: str | Path) -> LogAnalysis:
+def analyse_file(path: str | Path, time_scale: float = 1.0) -> LogAnalysis:
     """:func:`analyse` of the log at ``path``."""
-    return analyse(read_log(path), str(path))
+    return analyse(read_log(path), str(path), time_scale)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -583,13 +669,14 @@ def _fmt(v: float | None, spec: str) -> str:
 def format_stats(analysis: LogAnalysis) -> str:
     """The per-message table, unknown IDs and bad lines as text."""
     head = (f"{'message':<18}{'id':>6}{'frames':>8}{'rate Hz':>9}{'DBC Hz':>8}{'gaps':>6}{'lost':>6}"
-            f"{'repeat':>7}{'crc':>5}{'dlc':>5}{'timeout':>8}{'max gap ms':>11}")
+            f"{'repeat':>7}{'seq':>5}{'reord':>6}{'crc':>5}{'dlc':>5}{'timeout':>8}{'max gap ms':>11}")
     out = [f"{analysis.path}: {analysis.lines} lines, {analysis.frames} frames, {analysis.duration_s:.3f} s",
            head, "-" * len(head)]
     for st in analysis.stats.values():
         gap = None if st.max_gap_s is None else 1e3 * st.max_gap_s
         out.append(f"{st.name:<18}{st.frame_id:>#6x}{st.count:>8}{_fmt(st.rate_hz, '.1f'):>9}"
                    f"{st.dbc_rate_hz:>8.1f}{st.counter_gaps:>6}{st.frames_lost:>6}{st.repeats:>7}"
+                   f"{st.wrong_sequence:>5}{st.reordered:>6}"
                    f"{st.crc_errors:>5}{st.dlc_errors:>5}{st.timeouts:>8}{_fmt(gap, '.2f'):>11}")
     if analysis.unknown_ids:
         out.append("unknown IDs: " + ", ".join(f"0x{i:X} ({n})" for i, n in analysis.unknown_ids.items()))
