@@ -240,3 +240,14 @@ def test_two_frames_swapped_are_one_reordered_frame_not_lost_ones(tmp_path: Path
     st = report.analyse_file(path).stats[registry.DAMPER_COMMAND]
     assert (st.frames_lost, st.counter_gaps) == (0, 0)
     assert (st.reordered, st.wrong_sequence) == (1, 1)
+
+
+@pytest.mark.parametrize("name", ["empty.log", "empty.log.gz", "blank.log"])
+@pytest.mark.parametrize("command", ["inspect", "replay"])
+def test_a_log_without_any_frame_is_not_a_can_log(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                   name: str, command: str) -> None:
+    path = tmp_path / name
+    path.write_bytes(gzip.compress(b"") if name.endswith(".gz") else b"\n\n" if name == "blank.log" else b"")
+    assert main([command, str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"affosmc {command}: {path}: not a CAN log: no frame in it") and "\n" not in err

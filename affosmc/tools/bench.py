@@ -45,7 +45,7 @@ from affosmc.dbc import registry
 from affosmc.emulator.scenario import Scenario
 from affosmc.emulator.settings import parse_fault, parse_fault_option
 from affosmc.tools import sim
-from affosmc.tools.canlog import Recorder
+from affosmc.tools.canlog import NotALogError, Recorder
 from affosmc.tools.figures import write_plots
 from affosmc.tools.inspect import LogAnalysis, analyse_file, load_truth, log_metrics, log_trace
 from affosmc.tools.metrics import fill_gap_closed, format_table
@@ -318,7 +318,10 @@ def _evaluate(result: RunResult, stats_file: Path, trace_file: Path, scenario: S
         raise BenchError(f"no daemon stats file {stats_file}: {exc}") from exc
     truth = load_truth(trace_file)
     result.emulator_summary = truth.summary
-    result.analysis = analyse_file(result.log, time_scale)
+    try:
+        result.analysis = analyse_file(result.log, time_scale)
+    except NotALogError as exc:  # the recorder wrote no frame
+        raise BenchError(str(exc)) from exc
     trace, sources = log_trace(result.analysis, truth, controller=result.controller,
                                speed_kmh=result.speed_kmh, road=scenario.road, time_scale=time_scale)
     result.trace = trace

@@ -160,6 +160,9 @@ def _read_candump(path: str | Path, gz: bool = False) -> LogContents:
         first = out.bad_lines[0]
         raise NotALogError(f"{path}: not a CAN log: none of its {out.lines} lines is a candump -L frame "
                            f"(line {first.line_no}: {first.reason}; readable: {READABLE})")
+    if not out.frames:  # an empty file, or blank lines only: nothing to inspect or replay
+        what = "it is empty" if out.lines == 0 else f"its {out.lines} lines are blank"
+        raise NotALogError(f"{path}: not a CAN log: no frame in it ({what})")
     return out
 
 
