@@ -14,7 +14,7 @@ import os
 import sys
 from collections.abc import Sequence
 
-from affosmc.base.exits import EX_OK, EX_USAGE
+from affosmc.base.exits import EX_FAIL, EX_OK, EX_USAGE, PipeClosedAfterVerdictError
 
 # subcommand -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -32,6 +32,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "unit": ("affosmc.tools.files", "print the systemd unit, ExecStart= pointing at this affosmc"),
     "example-config": ("affosmc.tools.files", "print an example configuration: car, daemon, emulator or vehicle"),
 }
+# The commands that check something (exit 1 when it fails): a closed pipe before their verdict is a failure.
+CHECKS = frozenset({"bench", "replay", "busload", "sweep", "tune", "diag"})
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -74,17 +76,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not argv or argv[0] in ("-h", "--help") or argv[0] not in COMMANDS:
         parser.parse_args(argv)  # prints help or the usage error and exits
         return EX_USAGE
+    code: int | None = None
     try:
         code = _run(argv[0], argv[1:])
         sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's final flush
         return code
-    except BrokenPipeError:
-        # The reader went away (`affosmc inspect run.log | head`): nothing failed. Point stdout at
-        # /dev/null so that the interpreter's last flush does not fail again.
+    except BrokenPipeError as exc:
+        # The reader went away (`affosmc inspect run.log | head`): said nothing about. Point stdout at
+        # /dev/null so that the interpreter's last flush does not fail again. The status is the
+        # command's own when it had one (it returned, or it was printing its verdict); else a check
+        # cut off before its verdict failed (1), and a report is done (0).
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
-        return EX_OK
-
+        if code is not None:
+            return code
+        if isinstance(exc, PipeClosedAfterVerdictError):
+            return exc.status
+        return EX_FAIL if argv[0] in CHECKS else EX_OK
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -122,3 +122,31 @@ def test_a_tampered_command_in_a_starved_log_is_reported_once_with_time_and_caus
     result = replay.replay(frames, replay.settings_for(str(STARVED.with_name("daemon.yaml")), None))
     assert [m.index for m in result.mismatches] == [k]
     assert "TargetStepFR" in result.mismatches[0].cause and result.mismatches[0].t_s > 0
+
+
+@pytest.mark.parametrize(("law", "status"), [(None, 0), ("passive-soft", 1)])
+def test_a_closed_pipe_keeps_the_verdict(law: str | None, status: int) -> None:
+    """`affosmc replay LOG | head` under pipefail: the reader gone before anything was written, the
+    exit status is still the replay's (1 for a mismatch), and nothing is said about the pipe."""
+    import subprocess
+    import sys
+
+    cmd = [sys.executable, "-m", "affosmc", "replay", str(LOG_FILE), *(["--law", law] if law else [])]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()  # the reader goes away at once
+    err = proc.stderr.read().decode()
+    assert proc.wait(timeout=120) == status and err == ""
+
+
+def test_a_closed_pipe_before_a_checks_verdict_is_a_failure(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A check whose printing broke before it had its verdict fails (1); a report is done (0)."""
+    import affosmc.cli as cli
+
+    def broken(name: str, rest: list[str]) -> int:
+        raise BrokenPipeError
+
+    monkeypatch.setattr(cli, "_run", broken)
+    monkeypatch.setattr(cli.os, "dup2", lambda fd, fd2: None)  # keep pytest's stdout
+    assert cli.main(["replay", str(LOG_FILE)]) == 1
+    assert cli.main(["inspect", str(LOG_FILE)]) == 0

@@ -39,7 +39,7 @@ from typing import Any
 import can
 
 from affosmc.base.config import ConfigError, load_yaml
-from affosmc.base.exits import EX_CONFIG, EX_USAGE
+from affosmc.base.exits import EX_CONFIG, EX_FAIL, EX_OK, EX_USAGE, printing_verdict
 from affosmc.base.laws import BY_MODE
 from affosmc.daemon.loop import core_from_settings
 from affosmc.daemon.settings import parse_settings
@@ -423,16 +423,19 @@ def run(args: argparse.Namespace) -> int:
         print(f"affosmc replay: config error: {exc}", file=sys.stderr)
         return EX_CONFIG
     result = replay(contents.frames, settings)
-    if args.json:
-        print(json.dumps(result.as_dict() | {"bad_lines": len(contents.bad_lines)}, indent=2))
-    else:
-        print(f"{args.log}: law {result.law}{f' (config {config})' if config else ''}, "
-              f"{result.frames_fed} frames fed, {len(contents.bad_lines)} bad lines")
-        for m in result.mismatches[:SHOW_MISMATCHES]:
-            print(f"  mismatch at command {m.index} (t {m.t_s:.6f} s): {m.cause}: log {m.logged} / replay {m.replayed}")
-        print(f"DamperCommand: {result.logged_commands} in the log, {result.replayed_commands} replayed, "
-              f"{result.matched} match, {len(result.mismatches)} mismatch, "
-              f"{result.clock_driven} clock-driven in the log -> {'OK' if result.ok else 'MISMATCH'}")
-        print(f"  sets whose command the daemon withheld (read late): {result.withheld}; timeouts the bus did "
-              f"not show (frames late to the daemon): {result.late_timeouts}")
-    return 0 if result.ok else 1
+    status = EX_OK if result.ok else EX_FAIL
+    with printing_verdict(status):
+        if args.json:
+            print(json.dumps(result.as_dict() | {"bad_lines": len(contents.bad_lines)}, indent=2))
+        else:
+            print(f"{args.log}: law {result.law}{f' (config {config})' if config else ''}, "
+                  f"{result.frames_fed} frames fed, {len(contents.bad_lines)} bad lines")
+            for m in result.mismatches[:SHOW_MISMATCHES]:
+                print(f"  mismatch at command {m.index} (t {m.t_s:.6f} s): {m.cause}: "
+                      f"log {m.logged} / replay {m.replayed}")
+            print(f"DamperCommand: {result.logged_commands} in the log, {result.replayed_commands} replayed, "
+                  f"{result.matched} match, {len(result.mismatches)} mismatch, "
+                  f"{result.clock_driven} clock-driven in the log -> {'OK' if result.ok else 'MISMATCH'}")
+            print(f"  sets whose command the daemon withheld (read late): {result.withheld}; timeouts the bus did "
+                  f"not show (frames late to the daemon): {result.late_timeouts}")
+    return status
