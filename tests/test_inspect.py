@@ -251,3 +251,51 @@ def test_a_log_without_any_frame_is_not_a_can_log(tmp_path: Path, capsys: pytest
     assert main([command, str(path)]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"affosmc {command}: {path}: not a CAN log: no frame in it") and "\n" not in err
+
+
+def _slow_motion(tmp_path: Path, scale: float) -> Path:
+    """The committed log as a slow-motion run would log it: every interval ``scale`` times longer."""
+    lines = LOG_FILE.read_text().splitlines()
+    t0 = float(lines[0].split(")")[0][1:])
+    out = []
+    for ln in lines:
+        stamp, rest = ln.split(")", 1)
+        out.append(f"({t0 + (float(stamp[1:]) - t0) * scale:.6f}){rest}")
+    path = tmp_path / "run.log"
+    path.write_text("\n".join(out) + "\n")
+    return path
+
+
+def test_a_slow_motion_log_is_read_on_the_scenario_clock(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """With its time scale (--time-scale, or the emulator.yaml beside it) a slow-motion log gives the
+    real-time log's rates, timeouts, steps/s and speed; replay takes it too."""
+    path = _slow_motion(tmp_path, 3.0)
+    ref = report.analyse_file(LOG_FILE)
+    slow = report.analyse_file(path, time_scale=3.0)
+    for name in (*SENSORS, registry.DAMPER_STATUS, registry.VEHICLE_MOTION):
+        assert slow.stats[name].rate_hz == pytest.approx(ref.stats[name].rate_hz, rel=1e-3), name
+        assert slow.stats[name].timeouts == ref.stats[name].timeouts, name
+        assert slow.stats[name].max_gap_s == pytest.approx(ref.stats[name].max_gap_s, rel=1e-3), name
+    ref_row = report.log_metrics(*report.log_trace(ref))
+    assert main(["inspect", str(path), "--time-scale", "3", "--json"]) == 0
+    row = json.loads(capsys.readouterr().out)["metrics"]
+    assert row["steps_per_s"] == pytest.approx(ref_row["steps_per_s"], rel=1e-6)
+    assert row["speed_kmh"] == pytest.approx(ref_row["speed_kmh"], abs=0.01)
+    (tmp_path / "emulator.yaml").write_text("time_scale: 3.0\n")  # as bench writes it beside the log
+    assert main(["inspect", str(path), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["time_scale"] == 3.0 and out["metrics"]["steps_per_s"] == pytest.approx(row["steps_per_s"])
+    with pytest.raises(SystemExit) as refused:
+        main(["inspect", str(path), "--time-scale", "0.5"])
+    assert refused.value.code == 2
+    assert "--time-scale: must be 1..1000" in capsys.readouterr().err
+
+
+def test_replay_takes_the_time_scale_of_a_slow_motion_log(tmp_path: Path) -> None:
+    path = _slow_motion(tmp_path, 3.0)
+    config = (DATA / "daemon.yaml").read_text()
+    (tmp_path / "daemon.yaml").write_text(config)  # the recorded run's, without its time scale
+    assert main(["replay", str(path)]) == 1
+    assert main(["replay", str(path), "--time-scale", "3"]) == 0
+    (tmp_path / "daemon.yaml").write_text(config + "run:\n  time_scale: 3.0\n")  # as bench writes it
+    assert main(["replay", str(path)]) == 0

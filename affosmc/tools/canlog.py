@@ -13,9 +13,11 @@ line is counted and reported (:class:`BadLine`) instead of ending the read.
 
 from __future__ import annotations
 
+import argparse
 import gzip
 import io
 import logging
+import math
 import threading
 import zlib
 from collections.abc import Iterable, Iterator
@@ -25,6 +27,7 @@ from types import TracebackType
 from typing import Any, TextIO
 
 import can
+import yaml
 from can.io.player import MESSAGE_READERS
 
 LOG = logging.getLogger(__name__)
@@ -250,3 +253,30 @@ class Recorder:
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  tb: TracebackType | None) -> None:
         self.close()
+
+
+def time_scale_beside(log: str | Path) -> float | None:
+    """The run's time scale (wall s per scenario s) of the emulator.yaml or daemon.yaml next to ``log``
+    (a bench run's folder: ``time_scale``, ``run.time_scale``); None when neither says."""
+    for name, keys in (("emulator.yaml", ("time_scale",)), ("daemon.yaml", ("run", "time_scale"))):
+        try:
+            data: Any = yaml.safe_load(Path(log).with_name(name).read_text())
+            for key in keys:
+                data = data[key]
+            value = float(data)
+        except (OSError, yaml.YAMLError, KeyError, TypeError, ValueError):
+            continue
+        if math.isfinite(value) and value >= 1.0:
+            return value
+    return None
+
+
+def time_scale_arg(text: str) -> float:
+    """``--time-scale``: wall s per scenario s, 1..1000 (as ``bench --time-scale``)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 1.0 <= value <= 1000.0:
+        raise argparse.ArgumentTypeError(f"must be 1..1000, got {value:g}")
+    return value

@@ -49,7 +49,15 @@ from affosmc.dbc.e2e import REPEATED, WRONG_SEQUENCE, CounterChecker, E2EStatus
 from affosmc.emulator import plant as P
 from affosmc.emulator.hil import SENSOR_PERIOD_S, START_STEP
 from affosmc.emulator.trace import N_T, T_HEAVE, T_PITCH, T_TYRE, RunTrace
-from affosmc.tools.canlog import READABLE, BadLine, LogContents, NotALogError, read_log
+from affosmc.tools.canlog import (
+    READABLE,
+    BadLine,
+    LogContents,
+    NotALogError,
+    read_log,
+    time_scale_arg,
+    time_scale_beside,
+)
 from affosmc.tools.figures import FORMATS, output_dir, write_plots
 from affosmc.tools.metrics import format_table, trace_metrics
 from affosmc.tools.sim import road_arg, speed_arg
@@ -69,7 +77,7 @@ class MessageStats:
     frame_id: int
     cycle_s: float  # DBC GenMsgCycleTime
     count: int = 0
-    rate_hz: float | None = None  # measured: (count - 1) / (last - first)
+    rate_hz: float | None = None  # measured: (count - 1) / (last - first), per scenario s (time_scale applied)
     dbc_rate_hz: float = 0.0
     counter_gaps: int = 0  # steps between accepted frames that skip sender frames (frames lost)
     frames_lost: int = 0  # sender frames missing by the counter (a gap of 16+ frames resolved by the time)
@@ -79,7 +87,7 @@ class MessageStats:
     crc_errors: int = 0
     dlc_errors: int = 0
     timeouts: int = 0  # gaps > TIMEOUT_CYCLES cycle times
-    max_gap_s: float | None = None
+    max_gap_s: float | None = None  # scenario s (a slow-motion log's wall gaps / time_scale)
 
 
 @dataclass
@@ -111,6 +119,7 @@ class LogAnalysis:
     error_frames: int = 0  # CAN error frames in the log
     bits_on_wire: int = 0  # worst-case stuffed bits of the frames inside the measured span
     bitrate_bps: int = registry.BITRATE_BPS
+    time_scale: float = 1.0  # wall s per scenario s of the run (a slow-motion bench run: > 1)
     # (time, m/s) of the EmuTruth frames that carry a speed in the layout before VehicleMotion (old logs)
     legacy_speed: tuple[np.ndarray, np.ndarray] = field(default_factory=lambda: (np.zeros(0), np.zeros(0)),
                                                          repr=False)
@@ -151,7 +160,7 @@ def _counter_stats(st: MessageStats, t: np.ndarray, ctr: np.ndarray, refused: Se
     st.counter_gaps = sum(1 for h in holes.values() if h)
     st.frames_lost = sum(len(h) for h in holes.values())
     st.timeouts = int(np.sum(dt > TIMEOUT_CYCLES * st.cycle_s * time_scale))
-    st.max_gap_s = float(np.max(dt))
+    st.max_gap_s = float(np.max(dt)) / time_scale
 
 
 class _Receivers:
@@ -273,7 +282,7 @@ def analyse(contents: LogContents, path: str = "", time_scale: float = 1.0) -> L
                        diag_frames=dict(sorted(tally.diag.items())), error_frames=tally.error_frames,
                        bad_lines=contents.bad_lines, series=series, bits_on_wire=bits,
                        bitrate_bps=registry.bitrate_bps(), legacy_speed=(legacy[:, 0], legacy[:, 1]),
-                       speed_frames=tally.speed_frames)
+                       speed_frames=tally.speed_frames, time_scale=time_scale)
 
 
 def _tally(frames: Sequence[Any], all_codecs: Mapping[str, FrameCodec], time_scale: float = 1.0) -> _Tally:
@@ -304,7 +313,7 @@ def _series(tally: _Tally, name: str, n_signals: int, time_scale: float = 1.0) -
     st = tally.stats[name]
     tt = np.asarray(tally.times[name])
     if tt.size >= 2 and tt[-1] > tt[0]:
-        st.rate_hz = (tt.size - 1) / float(tt[-1] - tt[0])
+        st.rate_hz = (tt.size - 1) / float(tt[-1] - tt[0]) * time_scale
     ts, cs, vs = tally.rows[name]
     s = Series(np.asarray(ts, dtype=np.float64), np.asarray(cs, dtype=np.int64),
                np.asarray(vs, dtype=np.float64).reshape(len(vs), n_signals))
@@ -670,7 +679,9 @@ def format_stats(analysis: LogAnalysis) -> str:
     """The per-message table, unknown IDs and bad lines as text."""
     head = (f"{'message':<18}{'id':>6}{'frames':>8}{'rate Hz':>9}{'DBC Hz':>8}{'gaps':>6}{'lost':>6}"
             f"{'repeat':>7}{'seq':>5}{'reord':>6}{'crc':>5}{'dlc':>5}{'timeout':>8}{'max gap ms':>11}")
-    out = [f"{analysis.path}: {analysis.lines} lines, {analysis.frames} frames, {analysis.duration_s:.3f} s",
+    slow = (f" (slow motion x{analysis.time_scale:g}: rates and gaps per scenario s, the duration and "
+            "bus load in wall time)") if analysis.time_scale != 1.0 else ""
+    out = [f"{analysis.path}: {analysis.lines} lines, {analysis.frames} frames, {analysis.duration_s:.3f} s{slow}",
            head, "-" * len(head)]
     for st in analysis.stats.values():
         gap = None if st.max_gap_s is None else 1e3 * st.max_gap_s
@@ -700,6 +711,7 @@ def analysis_json(analysis: LogAnalysis) -> dict[str, Any]:
     return {
         "log": analysis.path, "lines": analysis.lines, "frames": analysis.frames,
         "duration_s": analysis.duration_s, "busload_percent": analysis.busload_percent,
+        "time_scale": analysis.time_scale,
         "messages": {n: asdict(s) for n, s in analysis.stats.items()},
         "unknown_ids": {f"0x{i:X}": n for i, n in analysis.unknown_ids.items()},
         "diag_frames": dict(analysis.diag_frames), "error_frames": analysis.error_frames,
@@ -719,13 +731,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--speed", type=speed_arg, default=None, metavar="KMH",
                         help="the vehicle speed (km/h), in place of the log's (default: from VehicleMotion; "
                         "needed for figures of a log without one)")
+    parser.add_argument("--time-scale", type=time_scale_arg, default=None, metavar="X",
+                        help="wall seconds per scenario second of a slow-motion run (bench --time-scale; "
+                        "default: from the emulator.yaml or daemon.yaml beside the log, else 1)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the tables")
     parser.add_argument("--wide", action="store_true", help="every metrics column (default: fits 100 columns)")
 
 
 def run(args: argparse.Namespace) -> int:
+    time_scale = args.time_scale if args.time_scale is not None else (time_scale_beside(args.log) or 1.0)
     try:
-        analysis = analyse_file(args.log)
+        analysis = analyse_file(args.log, time_scale)
     except OSError as exc:
         print(f"affosmc inspect: cannot read {args.log}: {exc.strerror or exc}", file=sys.stderr)
         return EX_USAGE
@@ -743,7 +759,7 @@ def run(args: argparse.Namespace) -> int:
     sources: dict[str, str] = {}
     problem = ""
     try:
-        trace, sources = log_trace(analysis, truth, speed_kmh=args.speed)
+        trace, sources = log_trace(analysis, truth, speed_kmh=args.speed, time_scale=time_scale)
         row = log_metrics(trace, sources)
     except ValueError as exc:
         problem = str(exc)
@@ -776,7 +792,8 @@ def _write_figures(args: argparse.Namespace, analysis: LogAnalysis, trace: RunTr
         return EX_USAGE
     trace.road = args.road or road_beside(args.log)
     end_s = float(trace.t_s[-1])
-    spans = [(max(a, 0.0), min(b, end_s)) for a, b in failsafe_spans(analysis) if b > 0.0 and a < end_s]
+    spans = [(max(a, 0.0), min(b, end_s)) for a, b in failsafe_spans(analysis, analysis.time_scale)
+             if b > 0.0 and a < end_s]
     for path in write_plots([trace], args.plot, None, args.plot_format, SETTLE_S, spans):
         print(f"wrote {path}", file=sys.stderr)
     return 0

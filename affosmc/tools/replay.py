@@ -47,7 +47,7 @@ from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
 from affosmc.dbc.registry import COUNTER_MODULO
 from affosmc.firmware_model.layout import N_CORNERS
-from affosmc.tools.canlog import READABLE, NotALogError, read_log
+from affosmc.tools.canlog import READABLE, NotALogError, read_log, time_scale_arg, time_scale_beside
 
 DAEMON_NODE = "AFFOSMC_ECU"
 SHOW_MISMATCHES = 10
@@ -400,6 +400,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the daemon configuration of the recorded run (default: daemon.yaml next to LOG "
                              "when present, else the defaults with the law found in the log)")
     parser.add_argument("--law", help="override the controller law")
+    parser.add_argument("--time-scale", type=time_scale_arg, default=None, metavar="X",
+                        help="wall seconds per scenario second of a slow-motion run (default: the config's "
+                        "run.time_scale; without a config, the emulator.yaml beside LOG, else 1)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
 
 
@@ -422,6 +425,9 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"affosmc replay: config error: {exc}", file=sys.stderr)
         return EX_CONFIG
+    time_scale = args.time_scale if args.time_scale is not None else None if config else time_scale_beside(args.log)
+    if time_scale is not None:
+        settings["run"] = {**(settings.get("run") or {}), "time_scale": time_scale}
     result = replay(contents.frames, settings)
     status = EX_OK if result.ok else EX_FAIL
     with printing_verdict(status):
