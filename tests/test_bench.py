@@ -142,3 +142,20 @@ def test_verdict_fails_a_clean_run_that_sent_fail_safe_commands(tmp_path: Path) 
     assert "FAIL-SAFE" in bench.consistency_lines([bench.RunResult(
         "osmc", 10.0, tmp_path, REMOTE, row={"heave_rms_mps2": 0.5}, sim_heave_rms_mps2=0.5,
         loop={"failsafe_commands_in_scenario": 3})])[1]
+
+
+def test_a_run_whose_log_was_cut_short_is_a_bench_error_not_a_comfort_row(tmp_path: Path) -> None:
+    """A run's log shorter than twice the settle time (the recorder stopped early): a BenchError
+    naming it (one line, exit 1), never a comfort row without the settle time left out."""
+    import numpy as np
+
+    from affosmc.emulator.trace import N_T
+
+    lines = (Path(__file__).parent / "data" / "bench-affosmc-20kmh.log").read_text().splitlines()
+    r = bench.RunResult("affosmc", 20.0, tmp_path, REMOTE)
+    r.log.write_text("\n".join(lines[:len(lines) // 2]) + "\n")
+    (tmp_path / "daemon-stats.json").write_text("{}")
+    np.savez(tmp_path / "emulator-trace.npz", trace=np.zeros((2250, N_T)), time=np.arange(2250) * 0.002)
+    with pytest.raises(bench.BenchError, match=r"run\.log: no comfort metrics: the log's scenario is .* more than "
+                                               r"2 s \(twice the 1 s settle time"):
+        bench._evaluate(r, tmp_path / "daemon-stats.json", tmp_path / "emulator-trace.npz", SCENARIO)

@@ -13,6 +13,7 @@ from affosmc.cli import main
 from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
 from affosmc.dbc.registry import COUNTER_MODULO
+from affosmc.emulator.trace import N_T, T_HEAVE
 from affosmc.tools import inspect as report
 from affosmc.tools.canlog import parse_line, read_log
 
@@ -299,3 +300,68 @@ def test_replay_takes_the_time_scale_of_a_slow_motion_log(tmp_path: Path) -> Non
     assert main(["replay", str(path), "--time-scale", "3"]) == 0
     (tmp_path / "daemon.yaml").write_text(config + "run:\n  time_scale: 3.0\n")  # as bench writes it
     assert main(["replay", str(path)]) == 0
+
+
+def _cut(tmp_path: Path, fraction: float) -> Path:
+    """The committed log's first ``fraction`` of lines (a capture stopped early)."""
+    lines = LOG_FILE.read_text().splitlines()
+    path = tmp_path / "cut.log"
+    path.write_text("\n".join(lines[:int(fraction * len(lines))]) + "\n")
+    return path
+
+
+def test_a_log_too_short_for_the_settle_time_gives_statistics_without_comfort_rows(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A scenario not longer than twice the 2 s settle time: the bus statistics, no comfort row
+    (as ``sim --duration 4`` is refused), one stderr line saying why; figures of it a usage error."""
+    path = _cut(tmp_path, 0.6)
+    trace, sources = report.log_trace(report.analyse_file(path))
+    assert 1.0 < report.scenario_duration_s(trace) <= 4.0
+    with pytest.raises(report.ShortLogError, match=r"more than 4 s \(twice the 2 s settle time"):
+        report.log_metrics(trace, sources)
+    assert main(["inspect", str(path)]) == 0
+    out, err = capsys.readouterr()
+    assert "SensorAccel" in out and "bus load measured" in out
+    assert "controller" not in out and "heave" not in out  # no comfort table
+    assert err.startswith("affosmc inspect: no comfort metrics: the log's scenario is ") and err.count("\n") == 1
+    assert main(["inspect", str(path), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["metrics"] is None and "settle time" in data["metrics_problem"]
+    assert data["messages"]["SensorAccel"]["count"] > 0
+    assert main(["inspect", str(path), "--plot", str(tmp_path / "fig")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("affosmc inspect: no comfort metrics and no figures: ") and err.count("\n") == 1
+    assert not any((tmp_path / "fig").iterdir())
+
+
+def test_the_settle_time_is_left_out_only_of_a_log_longer_than_twice_it(analysis: report.LogAnalysis) -> None:
+    trace, sources = report.log_trace(analysis)
+    duration = report.scenario_duration_s(trace)
+    assert duration == pytest.approx(trace.t_s.size * 0.002)
+    assert report.log_metrics(trace, sources, settle_s=0.45 * duration)["heave_rms_mps2"] > 0.0
+    with pytest.raises(report.ShortLogError):
+        report.log_metrics(trace, sources, settle_s=0.55 * duration)
+
+
+def _truth_file(tmp_path: Path, rows: int, period_s: float = 0.002) -> Path:
+    trace = np.zeros((rows, N_T))
+    trace[:, T_HEAVE] = 0.25  # a body motion the log's own EmuTruth frames do not have
+    path = tmp_path / f"truth-{rows}-{period_s:g}.npz"
+    np.savez(path, trace=trace, time=np.arange(rows) * period_s, static_load_n=np.full(4, 4000.0))
+    return path
+
+
+def test_a_truth_trace_of_another_length_or_duration_is_refused(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], analysis: report.LogAnalysis) -> None:
+    """--truth of another run is never zero-padded or cut into the comfort row: one line, exit 2."""
+    n = report.log_trace(analysis)[0].t_s.size
+    assert main(["inspect", str(LOG_FILE), "--truth", str(_truth_file(tmp_path, n)), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["sources"]["body"] == "truth trace"
+    assert data["metrics"]["heave_rms_mps2"] == pytest.approx(0.25)
+    for truth in (_truth_file(tmp_path, n + 500), _truth_file(tmp_path, n - 500), _truth_file(tmp_path, n, 0.004)):
+        assert main(["inspect", str(LOG_FILE), "--truth", str(truth)]) == 2
+        out, err = capsys.readouterr()
+        assert out == ""
+        assert err.startswith(f"affosmc inspect: cannot use --truth {truth}: it holds ") and err.count("\n") == 1
+        assert f"the log's scenario {n} over {n * 0.002:.3f} s" in err

@@ -322,10 +322,13 @@ def _evaluate(result: RunResult, stats_file: Path, trace_file: Path, scenario: S
         result.analysis = analyse_file(result.log, time_scale)
     except NotALogError as exc:  # the recorder wrote no frame
         raise BenchError(str(exc)) from exc
-    trace, sources = log_trace(result.analysis, truth, controller=result.controller,
-                               speed_kmh=result.speed_kmh, road=scenario.road, time_scale=time_scale)
-    result.trace = trace
-    result.row = log_metrics(trace, sources, scenario.settle_s)
+    try:
+        trace, sources = log_trace(result.analysis, truth, controller=result.controller,
+                                   speed_kmh=result.speed_kmh, road=scenario.road, time_scale=time_scale)
+        result.trace = trace
+        result.row = log_metrics(trace, sources, scenario.settle_s)
+    except ValueError as exc:  # too few sensor frames recorded, or a scenario cut short
+        raise BenchError(f"{result.log}: no comfort metrics: {exc}") from exc
     if result.controller not in HAS_REFERENCE:
         result.row["tracking_rms_mps2"] = None
     result.loop = _loop_figures(result.daemon_stats, result.analysis)

@@ -455,6 +455,17 @@ def load_truth(path: str | Path) -> Truth:
     return Truth(t, trace, static, summary)
 
 
+def truth_mismatch(truth: Truth, run: RunTrace) -> str:
+    """Why ``truth`` is not the trace of the log's run ``run`` (another length or duration); "" when it fits."""
+    rows, n = truth.trace.shape[0], run.t_s.size
+    truth_s = rows * float(truth.t_s[1] - truth.t_s[0]) if rows >= 2 and truth.t_s.size >= 2 else 0.0
+    log_s = scenario_duration_s(run)
+    if rows == n and abs(truth_s - log_s) <= 0.5 * SENSOR_PERIOD_S:
+        return ""
+    return (f"it holds {rows} sample sets over {truth_s:.3f} s, the log's scenario {n} over {log_s:.3f} s "
+            "(a trace of another run, or the log cut short)")
+
+
 def _from(s: Series, t0_s: float) -> Series:
     keep = s.t_s >= t0_s
     return Series(s.t_s[keep], s.counter[keep], s.values[keep])
@@ -654,11 +665,27 @@ def road_beside(log: str | Path) -> str:
         return ""
 
 
+class ShortLogError(ValueError):
+    """The log's scenario is too short for the comfort metrics (not more than twice the settle time)."""
+
+
+def scenario_duration_s(run: RunTrace) -> float:
+    """The scenario time a log trace covers: its sample sets times the sample period (as ``sim --duration``)."""
+    return run.t_s.size * float(run.t_s[1] - run.t_s[0]) if run.t_s.size >= 2 else 0.0
+
+
 def log_metrics(run: RunTrace, sources: Mapping[str, str], settle_s: float = SETTLE_S) -> dict[str, Any]:
-    """The comfort row of a log trace (tyre load only when the truth trace supplied it)."""
-    duration = run.t_s[-1] if run.t_s.size else 0.0
-    settle = settle_s if duration > 2 * settle_s else 0.0
-    row = trace_metrics(run, settle_s=settle)
+    """The comfort row of a log trace (tyre load only when the truth trace supplied it).
+
+    ShortLogError when the trace is not longer than twice ``settle_s``: the metrics leave the
+    settle time out, as ``affosmc sim`` refuses such durations.
+    """
+    duration = scenario_duration_s(run)
+    if duration <= 2 * settle_s:
+        raise ShortLogError(f"the log's scenario is {duration:.3f} s ({run.t_s.size} sample sets); the comfort "
+                            f"metrics need more than {2 * settle_s:g} s (twice the {settle_s:g} s settle time "
+                            "they leave out)")
+    row = trace_metrics(run, settle_s=settle_s)
     if "tyre" not in sources:
         row["tyre_load_rms_ratio"] = None
     if not math.isfinite(row["speed_kmh"]):
@@ -758,12 +785,22 @@ def run(args: argparse.Namespace) -> int:
     row: dict[str, Any] | None = None
     sources: dict[str, str] = {}
     problem = ""
+    trace: RunTrace | None = None
     try:
         trace, sources = log_trace(analysis, truth, speed_kmh=args.speed, time_scale=time_scale)
-        row = log_metrics(trace, sources)
     except ValueError as exc:
         problem = str(exc)
-        trace = None
+    if truth is not None and trace is not None:
+        mismatch = truth_mismatch(truth, trace)
+        if mismatch:
+            print(f"affosmc inspect: cannot use --truth {args.truth}: {mismatch}", file=sys.stderr)
+            return EX_USAGE
+    if trace is not None:
+        try:
+            row = log_metrics(trace, sources)
+        except ValueError as exc:
+            problem = str(exc)
+            trace = None
     if args.json:
         out = analysis_json(analysis) | {"metrics": row, "sources": sources}
         if problem:
@@ -775,10 +812,12 @@ def run(args: argparse.Namespace) -> int:
         if row is not None:
             print("sources: " + ", ".join(f"{k} from {v}" for k, v in sources.items()))
             print(format_table([row], wide=args.wide))
-        else:
-            print(f"no comfort metrics: {problem}")
-    if args.plot and trace is not None:
-        return _write_figures(args, analysis, trace, sources)
+    if problem:
+        refused = "no comfort metrics and no figures" if args.plot else "no comfort metrics"
+        print(f"affosmc inspect: {refused}: {problem}", file=sys.stderr)
+    if args.plot:
+        # figures the user asked for and cannot have: a usage error (the statistics are printed)
+        return EX_USAGE if trace is None else _write_figures(args, analysis, trace, sources)
     return 0
 
 
