@@ -365,3 +365,25 @@ def test_a_truth_trace_of_another_length_or_duration_is_refused(
         assert out == ""
         assert err.startswith(f"affosmc inspect: cannot use --truth {truth}: it holds ") and err.count("\n") == 1
         assert f"the log's scenario {n} over {n * 0.002:.3f} s" in err
+
+
+def test_the_comfort_row_names_the_road_as_the_bench_gives_it(tmp_path: Path,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    """--road d, or an emulator.yaml beside the log saying d (the emulator takes any case): road D."""
+    log = tmp_path / "run.log"
+    log.write_bytes(LOG_FILE.read_bytes())
+
+    def road(*options: str) -> str:
+        assert main(["inspect", str(log), "--json", *options]) == 0
+        return str(json.loads(capsys.readouterr().out)["metrics"]["road"])
+
+    assert road() == ""  # not recorded anywhere
+    assert road("--road", "d") == "D"
+    (tmp_path / "emulator.yaml").write_text("scenario:\n  road: d\n  speed_kmh: 20.0\n")
+    assert report.road_beside(log) == "D"
+    assert road() == "D"
+    assert road("--road", "Bump") == "bump"  # --road wins over the emulator.yaml
+    assert main(["inspect", str(log)]) == 0
+    table = capsys.readouterr().out.splitlines()
+    assert table[next(i for i, ln in enumerate(table) if ln.startswith("controller")) + 2].split()[:3] == [
+        "affosmc", "20", "D"]

@@ -48,6 +48,7 @@ from affosmc.dbc.codec import FrameCodec, codecs
 from affosmc.dbc.e2e import REPEATED, WRONG_SEQUENCE, CounterChecker, E2EStatus
 from affosmc.emulator import plant as P
 from affosmc.emulator.hil import SENSOR_PERIOD_S, START_STEP
+from affosmc.emulator.road import KINDS as ROAD_KINDS
 from affosmc.emulator.trace import N_T, T_HEAVE, T_PITCH, T_TYRE, RunTrace
 from affosmc.tools.canlog import (
     READABLE,
@@ -657,12 +658,14 @@ def failsafe_spans(analysis: LogAnalysis, time_scale: float = 1.0) -> list[tuple
 
 
 def road_beside(log: str | Path) -> str:
-    """The scenario road of the emulator.yaml next to ``log`` (a bench run's folder); "" when none."""
+    """The scenario road of the emulator.yaml next to ``log`` (a bench run's folder), spelt as the
+    bench gives it (``d`` is ``D``, as the emulator reads it); "" when none."""
     try:
         data = yaml.safe_load(Path(log).with_name("emulator.yaml").read_text())
-        return str(data["scenario"]["road"])
+        road = str(data["scenario"]["road"])
     except (OSError, yaml.YAMLError, KeyError, TypeError):
         return ""
+    return next((kind for kind in ROAD_KINDS if kind.lower() == road.strip().lower()), road)
 
 
 class ShortLogError(ValueError):
@@ -753,7 +756,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="write Fig. 9-12 style figures into DIR (fail-safe commands shaded)")
     parser.add_argument("--plot-format", choices=FORMATS, default="png", help="figure file format (default: png)")
     parser.add_argument("--road", type=road_arg, default=None, metavar="A..E|bump|pothole",
-                        help="the road, for the figures' titles (default: from the "
+                        help="the road, for the comfort row and the figures' titles (default: from the "
                         "emulator.yaml beside the log, as bench writes it)")
     parser.add_argument("--speed", type=speed_arg, default=None, metavar="KMH",
                         help="the vehicle speed (km/h), in place of the log's (default: from VehicleMotion; "
@@ -787,7 +790,8 @@ def run(args: argparse.Namespace) -> int:
     problem = ""
     trace: RunTrace | None = None
     try:
-        trace, sources = log_trace(analysis, truth, speed_kmh=args.speed, time_scale=time_scale)
+        trace, sources = log_trace(analysis, truth, speed_kmh=args.speed, road=args.road or road_beside(args.log),
+                                   time_scale=time_scale)
     except ValueError as exc:
         problem = str(exc)
     if truth is not None and trace is not None:
@@ -829,7 +833,6 @@ def _write_figures(args: argparse.Namespace, analysis: LogAnalysis, trace: RunTr
         print(f"affosmc inspect: no figures: the vehicle speed is {sources.get('speed', 'unknown')}; "
               "--speed KMH gives it", file=sys.stderr)
         return EX_USAGE
-    trace.road = args.road or road_beside(args.log)
     end_s = float(trace.t_s[-1])
     spans = [(max(a, 0.0), min(b, end_s)) for a, b in failsafe_spans(analysis, analysis.time_scale)
              if b > 0.0 and a < end_s]
