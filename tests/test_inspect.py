@@ -13,6 +13,7 @@ from affosmc.cli import main
 from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
 from affosmc.dbc.registry import COUNTER_MODULO
+from affosmc.emulator.trace import N_T, T_HEAVE
 from affosmc.tools import inspect as report
 from affosmc.tools.canlog import parse_line, read_log
 
@@ -196,3 +197,193 @@ def test_figures_without_a_vehicle_speed_are_a_usage_error(tmp_path: Path, capsy
     assert main(["inspect", str(path), "--plot", str(tmp_path / "fig")]) == 2
     assert "--speed KMH gives it" in capsys.readouterr().err
     assert not (tmp_path / "fig").exists() or not any((tmp_path / "fig").iterdir())
+
+
+def _frame_lines(name: str) -> list[int]:
+    """Line numbers (0-based) of message ``name``'s frames in the committed log."""
+    tag = f" {FrameCodec(name).frame_id:03X}#"
+    return [i for i, ln in enumerate(LOG_FILE.read_text().splitlines()) if tag in ln]
+
+
+def test_a_stray_frame_with_a_good_crc_is_refused_by_its_counter(tmp_path: Path) -> None:
+    """A SensorStroke frame of another sender, CRC good, counter out of sequence: the daemon's check
+    refuses it (and the sender's next frame, checked against it); its values never reach the trace,
+    and the sample-set grid keeps its length."""
+    lines = LOG_FILE.read_text().splitlines()
+    codec = FrameCodec(registry.SENSOR_STROKE)
+    at = _frame_lines(registry.SENSOR_STROKE)[2000]  # inside the scenario
+    t_s = float(lines[at].split(")")[0][1:])
+    _values, counter, ok = codec.decode(bytes.fromhex(lines[at].split("#")[1].split()[0]))
+    assert ok
+    stray = codec.encode(np.full(4, 0.09), (counter + 8) % COUNTER_MODULO)  # 90 mm on every corner
+    path = tmp_path / "stray.log"
+    path.write_text("\n".join([*lines[:at + 1], f"({t_s + 1e-5:.6f}) vcan0 {codec.frame_id:03X}#{stray.hex().upper()}",
+                               *lines[at + 1:]]) + "\n")
+    clean = report.analyse_file(LOG_FILE)
+    dirty = report.analyse_file(path)
+    trace_clean, _ = report.log_trace(clean)
+    trace_dirty, _ = report.log_trace(dirty)
+    assert trace_dirty.t_s.size == trace_clean.t_s.size
+    assert np.max(np.abs(trace_dirty.travel_m)) < 0.05  # the stray's 90 mm not used
+    assert np.max(np.abs(trace_dirty.travel_m - trace_clean.travel_m)) < 0.002  # the refused set held
+    st = dirty.stats[registry.SENSOR_STROKE]
+    assert st.frames_lost == 0 and st.counter_gaps == 0
+    assert st.wrong_sequence == 2  # the stray, and the sender's next frame checked against it
+
+
+def test_two_frames_swapped_are_one_reordered_frame_not_lost_ones(tmp_path: Path) -> None:
+    lines = LOG_FILE.read_text().splitlines()
+    a, b = _frame_lines(registry.DAMPER_COMMAND)[300:302]
+    (stamp_a, frame_a), (stamp_b, frame_b) = (lines[i].split(") ", 1) for i in (a, b))
+    lines[a], lines[b] = f"{stamp_a}) {frame_b}", f"{stamp_b}) {frame_a}"  # the later command first
+    path = tmp_path / "swap.log"
+    path.write_text("\n".join(lines) + "\n")
+    st = report.analyse_file(path).stats[registry.DAMPER_COMMAND]
+    assert (st.frames_lost, st.counter_gaps) == (0, 0)
+    assert (st.reordered, st.wrong_sequence) == (1, 1)
+
+
+@pytest.mark.parametrize("name", ["empty.log", "empty.log.gz", "blank.log"])
+@pytest.mark.parametrize("command", ["inspect", "replay"])
+def test_a_log_without_any_frame_is_not_a_can_log(tmp_path: Path, capsys: pytest.CaptureFixture[str],
+                                                   name: str, command: str) -> None:
+    path = tmp_path / name
+    path.write_bytes(gzip.compress(b"") if name.endswith(".gz") else b"\n\n" if name == "blank.log" else b"")
+    assert main([command, str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"affosmc {command}: {path}: not a CAN log: no frame in it") and "\n" not in err
+
+
+def _slow_motion(tmp_path: Path, scale: float) -> Path:
+    """The committed log as a slow-motion run would log it: every interval ``scale`` times longer."""
+    lines = LOG_FILE.read_text().splitlines()
+    t0 = float(lines[0].split(")")[0][1:])
+    out = []
+    for ln in lines:
+        stamp, rest = ln.split(")", 1)
+        out.append(f"({t0 + (float(stamp[1:]) - t0) * scale:.6f}){rest}")
+    path = tmp_path / "run.log"
+    path.write_text("\n".join(out) + "\n")
+    return path
+
+
+def test_a_slow_motion_log_is_read_on_the_scenario_clock(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """With its time scale (--time-scale, or the emulator.yaml beside it) a slow-motion log gives the
+    real-time log's rates, timeouts, steps/s and speed; replay takes it too."""
+    path = _slow_motion(tmp_path, 3.0)
+    ref = report.analyse_file(LOG_FILE)
+    slow = report.analyse_file(path, time_scale=3.0)
+    for name in (*SENSORS, registry.DAMPER_STATUS, registry.VEHICLE_MOTION):
+        assert slow.stats[name].rate_hz == pytest.approx(ref.stats[name].rate_hz, rel=1e-3), name
+        assert slow.stats[name].timeouts == ref.stats[name].timeouts, name
+        assert slow.stats[name].max_gap_s == pytest.approx(ref.stats[name].max_gap_s, rel=1e-3), name
+    ref_row = report.log_metrics(*report.log_trace(ref))
+    assert main(["inspect", str(path), "--time-scale", "3", "--json"]) == 0
+    row = json.loads(capsys.readouterr().out)["metrics"]
+    assert row["steps_per_s"] == pytest.approx(ref_row["steps_per_s"], rel=1e-6)
+    assert row["speed_kmh"] == pytest.approx(ref_row["speed_kmh"], abs=0.01)
+    (tmp_path / "emulator.yaml").write_text("time_scale: 3.0\n")  # as bench writes it beside the log
+    assert main(["inspect", str(path), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["time_scale"] == 3.0 and out["metrics"]["steps_per_s"] == pytest.approx(row["steps_per_s"])
+    with pytest.raises(SystemExit) as refused:
+        main(["inspect", str(path), "--time-scale", "0.5"])
+    assert refused.value.code == 2
+    assert "--time-scale: must be 1..1000" in capsys.readouterr().err
+
+
+def test_replay_takes_the_time_scale_of_a_slow_motion_log(tmp_path: Path) -> None:
+    path = _slow_motion(tmp_path, 3.0)
+    config = (DATA / "daemon.yaml").read_text()
+    (tmp_path / "daemon.yaml").write_text(config)  # the recorded run's, without its time scale
+    assert main(["replay", str(path)]) == 1
+    assert main(["replay", str(path), "--time-scale", "3"]) == 0
+    (tmp_path / "daemon.yaml").write_text(config + "run:\n  time_scale: 3.0\n")  # as bench writes it
+    assert main(["replay", str(path)]) == 0
+
+
+def _cut(tmp_path: Path, fraction: float) -> Path:
+    """The committed log's first ``fraction`` of lines (a capture stopped early)."""
+    lines = LOG_FILE.read_text().splitlines()
+    path = tmp_path / "cut.log"
+    path.write_text("\n".join(lines[:int(fraction * len(lines))]) + "\n")
+    return path
+
+
+def test_a_log_too_short_for_the_settle_time_gives_statistics_without_comfort_rows(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """A scenario not longer than twice the 2 s settle time: the bus statistics, no comfort row
+    (as ``sim --duration 4`` is refused), one stderr line saying why; figures of it a usage error."""
+    path = _cut(tmp_path, 0.6)
+    trace, sources = report.log_trace(report.analyse_file(path))
+    assert 1.0 < report.scenario_duration_s(trace) <= 4.0
+    with pytest.raises(report.ShortLogError, match=r"more than 4 s \(twice the 2 s settle time"):
+        report.log_metrics(trace, sources)
+    assert main(["inspect", str(path)]) == 0
+    out, err = capsys.readouterr()
+    assert "SensorAccel" in out and "bus load measured" in out
+    assert "controller" not in out and "heave" not in out  # no comfort table
+    assert err.startswith("affosmc inspect: no comfort metrics: the log's scenario is ") and err.count("\n") == 1
+    assert main(["inspect", str(path), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["metrics"] is None and "settle time" in data["metrics_problem"]
+    assert data["messages"]["SensorAccel"]["count"] > 0
+    assert main(["inspect", str(path), "--plot", str(tmp_path / "fig")]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("affosmc inspect: no comfort metrics and no figures: ") and err.count("\n") == 1
+    assert not any((tmp_path / "fig").iterdir())
+
+
+def test_the_settle_time_is_left_out_only_of_a_log_longer_than_twice_it(analysis: report.LogAnalysis) -> None:
+    trace, sources = report.log_trace(analysis)
+    duration = report.scenario_duration_s(trace)
+    assert duration == pytest.approx(trace.t_s.size * 0.002)
+    assert report.log_metrics(trace, sources, settle_s=0.45 * duration)["heave_rms_mps2"] > 0.0
+    with pytest.raises(report.ShortLogError):
+        report.log_metrics(trace, sources, settle_s=0.55 * duration)
+
+
+def _truth_file(tmp_path: Path, rows: int, period_s: float = 0.002) -> Path:
+    trace = np.zeros((rows, N_T))
+    trace[:, T_HEAVE] = 0.25  # a body motion the log's own EmuTruth frames do not have
+    path = tmp_path / f"truth-{rows}-{period_s:g}.npz"
+    np.savez(path, trace=trace, time=np.arange(rows) * period_s, static_load_n=np.full(4, 4000.0))
+    return path
+
+
+def test_a_truth_trace_of_another_length_or_duration_is_refused(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str], analysis: report.LogAnalysis) -> None:
+    """--truth of another run is never zero-padded or cut into the comfort row: one line, exit 2."""
+    n = report.log_trace(analysis)[0].t_s.size
+    assert main(["inspect", str(LOG_FILE), "--truth", str(_truth_file(tmp_path, n)), "--json"]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert data["sources"]["body"] == "truth trace"
+    assert data["metrics"]["heave_rms_mps2"] == pytest.approx(0.25)
+    for truth in (_truth_file(tmp_path, n + 500), _truth_file(tmp_path, n - 500), _truth_file(tmp_path, n, 0.004)):
+        assert main(["inspect", str(LOG_FILE), "--truth", str(truth)]) == 2
+        out, err = capsys.readouterr()
+        assert out == ""
+        assert err.startswith(f"affosmc inspect: cannot use --truth {truth}: it holds ") and err.count("\n") == 1
+        assert f"the log's scenario {n} over {n * 0.002:.3f} s" in err
+
+
+def test_the_comfort_row_names_the_road_as_the_bench_gives_it(tmp_path: Path,
+                                                               capsys: pytest.CaptureFixture[str]) -> None:
+    """--road d, or an emulator.yaml beside the log saying d (the emulator takes any case): road D."""
+    log = tmp_path / "run.log"
+    log.write_bytes(LOG_FILE.read_bytes())
+
+    def road(*options: str) -> str:
+        assert main(["inspect", str(log), "--json", *options]) == 0
+        return str(json.loads(capsys.readouterr().out)["metrics"]["road"])
+
+    assert road() == ""  # not recorded anywhere
+    assert road("--road", "d") == "D"
+    (tmp_path / "emulator.yaml").write_text("scenario:\n  road: d\n  speed_kmh: 20.0\n")
+    assert report.road_beside(log) == "D"
+    assert road() == "D"
+    assert road("--road", "Bump") == "bump"  # --road wins over the emulator.yaml
+    assert main(["inspect", str(log)]) == 0
+    table = capsys.readouterr().out.splitlines()
+    assert table[next(i for i, ln in enumerate(table) if ln.startswith("controller")) + 2].split()[:3] == [
+        "affosmc", "20", "D"]

@@ -1,10 +1,14 @@
 """``affosmc inspect LOG``: decode a candump -L log with the DBC and report on it.
 
-Per message: frame count, rate against the DBC cycle time, counter gaps (frames lost), CRC and
-DLC errors, timeouts (gaps longer than ``TIMEOUT_CYCLES`` cycle times); frames with unknown IDs
-and unreadable lines are counted. From the decoded signals it rebuilds a
-:class:`affosmc.emulator.trace.RunTrace` on the sample-set grid (SensorAccel/SensorStroke, 500 Hz) and
-computes the comfort metrics of ``affosmc sim``:
+Per message: frame count, rate against the DBC cycle time, counter gaps (frames lost), repeats,
+frames out of sequence, CRC and DLC errors, timeouts (gaps longer than ``TIMEOUT_CYCLES`` cycle
+times); frames with unknown IDs and unreadable lines are counted. Only the frames a receiver
+accepts are used (:class:`_Receivers`): each message's frames go through the E2E check of the
+daemon's supervision (the :class:`affosmc.daemon.supervision.Supervisor` itself for the messages
+the daemon reads, its counter checker with its ``counter_max_gap`` for the others), so a stray
+frame whose CRC happens to pass but whose counter is out of sequence is counted, not used.
+From the decoded signals it rebuilds a :class:`affosmc.emulator.trace.RunTrace` on the sample-set
+grid (SensorAccel/SensorStroke, 500 Hz) and computes the comfort metrics of ``affosmc sim``:
 
 - heave/roll/pitch: the emulator's truth trace (``--truth``) when given, else EmuTruth frames
   (25 Hz, held; 50 Hz in logs recorded before VehicleMotion), else a least-squares fit of the
@@ -41,10 +45,20 @@ from affosmc.daemon.supervision import Supervisor
 from affosmc.dbc import registry
 from affosmc.dbc.busload import frame_bits_worst
 from affosmc.dbc.codec import FrameCodec, codecs
+from affosmc.dbc.e2e import REPEATED, WRONG_SEQUENCE, CounterChecker, E2EStatus
 from affosmc.emulator import plant as P
 from affosmc.emulator.hil import SENSOR_PERIOD_S, START_STEP
+from affosmc.emulator.road import KINDS as ROAD_KINDS
 from affosmc.emulator.trace import N_T, T_HEAVE, T_PITCH, T_TYRE, RunTrace
-from affosmc.tools.canlog import READABLE, BadLine, LogContents, NotALogError, read_log
+from affosmc.tools.canlog import (
+    READABLE,
+    BadLine,
+    LogContents,
+    NotALogError,
+    read_log,
+    time_scale_arg,
+    time_scale_beside,
+)
 from affosmc.tools.figures import FORMATS, output_dir, write_plots
 from affosmc.tools.metrics import format_table, trace_metrics
 from affosmc.tools.sim import road_arg, speed_arg
@@ -64,20 +78,22 @@ class MessageStats:
     frame_id: int
     cycle_s: float  # DBC GenMsgCycleTime
     count: int = 0
-    rate_hz: float | None = None  # measured: (count - 1) / (last - first)
+    rate_hz: float | None = None  # measured: (count - 1) / (last - first), per scenario s (time_scale applied)
     dbc_rate_hz: float = 0.0
-    counter_gaps: int = 0  # counter steps other than +1 (repeats excluded)
-    frames_lost: int = 0  # frames missing by the counter (mod 16: a gap of 16+ frames shows as a timeout)
-    repeats: int = 0
+    counter_gaps: int = 0  # steps between accepted frames that skip sender frames (frames lost)
+    frames_lost: int = 0  # sender frames missing by the counter (a gap of 16+ frames resolved by the time)
+    repeats: int = 0  # good CRC, the counter of the frame accepted last: refused (repeated)
+    wrong_sequence: int = 0  # good CRC, a counter jump beyond counter_max_gap: refused, as the daemon's
+    reordered: int = 0  # of those, frames that came after a later frame of their message (not lost)
     crc_errors: int = 0
     dlc_errors: int = 0
     timeouts: int = 0  # gaps > TIMEOUT_CYCLES cycle times
-    max_gap_s: float | None = None
+    max_gap_s: float | None = None  # scenario s (a slow-motion log's wall gaps / time_scale)
 
 
 @dataclass
 class Series:
-    """Decoded frames of one message with good DLC and CRC, in log order."""
+    """Decoded frames of one message that the receiver accepts (DLC, CRC, counter), in log order."""
 
     t_s: np.ndarray  # (n,) log timestamps
     counter: np.ndarray  # (n,) int
@@ -104,6 +120,7 @@ class LogAnalysis:
     error_frames: int = 0  # CAN error frames in the log
     bits_on_wire: int = 0  # worst-case stuffed bits of the frames inside the measured span
     bitrate_bps: int = registry.BITRATE_BPS
+    time_scale: float = 1.0  # wall s per scenario s of the run (a slow-motion bench run: > 1)
     # (time, m/s) of the EmuTruth frames that carry a speed in the layout before VehicleMotion (old logs)
     legacy_speed: tuple[np.ndarray, np.ndarray] = field(default_factory=lambda: (np.zeros(0), np.zeros(0)),
                                                          repr=False)
@@ -117,18 +134,80 @@ class LogAnalysis:
         return 100.0 * self.bits_on_wire / self.duration_s / self.bitrate_bps
 
 
-def _counter_stats(st: MessageStats, t: np.ndarray, ctr: np.ndarray) -> None:
-    """Counter gaps, frames lost, repeats and timeouts of one message's accepted frames."""
+def _counter_stats(st: MessageStats, t: np.ndarray, ctr: np.ndarray, refused: Sequence[tuple[int, int, bool]],
+                   time_scale: float = 1.0) -> None:
+    """Counter gaps, frames lost, reordered frames and timeouts of one message's accepted frames.
+
+    ``refused``: the frames with a good CRC that the counter check refused, each as (accepted
+    frames before it, its counter, whether the frame before it was accepted). A refused frame whose
+    counter is one that the accepted frames around it skip was on the bus: that sender frame is
+    not lost (a reordered one when it came after the later frame, else a frame of the sender
+    refused after a stray one).
+    """
     if t.size < 2:
         return
     dt = np.diff(t)
-    delta = np.diff(ctr) % COUNTER_MODULO
-    st.repeats = int(np.sum(delta == 0))
-    jumps = delta[delta > 1]
-    st.counter_gaps = int(jumps.size)
-    st.frames_lost = int(np.sum(jumps - 1))
-    st.timeouts = int(np.sum(dt > TIMEOUT_CYCLES * st.cycle_s))
-    st.max_gap_s = float(np.max(dt))
+    idx = sample_index(ctr, t, st.cycle_s * time_scale)
+    holes = {int(i): set(range(int(idx[i]) + 1, int(idx[i + 1]))) for i in np.flatnonzero(np.diff(idx) > 1)}
+    first = int(ctr[0])
+    for before, counter, after_accepted in refused:
+        for step in (before - 2, before - 1):  # the step into the last accepted frame, the one out of it
+            hole = holes.get(step, set())
+            match = [h for h in sorted(hole) if (first + h) % COUNTER_MODULO == counter]
+            if match:
+                hole.discard(match[0])
+                st.reordered += int(step == before - 2 and after_accepted)
+                break
+    st.counter_gaps = sum(1 for h in holes.values() if h)
+    st.frames_lost = sum(len(h) for h in holes.values())
+    st.timeouts = int(np.sum(dt > TIMEOUT_CYCLES * st.cycle_s * time_scale))
+    st.max_gap_s = float(np.max(dt)) / time_scale
+
+
+class _Receivers:
+    """Which frames of a log a receiver accepts, by the daemon's own E2E check.
+
+    The messages the daemon reads (the sensors, DamperStatus, VehicleMotion) go through one
+    :class:`Supervisor` with the default settings, on the controller's time (log time /
+    ``time_scale``): its counter checks, and its timeouts after which a stream starts a new
+    sequence. Every other message gets the supervision's :class:`CounterChecker` with its
+    ``counter_max_gap`` (the emulator checks DamperCommand with the same default), which starts a
+    new sequence after a gap of more than ``TIMEOUT_CYCLES`` cycles.
+    """
+
+    def __init__(self, all_codecs: Mapping[str, FrameCodec], time_scale: float = 1.0) -> None:
+        self.time_scale = time_scale
+        self.sup = Supervisor()
+        sup = self.sup
+        self.streams = {s.codec.frame_id: s for s in (sup.accel, sup.stroke, sup.status, sup.speed) if s is not None}
+        max_gap = sup.config.counter_max_gap
+        self.checkers: dict[str, CounterChecker] = {
+            c.name: c.checker(max_gap) for c in all_codecs.values() if c.frame_id not in self.streams}
+        self.last_ok_s: dict[str, float] = {}
+
+    def judge(self, msg: Any, codec: FrameCodec, counter: int, crc_ok: bool) -> E2EStatus:
+        """The receiver's verdict on one frame of ``codec``'s message (any frame: good or bad)."""
+        t = float(msg.timestamp)
+        stream = self.streams.get(codec.frame_id)
+        if stream is not None:
+            accepted, repeated = stream.accepted, self.sup.rejected[REPEATED]
+            wrong = self.sup.rejected[WRONG_SEQUENCE]
+            self.sup.feed(t / self.time_scale, msg)
+            if stream.accepted != accepted:
+                return E2EStatus.OK
+            if self.sup.rejected[REPEATED] != repeated:
+                return E2EStatus.REPEATED
+            if self.sup.rejected[WRONG_SEQUENCE] != wrong:
+                return E2EStatus.WRONG_SEQUENCE
+            return E2EStatus.BAD_CRC if len(msg.data) == codec.dlc else E2EStatus.BAD_DLC
+        checker = self.checkers[codec.name]
+        last = self.last_ok_s.get(codec.name)
+        if last is not None and t - last > TIMEOUT_CYCLES * codec.cycle_time_s * self.time_scale:
+            checker.reset()  # the sender stopped: its next frame starts a new sequence
+        status = checker.check_fields(len(msg.data), counter, crc_ok)
+        if status.accepted:
+            self.last_ok_s[codec.name] = t
+        return status
 
 
 @dataclass
@@ -137,7 +216,11 @@ class _Tally:
 
     stats: dict[str, MessageStats]  # by message, in frame ID order
     times: dict[str, list[float]]  # every frame of the message, good or bad
-    rows: dict[str, tuple[list[float], list[int], list[np.ndarray]]]  # time, counter, values of the good ones
+    rows: dict[str, tuple[list[float], list[int], list[np.ndarray]]]  # time, counter, values of the accepted ones
+    receivers: _Receivers
+    # good-CRC frames the counter check refused: (accepted frames before it, counter, the one before accepted)
+    refused: dict[str, list[tuple[int, int, bool]]] = field(default_factory=dict)
+    last_accepted: dict[str, bool] = field(default_factory=dict)  # the message's last good-CRC frame was accepted
     unknown: Counter[int] = field(default_factory=Counter)  # frames of IDs the DBC does not have
     diag: Counter[str] = field(default_factory=Counter)  # frames of the DBC's diagnostic messages, by name
     error_frames: int = 0
@@ -160,27 +243,39 @@ class _Tally:
         if codec.name == registry.VEHICLE_MOTION:
             self.speed_frames.append(msg)
         if len(msg.data) != codec.dlc:
+            self.receivers.judge(msg, codec, -1, False)
             st.dlc_errors += 1
             return
         values, counter, crc_ok = codec.decode(bytes(msg.data))
+        status = self.receivers.judge(msg, codec, counter, crc_ok)
         if not crc_ok:
             st.crc_errors += 1
             return
+        ts, cs, vs = self.rows[codec.name]
+        if not status.accepted:
+            if status == E2EStatus.REPEATED:
+                st.repeats += 1
+            else:
+                st.wrong_sequence += 1
+                self.refused.setdefault(codec.name, []).append(
+                    (len(ts), counter, self.last_accepted.get(codec.name, False)))
+            self.last_accepted[codec.name] = False
+            return
+        self.last_accepted[codec.name] = True
         if codec.name == registry.EMU_TRUTH:
             legacy = registry.legacy_truth_speed_mps(bytes(msg.data))
             if legacy is not None:
                 self.legacy_speed.append((t, legacy))
-        ts, cs, vs = self.rows[codec.name]
         ts.append(t)
         cs.append(counter)
         vs.append(values)
 
 
-def analyse(contents: LogContents, path: str = "") -> LogAnalysis:
-    """Per-message statistics and decoded series of a read log."""
+def analyse(contents: LogContents, path: str = "", time_scale: float = 1.0) -> LogAnalysis:
+    """Per-message statistics and decoded series of a read log (``time_scale``: wall s per scenario s)."""
     all_codecs = codecs()
-    tally = _tally(contents.frames, all_codecs)
-    series = {name: _series(tally, name, len(all_codecs[name].signals)) for name in tally.stats}
+    tally = _tally(contents.frames, all_codecs, time_scale)
+    series = {name: _series(tally, name, len(all_codecs[name].signals), time_scale) for name in tally.stats}
     bits, duration = _measured_span(tally, series)
     legacy = np.asarray(tally.legacy_speed, dtype=np.float64).reshape(-1, 2)
     return LogAnalysis(path=path, lines=contents.lines, frames=len(contents.frames), duration_s=duration,
@@ -188,15 +283,16 @@ def analyse(contents: LogContents, path: str = "") -> LogAnalysis:
                        diag_frames=dict(sorted(tally.diag.items())), error_frames=tally.error_frames,
                        bad_lines=contents.bad_lines, series=series, bits_on_wire=bits,
                        bitrate_bps=registry.bitrate_bps(), legacy_speed=(legacy[:, 0], legacy[:, 1]),
-                       speed_frames=tally.speed_frames)
+                       speed_frames=tally.speed_frames, time_scale=time_scale)
 
 
-def _tally(frames: Sequence[Any], all_codecs: Mapping[str, FrameCodec]) -> _Tally:
+def _tally(frames: Sequence[Any], all_codecs: Mapping[str, FrameCodec], time_scale: float = 1.0) -> _Tally:
     """Every data frame of the log counted, checked and decoded (error and remote frames skipped)."""
     by_id: dict[int, FrameCodec] = {c.frame_id: c for c in all_codecs.values()}
     stats = {c.name: MessageStats(c.name, c.frame_id, c.cycle_time_s, dbc_rate_hz=1.0 / c.cycle_time_s)
              for c in sorted(all_codecs.values(), key=lambda c: c.frame_id)}
-    tally = _Tally(stats, {n: [] for n in stats}, {n: ([], [], []) for n in stats})
+    tally = _Tally(stats, {n: [] for n in stats}, {n: ([], [], []) for n in stats},
+                   _Receivers(all_codecs, time_scale))
     diag = {m.frame_id: str(m.name) for m in registry.database().messages if registry.diag_role(m) != "None"}
     for msg in frames:
         if msg.is_error_frame:
@@ -213,16 +309,16 @@ def _tally(frames: Sequence[Any], all_codecs: Mapping[str, FrameCodec]) -> _Tall
     return tally
 
 
-def _series(tally: _Tally, name: str, n_signals: int) -> Series:
-    """The good frames of message ``name`` as a Series; its measured rate and counter figures set."""
+def _series(tally: _Tally, name: str, n_signals: int, time_scale: float = 1.0) -> Series:
+    """The accepted frames of message ``name`` as a Series; its measured rate and counter figures set."""
     st = tally.stats[name]
     tt = np.asarray(tally.times[name])
     if tt.size >= 2 and tt[-1] > tt[0]:
-        st.rate_hz = (tt.size - 1) / float(tt[-1] - tt[0])
+        st.rate_hz = (tt.size - 1) / float(tt[-1] - tt[0]) * time_scale
     ts, cs, vs = tally.rows[name]
     s = Series(np.asarray(ts, dtype=np.float64), np.asarray(cs, dtype=np.int64),
                np.asarray(vs, dtype=np.float64).reshape(len(vs), n_signals))
-    _counter_stats(st, s.t_s, s.counter)
+    _counter_stats(st, s.t_s, s.counter, tally.refused.get(name, []), time_scale)
     return s
 
 
@@ -244,9 +340,9 @@ def _sensor_window(series: Mapping[str, Series]) -> tuple[float, float] | None:
     return (float(t[0]), float(t[-1])) if t.size >= 2 and t[-1] > t[0] else None
 
 
-def analyse_file(path: str | Path) -> LogAnalysis:
+def analyse_file(path: str | Path, time_scale: float = 1.0) -> LogAnalysis:
     """:func:`analyse` of the log at ``path``."""
-    return analyse(read_log(path), str(path))
+    return analyse(read_log(path), str(path), time_scale)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -358,6 +454,17 @@ def load_truth(path: str | Path) -> Truth:
     if trace.ndim != 2 or trace.shape[1] < N_T:
         raise ValueError(f"{path}: trace has shape {trace.shape}, expected (n, {N_T})")
     return Truth(t, trace, static, summary)
+
+
+def truth_mismatch(truth: Truth, run: RunTrace) -> str:
+    """Why ``truth`` is not the trace of the log's run ``run`` (another length or duration); "" when it fits."""
+    rows, n = truth.trace.shape[0], run.t_s.size
+    truth_s = rows * float(truth.t_s[1] - truth.t_s[0]) if rows >= 2 and truth.t_s.size >= 2 else 0.0
+    log_s = scenario_duration_s(run)
+    if rows == n and abs(truth_s - log_s) <= 0.5 * SENSOR_PERIOD_S:
+        return ""
+    return (f"it holds {rows} sample sets over {truth_s:.3f} s, the log's scenario {n} over {log_s:.3f} s "
+            "(a trace of another run, or the log cut short)")
 
 
 def _from(s: Series, t0_s: float) -> Series:
@@ -551,19 +658,37 @@ def failsafe_spans(analysis: LogAnalysis, time_scale: float = 1.0) -> list[tuple
 
 
 def road_beside(log: str | Path) -> str:
-    """The scenario road of the emulator.yaml next to ``log`` (a bench run's folder); "" when none."""
+    """The scenario road of the emulator.yaml next to ``log`` (a bench run's folder), spelt as the
+    bench gives it (``d`` is ``D``, as the emulator reads it); "" when none."""
     try:
         data = yaml.safe_load(Path(log).with_name("emulator.yaml").read_text())
-        return str(data["scenario"]["road"])
+        road = str(data["scenario"]["road"])
     except (OSError, yaml.YAMLError, KeyError, TypeError):
         return ""
+    return next((kind for kind in ROAD_KINDS if kind.lower() == road.strip().lower()), road)
+
+
+class ShortLogError(ValueError):
+    """The log's scenario is too short for the comfort metrics (not more than twice the settle time)."""
+
+
+def scenario_duration_s(run: RunTrace) -> float:
+    """The scenario time a log trace covers: its sample sets times the sample period (as ``sim --duration``)."""
+    return run.t_s.size * float(run.t_s[1] - run.t_s[0]) if run.t_s.size >= 2 else 0.0
 
 
 def log_metrics(run: RunTrace, sources: Mapping[str, str], settle_s: float = SETTLE_S) -> dict[str, Any]:
-    """The comfort row of a log trace (tyre load only when the truth trace supplied it)."""
-    duration = run.t_s[-1] if run.t_s.size else 0.0
-    settle = settle_s if duration > 2 * settle_s else 0.0
-    row = trace_metrics(run, settle_s=settle)
+    """The comfort row of a log trace (tyre load only when the truth trace supplied it).
+
+    ShortLogError when the trace is not longer than twice ``settle_s``: the metrics leave the
+    settle time out, as ``affosmc sim`` refuses such durations.
+    """
+    duration = scenario_duration_s(run)
+    if duration <= 2 * settle_s:
+        raise ShortLogError(f"the log's scenario is {duration:.3f} s ({run.t_s.size} sample sets); the comfort "
+                            f"metrics need more than {2 * settle_s:g} s (twice the {settle_s:g} s settle time "
+                            "they leave out)")
+    row = trace_metrics(run, settle_s=settle_s)
     if "tyre" not in sources:
         row["tyre_load_rms_ratio"] = None
     if not math.isfinite(row["speed_kmh"]):
@@ -583,13 +708,16 @@ def _fmt(v: float | None, spec: str) -> str:
 def format_stats(analysis: LogAnalysis) -> str:
     """The per-message table, unknown IDs and bad lines as text."""
     head = (f"{'message':<18}{'id':>6}{'frames':>8}{'rate Hz':>9}{'DBC Hz':>8}{'gaps':>6}{'lost':>6}"
-            f"{'repeat':>7}{'crc':>5}{'dlc':>5}{'timeout':>8}{'max gap ms':>11}")
-    out = [f"{analysis.path}: {analysis.lines} lines, {analysis.frames} frames, {analysis.duration_s:.3f} s",
+            f"{'repeat':>7}{'seq':>5}{'reord':>6}{'crc':>5}{'dlc':>5}{'timeout':>8}{'max gap ms':>11}")
+    slow = (f" (slow motion x{analysis.time_scale:g}: rates and gaps per scenario s, the duration and "
+            "bus load in wall time)") if analysis.time_scale != 1.0 else ""
+    out = [f"{analysis.path}: {analysis.lines} lines, {analysis.frames} frames, {analysis.duration_s:.3f} s{slow}",
            head, "-" * len(head)]
     for st in analysis.stats.values():
         gap = None if st.max_gap_s is None else 1e3 * st.max_gap_s
         out.append(f"{st.name:<18}{st.frame_id:>#6x}{st.count:>8}{_fmt(st.rate_hz, '.1f'):>9}"
                    f"{st.dbc_rate_hz:>8.1f}{st.counter_gaps:>6}{st.frames_lost:>6}{st.repeats:>7}"
+                   f"{st.wrong_sequence:>5}{st.reordered:>6}"
                    f"{st.crc_errors:>5}{st.dlc_errors:>5}{st.timeouts:>8}{_fmt(gap, '.2f'):>11}")
     if analysis.unknown_ids:
         out.append("unknown IDs: " + ", ".join(f"0x{i:X} ({n})" for i, n in analysis.unknown_ids.items()))
@@ -613,6 +741,7 @@ def analysis_json(analysis: LogAnalysis) -> dict[str, Any]:
     return {
         "log": analysis.path, "lines": analysis.lines, "frames": analysis.frames,
         "duration_s": analysis.duration_s, "busload_percent": analysis.busload_percent,
+        "time_scale": analysis.time_scale,
         "messages": {n: asdict(s) for n, s in analysis.stats.items()},
         "unknown_ids": {f"0x{i:X}": n for i, n in analysis.unknown_ids.items()},
         "diag_frames": dict(analysis.diag_frames), "error_frames": analysis.error_frames,
@@ -627,18 +756,22 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="write Fig. 9-12 style figures into DIR (fail-safe commands shaded)")
     parser.add_argument("--plot-format", choices=FORMATS, default="png", help="figure file format (default: png)")
     parser.add_argument("--road", type=road_arg, default=None, metavar="A..E|bump|pothole",
-                        help="the road, for the figures' titles (default: from the "
+                        help="the road, for the comfort row and the figures' titles (default: from the "
                         "emulator.yaml beside the log, as bench writes it)")
     parser.add_argument("--speed", type=speed_arg, default=None, metavar="KMH",
                         help="the vehicle speed (km/h), in place of the log's (default: from VehicleMotion; "
                         "needed for figures of a log without one)")
+    parser.add_argument("--time-scale", type=time_scale_arg, default=None, metavar="X",
+                        help="wall seconds per scenario second of a slow-motion run (bench --time-scale; "
+                        "default: from the emulator.yaml or daemon.yaml beside the log, else 1)")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the tables")
     parser.add_argument("--wide", action="store_true", help="every metrics column (default: fits 100 columns)")
 
 
 def run(args: argparse.Namespace) -> int:
+    time_scale = args.time_scale if args.time_scale is not None else (time_scale_beside(args.log) or 1.0)
     try:
-        analysis = analyse_file(args.log)
+        analysis = analyse_file(args.log, time_scale)
     except OSError as exc:
         print(f"affosmc inspect: cannot read {args.log}: {exc.strerror or exc}", file=sys.stderr)
         return EX_USAGE
@@ -655,12 +788,23 @@ def run(args: argparse.Namespace) -> int:
     row: dict[str, Any] | None = None
     sources: dict[str, str] = {}
     problem = ""
+    trace: RunTrace | None = None
     try:
-        trace, sources = log_trace(analysis, truth, speed_kmh=args.speed)
-        row = log_metrics(trace, sources)
+        trace, sources = log_trace(analysis, truth, speed_kmh=args.speed, road=args.road or road_beside(args.log),
+                                   time_scale=time_scale)
     except ValueError as exc:
         problem = str(exc)
-        trace = None
+    if truth is not None and trace is not None:
+        mismatch = truth_mismatch(truth, trace)
+        if mismatch:
+            print(f"affosmc inspect: cannot use --truth {args.truth}: {mismatch}", file=sys.stderr)
+            return EX_USAGE
+    if trace is not None:
+        try:
+            row = log_metrics(trace, sources)
+        except ValueError as exc:
+            problem = str(exc)
+            trace = None
     if args.json:
         out = analysis_json(analysis) | {"metrics": row, "sources": sources}
         if problem:
@@ -672,10 +816,12 @@ def run(args: argparse.Namespace) -> int:
         if row is not None:
             print("sources: " + ", ".join(f"{k} from {v}" for k, v in sources.items()))
             print(format_table([row], wide=args.wide))
-        else:
-            print(f"no comfort metrics: {problem}")
-    if args.plot and trace is not None:
-        return _write_figures(args, analysis, trace, sources)
+    if problem:
+        refused = "no comfort metrics and no figures" if args.plot else "no comfort metrics"
+        print(f"affosmc inspect: {refused}: {problem}", file=sys.stderr)
+    if args.plot:
+        # figures the user asked for and cannot have: a usage error (the statistics are printed)
+        return EX_USAGE if trace is None else _write_figures(args, analysis, trace, sources)
     return 0
 
 
@@ -687,9 +833,9 @@ def _write_figures(args: argparse.Namespace, analysis: LogAnalysis, trace: RunTr
         print(f"affosmc inspect: no figures: the vehicle speed is {sources.get('speed', 'unknown')}; "
               "--speed KMH gives it", file=sys.stderr)
         return EX_USAGE
-    trace.road = args.road or road_beside(args.log)
     end_s = float(trace.t_s[-1])
-    spans = [(max(a, 0.0), min(b, end_s)) for a, b in failsafe_spans(analysis) if b > 0.0 and a < end_s]
+    spans = [(max(a, 0.0), min(b, end_s)) for a, b in failsafe_spans(analysis, analysis.time_scale)
+             if b > 0.0 and a < end_s]
     for path in write_plots([trace], args.plot, None, args.plot_format, SETTLE_S, spans):
         print(f"wrote {path}", file=sys.stderr)
     return 0

@@ -39,7 +39,7 @@ from typing import Any
 import can
 
 from affosmc.base.config import ConfigError, load_yaml
-from affosmc.base.exits import EX_CONFIG, EX_USAGE
+from affosmc.base.exits import EX_CONFIG, EX_FAIL, EX_OK, EX_USAGE, printing_verdict
 from affosmc.base.laws import BY_MODE
 from affosmc.daemon.loop import core_from_settings
 from affosmc.daemon.settings import parse_settings
@@ -47,7 +47,7 @@ from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
 from affosmc.dbc.registry import COUNTER_MODULO
 from affosmc.firmware_model.layout import N_CORNERS
-from affosmc.tools.canlog import READABLE, NotALogError, read_log
+from affosmc.tools.canlog import READABLE, NotALogError, read_log, time_scale_arg, time_scale_beside
 
 DAEMON_NODE = "AFFOSMC_ECU"
 SHOW_MISMATCHES = 10
@@ -400,6 +400,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the daemon configuration of the recorded run (default: daemon.yaml next to LOG "
                              "when present, else the defaults with the law found in the log)")
     parser.add_argument("--law", help="override the controller law")
+    parser.add_argument("--time-scale", type=time_scale_arg, default=None, metavar="X",
+                        help="wall seconds per scenario second of a slow-motion run (default: the config's "
+                        "run.time_scale; without a config, the emulator.yaml beside LOG, else 1)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
 
 
@@ -422,17 +425,23 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"affosmc replay: config error: {exc}", file=sys.stderr)
         return EX_CONFIG
+    time_scale = args.time_scale if args.time_scale is not None else None if config else time_scale_beside(args.log)
+    if time_scale is not None:
+        settings["run"] = {**(settings.get("run") or {}), "time_scale": time_scale}
     result = replay(contents.frames, settings)
-    if args.json:
-        print(json.dumps(result.as_dict() | {"bad_lines": len(contents.bad_lines)}, indent=2))
-    else:
-        print(f"{args.log}: law {result.law}{f' (config {config})' if config else ''}, "
-              f"{result.frames_fed} frames fed, {len(contents.bad_lines)} bad lines")
-        for m in result.mismatches[:SHOW_MISMATCHES]:
-            print(f"  mismatch at command {m.index} (t {m.t_s:.6f} s): {m.cause}: log {m.logged} / replay {m.replayed}")
-        print(f"DamperCommand: {result.logged_commands} in the log, {result.replayed_commands} replayed, "
-              f"{result.matched} match, {len(result.mismatches)} mismatch, "
-              f"{result.clock_driven} clock-driven in the log -> {'OK' if result.ok else 'MISMATCH'}")
-        print(f"  sets whose command the daemon withheld (read late): {result.withheld}; timeouts the bus did "
-              f"not show (frames late to the daemon): {result.late_timeouts}")
-    return 0 if result.ok else 1
+    status = EX_OK if result.ok else EX_FAIL
+    with printing_verdict(status):
+        if args.json:
+            print(json.dumps(result.as_dict() | {"bad_lines": len(contents.bad_lines)}, indent=2))
+        else:
+            print(f"{args.log}: law {result.law}{f' (config {config})' if config else ''}, "
+                  f"{result.frames_fed} frames fed, {len(contents.bad_lines)} bad lines")
+            for m in result.mismatches[:SHOW_MISMATCHES]:
+                print(f"  mismatch at command {m.index} (t {m.t_s:.6f} s): {m.cause}: "
+                      f"log {m.logged} / replay {m.replayed}")
+            print(f"DamperCommand: {result.logged_commands} in the log, {result.replayed_commands} replayed, "
+                  f"{result.matched} match, {len(result.mismatches)} mismatch, "
+                  f"{result.clock_driven} clock-driven in the log -> {'OK' if result.ok else 'MISMATCH'}")
+            print(f"  sets whose command the daemon withheld (read late): {result.withheld}; timeouts the bus did "
+                  f"not show (frames late to the daemon): {result.late_timeouts}")
+    return status
