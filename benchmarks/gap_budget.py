@@ -29,9 +29,13 @@ from typing import Any
 import numpy as np
 from policy_grid import PASSIVE, PLANTS, REFERENCE, a_v, parse_seeds
 
-from affosmc.base.laws import BY_NAME, DEFAULT_LAW
+from affosmc.base.laws import BY_NAME, DEFAULT_LAW, IDEAL_SEMI_ACTIVE, make_params
+from affosmc.base.vehicle import controller_nominal
+from affosmc.emulator import plant as P
+from affosmc.emulator.closed_loop import closed_loop
 from affosmc.emulator.plant import load_vehicle
-from affosmc.tools.sim import Scenario, simulate
+from affosmc.emulator.trace import N_T
+from affosmc.tools.sim import Scenario, finish_run, prepare_run, simulate
 
 FAST_STEP_S = 0.0005  # s a step (15x the real stepper)
 FAST_VALVE_LAG_S = 0.001  # s
@@ -59,7 +63,14 @@ CASES: dict[str, tuple[str, dict[str, float], bool, bool, str]] = {
     "default-fast": (DEFAULT_LAW, {}, True, False, "the default law through a 15x faster stepper"),
     "default-fast-perfect-100hz": (DEFAULT_LAW, {"fc_stroke_hz": 100.0}, True, True,
                                    "the default law, fast stepper, perfect sensors, 100 Hz differentiator"),
+    "rear-ideal": (DEFAULT_LAW, {}, False, False,
+                   "the default law at the front, the bound's ideal damper at the rear (a perfect rear preview)"),
+    "front-ideal": (DEFAULT_LAW, {}, False, False,
+                    "the bound's ideal damper at the front, the default law at the rear"),
 }
+# The axle cases: these corners' rows of the law's parameters become ideal-semi-active's, and the plant's
+# dampers there ideal (P.P_SEMI_IDEAL); the other axle rides the default law through the real stepper.
+AXLE_CASES = {"rear-ideal": (P.SEMI_IDEAL_REAR, (2, 3)), "front-ideal": (P.SEMI_IDEAL_FRONT, (0, 1))}
 REFS: dict[str, tuple[str, dict[str, float], bool, bool, str]] = {
     name: (name, {}, False, False, "reference") for name in (*PASSIVE, REFERENCE)}
 __doc__ = (__doc__ or "") + "\n".join(f"    {name:28s} {case[4]}" for name, case in CASES.items()) + "\n"
@@ -91,8 +102,21 @@ def run(job: tuple[str, str, float, str, int, float]) -> float:
         _BASE = load_vehicle()
     law, gains, fast, perfect, _ = {**CASES, **REFS}[case]
     sc = Scenario(road=road, speeds_kmh=(speed,), duration_s=duration, seed=seed, gains=dict(gains), **PLANTS[plant])
-    _, trace = simulate(law, speed, sc, vehicle_for(_BASE, fast, perfect))
-    return a_v(trace, sc.settle_s)[0]
+    vehicle = vehicle_for(_BASE, fast, perfect)
+    if case not in AXLE_CASES:
+        _, trace = simulate(law, speed, sc, vehicle)
+        return a_v(trace, sc.settle_s)[0]
+    mask, rows = AXLE_CASES[case]
+    run_ = prepare_run(law, speed, sc, vehicle)
+    ideal = make_params(IDEAL_SEMI_ACTIVE, controller_nominal(vehicle))
+    for k in rows:
+        run_.ctrl[k, :] = ideal[k, :]
+    run_.p[P.P_SEMI_IDEAL] = mask
+    recorded = np.empty((run_.n_samples, N_T))
+    closed_loop(run_.n_samples, run_.ctrl, run_.x, run_.p, run_.road, run_.stepper_params, run_.stepper_state,
+                run_.sensor_params, run_.errors, recorded)
+    _, rec = finish_run(run_, recorded, law, speed, sc)
+    return a_v(rec, sc.settle_s)[0]
 
 
 def table(cases: Sequence[str], grid: Sequence[tuple[str, float, str]], seeds: Sequence[int],

@@ -80,7 +80,11 @@ P_IYY = 2  # sprung pitch inertia about the CG (kg m^2)
 P_VEPS = 3  # friction smoothing speed (m/s)
 P_TVALVE = 4  # valve lag T (s)
 P_MTOTAL = 5  # total vehicle mass (kg)
-P_SEMI_IDEAL = 6  # 1.0: u[:, U_ACTIVE_N] is the wheel force wanted of an ideal continuous semi-active damper
+P_SEMI_IDEAL = 6  # corners whose damper is ideal (bit i: corner i FL FR RL RR; 0 none): u[i, U_ACTIVE_N] is the
+#                    wheel force wanted of an ideal continuous semi-active damper there
+SEMI_IDEAL_ALL = 15.0  # P_SEMI_IDEAL: the four corners (ideal-semi-active)
+SEMI_IDEAL_FRONT = 3.0  # P_SEMI_IDEAL: the front axle only (FL, FR)
+SEMI_IDEAL_REAR = 12.0  # P_SEMI_IDEAL: the rear axle only (RL, RR)
 P_X = 8  # 4 corner x relative to the sprung CG (m, forward +)
 P_Y = 12  # 4 corner y relative to the sprung CG (m, left +)
 P_MW = 16  # 4 unsprung masses (kg)
@@ -428,7 +432,7 @@ def _deriv(x: np.ndarray, u: np.ndarray, p: np.ndarray, rd: np.ndarray, dx: np.n
         r = p[P_R + i]
         v = r * (vb - vw)
         g = p[P_GAIN + i]
-        if p[P_SEMI_IDEAL] != 0.0:  # offline bound: the wanted force, inside this damper's envelope
+        if (int(p[P_SEMI_IDEAL]) >> i) & 1:  # offline bound: the wanted force, inside this damper's envelope
             fd = g * ideal_semi_active_force(u[i, U_ACTIVE_N] / (r * g), v) + p[P_FC + i] * _tanh(v * inv_veps)
             f_act = 0.0
         else:

@@ -72,7 +72,7 @@ def prepare_run(controller: str, speed_kmh: float, scenario: Scenario, vehicle: 
         p = P.build_plant_params(vehicle, load_kg=scenario.load_kg, damper_deviation=scenario.damper_deviation,
                                  friction_n=scenario.friction_n)
         if ideal:
-            p[P.P_SEMI_IDEAL] = 1.0  # the plant's dampers become ideal continuous ones
+            p[P.P_SEMI_IDEAL] = P.SEMI_IDEAL_ALL  # the plant's dampers become ideal continuous ones
         memo[plant_key] = p
     if ("sensors",) not in memo:
         memo[("sensors",)] = build_sensor_params(vehicle)
