@@ -114,6 +114,8 @@ from .layout import (
     P_PASSIVE_STEP,
     P_POLICY,
     P_RATIO,
+    P_REAR_PREVIEW_LOAD_MAX,
+    P_REAR_PREVIEW_PLAN,
     P_TRAVEL_GUARD_EXC_MPS2,
     P_TRAVEL_GUARD_K,
     P_VALVE_LAG_S,
@@ -152,6 +154,9 @@ from .policy import (
     heavy_floor,
     modal_rebuild,
     predictive_step,
+    rear_plan,
+    rear_preview,
+    rear_preview_push,
     schedule_factor,
     slow_excitation,
     travel_floor,
@@ -318,6 +323,8 @@ def _corner(k: int, p: np.ndarray, s: np.ndarray, out: np.ndarray, forces: np.nd
     zdot = s[k, S_ZDOT_FIT]
     zdd = s[k, S_ZDD_FIT]
     v = s[k, S_SDOT_BODY_MPS] if p[k, P_FC_SDOT_BODY_HZ] > 0.0 else s[k, S_SDOT_MPS]
+    if p[k, P_REAR_PREVIEW_PLAN] <= 0.0:  # the clip at the previewed piston speed (the planner previews its own)
+        v = rear_preview(k, p, s, dt_s, v)
     excitation = math.sqrt(s[k, S_EXC_MS])
     out[k, OUT_EXCITATION_MPS2] = excitation
     phi_all(v, forces)
@@ -408,8 +415,26 @@ def _corner(k: int, p: np.ndarray, s: np.ndarray, out: np.ndarray, forces: np.nd
         f_w = r * forces[step]
         own = step
     else:
-        hold = p[k, P_HOLD_N] + p[k, P_HOLD_REL] * math.sqrt(s[k, S_WANT_MS])
-        step = _hold(forces, step, int(s[k, S_STEP]), f_p, hold)
+        planned = -1
+        if k >= 2 and p[k, P_REAR_PREVIEW_PLAN] > 0.0 and not closed and want != 0.0:  # policy.rear_plan
+            now = int(actual) if actual >= 0.0 else int(s[k, S_STEP])
+            lo = guard_floor(excitation, s[k, S_GUARD_LOAD], p[k, P_GUARD_STEP], p[k, P_GUARD_EXC_MPS2],
+                             p[k, P_GUARD_SPAN_MPS2], s[k, S_SPEED_MPS], p[k, P_GUARD_CLASS],
+                             p[k, P_GUARD_CLASS_SPAN], p[k, P_GUARD_SPEED_MPS], p[k, P_GUARD_SPEED_SPAN_MPS])
+            if p[k, P_GUARD_HEAVY_STEP] > 0.0:
+                lo = max(lo, heavy_floor(excitation, s[k, S_SAG_M], s[k, S_SPEED_MPS], p[k, P_GUARD_HEAVY_STEP],
+                                         p[k, P_GUARD_HEAVY_SAG_M], p[k, P_GUARD_HEAVY_SPEED_MPS],
+                                         p[k, P_GUARD_HEAVY_BAND_MPS], p[k, P_GUARD_HEAVY_CLASS],
+                                         p[k, P_GUARD_HEAVY_CLASS_BAND]))
+            if lo == 0 and s[k, S_GUARD_LOAD] <= p[k, P_REAR_PREVIEW_LOAD_MAX]:  # not where a guard holds a floor
+                planned = rear_plan(k, p, s, dt_s, want, min(max(now, 0), N_STEPS - 1), lo)
+        if planned >= 0:
+            step = planned
+            f_w = r * forces[step]
+            own = step
+        else:
+            hold = p[k, P_HOLD_N] + p[k, P_HOLD_REL] * math.sqrt(s[k, S_WANT_MS])
+            step = _hold(forces, step, int(s[k, S_STEP]), f_p, hold)
     if closed:  # passive soft's step, not the step of least force at this piston speed (the map is not monotonic)
         step = 0
         own = 0
@@ -451,6 +476,7 @@ def step(t_s: float, dt_s: float, inputs: np.ndarray, params: np.ndarray,
         v_bus = inputs[0, IN_SPEED_MPS]
         for k in range(N_CORNERS):
             state[k, S_SPEED_MPS] = v_bus if v_bus > 0.0 else 0.0
+    rear_preview_push(inputs[0, IN_VALID] != 0.0 and inputs[1, IN_VALID] != 0.0, params, state)
     modal_rebuild(inputs[:, IN_VALID], params, state, dt_s)
     for k in range(N_CORNERS):
         if inputs[k, IN_VALID] == 0.0:

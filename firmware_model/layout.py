@@ -154,7 +154,20 @@ P_TRAVEL_GUARD_LEAD_S = P_EXC_FLOOR_MPS2 + 32  # ... the deflection taken this f
 P_TRAVEL_GUARD_MIN_M = P_EXC_FLOOR_MPS2 + 33  # ... and at least this much (damper stroke, m) ...
 P_TRAVEL_GUARD_EXC_MPS2 = P_EXC_FLOOR_MPS2 + 34  # ... from this excitation on (m/s^2; 0: out of the dead zone) ...
 P_TRAVEL_GUARD_WINDOW_S = P_EXC_FLOOR_MPS2 + 35  # ... and only this long after the law's own target was above 0
-N_PARAM = P_EXC_FLOOR_MPS2 + 36
+# The rear axle's preview (policy.rear_preview): the rear wheels run on the front wheels' tracks a wheelbase later,
+# so a rear corner takes its piston speed this far ahead (s) from its own side's front stroke rate of
+# wheelbase / bus speed - lead ago (0: off; needs the bus's speed).
+P_REAR_PREVIEW_LEAD_S = P_EXC_FLOOR_MPS2 + 36
+# The rear preview's step planner (policy.rear_plan): over this many stages of one stepper step each (0: off, the
+# law's clip at the previewed piston speed), the step sequence whose wheel force is nearest the wanted one, a move
+# costing P_REAR_PREVIEW_SWITCH_N squared; the step of stage P_REAR_PREVIEW_CMD is commanded.
+P_REAR_PREVIEW_PLAN = P_EXC_FLOOR_MPS2 + 37
+P_REAR_PREVIEW_SWITCH_N = P_EXC_FLOOR_MPS2 + 38
+P_REAR_PREVIEW_CMD = P_EXC_FLOOR_MPS2 + 39
+P_REAR_PREVIEW_LOAD_MAX = P_EXC_FLOOR_MPS2 + 40  # the planner up to this guard load factor (0: light car only)
+N_PARAM = P_EXC_FLOOR_MPS2 + 41
+N_RP_STAGES = 16  # most stages of the planner
+N_RP_BUF = 640  # the rear preview's ring buffer of the front stroke rates: 1.28 s at 2 ms (7.7 km/h on 2.73 m)
 EXC_SLOW_FILL_S = 2.0  # the slow estimate starts once the 1 s mean square has had this long
 PV_DECIMATE = 4  # the preview estimate works on every 4th sample set
 PV_LAG_MIN = 10  # shortest lag, decimated samples (80 ms at 2 ms: 123 km/h on a 2.73 m wheelbase)
@@ -221,7 +234,11 @@ S_SAG_M = S_EXC_SLOW_T_S + 1  # m, the mean static sag of the four strokes' slow
 S_DEFL_MS = S_SAG_M + 1  # m^2, mean square of the stroke about its slow mean (travel guard)
 S_DEFL_T_S = S_DEFL_MS + 1  # seconds of valid samples in it (a running mean until 1 / (2 pi P_FC_BIAS_HZ))
 S_LAW_ACTIVE_S = S_DEFL_T_S + 1  # s left of the travel guard's window since the law's own target was last above 0
-N_STATE = S_LAW_ACTIVE_S + 1
+S_RP_HEAD = S_LAW_ACTIVE_S + 1  # row 0: ring buffer index of the newest front stroke rate (rear preview)
+S_RP_BUF = S_RP_HEAD + 1  # N_RP_BUF columns: row 0 the front-left stroke rate, row 1 the front-right
+S_RP_COST = S_RP_BUF + N_RP_BUF  # 18 columns: the planner's costs, the last stage's and this one's (scratch)
+S_RP_BACK = S_RP_COST + 18  # N_RP_STAGES x 9 columns: the planner's best previous step per stage and step (scratch)
+N_STATE = S_RP_BACK + N_RP_STAGES * 9
 
 # Outputs, one row per corner.
 OUT_STEP = 0  # commanded step 0..8 (integer valued)

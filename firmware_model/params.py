@@ -16,6 +16,7 @@ from .layout import (
     LAW_CODES,
     N_CORNERS,
     N_PARAM,
+    N_RP_STAGES,
     P_ALPHA_RADPS,
     P_ARB_RATE_NPM,
     P_BUS_SPEED,
@@ -94,6 +95,11 @@ from .layout import (
     P_POLICY,
     P_PREVIEW,
     P_RATIO,
+    P_REAR_PREVIEW_CMD,
+    P_REAR_PREVIEW_LEAD_S,
+    P_REAR_PREVIEW_LOAD_MAX,
+    P_REAR_PREVIEW_PLAN,
+    P_REAR_PREVIEW_SWITCH_N,
     P_STEP_TIME_S,
     P_TRAVEL_GUARD_EXC_MPS2,
     P_TRAVEL_GUARD_K,
@@ -189,6 +195,11 @@ GAIN_COLUMNS: dict[str, int] = {
     "travel_guard_min_m": P_TRAVEL_GUARD_MIN_M,
     "travel_guard_exc_mps2": P_TRAVEL_GUARD_EXC_MPS2,
     "travel_guard_window_s": P_TRAVEL_GUARD_WINDOW_S,
+    "rear_preview_lead_s": P_REAR_PREVIEW_LEAD_S,
+    "rear_preview_plan": P_REAR_PREVIEW_PLAN,
+    "rear_preview_switch_n": P_REAR_PREVIEW_SWITCH_N,
+    "rear_preview_cmd": P_REAR_PREVIEW_CMD,
+    "rear_preview_load_max": P_REAR_PREVIEW_LOAD_MAX,
 }
 
 DEFAULT_GAINS: dict[str, float] = {
@@ -290,6 +301,12 @@ DEFAULT_GAINS: dict[str, float] = {
     "travel_guard_min_m": 0.0,  # m, ... and beyond at least this much damper stroke ...
     "travel_guard_exc_mps2": 0.0,  # m/s^2, ... from this excitation on (0: wherever the law is out of its dead zone)
     "travel_guard_window_s": 0.0,  # s, ... and only this long after the law's own target was above 0 (0: any time)
+    # s, the rear corners' piston speed this far ahead, from the front stroke rate a wheelbase earlier (0: off)
+    "rear_preview_lead_s": 0.0,
+    "rear_preview_plan": 0.0,  # stages of the rear preview's step planner, one stepper step each (0: off)
+    "rear_preview_switch_n": 0.0,  # N, what a move costs the planner (as a force error)
+    "rear_preview_cmd": 1.0,  # the planner's stage whose step is commanded
+    "rear_preview_load_max": 1.0,  # the planner up to this load factor of the guard (0: a light car only; 1: any)
 }
 
 NOMINAL_KEYS = ("mass_kg", "wheel_rate_npm", "ratio", "valve_lag_s")
@@ -393,10 +410,11 @@ def _check_gains(merged: Mapping[str, float], nominal: Mapping[str, object]) -> 
         raise ValueError("gains.bus_speed: not with gains.preview 1 (one source for the guard's speed)")
     if merged["bus_speed"] == 1.0 and merged["guard_class"] <= 0.0 and merged["exc_floor_band_mps2"] <= 0.0 \
             and merged["g_heave_light_drop"] <= 0.0 and merged["guard_heavy_step"] <= 0.0 \
-            and merged["exc_class_gate"] <= 0.0:
+            and merged["exc_class_gate"] <= 0.0 and merged["rear_preview_lead_s"] <= 0.0 \
+            and merged["rear_preview_plan"] <= 0.0:
         raise ValueError("gains.bus_speed: needs gains.guard_class > 0, gains.exc_floor_band_mps2 > 0, "
-                         "gains.g_heave_light_drop > 0, gains.guard_heavy_step > 0 or gains.exc_class_gate > 0 "
-                         "(a term it schedules)")
+                         "gains.g_heave_light_drop > 0, gains.guard_heavy_step > 0, gains.exc_class_gate > 0, "
+                         "gains.rear_preview_lead_s > 0 or gains.rear_preview_plan > 0 (a term it schedules)")
     if merged["exc_class_gate"] > 0.0:
         _needs_speed(merged, "exc_class_gate")
         if merged["exc_class_gate_s"] <= 0.0:
@@ -412,6 +430,7 @@ def _check_gains(merged: Mapping[str, float], nominal: Mapping[str, object]) -> 
                     "travel_guard_window_s"):
             if merged[key] > 0.0:
                 raise ValueError(f"gains.{key}: needs gains.travel_guard_k > 0")
+    _check_rear_preview(merged, nominal)
     if merged["idle_soft"] not in (0.0, 1.0, 2.0, 3.0):
         raise ValueError(f"gains.idle_soft: must be 0, 1, 2 or 3, got {merged['idle_soft']}")
     if merged["exc_class_gate_soft"] not in (0.0, 1.0, 2.0):
@@ -456,6 +475,23 @@ _CORNER_COLUMNS = (P_MASS_KG, P_WHEEL_RATE_NPM, P_RATIO, P_VALVE_LAG_S, *(col fo
 if set(_CORNER_COLUMNS) & {*GAIN_COLUMNS.values(), P_LAW, P_PASSIVE_STEP}:
     raise ImportError("firmware_model.params: a gain column is also a per-corner column")
 
+
+
+def _check_rear_preview(merged: Mapping[str, float], nominal: Mapping[str, object]) -> None:
+    """The rear preview: a speed, the corner positions (the wheelbase), whole stages within N_RP_STAGES."""
+    plan = merged["rear_preview_plan"]
+    if merged["rear_preview_lead_s"] <= 0.0 and plan <= 0.0:
+        return
+    _needs_speed(merged, "rear_preview_lead_s" if plan <= 0.0 else "rear_preview_plan")
+    if not all(key in nominal for key in GEOMETRY_KEYS):
+        raise ValueError("gains.rear_preview_lead_s: needs nominal.x_fwd_m and nominal.y_left_m (the wheelbase)")
+    if plan != int(plan) or plan > N_RP_STAGES:
+        raise ValueError(f"gains.rear_preview_plan: must be a whole number of stages 0..{N_RP_STAGES}, got {plan}")
+    cmd = merged["rear_preview_cmd"]
+    if plan > 0.0 and (cmd != int(cmd) or cmd >= plan):
+        raise ValueError(f"gains.rear_preview_cmd: must be a stage 0..{int(plan) - 1} of the plan, got {cmd}")
+    if merged["rear_preview_load_max"] > 1.0:
+        raise ValueError(f"gains.rear_preview_load_max: must be 0..1, got {merged['rear_preview_load_max']}")
 
 def _needs_speed(merged: Mapping[str, float], key: str) -> None:
     """A term scheduled on the vehicle speed needs a source of it: the bus's or the preview estimate."""

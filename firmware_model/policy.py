@@ -103,6 +103,8 @@ from .layout import (
     N_LQR_X,
     N_PV_BUF,
     N_PV_LAG,
+    N_RP_BUF,
+    N_RP_STAGES,
     P_ARB_RATE_NPM,
     P_C_SKY_NSPM,
     P_EXC_CLASS_GATE_S,
@@ -136,6 +138,10 @@ from .layout import (
     P_MPC_WHEEL,
     P_PREVIEW,
     P_RATIO,
+    P_REAR_PREVIEW_CMD,
+    P_REAR_PREVIEW_LEAD_S,
+    P_REAR_PREVIEW_PLAN,
+    P_REAR_PREVIEW_SWITCH_N,
     P_STEP_TIME_S,
     P_TRAVEL_GUARD_K,
     P_TRAVEL_GUARD_LEAD_S,
@@ -172,6 +178,10 @@ from .layout import (
     S_PV_CORR,
     S_PV_COUNT,
     S_PV_HEAD,
+    S_RP_BACK,
+    S_RP_BUF,
+    S_RP_COST,
+    S_RP_HEAD,
     S_SAG_M,
     S_SDDOT_MPS2,
     S_SDOT_MPS,
@@ -711,3 +721,104 @@ def rigid_body_fit(x_fwd_m: np.ndarray, y_left_m: np.ndarray) -> np.ndarray:
     """
     a = np.column_stack((np.ones(N_CORNERS), y_left_m, -x_fwd_m))
     return np.linalg.pinv(a)
+
+
+@kernel
+def rear_preview_push(fronts_valid: bool, p: np.ndarray, s: np.ndarray) -> None:
+    """The rear preview's ring buffer: the two front stroke rates of this sample set (row 1 of S_RP_HEAD counts
+    the samples in it; a front corner's invalid input empties it)."""
+    if p[0, P_REAR_PREVIEW_LEAD_S] <= 0.0 and p[0, P_REAR_PREVIEW_PLAN] <= 0.0:
+        return
+    if not fronts_valid:
+        s[1, S_RP_HEAD] = 0.0
+        return
+    head = int(s[0, S_RP_HEAD]) + 1
+    if head >= N_RP_BUF:
+        head = 0
+    s[0, S_RP_HEAD] = head
+    s[0, S_RP_BUF + head] = s[0, S_SDOT_MPS]
+    s[1, S_RP_BUF + head] = s[1, S_SDOT_MPS]
+    if s[1, S_RP_HEAD] < N_RP_BUF:
+        s[1, S_RP_HEAD] += 1.0
+
+
+@kernel
+def rear_preview_at(k: int, p: np.ndarray, s: np.ndarray, dt_s: float, ahead_s: float) -> float:
+    """Rear corner k's piston speed ``ahead_s`` from now: its side's front stroke rate of wheelbase / speed -
+    ahead_s ago (linear between samples), scaled by the two installation ratios; NaN where that is not in the
+    buffer (speed unknown or too low, ahead_s beyond the delay, too few samples)."""
+    speed = s[k, S_SPEED_MPS]
+    if k < 2 or speed <= 0.0:
+        return math.nan
+    front = k - 2
+    back = ((p[front, P_X_FWD_M] - p[k, P_X_FWD_M]) / speed - ahead_s) / dt_s
+    if back < 0.0 or back > s[1, S_RP_HEAD] - 2.0:
+        return math.nan
+    n = int(back)
+    w = back - n
+    head = int(s[0, S_RP_HEAD])
+    i0 = head - n
+    if i0 < 0:
+        i0 += N_RP_BUF
+    i1 = i0 - 1
+    if i1 < 0:
+        i1 += N_RP_BUF
+    v = (1.0 - w) * s[front, S_RP_BUF + i0] + w * s[front, S_RP_BUF + i1]
+    return v * p[k, P_RATIO] / p[front, P_RATIO]
+
+
+@kernel
+def rear_preview(k: int, p: np.ndarray, s: np.ndarray, dt_s: float, v_now: float) -> float:
+    """Rear corner k's piston speed P_REAR_PREVIEW_LEAD_S ahead (``rear_preview_at``), ``v_now`` where the preview is
+    off or has none."""
+    lead = p[k, P_REAR_PREVIEW_LEAD_S]
+    if lead <= 0.0 or k < 2:
+        return v_now
+    v = rear_preview_at(k, p, s, dt_s, lead)
+    return v_now if v != v else v
+
+
+@kernel
+def rear_plan(k: int, p: np.ndarray, s: np.ndarray, dt_s: float, want_n: float, now: int, lo: int) -> int:
+    """The rear preview's step planner: from step ``now``, one move (or none) per stepper step over
+    P_REAR_PREVIEW_PLAN stages from P_REAR_PREVIEW_LEAD_S ahead, the sequence least in the sum of
+    (wheel force at the previewed piston speed - ``want_n``)^2 + P_REAR_PREVIEW_SWITCH_N^2 a move (dynamic
+    programming over the nine steps; a step below the floor ``lo`` costs 1e12 a stage); the step of stage
+    P_REAR_PREVIEW_CMD. -1 where the preview has no speed for a stage."""
+    n_st = min(int(p[k, P_REAR_PREVIEW_PLAN]), N_RP_STAGES)
+    if k < 2 or n_st <= 0:
+        return -1
+    t_step = p[k, P_STEP_TIME_S]
+    lead = p[k, P_REAR_PREVIEW_LEAD_S]
+    lam = p[k, P_REAR_PREVIEW_SWITCH_N] ** 2
+    r = p[k, P_RATIO]
+    big = 1.0e300
+    prev = S_RP_COST
+    cur = S_RP_COST + N_STEPS
+    for st in range(N_STEPS):
+        s[k, prev + st] = 0.0 if st == now else big
+    for j in range(n_st):
+        v = rear_preview_at(k, p, s, dt_s, lead + j * t_step)
+        if v != v:
+            return -1
+        for st in range(N_STEPS):
+            best = s[k, prev + st]
+            arg = st
+            if st > 0 and s[k, prev + st - 1] + lam < best:
+                best = s[k, prev + st - 1] + lam
+                arg = st - 1
+            if st < N_STEPS - 1 and s[k, prev + st + 1] + lam < best:
+                best = s[k, prev + st + 1] + lam
+                arg = st + 1
+            e = r * phi(float(st), v) - want_n
+            s[k, cur + st] = best + e * e + (1.0e12 if st < lo else 0.0)
+            s[k, S_RP_BACK + j * N_STEPS + st] = arg
+        prev, cur = cur, prev
+    last = 0
+    for st in range(1, N_STEPS):
+        if s[k, prev + st] < s[k, prev + last]:
+            last = st
+    cmd = min(max(int(p[k, P_REAR_PREVIEW_CMD]), 0), n_st - 1)
+    for j in range(n_st - 1, cmd, -1):
+        last = int(s[k, S_RP_BACK + j * N_STEPS + last])
+    return last
