@@ -476,7 +476,7 @@ def step(t_s: float, dt_s: float, inputs: np.ndarray, params: np.ndarray,
         v_bus = inputs[0, IN_SPEED_MPS]
         for k in range(N_CORNERS):
             state[k, S_SPEED_MPS] = v_bus if v_bus > 0.0 else 0.0
-    rear_preview_push(inputs[0, IN_VALID] != 0.0 and inputs[1, IN_VALID] != 0.0, params, state)
+    rear_preview_push(inputs[0, IN_VALID] != 0.0 and inputs[1, IN_VALID] != 0.0, params, state, dt_s)
     modal_rebuild(inputs[:, IN_VALID], params, state, dt_s)
     for k in range(N_CORNERS):
         if inputs[k, IN_VALID] == 0.0:

@@ -724,14 +724,18 @@ def rigid_body_fit(x_fwd_m: np.ndarray, y_left_m: np.ndarray) -> np.ndarray:
 
 
 @kernel
-def rear_preview_push(fronts_valid: bool, p: np.ndarray, s: np.ndarray) -> None:
+def rear_preview_push(fronts_valid: bool, p: np.ndarray, s: np.ndarray, dt_s: float) -> None:
     """The rear preview's ring buffer: the two front stroke rates of this sample set (row 1 of S_RP_HEAD counts
-    the samples in it; a front corner's invalid input empties it)."""
+    the samples in it, row 2 holds their period). A front corner's invalid input empties it, and so does a call
+    ``dt_s`` after the last other than the buffer's period (a sample set skipped): its samples are evenly spaced."""
     if p[0, P_REAR_PREVIEW_LEAD_S] <= 0.0 and p[0, P_REAR_PREVIEW_PLAN] <= 0.0:
         return
     if not fronts_valid:
         s[1, S_RP_HEAD] = 0.0
         return
+    if abs(dt_s - s[2, S_RP_HEAD]) > 1.0e-3 * dt_s:
+        s[2, S_RP_HEAD] = dt_s
+        s[1, S_RP_HEAD] = 0.0
     head = int(s[0, S_RP_HEAD]) + 1
     if head >= N_RP_BUF:
         head = 0

@@ -142,7 +142,7 @@ def test_with_the_preview_the_law_commands_in_range_passive_and_differently(gain
     base = make_params("skyhook", NOMINAL, {})  # the speed schedules nothing else
     p = make_params("skyhook", NOMINAL, gains)
     n = round(2.0 / DT_S)
-    steps0, power0, _, _ = _run(base, n, 40.0 / 3.6)
+    steps0, _, _, _ = _run(base, n, 40.0 / 3.6)
     steps, power, _, _ = _run(p, n, 40.0 / 3.6)
     assert np.all((steps >= 0) & (steps <= 8)) and np.all(steps == np.round(steps))
     assert np.all(power >= 0.0), "the commanded force never opposes the piston speed"
@@ -190,3 +190,23 @@ def test_make_params_checks_the_rear_preview(gains: dict[str, float], message: s
     nominal = {k: v for k, v in NOMINAL.items() if k not in ("x_fwd_m", "y_left_m")}
     with pytest.raises(ValueError, match="the wheelbase"):
         make_params("skyhook", nominal, {"bus_speed": 1.0, "rear_preview_lead_s": 0.01})
+
+
+@pytest.mark.numerics
+def test_a_skipped_sample_set_or_an_invalid_front_empties_the_buffer() -> None:
+    """The buffer's samples are evenly spaced: a call two periods after the last (a set skipped) or a front
+    corner's invalid input starts it again, and the preview is off until it holds the delay again."""
+    p = make_params("skyhook", NOMINAL, PLAN)
+    speed = 40.0 / 3.6
+    _, _, _, st = _run(p, 400, speed)
+    assert np.isfinite(rear_preview_at(2, p, st, DT_S, 0.01))
+    inp, _, _, out = L.empty_arrays()
+    inp[:, L.IN_VALID] = 1.0
+    inp[:, L.IN_ACTUAL_STEP] = -1.0
+    inp[:, L.IN_SPEED_MPS] = speed
+    for dt, valid in ((2.0 * DT_S, [1.0, 1.0, 1.0, 1.0]), (DT_S, [1.0, 0.0, 1.0, 1.0])):
+        again = st.copy()
+        inp[:, L.IN_VALID] = valid
+        step(1.0, dt, inp, p, again, out)
+        assert again[1, L.S_RP_HEAD] <= 1.0
+        assert np.isnan(rear_preview_at(2, p, again, DT_S, 0.01))
