@@ -114,6 +114,7 @@ from .layout import (
     P_PASSIVE_STEP,
     P_POLICY,
     P_RATIO,
+    P_REAR_PREVIEW_EXC_MPS2,
     P_REAR_PREVIEW_LOAD_MAX,
     P_REAR_PREVIEW_PLAN,
     P_TRAVEL_GUARD_EXC_MPS2,
@@ -426,7 +427,8 @@ def _corner(k: int, p: np.ndarray, s: np.ndarray, out: np.ndarray, forces: np.nd
                                          p[k, P_GUARD_HEAVY_SAG_M], p[k, P_GUARD_HEAVY_SPEED_MPS],
                                          p[k, P_GUARD_HEAVY_BAND_MPS], p[k, P_GUARD_HEAVY_CLASS],
                                          p[k, P_GUARD_HEAVY_CLASS_BAND]))
-            if lo == 0 and s[k, S_GUARD_LOAD] <= p[k, P_REAR_PREVIEW_LOAD_MAX]:  # not where a guard holds a floor
+            if lo == 0 and s[k, S_GUARD_LOAD] <= p[k, P_REAR_PREVIEW_LOAD_MAX] \
+                    and excitation > p[k, P_REAR_PREVIEW_EXC_MPS2]:  # not under a guard's floor, nor on smooth roads
                 planned = rear_plan(k, p, s, dt_s, want, min(max(now, 0), N_STEPS - 1), lo)
         if planned >= 0:
             step = planned

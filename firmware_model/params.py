@@ -96,6 +96,7 @@ from .layout import (
     P_PREVIEW,
     P_RATIO,
     P_REAR_PREVIEW_CMD,
+    P_REAR_PREVIEW_EXC_MPS2,
     P_REAR_PREVIEW_LEAD_S,
     P_REAR_PREVIEW_LOAD_MAX,
     P_REAR_PREVIEW_PLAN,
@@ -200,6 +201,7 @@ GAIN_COLUMNS: dict[str, int] = {
     "rear_preview_switch_n": P_REAR_PREVIEW_SWITCH_N,
     "rear_preview_cmd": P_REAR_PREVIEW_CMD,
     "rear_preview_load_max": P_REAR_PREVIEW_LOAD_MAX,
+    "rear_preview_exc_mps2": P_REAR_PREVIEW_EXC_MPS2,
 }
 
 DEFAULT_GAINS: dict[str, float] = {
@@ -307,6 +309,7 @@ DEFAULT_GAINS: dict[str, float] = {
     "rear_preview_switch_n": 0.0,  # N, what a move costs the planner (as a force error)
     "rear_preview_cmd": 1.0,  # the planner's stage whose step is commanded
     "rear_preview_load_max": 1.0,  # the planner up to this load factor of the guard (0: a light car only; 1: any)
+    "rear_preview_exc_mps2": 0.0,  # m/s^2, the planner only above this excitation (0: wherever the law asks a force)
 }
 
 NOMINAL_KEYS = ("mass_kg", "wheel_rate_npm", "ratio", "valve_lag_s")

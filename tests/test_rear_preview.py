@@ -210,3 +210,14 @@ def test_a_skipped_sample_set_or_an_invalid_front_empties_the_buffer() -> None:
         step(1.0, dt, inp, p, again, out)
         assert again[1, L.S_RP_HEAD] <= 1.0
         assert np.isnan(rear_preview_at(2, p, again, DT_S, 0.01))
+
+
+@pytest.mark.numerics
+def test_the_planner_stays_off_below_its_excitation() -> None:
+    """rear_preview_exc_mps2 above every excitation of the run: the rear commands as without the planner."""
+    n = round(2.0 / DT_S)
+    base, _, _, _ = _run(make_params("skyhook", NOMINAL, {}), n, 40.0 / 3.6)
+    off, _, _, _ = _run(make_params("skyhook", NOMINAL, {**PLAN, "rear_preview_exc_mps2": 100.0}), n, 40.0 / 3.6)
+    on, _, _, _ = _run(make_params("skyhook", NOMINAL, {**PLAN, "rear_preview_exc_mps2": 0.5}), n, 40.0 / 3.6)
+    np.testing.assert_array_equal(off, base)
+    assert np.any(on[:, 2:] != base[:, 2:])
