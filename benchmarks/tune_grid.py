@@ -156,8 +156,12 @@ FAMILIES: dict[str, tuple[str, dict[str, float], dict[str, tuple[float, float, b
     # the default with a law asking no force commanding step 0, passive soft's, instead of the step of least force
     # at the piston speed (idle_soft 1: in the dead zone; 2: also as the hold's target where the law cannot help;
     # 3: at once in both cases; the draws are the four values)
-    "skyhook-rear-preview": ("skyhook-adaptive", {}, {"rear_preview_lead_s": (0.0, 0.08, False), "rear_preview_plan": (0.0, 16.0, False), "rear_preview_switch_n": (0.0, 200.0, False), "rear_preview_cmd": (0.0, 4.0, False)}),
     "skyhook-idle-soft": ("skyhook-adaptive", {}, {}),  # nothing to draw: the values 0-3 as --start draws
+    # the default with the rear axle's preview (docs/tuning/rear-preview.md), searched by --start draws: the planner's
+    # whole-number terms (rear_preview_plan, rear_preview_cmd) come with them, so the empty draw is the default
+    "skyhook-rear-preview": ("skyhook-adaptive", {}, {
+        "rear_preview_lead_s": (0.0, 0.04, False), "rear_preview_switch_n": (10.0, 300.0, True),
+        "rear_preview_exc_mps2": (0.0, 2.5, False)}),
     # that (idle_soft 2) with the travel guard: a step floor while the stroke moves out into its own tail (idle_soft 0
     # and the class gate were searched as --start draws)
     "skyhook-travel-guard": ("skyhook-adaptive", {"idle_soft": 2.0}, {
