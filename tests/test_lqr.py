@@ -133,7 +133,8 @@ def test_make_params_designs_the_gain_and_rejects_bad_weights() -> None:
     other = make_params("clipped-optimal", nominal, {**weights, "lqr_w_force": 0.1})
     assert np.max(np.abs(other[:, L.P_LQR_GAIN:] - p[:, L.P_LQR_GAIN:])) > 1.0  # ... and a new one for new weights
     assert p[0, L.P_LQR_W_TYRE] == 0.3 and int(p[0, L.P_LAW]) == L.LAW_CLIPPED_OPTIMAL
-    assert np.all(make_params("skyhook", nominal)[:, L.P_LQR_GAIN:] == 0.0), "other laws carry no LQR gain"
+    lqr_block = slice(L.P_LQR_GAIN, L.P_LQR_GAIN_W + lqr.N_W)
+    assert np.all(make_params("skyhook", nominal)[:, lqr_block] == 0.0), "other laws carry no LQR gain"
     with pytest.raises(ValueError, match="gains.lqr_w_force"):
         make_params("clipped-optimal", nominal, {"lqr_w_force": 0.0})
     with pytest.raises(ValueError, match="gains.lqr_w_tyre"):
