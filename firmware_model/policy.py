@@ -360,6 +360,19 @@ def travel_floor(k: int, p: np.ndarray, s: np.ndarray, dt_s: float, law_step: in
     return min(int(p[k, P_TRAVEL_GUARD_STEP] + 0.5), N_STEPS - 1)
 
 
+@inline_kernel
+def _push_front_rates(s: np.ndarray, head_col: int, buf_col: int, n_buf: int) -> int:
+    """The two front stroke rates into a ring buffer of ``n_buf`` columns from ``buf_col`` (rows 0 and 1), its
+    newest index in ``s[0, head_col]``; returns that index."""
+    head = int(s[0, head_col]) + 1
+    if head >= n_buf:
+        head = 0
+    s[0, head_col] = head
+    s[0, buf_col + head] = s[0, S_SDOT_MPS]
+    s[1, buf_col + head] = s[1, S_SDOT_MPS]
+    return head
+
+
 @kernel
 def preview_speed(p: np.ndarray, s: np.ndarray, dt_s: float) -> None:
     """The speed from the wheelbase delay: every PV_DECIMATE-th call, the front stroke rates go into a
@@ -370,12 +383,7 @@ def preview_speed(p: np.ndarray, s: np.ndarray, dt_s: float) -> None:
     if s[0, S_PV_COUNT] < PV_DECIMATE:
         return
     s[0, S_PV_COUNT] = 0.0
-    head = int(s[0, S_PV_HEAD]) + 1
-    if head >= N_PV_BUF:
-        head = 0
-    s[0, S_PV_HEAD] = head
-    s[0, S_PV_BUF + head] = s[0, S_SDOT_MPS]
-    s[1, S_PV_BUF + head] = s[1, S_SDOT_MPS]
+    head = _push_front_rates(s, S_PV_HEAD, S_PV_BUF, N_PV_BUF)
     rl = s[2, S_SDOT_MPS]
     rr = s[3, S_SDOT_MPS]
     dt_dec = PV_DECIMATE * dt_s
@@ -736,12 +744,7 @@ def rear_preview_push(fronts_valid: bool, p: np.ndarray, s: np.ndarray, dt_s: fl
     if abs(dt_s - s[2, S_RP_HEAD]) > 1.0e-3 * dt_s:
         s[2, S_RP_HEAD] = dt_s
         s[1, S_RP_HEAD] = 0.0
-    head = int(s[0, S_RP_HEAD]) + 1
-    if head >= N_RP_BUF:
-        head = 0
-    s[0, S_RP_HEAD] = head
-    s[0, S_RP_BUF + head] = s[0, S_SDOT_MPS]
-    s[1, S_RP_BUF + head] = s[1, S_SDOT_MPS]
+    _push_front_rates(s, S_RP_HEAD, S_RP_BUF, N_RP_BUF)
     if s[1, S_RP_HEAD] < N_RP_BUF:
         s[1, S_RP_HEAD] += 1.0
 

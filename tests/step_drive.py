@@ -5,6 +5,16 @@ import numpy as np
 from affosmc.firmware_model import layout as L
 from affosmc.firmware_model import step
 
+# The controller's nominal car of the law and policy tests (corner positions for the modal fit and the preview).
+NOMINAL = {
+    "mass_kg": [380.0, 380.0, 255.0, 255.0],
+    "wheel_rate_npm": [22000.0, 22000.0, 18000.0, 18000.0],
+    "ratio": 0.65,
+    "valve_lag_s": 0.01,
+    "x_fwd_m": [1.1, 1.1, -1.63, -1.63],
+    "y_left_m": [0.74, -0.74, 0.75, -0.75],
+}
+
 
 def drive(p: np.ndarray, n: int = 1500, seed: int = 7, lost_tail: int = 0,
           state_col: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

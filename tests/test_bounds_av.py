@@ -41,11 +41,14 @@ def test_ideal_damper_gives_the_wanted_force_inside_the_envelope_and_never_pushe
 
 
 @pytest.mark.numerics
-def test_plant_in_ideal_mode_applies_the_clipped_force_without_the_valve() -> None:
+@pytest.mark.parametrize("mask", [P.SEMI_IDEAL_ALL, P.SEMI_IDEAL_FRONT, P.SEMI_IDEAL_REAR])
+def test_plant_in_ideal_mode_applies_the_clipped_force_without_the_valve(mask: float) -> None:
+    """The corners of the mask (all four: ideal-semi-active; one axle: the gap budget's axle cases) give the wanted
+    force whatever their valve; the others their valve's."""
     p = P.build_plant_params(P.load_vehicle())
-    p[P.P_SEMI_IDEAL] = P.SEMI_IDEAL_ALL
+    p[P.P_SEMI_IDEAL] = mask
     p[P.P_FC:P.P_FC + 4] = 0.0
-    x = P.make_state(8.0)  # valves at the hardest step: ignored in this mode
+    x = P.make_state(8.0)  # valves at the hardest step: ignored by the ideal corners
     x[P.X_VZ] = 0.2  # body moving up: rebound at every corner
     u = P.make_input(8.0)
     y = P.make_output()
@@ -54,31 +57,12 @@ def test_plant_in_ideal_mode_applies_the_clipped_force_without_the_valve() -> No
     want_piston = 0.5 * (phi(0.0, v) + phi(8.0, v))
     u[:, P.U_ACTIVE_N] = r * want_piston
     P.plant_outputs(0.0, u, (p, flat_road()), x, y)
-    np.testing.assert_allclose(y[P.Y_FDAMPER:P.Y_FDAMPER + 4], want_piston, rtol=1e-12)
-
-
-
-@pytest.mark.numerics
-@pytest.mark.parametrize("mask", [P.SEMI_IDEAL_FRONT, P.SEMI_IDEAL_REAR])
-def test_plant_makes_ideal_only_the_corners_of_its_mask(mask: float) -> None:
-    """One axle ideal (the gap budget's axle cases): its corners give the wanted force, the others their valve's."""
-    p = P.build_plant_params(P.load_vehicle())
-    p[P.P_SEMI_IDEAL] = mask
-    p[P.P_FC:P.P_FC + 4] = 0.0
-    x = P.make_state(8.0)
-    x[P.X_VZ] = 0.2
-    u = P.make_input(8.0)
-    y = P.make_output()
-    r = p[P.P_R]
-    v = r * 0.2
-    want_piston = 0.5 * (phi(0.0, v) + phi(8.0, v))
-    u[:, P.U_ACTIVE_N] = r * want_piston
-    P.plant_outputs(0.0, u, (p, flat_road()), x, y)
     ideal = [bool(int(mask) >> i & 1) for i in range(4)]
-    assert sum(ideal) == 2
+    assert sum(ideal) == (4 if mask == P.SEMI_IDEAL_ALL else 2)
     for i in range(4):
         expected = want_piston if ideal[i] else phi(8.0, v)
         assert y[P.Y_FDAMPER + i] == pytest.approx(expected, rel=1e-12)
+
 
 def test_bounds_are_flagged_in_every_json_row() -> None:
     buf = io.StringIO()

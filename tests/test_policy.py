@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from numba import njit
-from step_drive import drive, sag_inputs
+from step_drive import NOMINAL, drive, sag_inputs
 
 from affosmc.base.laws import DEFAULT_LAW, LAWS, law_mode, make_params
 from affosmc.base.vehicle import controller_nominal
@@ -35,14 +35,6 @@ from affosmc.firmware_model.policy import (
 )
 from affosmc.tools.sim import Scenario, simulate
 
-NOMINAL = {
-    "mass_kg": [380.0, 380.0, 255.0, 255.0],
-    "wheel_rate_npm": [22000.0, 22000.0, 18000.0, 18000.0],
-    "ratio": 0.65,
-    "valve_lag_s": 0.01,
-    "x_fwd_m": [1.1, 1.1, -1.63, -1.63],
-    "y_left_m": [0.74, -0.74, 0.75, -0.75],
-}
 POLICIES = {
     "hold": {},
     "predictive": {"policy": 1.0},

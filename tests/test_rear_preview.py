@@ -4,20 +4,13 @@ import itertools
 
 import numpy as np
 import pytest
+from step_drive import NOMINAL
 
 from affosmc.base.laws import make_params
 from affosmc.firmware_model import layout as L
 from affosmc.firmware_model import phi, step
 from affosmc.firmware_model.policy import rear_plan, rear_preview_at
 
-NOMINAL = {
-    "mass_kg": [380.0, 380.0, 255.0, 255.0],
-    "wheel_rate_npm": [22000.0, 22000.0, 18000.0, 18000.0],
-    "ratio": 0.65,
-    "valve_lag_s": 0.01,
-    "x_fwd_m": [1.1, 1.1, -1.63, -1.63],
-    "y_left_m": [0.74, -0.74, 0.75, -0.75],
-}
 WHEELBASE_M = 1.1 - -1.63
 DT_S = 0.002
 PLAN = {"bus_speed": 1.0, "rear_preview_lead_s": 0.01, "rear_preview_plan": 8.0, "rear_preview_switch_n": 60.0}
