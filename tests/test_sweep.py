@@ -311,3 +311,28 @@ def test_a_task_that_always_kills_its_worker_fails_and_the_sweep_exits_1(
     assert len(table_of(out)) == 8
     failed = [line for line in capsys.readouterr().err.splitlines() if "FAILED twice" in line]
     assert len(failed) == 2 and all("KilledWorker" in line for line in failed), failed
+
+
+# ------------------------------------------------------------------------------------- run keys
+
+
+def test_a_change_of_a_laws_tuned_gains_gives_its_runs_new_keys(tmp_path: pathlib.Path,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    """The key covers the law's merged parameter array, not only the grid's overrides."""
+    import dataclasses
+
+    from affosmc.base import laws
+    from affosmc.base.vehicle import load_vehicle
+    from affosmc.tools.sweep.runs import grid_specs
+    from affosmc.tools.sweep.store import RunStore
+
+    grid = parse_grid({**SMALL, "laws": ["skyhook", "osmc"]})
+    vehicle = load_vehicle()
+    specs = grid_specs(grid, vehicle)
+    before = command.Sweeper(RunStore(tmp_path / "runs"), vehicle).keys(specs)
+    skyhook = laws.BY_NAME["skyhook"]
+    monkeypatch.setitem(laws.BY_NAME, "skyhook",
+                        dataclasses.replace(skyhook, gains={**skyhook.gains, "hold_n": skyhook.gains["hold_n"] + 1}))
+    after = command.Sweeper(RunStore(tmp_path / "runs"), vehicle).keys(specs)
+    changed = {s.law for s, a, b in zip(specs, before, after, strict=True) if a != b}
+    assert changed == {"skyhook"}

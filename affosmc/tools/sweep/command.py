@@ -29,7 +29,7 @@ from . import results
 from .engine import ClusterInfo, SchedulerUnavailableError, batch_size, dask_client, make_batches, run_batches
 from .grid import Grid, load_grid
 from .progress import Progress
-from .runs import RunSpec, grid_specs, run_key, vehicle_hash
+from .runs import RunSpec, grid_specs, params_hash, run_key, vehicle_hash
 from .store import RunStore
 
 LOG = logging.getLogger(__name__)
@@ -74,9 +74,10 @@ class Sweeper:
         self.vehicle_digest = vehicle_hash(vehicle)
         self.failures: list[tuple[RunSpec, str]] = []
         self.computed = 0
+        self._params: dict[Any, str] = {}  # parameter-array hashes of laws and plants, built once
 
     def keys(self, specs: Sequence[RunSpec]) -> list[str]:
-        return [run_key(s, self.vehicle_digest) for s in specs]
+        return [run_key(s, self.vehicle_digest, params_hash(s, self.vehicle, self._params)) for s in specs]
 
     def missing(self, specs: Sequence[RunSpec], keys: Sequence[str]) -> list[tuple[RunSpec, str]]:
         stored = self.store.keys()
