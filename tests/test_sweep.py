@@ -336,3 +336,13 @@ def test_a_change_of_a_laws_tuned_gains_gives_its_runs_new_keys(tmp_path: pathli
     after = command.Sweeper(RunStore(tmp_path / "runs"), vehicle).keys(specs)
     changed = {s.law for s, a, b in zip(specs, before, after, strict=True) if a != b}
     assert changed == {"skyhook"}
+
+
+def test_the_documented_external_cluster_listens_on_loopback_only() -> None:
+    """docs/sweep.md's scheduler and worker lines bind every port (comm, HTTP routes) to 127.0.0.1."""
+    text = (REPO / "docs" / "sweep.md").read_text().replace("\\\n", " ")
+    lines = [" ".join(line.split()) for line in text.splitlines() if line.strip().startswith("dask ")]
+    assert {line.split()[1] for line in lines} == {"scheduler", "worker"}
+    for line in lines:
+        assert "--host 127.0.0.1" in line and "--no-dashboard" in line, line
+        assert "--dashboard-address 127.0.0.1:0" in line, line
