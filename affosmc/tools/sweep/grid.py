@@ -36,7 +36,8 @@ from typing import Any
 
 from affosmc.base.config import ConfigError, Field, Section, load_yaml, validate
 from affosmc.base.gains import resolve_gains
-from affosmc.base.laws import CONTROLLERS, PASSIVE, REFERENCE
+from affosmc.base.laws import CONTROLLERS, PASSIVE, REFERENCE, make_params
+from affosmc.base.vehicle import controller_nominal
 from affosmc.emulator.road import KINDS
 from affosmc.tools.metrics import METRIC_KEYS
 
@@ -172,6 +173,18 @@ def _plants(data: Mapping[str, Any]) -> tuple[Plant, ...]:
         plants.append(Plant(str(name), spec["load_kg"], _number_or_corners(spec["damper_deviation"]),
                             _number_or_corners(spec["friction_n"])))
     return tuple(plants)
+
+
+def check_gains(law: str, gains: Mapping[str, float], vehicle: Mapping[str, Any], where: str) -> None:
+    """ConfigError naming ``where.<gain>`` when ``law`` refuses ``gains`` on the vehicle file's nominal car
+    (``make_params``: each run would fail with it)."""
+    try:
+        make_params(law, controller_nominal(dict(vehicle)), gains)
+    except ValueError as exc:
+        key, _, problem = str(exc).partition(": ")
+        if key.startswith("gains."):
+            raise ConfigError(f"{where}.{key.removeprefix('gains.')}", problem) from exc
+        raise ConfigError(where, str(exc)) from exc
 
 
 def _gains(data: Mapping[str, Any], base: pathlib.Path) -> dict[str, dict[str, float]]:
