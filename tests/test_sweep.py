@@ -76,6 +76,9 @@ def test_shipped_grids_are_valid_and_the_full_grid_is_the_ride_quality_grid() ->
     ({"speed_kmh": [10]}, "speed_kmh"),
     ({"roads": ["D", "F"]}, "roads"),
     ({"plants": {"heavy": {"load_kg": 5000.0}}}, "plants.heavy.load_kg"),
+    ({"plants": {"heavy": {"load_kg": 2500.0}}}, "plants.heavy.load_kg"),  # beyond the vehicle's max total mass
+    ({"plants": {"light": {"load_kg": 1000}}}, "plants.light.load_kg"),  # below its curb mass
+    ({"gains": {"osmc": {"modal": 2}}}, "gains.osmc.modal"),  # make_params refuses it
     ({"plants": {"heavy": {"mass_kg": 1500.0}}}, "plants.heavy.mass_kg"),
     ({"plants": {"odd": {"damper_deviation": [0.1, 0.1]}}}, "plants.odd.damper_deviation"),
     ({"tuning_seeds": [2, 12]}, "tuning_seeds"),
@@ -94,6 +97,8 @@ def test_a_bad_grid_names_its_key_and_exits_78(tmp_path: pathlib.Path, capsys: p
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith(f"affosmc: config error: {key}: ")
     assert not (tmp_path / "out").exists()
+    assert cli.main(["check-config", str(path)]) == EX_CONFIG
+    assert capsys.readouterr().err.strip() == err[-1]
 
 
 @pytest.mark.parametrize("scheduler", ["no-port-here", "tcp://"])

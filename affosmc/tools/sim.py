@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from affosmc.base.config import ConfigError, Section
-from affosmc.base.exits import EX_CONFIG
+from affosmc.base.exits import EX_CONFIG, EX_USAGE
 from affosmc.base.gains import load_gains_file
 from affosmc.base.laws import CONTROLLERS, IDEAL_SEMI_ACTIVE, PASSIVE, REFERENCE, make_params
 from affosmc.base.vehicle import controller_nominal
@@ -280,13 +280,19 @@ def run(args: argparse.Namespace) -> int:
         if unrun:
             print(f"affosmc sim: --plot-controllers {','.join(unrun)}: not among the --controller runs, not drawn",
                   file=sys.stderr)
+    vehicle = P.load_vehicle()
+    lo, hi = P.total_mass_range_kg(vehicle)
+    if not lo <= scenario.load_kg <= hi:  # the option's type knows any car's range; this is the vehicle file's
+        print(f"affosmc sim: error: argument --load-kg: must be {lo:g}..{hi:g} kg (the vehicle file's curb mass .. "
+              f"load.max_total_mass_kg), got {scenario.load_kg:g}", file=sys.stderr)
+        return EX_USAGE
     if getattr(args, "gains", None):
         try:
             scenario.gains = load_gains_file(args.gains, "--gains")
         except ConfigError as exc:
             print(f"affosmc sim: config error: {exc.path}: {exc.problem}", file=sys.stderr)
             return EX_CONFIG
-    rows, traces = run_study(args.controller, scenario, keep_traces=bool(args.plot))
+    rows, traces = run_study(args.controller, scenario, vehicle, keep_traces=bool(args.plot))
     if args.json:
         print(json.dumps({"scenario": asdict(scenario), "results": rows}, indent=2))
     else:

@@ -37,12 +37,13 @@ from typing import Any
 from affosmc.base.config import ConfigError, Field, Section, load_yaml, validate
 from affosmc.base.gains import resolve_gains
 from affosmc.base.laws import CONTROLLERS, PASSIVE, REFERENCE, make_params
-from affosmc.base.vehicle import controller_nominal
+from affosmc.base.vehicle import controller_nominal, load_vehicle
+from affosmc.emulator import plant as P
 from affosmc.emulator.road import KINDS
 from affosmc.tools.metrics import METRIC_KEYS
 
 ROADS = tuple(k for k in KINDS if k != "flat")
-LOAD_RANGE_KG = (1000.0, 3000.0)  # the plant checks the vehicle file's own curb..max range
+LOAD_RANGE_KG = (1000.0, 3000.0)  # any car's; parse_grid checks the vehicle file's own curb..max range
 # Metrics the tuner can score: the comfort figures (lower is better) among the run metrics.
 TUNE_METRICS = tuple(k for k in METRIC_KEYS if k.endswith(("_mps2", "_radps2")) and not k.startswith("tracking"))
 
@@ -164,14 +165,26 @@ def _number_or_corners(value: Any) -> float | tuple[float, ...] | None:
     return float(value)
 
 
-def _plants(data: Mapping[str, Any]) -> tuple[Plant, ...]:
+def _plants(data: Mapping[str, Any], vehicle: dict[str, Any]) -> tuple[Plant, ...]:
     if not data:
         raise ConfigError("plants", "must name at least one plant variant (e.g. nominal: {})")
+    lo, hi = P.total_mass_range_kg(vehicle)
     plants = []
     for name, raw in data.items():
-        spec = validate(raw, PLANT_SCHEMA, f"plants.{name}")
-        plants.append(Plant(str(name), spec["load_kg"], _number_or_corners(spec["damper_deviation"]),
-                            _number_or_corners(spec["friction_n"])))
+        where = f"plants.{name}"
+        spec = validate(raw, PLANT_SCHEMA, where)
+        load = spec["load_kg"]
+        if load is not None and not lo <= load <= hi:
+            raise ConfigError(f"{where}.load_kg", f"must be {lo:g}..{hi:g} kg (the vehicle file's curb mass .. "
+                                                  f"load.max_total_mass_kg), got {load:g}")
+        plant = Plant(str(name), load, _number_or_corners(spec["damper_deviation"]),
+                      _number_or_corners(spec["friction_n"]))
+        try:  # what else the plant refuses (a load that lifts a wheel)
+            P.build_plant_params(vehicle, load_kg=plant.load_kg, damper_deviation=plant.damper_deviation,
+                                 friction_n=plant.friction_n)
+        except ValueError as exc:
+            raise ConfigError(where, f"the plant refuses it: {exc}") from exc
+        plants.append(plant)
     return tuple(plants)
 
 
@@ -187,17 +200,21 @@ def check_gains(law: str, gains: Mapping[str, float], vehicle: Mapping[str, Any]
         raise ConfigError(where, str(exc)) from exc
 
 
-def _gains(data: Mapping[str, Any], base: pathlib.Path) -> dict[str, dict[str, float]]:
+def _gains(data: Mapping[str, Any], base: pathlib.Path, vehicle: dict[str, Any]) -> dict[str, dict[str, float]]:
     out: dict[str, dict[str, float]] = {}
     for law, value in data.items():
         if law not in CONTROLLERS:
             raise ConfigError(f"gains.{law}", f"unknown law; one of {', '.join(CONTROLLERS)}")
         out[law] = resolve_gains(value, f"gains.{law}", base)
+        check_gains(law, out[law], vehicle, f"gains.{law}")
     return out
 
 
-def parse_grid(data: Any, base: pathlib.Path | None = None, source: str = "") -> Grid:
-    """A Grid from parsed YAML; raises ConfigError naming the key path."""
+def parse_grid(data: Any, base: pathlib.Path | None = None, source: str = "",
+               vehicle: dict[str, Any] | None = None) -> Grid:
+    """A Grid from parsed YAML; raises ConfigError naming the key path. Plants and gains are checked
+    against ``vehicle`` (default: the packaged vehicle file, the one the runs use)."""
+    car = load_vehicle() if vehicle is None else vehicle
     spec = validate(data, GRID_SCHEMA)
     if spec["settle_s"] * 2.0 >= spec["duration_s"]:
         raise ConfigError("settle_s", f"must be < duration_s / 2 = {spec['duration_s'] / 2:g} s")
@@ -206,9 +223,9 @@ def parse_grid(data: Any, base: pathlib.Path | None = None, source: str = "") ->
         raise ConfigError("tuning_seeds", f"must be disjoint from seeds (evaluation); both list {overlap}")
     return Grid(
         duration_s=spec["duration_s"], settle_s=spec["settle_s"], roads=tuple(spec["roads"]),
-        speeds_kmh=tuple(float(s) for s in spec["speeds_kmh"]), plants=_plants(spec["plants"]),
+        speeds_kmh=tuple(float(s) for s in spec["speeds_kmh"]), plants=_plants(spec["plants"], car),
         seeds=tuple(spec["seeds"]), laws=tuple(spec["laws"]), tuning_seeds=tuple(spec["tuning_seeds"]),
-        gains=_gains(spec["gains"], base or pathlib.Path.cwd()), tune=dict(spec["tune"]), source=source,
+        gains=_gains(spec["gains"], base or pathlib.Path.cwd(), car), tune=dict(spec["tune"]), source=source,
     )
 
 
