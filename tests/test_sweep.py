@@ -351,3 +351,47 @@ def test_the_documented_external_cluster_listens_on_loopback_only() -> None:
     for line in lines:
         assert "--host 127.0.0.1" in line and "--no-dashboard" in line, line
         assert "--dashboard-address 127.0.0.1:0" in line, line
+
+
+# ------------------------------------------------------------------------------ failed runs in the output
+
+
+def failing_compute(failing: Callable[[Any], bool]) -> Callable[..., str]:
+    """A stand-in for ``command._compute``: the runs ``failing`` picks fail, the others are computed in-process."""
+    from affosmc.tools.sweep.runs import compute_batch
+
+    def compute(args: Any, sweeper: command.Sweeper, todo: list[Any]) -> str:
+        ok = [(s, k) for s, k in todo if not failing(s)]
+        sweeper.failures += [(s, "RuntimeError: boom") for s, _ in todo if failing(s)]
+        for (_, key), row in zip(ok, compute_batch([s for s, _ in ok]) if ok else [], strict=True):
+            sweeper.store.put(key, {**row, "key": key})
+            sweeper.computed += 1
+        return "in-process stand-in"
+
+    return compute
+
+
+@pytest.mark.parametrize("failing", ["osmc", "every law"])
+def test_failed_runs_are_listed_and_the_outputs_written_without_their_rows(
+        tmp_path: pathlib.Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+        failing: str) -> None:
+    grid = write_grid(tmp_path / "grid.yaml", SMALL)
+    out = tmp_path / "out"
+    monkeypatch.setattr(command, "_compute", failing_compute(lambda s: failing != "osmc" or s.law == "osmc"))
+    assert cli.main(["sweep", str(grid), "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    lines = err.splitlines()
+    failed = [i for i, line in enumerate(lines) if line.startswith("affosmc sweep: FAILED twice: ")]
+    n_failed = 2 if failing == "osmc" else 10
+    assert len(failed) == n_failed and all("RuntimeError: boom" in lines[i] for i in failed)
+    assert max(failed) < min(i for i, line in enumerate(lines) if line.startswith("wrote "))  # listed first
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["failed"] == n_failed and summary["computed"] == 10 - n_failed
+    table = table_of(out)
+    assert len(table) == 10 - n_failed and "osmc" not in set(table["controller"])
+    figures = sorted(p.name for p in (out / "figures").iterdir()) if (out / "figures").exists() else []
+    if failing == "osmc":
+        assert figures == ["gap-closed-active-skyhook.png", "heave-ratio-box.png"]  # no heat map of a law without rows
+    else:
+        assert figures == [] and summary["cells"] == []

@@ -174,13 +174,11 @@ def run(args: argparse.Namespace) -> int:
     extra = {"runs": len(specs), "reused": len(specs) - len(todo), "computed": sweeper.computed,
              "failed": len(sweeper.failures), "wall_s": round(wall, 2), "cluster": where,
              "finished": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+    for spec, problem in sweeper.failures:  # first: whatever happens to the outputs, the failures are shown
+        print(f"affosmc sweep: FAILED twice: {spec.describe()}: {problem}", file=sys.stderr)
     paths = write_outputs(grid, rows, out, args.format, not args.no_figures, extra)
     for path in paths:
         print(f"wrote {path}", file=sys.stderr)
     print(f"{sweeper.computed} runs computed in {wall:.1f} s, {len(specs) - len(todo)} reused, "
           f"{len(sweeper.failures)} failed", file=sys.stderr)
-    if sweeper.failures:
-        for spec, problem in sweeper.failures:
-            print(f"affosmc sweep: FAILED twice: {spec.describe()}: {problem}", file=sys.stderr)
-        return EX_FAIL
-    return EX_OK
+    return EX_FAIL if sweeper.failures else EX_OK
