@@ -86,6 +86,14 @@ def test_shipped_grids_are_valid_and_the_full_grid_is_the_ride_quality_grid() ->
     ({"gains": {"osmc": {"h_per_sec": 3.0}}}, "gains.osmc.h_per_sec"),
     ({"gains": {"osmc": "no/such/file.yaml"}}, "gains.osmc"),
     ({"duration_s": "long"}, "duration_s"),
+    # what affosmc sim refuses: the grid's runs are sim's runs
+    ({"speeds_kmh": [20, 100000]}, "speeds_kmh"),
+    ({"duration_s": 1.0, "settle_s": 0.0}, "duration_s"),
+    ({"duration_s": 4.0}, "duration_s"),
+    ({"seeds": [1, 2**40]}, "seeds"),
+    ({"tuning_seeds": [2**32]}, "tuning_seeds"),
+    ({"plants": {"odd": {"damper_deviation": 1.5}}}, "plants.odd.damper_deviation"),
+    ({"plants": {"odd": {"friction_n": [75, 75, 75, 1500]}}}, "plants.odd.friction_n"),
 ])
 def test_a_bad_grid_names_its_key_and_exits_78(tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str],
                                                change: dict[str, Any], key: str) -> None:
@@ -108,6 +116,13 @@ def test_a_scheduler_that_is_no_address_exits_69_in_one_line(tmp_path: pathlib.P
     assert cli.main(["sweep", str(path), "--out", str(tmp_path / "out"), "--scheduler", scheduler]) == EX_UNAVAILABLE
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith(f"affosmc sweep: scheduler unavailable: {scheduler}: ") and "Traceback" not in err[-1]
+
+
+def test_the_grid_takes_the_limits_of_affosmc_sim() -> None:
+    """The extremes sim takes are grid values too (and one step beyond is refused above)."""
+    grid = parse_grid({**SMALL, "speeds_kmh": [1, 200], "duration_s": 4.001, "seeds": [0, 2**32 - 1],
+                       "plants": {"x": {"damper_deviation": 1.0, "friction_n": 1000}}})
+    assert grid.speeds_kmh == (1.0, 200.0) and grid.seeds == (0, 2**32 - 1)
 
 
 def test_gains_of_a_grid_come_inline_or_from_a_gains_file(tmp_path: pathlib.Path) -> None:

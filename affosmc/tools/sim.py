@@ -28,7 +28,7 @@ from affosmc.emulator import plant as P
 from affosmc.emulator.closed_loop import closed_loop
 from affosmc.emulator.hil import SENSOR_PERIOD_S, START_STEP
 from affosmc.emulator.road import KINDS, scenario_road
-from affosmc.emulator.scenario import Scenario
+from affosmc.emulator.scenario import SEED_MAX, Scenario
 from affosmc.emulator.sensors import build_sensor_params, make_sensor_errors
 from affosmc.emulator.settings import SCENARIO as EMULATOR_SCENARIO
 from affosmc.emulator.stepper import build_stepper_params, make_stepper_state
@@ -212,8 +212,8 @@ def _seed(text: str) -> int:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if not 0 <= value < 2**32:
-        raise argparse.ArgumentTypeError(f"must be 0..{2**32 - 1}, got {value}")
+    if not 0 <= value <= SEED_MAX:
+        raise argparse.ArgumentTypeError(f"must be 0..{SEED_MAX}, got {value}")
     return value
 
 
