@@ -245,9 +245,14 @@ def build_plant_params(vehicle: dict[str, Any], load_kg: float | None = None,
     return _pack(m_tot, c, body, springs, damper, ft_static, stroke0)
 
 
+def total_mass_range_kg(vehicle: dict[str, Any]) -> tuple[float, float]:
+    """The total masses the plant accepts: the vehicle file's curb mass .. ``load.max_total_mass_kg``."""
+    return number(vehicle, "geometry.curb_mass_kg"), number(vehicle, "load.max_total_mass_kg")
+
+
 def _total_mass(vehicle: dict[str, Any], m_curb: float, load_kg: float | None) -> float:
     """The plant's total mass: ``load_kg`` checked against curb and ``load.max_total_mass_kg``."""
-    m_max = number(vehicle, "load.max_total_mass_kg")
+    m_max = total_mass_range_kg(vehicle)[1]
     m_tot = m_curb if load_kg is None else float(load_kg)
     if not (math.isfinite(m_tot) and m_curb <= m_tot <= m_max):
         raise ValueError(f"load_kg must be between the curb mass {m_curb} and "

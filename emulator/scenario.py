@@ -8,6 +8,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 
+SEED_MAX = 2**32 - 1  # seeds of the road phases and the sensor noise: 0..SEED_MAX (numpy's seed range)
+
 
 @dataclass
 class Scenario:

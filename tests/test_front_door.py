@@ -53,6 +53,16 @@ def test_bad_options_are_usage_errors(argv: list[str], capsys: pytest.CaptureFix
     assert f"argument {argv[1]}" in err
 
 
+@pytest.mark.parametrize("load", ["2500", "1000"])
+def test_a_load_the_vehicle_file_refuses_is_a_one_line_usage_error(load: str,
+                                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    """Within any car's range (the option's type) but outside the vehicle file's curb..max total mass."""
+    assert main(["sim", "--controller", "osmc", "--load-kg", load, "--duration", "6", "--speed", "20"]) == EX_USAGE
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err
+    assert err.startswith("affosmc sim: error: argument --load-kg: must be 1410..2000 kg") and f"got {load}" in err
+
+
 def test_busload_with_a_missing_dbc_is_one_line(capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["busload", "--dbc", "/nonexistent.dbc"]) == EX_USAGE
     err = capsys.readouterr().err

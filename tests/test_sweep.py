@@ -76,6 +76,9 @@ def test_shipped_grids_are_valid_and_the_full_grid_is_the_ride_quality_grid() ->
     ({"speed_kmh": [10]}, "speed_kmh"),
     ({"roads": ["D", "F"]}, "roads"),
     ({"plants": {"heavy": {"load_kg": 5000.0}}}, "plants.heavy.load_kg"),
+    ({"plants": {"heavy": {"load_kg": 2500.0}}}, "plants.heavy.load_kg"),  # beyond the vehicle's max total mass
+    ({"plants": {"light": {"load_kg": 1000}}}, "plants.light.load_kg"),  # below its curb mass
+    ({"gains": {"osmc": {"modal": 2}}}, "gains.osmc.modal"),  # make_params refuses it
     ({"plants": {"heavy": {"mass_kg": 1500.0}}}, "plants.heavy.mass_kg"),
     ({"plants": {"odd": {"damper_deviation": [0.1, 0.1]}}}, "plants.odd.damper_deviation"),
     ({"tuning_seeds": [2, 12]}, "tuning_seeds"),
@@ -83,6 +86,14 @@ def test_shipped_grids_are_valid_and_the_full_grid_is_the_ride_quality_grid() ->
     ({"gains": {"osmc": {"h_per_sec": 3.0}}}, "gains.osmc.h_per_sec"),
     ({"gains": {"osmc": "no/such/file.yaml"}}, "gains.osmc"),
     ({"duration_s": "long"}, "duration_s"),
+    # what affosmc sim refuses: the grid's runs are sim's runs
+    ({"speeds_kmh": [20, 100000]}, "speeds_kmh"),
+    ({"duration_s": 1.0, "settle_s": 0.0}, "duration_s"),
+    ({"duration_s": 4.0}, "duration_s"),
+    ({"seeds": [1, 2**40]}, "seeds"),
+    ({"tuning_seeds": [2**32]}, "tuning_seeds"),
+    ({"plants": {"odd": {"damper_deviation": 1.5}}}, "plants.odd.damper_deviation"),
+    ({"plants": {"odd": {"friction_n": [75, 75, 75, 1500]}}}, "plants.odd.friction_n"),
 ])
 def test_a_bad_grid_names_its_key_and_exits_78(tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str],
                                                change: dict[str, Any], key: str) -> None:
@@ -94,6 +105,8 @@ def test_a_bad_grid_names_its_key_and_exits_78(tmp_path: pathlib.Path, capsys: p
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith(f"affosmc: config error: {key}: ")
     assert not (tmp_path / "out").exists()
+    assert cli.main(["check-config", str(path)]) == EX_CONFIG
+    assert capsys.readouterr().err.strip() == err[-1]
 
 
 @pytest.mark.parametrize("scheduler", ["no-port-here", "tcp://"])
@@ -103,6 +116,13 @@ def test_a_scheduler_that_is_no_address_exits_69_in_one_line(tmp_path: pathlib.P
     assert cli.main(["sweep", str(path), "--out", str(tmp_path / "out"), "--scheduler", scheduler]) == EX_UNAVAILABLE
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith(f"affosmc sweep: scheduler unavailable: {scheduler}: ") and "Traceback" not in err[-1]
+
+
+def test_the_grid_takes_the_limits_of_affosmc_sim() -> None:
+    """The extremes sim takes are grid values too (and one step beyond is refused above)."""
+    grid = parse_grid({**SMALL, "speeds_kmh": [1, 200], "duration_s": 4.001, "seeds": [0, 2**32 - 1],
+                       "plants": {"x": {"damper_deviation": 1.0, "friction_n": 1000}}})
+    assert grid.speeds_kmh == (1.0, 200.0) and grid.seeds == (0, 2**32 - 1)
 
 
 def test_gains_of_a_grid_come_inline_or_from_a_gains_file(tmp_path: pathlib.Path) -> None:
@@ -311,3 +331,82 @@ def test_a_task_that_always_kills_its_worker_fails_and_the_sweep_exits_1(
     assert len(table_of(out)) == 8
     failed = [line for line in capsys.readouterr().err.splitlines() if "FAILED twice" in line]
     assert len(failed) == 2 and all("KilledWorker" in line for line in failed), failed
+
+
+# ------------------------------------------------------------------------------------- run keys
+
+
+def test_a_change_of_a_laws_tuned_gains_gives_its_runs_new_keys(tmp_path: pathlib.Path,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    """The key covers the law's merged parameter array, not only the grid's overrides."""
+    import dataclasses
+
+    from affosmc.base import laws
+    from affosmc.base.vehicle import load_vehicle
+    from affosmc.tools.sweep.runs import grid_specs
+    from affosmc.tools.sweep.store import RunStore
+
+    grid = parse_grid({**SMALL, "laws": ["skyhook", "osmc"]})
+    vehicle = load_vehicle()
+    specs = grid_specs(grid, vehicle)
+    before = command.Sweeper(RunStore(tmp_path / "runs"), vehicle).keys(specs)
+    skyhook = laws.BY_NAME["skyhook"]
+    monkeypatch.setitem(laws.BY_NAME, "skyhook",
+                        dataclasses.replace(skyhook, gains={**skyhook.gains, "hold_n": skyhook.gains["hold_n"] + 1}))
+    after = command.Sweeper(RunStore(tmp_path / "runs"), vehicle).keys(specs)
+    changed = {s.law for s, a, b in zip(specs, before, after, strict=True) if a != b}
+    assert changed == {"skyhook"}
+
+
+def test_the_documented_external_cluster_listens_on_loopback_only() -> None:
+    """docs/sweep.md's scheduler and worker lines bind every port (comm, HTTP routes) to 127.0.0.1."""
+    text = (REPO / "docs" / "sweep.md").read_text().replace("\\\n", " ")
+    lines = [" ".join(line.split()) for line in text.splitlines() if line.strip().startswith("dask ")]
+    assert {line.split()[1] for line in lines} == {"scheduler", "worker"}
+    for line in lines:
+        assert "--host 127.0.0.1" in line and "--no-dashboard" in line, line
+        assert "--dashboard-address 127.0.0.1:0" in line, line
+
+
+# ------------------------------------------------------------------------------ failed runs in the output
+
+
+def failing_compute(failing: Callable[[Any], bool]) -> Callable[..., str]:
+    """A stand-in for ``command._compute``: the runs ``failing`` picks fail, the others are computed in-process."""
+    from affosmc.tools.sweep.runs import compute_batch
+
+    def compute(args: Any, sweeper: command.Sweeper, todo: list[Any]) -> str:
+        ok = [(s, k) for s, k in todo if not failing(s)]
+        sweeper.failures += [(s, "RuntimeError: boom") for s, _ in todo if failing(s)]
+        for (_, key), row in zip(ok, compute_batch([s for s, _ in ok]) if ok else [], strict=True):
+            sweeper.store.put(key, {**row, "key": key})
+            sweeper.computed += 1
+        return "in-process stand-in"
+
+    return compute
+
+
+@pytest.mark.parametrize("failing", ["osmc", "every law"])
+def test_failed_runs_are_listed_and_the_outputs_written_without_their_rows(
+        tmp_path: pathlib.Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+        failing: str) -> None:
+    grid = write_grid(tmp_path / "grid.yaml", SMALL)
+    out = tmp_path / "out"
+    monkeypatch.setattr(command, "_compute", failing_compute(lambda s: failing != "osmc" or s.law == "osmc"))
+    assert cli.main(["sweep", str(grid), "--out", str(out)]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    lines = err.splitlines()
+    failed = [i for i, line in enumerate(lines) if line.startswith("affosmc sweep: FAILED twice: ")]
+    n_failed = 2 if failing == "osmc" else 10
+    assert len(failed) == n_failed and all("RuntimeError: boom" in lines[i] for i in failed)
+    assert max(failed) < min(i for i, line in enumerate(lines) if line.startswith("wrote "))  # listed first
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["failed"] == n_failed and summary["computed"] == 10 - n_failed
+    table = table_of(out)
+    assert len(table) == 10 - n_failed and "osmc" not in set(table["controller"])
+    figures = sorted(p.name for p in (out / "figures").iterdir()) if (out / "figures").exists() else []
+    if failing == "osmc":
+        assert figures == ["gap-closed-active-skyhook.png", "heave-ratio-box.png"]  # no heat map of a law without rows
+    else:
+        assert figures == [] and summary["cells"] == []

@@ -24,6 +24,7 @@ from optuna.trial import TrialState
 
 from affosmc import cli
 from affosmc.base.config import ConfigError
+from affosmc.base.exits import EX_CONFIG
 from affosmc.base.gains import load_gains_file, write_gains_file
 from affosmc.base.laws import make_params
 from affosmc.base.vehicle import controller_nominal, load_vehicle
@@ -172,3 +173,48 @@ def test_a_process_killed_holding_the_journal_lock_leaves_none(tmp_path: pathlib
     lock.release()
     with pytest.raises(RuntimeError):
         lock.release()
+
+
+# ------------------------------------------------------------------------------------ failing trials
+
+
+def test_fixed_gains_the_law_refuses_exit_78_naming_the_key_before_any_trial(
+        tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]) -> None:
+    grid = tmp_path / "grid.yaml"
+    grid.write_text(yaml.safe_dump(GRID))
+    fix = tmp_path / "fix.yaml"
+    fix.write_text("modal: 2\nc_sky_nspm: 1000\n")
+    study = tmp_path / "study"
+    assert cli.main(["tune", str(grid), "--law", "skyhook", "--study", str(study), "--fix", str(fix),
+                     "--trials", "2"]) == EX_CONFIG
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["affosmc: config error: --fix.modal: must be 0 or 1, got 2.0"]
+    assert not (study / "study.journal").exists()
+
+
+def test_trials_that_keep_failing_stop_the_search_with_their_reason(tmp_path: pathlib.Path,
+                                                                    monkeypatch: pytest.MonkeyPatch,
+                                                                    capsys: pytest.CaptureFixture[str]) -> None:
+    """Every batch raises: each failed trial is printed with the exception, and the search stops after a few."""
+    from distributed import Client
+
+    from affosmc.tools.sweep.engine import ClusterInfo
+    from affosmc.tools.sweep.grid import parse_grid
+    from affosmc.tools.sweep.progress import Progress
+    from affosmc.tools.sweep.store import RunStore
+    from affosmc.tools.tune import command
+
+    def broken(batch: object) -> None:
+        raise ValueError("gains.hold_n: no good")
+
+    monkeypatch.setattr(command, "compute_batch", broken)
+    tuner = command.Tuner(parse_grid(GRID), "skyhook", {}, RunStore(tmp_path / "runs"), load_vehicle())
+    study = optuna.create_study(direction="minimize")
+    expected = "3 trials in a row failed; the last: ValueError: gains.hold_n: no good"
+    with Client(processes=False, n_workers=1, threads_per_worker=1, dashboard_address=None) as client, \
+            pytest.raises(command.TrialsFailingError, match=expected):
+        tuner.run(client, ClusterInfo("inproc", 1, True), study, 100, 2, Progress(100, "trials"))
+    states = [t.state for t in study.get_trials(deepcopy=False)]
+    assert states and all(s == TrialState.FAIL for s in states) and len(states) <= 2 + command.MAX_FAILED_IN_A_ROW
+    err = capsys.readouterr().err
+    assert err.count("a batch failed twice: ValueError: gains.hold_n: no good") == command.MAX_FAILED_IN_A_ROW

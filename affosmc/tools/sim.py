@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from affosmc.base.config import ConfigError, Section
-from affosmc.base.exits import EX_CONFIG
+from affosmc.base.exits import EX_CONFIG, EX_USAGE
 from affosmc.base.gains import load_gains_file
 from affosmc.base.laws import CONTROLLERS, IDEAL_SEMI_ACTIVE, PASSIVE, REFERENCE, make_params
 from affosmc.base.vehicle import controller_nominal
@@ -28,7 +28,7 @@ from affosmc.emulator import plant as P
 from affosmc.emulator.closed_loop import closed_loop
 from affosmc.emulator.hil import SENSOR_PERIOD_S, START_STEP
 from affosmc.emulator.road import KINDS, scenario_road
-from affosmc.emulator.scenario import Scenario
+from affosmc.emulator.scenario import SEED_MAX, Scenario
 from affosmc.emulator.sensors import build_sensor_params, make_sensor_errors
 from affosmc.emulator.settings import SCENARIO as EMULATOR_SCENARIO
 from affosmc.emulator.stepper import build_stepper_params, make_stepper_state
@@ -212,8 +212,8 @@ def _seed(text: str) -> int:
         value = int(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if not 0 <= value < 2**32:
-        raise argparse.ArgumentTypeError(f"must be 0..{2**32 - 1}, got {value}")
+    if not 0 <= value <= SEED_MAX:
+        raise argparse.ArgumentTypeError(f"must be 0..{SEED_MAX}, got {value}")
     return value
 
 
@@ -280,13 +280,19 @@ def run(args: argparse.Namespace) -> int:
         if unrun:
             print(f"affosmc sim: --plot-controllers {','.join(unrun)}: not among the --controller runs, not drawn",
                   file=sys.stderr)
+    vehicle = P.load_vehicle()
+    lo, hi = P.total_mass_range_kg(vehicle)
+    if not lo <= scenario.load_kg <= hi:  # the option's type knows any car's range; this is the vehicle file's
+        print(f"affosmc sim: error: argument --load-kg: must be {lo:g}..{hi:g} kg (the vehicle file's curb mass .. "
+              f"load.max_total_mass_kg), got {scenario.load_kg:g}", file=sys.stderr)
+        return EX_USAGE
     if getattr(args, "gains", None):
         try:
             scenario.gains = load_gains_file(args.gains, "--gains")
         except ConfigError as exc:
             print(f"affosmc sim: config error: {exc.path}: {exc.problem}", file=sys.stderr)
             return EX_CONFIG
-    rows, traces = run_study(args.controller, scenario, keep_traces=bool(args.plot))
+    rows, traces = run_study(args.controller, scenario, vehicle, keep_traces=bool(args.plot))
     if args.json:
         print(json.dumps({"scenario": asdict(scenario), "results": rows}, indent=2))
     else:

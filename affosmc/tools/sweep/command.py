@@ -29,7 +29,7 @@ from . import results
 from .engine import ClusterInfo, SchedulerUnavailableError, batch_size, dask_client, make_batches, run_batches
 from .grid import Grid, load_grid
 from .progress import Progress
-from .runs import RunSpec, grid_specs, run_key, vehicle_hash
+from .runs import RunSpec, grid_specs, params_hash, run_key, vehicle_hash
 from .store import RunStore
 
 LOG = logging.getLogger(__name__)
@@ -74,9 +74,10 @@ class Sweeper:
         self.vehicle_digest = vehicle_hash(vehicle)
         self.failures: list[tuple[RunSpec, str]] = []
         self.computed = 0
+        self._params: dict[Any, str] = {}  # parameter-array hashes of laws and plants, built once
 
     def keys(self, specs: Sequence[RunSpec]) -> list[str]:
-        return [run_key(s, self.vehicle_digest) for s in specs]
+        return [run_key(s, self.vehicle_digest, params_hash(s, self.vehicle, self._params)) for s in specs]
 
     def missing(self, specs: Sequence[RunSpec], keys: Sequence[str]) -> list[tuple[RunSpec, str]]:
         stored = self.store.keys()
@@ -173,13 +174,11 @@ def run(args: argparse.Namespace) -> int:
     extra = {"runs": len(specs), "reused": len(specs) - len(todo), "computed": sweeper.computed,
              "failed": len(sweeper.failures), "wall_s": round(wall, 2), "cluster": where,
              "finished": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
+    for spec, problem in sweeper.failures:  # first: whatever happens to the outputs, the failures are shown
+        print(f"affosmc sweep: FAILED twice: {spec.describe()}: {problem}", file=sys.stderr)
     paths = write_outputs(grid, rows, out, args.format, not args.no_figures, extra)
     for path in paths:
         print(f"wrote {path}", file=sys.stderr)
     print(f"{sweeper.computed} runs computed in {wall:.1f} s, {len(specs) - len(todo)} reused, "
           f"{len(sweeper.failures)} failed", file=sys.stderr)
-    if sweeper.failures:
-        for spec, problem in sweeper.failures:
-            print(f"affosmc sweep: FAILED twice: {spec.describe()}: {problem}", file=sys.stderr)
-        return EX_FAIL
-    return EX_OK
+    return EX_FAIL if sweeper.failures else EX_OK

@@ -36,18 +36,36 @@ from typing import Any
 
 from affosmc.base.config import ConfigError, Field, Section, load_yaml, validate
 from affosmc.base.gains import resolve_gains
-from affosmc.base.laws import CONTROLLERS, PASSIVE, REFERENCE
+from affosmc.base.laws import CONTROLLERS, PASSIVE, REFERENCE, make_params
+from affosmc.base.vehicle import controller_nominal, load_vehicle
+from affosmc.emulator import plant as P
 from affosmc.emulator.road import KINDS
+from affosmc.emulator.scenario import SEED_MAX, Scenario
+from affosmc.emulator.settings import SCENARIO as EMULATOR_SCENARIO
 from affosmc.tools.metrics import METRIC_KEYS
 
 ROADS = tuple(k for k in KINDS if k != "flat")
-LOAD_RANGE_KG = (1000.0, 3000.0)  # the plant checks the vehicle file's own curb..max range
+LOAD_RANGE_KG = (1000.0, 3000.0)  # any car's; parse_grid checks the vehicle file's own curb..max range
+
+
+def _sim_range(key: str) -> tuple[float, float]:
+    """The range of ``affosmc sim``'s option (the emulator's scenario section): every grid run is one sim takes."""
+    spec = EMULATOR_SCENARIO.fields[key]
+    assert isinstance(spec, Field) and spec.minimum is not None and spec.maximum is not None
+    return float(spec.minimum), float(spec.maximum)
+
+
+SPEED_RANGE_KMH = _sim_range("speed_kmh")
+DEVIATION_RANGE = _sim_range("damper_deviation")
+FRICTION_RANGE_N = _sim_range("friction_n")
+MIN_DURATION_S = 2 * Scenario.settle_s  # sim's --duration: more than twice its settle time
 # Metrics the tuner can score: the comfort figures (lower is better) among the run metrics.
 TUNE_METRICS = tuple(k for k in METRIC_KEYS if k.endswith(("_mps2", "_radps2")) and not k.startswith("tracking"))
 
 
 def _list_of(kind: type, what: str, minimum: float | None = None, choices: Sequence[Any] | None = None,
-             unique: bool = True, allow_empty: bool = False) -> Callable[[list[Any]], str | None]:
+             unique: bool = True, allow_empty: bool = False,
+             maximum: float | None = None) -> Callable[[list[Any]], str | None]:
     """Field check of a list whose items are all ``kind`` (ints accepted for floats)."""
 
     def check(value: list[Any]) -> str | None:
@@ -60,7 +78,9 @@ def _list_of(kind: type, what: str, minimum: float | None = None, choices: Seque
             if isinstance(item, float) and not math.isfinite(item):
                 return f"item {i}: must be finite, got {item!r}"
             if minimum is not None and item < minimum:
-                return f"item {i}: must be >= {minimum}, got {item!r}"
+                return f"item {i}: must be >= {minimum:g}, got {item!r}"
+            if maximum is not None and item > maximum:
+                return f"item {i}: must be <= {maximum:g}, got {item!r}"
             if choices is not None and item not in choices:
                 return f"item {i}: {item!r} is not one of {', '.join(map(str, choices))}"
         if unique and len(set(value)) != len(value):
@@ -89,18 +109,20 @@ def _per_corner(lo: float, hi: float) -> Callable[[Any], str | None]:
 
 PLANT_SCHEMA = Section({
     "load_kg": Field(float, default=None, nullable=True, minimum=LOAD_RANGE_KG[0], maximum=LOAD_RANGE_KG[1]),
-    "damper_deviation": Field((float, list), default=None, nullable=True, check=_per_corner(-0.9, 2.0)),
-    "friction_n": Field((float, list), default=None, nullable=True, check=_per_corner(0.0, 2000.0)),
+    "damper_deviation": Field((float, list), default=None, nullable=True, check=_per_corner(*DEVIATION_RANGE)),
+    "friction_n": Field((float, list), default=None, nullable=True, check=_per_corner(*FRICTION_RANGE_N)),
 })
 
 GRID_SCHEMA = Section({
     "duration_s": Field(float, default=60.0, minimum=1.0, maximum=3600.0),
     "settle_s": Field(float, default=2.0, minimum=0.0, maximum=60.0),
     "roads": Field(list, required=True, check=_list_of(str, "a road", choices=ROADS)),
-    "speeds_kmh": Field(list, required=True, check=_list_of(float, "a speed in km/h", minimum=1.0)),
+    "speeds_kmh": Field(list, required=True, check=_list_of(float, "a speed in km/h", minimum=SPEED_RANGE_KMH[0],
+                                                            maximum=SPEED_RANGE_KMH[1])),
     "plants": Section(open_keys=True, required=True),
-    "seeds": Field(list, required=True, check=_list_of(int, "an integer seed", minimum=0)),
-    "tuning_seeds": Field(list, default=[], check=_list_of(int, "an integer seed", minimum=0, allow_empty=True)),
+    "seeds": Field(list, required=True, check=_list_of(int, "an integer seed", minimum=0, maximum=SEED_MAX)),
+    "tuning_seeds": Field(list, default=[], check=_list_of(int, "an integer seed", minimum=0, maximum=SEED_MAX,
+                                                           allow_empty=True)),
     "laws": Field(list, required=True, check=_list_of(str, "a law", choices=CONTROLLERS)),
     "gains": Section(open_keys=True),
     "tune": Section({
@@ -163,29 +185,60 @@ def _number_or_corners(value: Any) -> float | tuple[float, ...] | None:
     return float(value)
 
 
-def _plants(data: Mapping[str, Any]) -> tuple[Plant, ...]:
+def _plants(data: Mapping[str, Any], vehicle: dict[str, Any]) -> tuple[Plant, ...]:
     if not data:
         raise ConfigError("plants", "must name at least one plant variant (e.g. nominal: {})")
+    lo, hi = P.total_mass_range_kg(vehicle)
     plants = []
     for name, raw in data.items():
-        spec = validate(raw, PLANT_SCHEMA, f"plants.{name}")
-        plants.append(Plant(str(name), spec["load_kg"], _number_or_corners(spec["damper_deviation"]),
-                            _number_or_corners(spec["friction_n"])))
+        where = f"plants.{name}"
+        spec = validate(raw, PLANT_SCHEMA, where)
+        load = spec["load_kg"]
+        if load is not None and not lo <= load <= hi:
+            raise ConfigError(f"{where}.load_kg", f"must be {lo:g}..{hi:g} kg (the vehicle file's curb mass .. "
+                                                  f"load.max_total_mass_kg), got {load:g}")
+        plant = Plant(str(name), load, _number_or_corners(spec["damper_deviation"]),
+                      _number_or_corners(spec["friction_n"]))
+        try:  # what else the plant refuses (a load that lifts a wheel)
+            P.build_plant_params(vehicle, load_kg=plant.load_kg, damper_deviation=plant.damper_deviation,
+                                 friction_n=plant.friction_n)
+        except ValueError as exc:
+            raise ConfigError(where, f"the plant refuses it: {exc}") from exc
+        plants.append(plant)
     return tuple(plants)
 
 
-def _gains(data: Mapping[str, Any], base: pathlib.Path) -> dict[str, dict[str, float]]:
+def check_gains(law: str, gains: Mapping[str, float], vehicle: Mapping[str, Any], where: str) -> None:
+    """ConfigError naming ``where.<gain>`` when ``law`` refuses ``gains`` on the vehicle file's nominal car
+    (``make_params``: each run would fail with it)."""
+    try:
+        make_params(law, controller_nominal(dict(vehicle)), gains)
+    except ValueError as exc:
+        key, _, problem = str(exc).partition(": ")
+        if key.startswith("gains."):
+            raise ConfigError(f"{where}.{key.removeprefix('gains.')}", problem) from exc
+        raise ConfigError(where, str(exc)) from exc
+
+
+def _gains(data: Mapping[str, Any], base: pathlib.Path, vehicle: dict[str, Any]) -> dict[str, dict[str, float]]:
     out: dict[str, dict[str, float]] = {}
     for law, value in data.items():
         if law not in CONTROLLERS:
             raise ConfigError(f"gains.{law}", f"unknown law; one of {', '.join(CONTROLLERS)}")
         out[law] = resolve_gains(value, f"gains.{law}", base)
+        check_gains(law, out[law], vehicle, f"gains.{law}")
     return out
 
 
-def parse_grid(data: Any, base: pathlib.Path | None = None, source: str = "") -> Grid:
-    """A Grid from parsed YAML; raises ConfigError naming the key path."""
+def parse_grid(data: Any, base: pathlib.Path | None = None, source: str = "",
+               vehicle: dict[str, Any] | None = None) -> Grid:
+    """A Grid from parsed YAML; raises ConfigError naming the key path. Plants and gains are checked
+    against ``vehicle`` (default: the packaged vehicle file, the one the runs use)."""
+    car = load_vehicle() if vehicle is None else vehicle
     spec = validate(data, GRID_SCHEMA)
+    if spec["duration_s"] <= MIN_DURATION_S:
+        raise ConfigError("duration_s", f"must be > {MIN_DURATION_S:g} s (as affosmc sim --duration: twice its "
+                                        f"{Scenario.settle_s:g} s settle time), got {spec['duration_s']:g}")
     if spec["settle_s"] * 2.0 >= spec["duration_s"]:
         raise ConfigError("settle_s", f"must be < duration_s / 2 = {spec['duration_s'] / 2:g} s")
     overlap = sorted(set(spec["seeds"]) & set(spec["tuning_seeds"]))
@@ -193,9 +246,9 @@ def parse_grid(data: Any, base: pathlib.Path | None = None, source: str = "") ->
         raise ConfigError("tuning_seeds", f"must be disjoint from seeds (evaluation); both list {overlap}")
     return Grid(
         duration_s=spec["duration_s"], settle_s=spec["settle_s"], roads=tuple(spec["roads"]),
-        speeds_kmh=tuple(float(s) for s in spec["speeds_kmh"]), plants=_plants(spec["plants"]),
+        speeds_kmh=tuple(float(s) for s in spec["speeds_kmh"]), plants=_plants(spec["plants"], car),
         seeds=tuple(spec["seeds"]), laws=tuple(spec["laws"]), tuning_seeds=tuple(spec["tuning_seeds"]),
-        gains=_gains(spec["gains"], base or pathlib.Path.cwd()), tune=dict(spec["tune"]), source=source,
+        gains=_gains(spec["gains"], base or pathlib.Path.cwd(), car), tune=dict(spec["tune"]), source=source,
     )
 
 

@@ -29,6 +29,9 @@ CELL = ("road", "speed_kmh", "plant")
 RATIO_KEYS = (*(k for k in METRIC_KEYS if k.endswith(("_mps2", "_radps2")) and not k.startswith("tracking")),
               "tyre_load_rms_ratio")
 SOFT = "passive-soft"
+# The identity columns of a row (runs.spec_columns), the table's first columns.
+IDENTITY = ("road", "speed_kmh", "plant", "load_kg", "damper_deviation", "friction_n", "seed", "controller",
+            "duration_s", "gains")
 
 
 def ratio_keys(rows: Iterable[dict[str, Any]]) -> tuple[str, ...]:
@@ -73,6 +76,8 @@ def _flat(value: Any) -> Any:
 
 def to_frame(rows: Sequence[dict[str, Any]]) -> pd.DataFrame:
     """The table: one row per cell x law x seed; list or mapping values as JSON text."""
+    if not rows:  # every run failed: an empty table with the identity columns
+        return pd.DataFrame(columns=[*IDENTITY, "key"])
     frame = pd.DataFrame([{k: _flat(v) for k, v in r.items()} for r in rows])
     for col in frame.columns:  # a column mixing numbers and JSON text (scalar and per-corner plants)
         if frame[col].map(lambda v: isinstance(v, str)).any() and col not in ("road", "plant", "controller", "key"):
@@ -211,7 +216,10 @@ def box_plot(frame: pd.DataFrame, laws: Sequence[str], path: pathlib.Path,
 def write_figures(frame: pd.DataFrame, laws: Sequence[str], out_dir: pathlib.Path) -> list[pathlib.Path]:
     """A heat map per law (passive laws have none: their gap is 0 or below by definition) and the box plot."""
     out_dir.mkdir(parents=True, exist_ok=True)
+    present = set(frame["controller"]) if len(frame) else set()
+    with_rows = [law for law in laws if law in present]  # a law whose every run failed has no figure
     paths = [heat_map(frame, law, out_dir / f"gap-closed-{_slug(law)}.png")
-             for law in laws if law not in PASSIVE]
-    paths.append(box_plot(frame, list(laws), out_dir / "heave-ratio-box.png"))
+             for law in with_rows if law not in PASSIVE]
+    if with_rows:
+        paths.append(box_plot(frame, with_rows, out_dir / "heave-ratio-box.png"))
     return paths

@@ -7,8 +7,10 @@ A run is one law on one cell (road, speed, plant variant) with one seed: exactly
 so the numbers are bit for bit those of ``affosmc sim``) and returns one metrics row per run.
 A Dask task is one batch, so the per-task overhead is spread over many short runs.
 
-The key of a run is a hash of its scenario, its law and gains, the vehicle file and the
-kernel sources (the hash that names the numba cache folder, plus this module's source), so a
+The key of a run is a hash of its scenario, of the arrays it runs with (the law's parameter
+array, its tuned gains of ``affosmc.base.laws`` and the grid's overrides merged, on the nominal
+car of the vehicle file; the plant's parameter array), the vehicle file and the kernel sources
+(the hash that names the numba cache folder, plus this module's and the simulator's source), so a
 stored row is reused only while everything that made it is unchanged.
 """
 
@@ -25,7 +27,9 @@ from typing import Any
 import numpy as np
 
 import affosmc
-from affosmc.base.vehicle import load_vehicle
+from affosmc.base.laws import make_params
+from affosmc.base.vehicle import controller_nominal, load_vehicle
+from affosmc.emulator import plant as P
 from affosmc.emulator.closed_loop import closed_loop_batch
 from affosmc.emulator.scenario import Scenario
 from affosmc.emulator.trace import N_T
@@ -34,7 +38,7 @@ from affosmc.tools.sim import finish_run, prepare_run
 
 from .grid import Cell, Grid, Plant
 
-KEY_VERSION = 1  # bump when the row format changes
+KEY_VERSION = 2  # bump when the row format changes
 
 
 @dataclass(frozen=True)
@@ -119,9 +123,27 @@ def vehicle_hash(vehicle: Mapping[str, Any]) -> str:
     return hashlib.sha256(json.dumps(vehicle, sort_keys=True, default=str).encode()).hexdigest()[:16]
 
 
-def run_key(spec: RunSpec, vehicle_digest: str, code_digest: str | None = None) -> str:
-    """Storage key of a run: its scenario, law, gains, the vehicle and the code."""
-    body = {"v": KEY_VERSION, "spec": asdict(spec), "vehicle": vehicle_digest, "code": code_digest or code_hash()}
+def params_hash(spec: RunSpec, vehicle: Mapping[str, Any], memo: dict[Any, str] | None = None) -> str:
+    """Hash of the parameter arrays a run computes with: the law's (its tuned gains and the run's
+    overrides merged, on the vehicle file's nominal car) and the plant's (raises ValueError as
+    ``make_params`` and the plant do)."""
+    memo = {} if memo is None else memo
+    ctrl_key = ("ctrl", spec.law, spec.gains)
+    if ctrl_key not in memo:
+        ctrl = make_params(spec.law, controller_nominal(dict(vehicle)), dict(spec.gains))
+        memo[ctrl_key] = hashlib.sha256(ctrl.tobytes()).hexdigest()
+    plant_key = ("plant", repr((spec.load_kg, spec.damper_deviation, spec.friction_n)))
+    if plant_key not in memo:
+        p = P.build_plant_params(dict(vehicle), load_kg=spec.load_kg, damper_deviation=spec.damper_deviation,
+                                 friction_n=spec.friction_n)
+        memo[plant_key] = hashlib.sha256(p.tobytes()).hexdigest()
+    return hashlib.sha256((memo[ctrl_key] + memo[plant_key]).encode()).hexdigest()[:16]
+
+
+def run_key(spec: RunSpec, vehicle_digest: str, params_digest: str, code_digest: str | None = None) -> str:
+    """Storage key of a run: its scenario, law, gains, the arrays it runs with, the vehicle and the code."""
+    body = {"v": KEY_VERSION, "spec": asdict(spec), "params": params_digest, "vehicle": vehicle_digest,
+            "code": code_digest or code_hash()}
     return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()[:32]
 
 

@@ -13,7 +13,8 @@ Writes the best feasible trial's gains as a gains file (``controller.gains`` of 
 parameter importance figures. The passive references are computed once and stored with the
 study (``runs/``).
 
-Exit status: 0 ok, 1 no feasible trial or a reference run failed, 2 usage, 78 a bad grid or gains file.
+Exit status: 0 ok, 1 no feasible trial, a reference run failed or trials kept failing, 2 usage, 78 a bad
+grid or gains file.
 """
 
 from __future__ import annotations
@@ -45,7 +46,7 @@ from affosmc.base.laws import PASSIVE
 from affosmc.base.vehicle import load_vehicle
 from affosmc.tools.sweep.command import Sweeper, add_cluster_arguments, collect
 from affosmc.tools.sweep.engine import ClusterInfo, SchedulerUnavailableError, batch_size, dask_client, make_batches
-from affosmc.tools.sweep.grid import Grid, load_grid
+from affosmc.tools.sweep.grid import Grid, check_gains, load_grid
 from affosmc.tools.sweep.progress import Progress
 from affosmc.tools.sweep.runs import RunSpec, cell_specs, compute_batch
 from affosmc.tools.sweep.store import RunStore
@@ -55,6 +56,11 @@ from .space import SPACES, space_of, suggest, to_gains
 
 LOG = logging.getLogger(__name__)
 OWNER = "owner"  # trial user attribute: host:pid of the process running it
+MAX_FAILED_IN_A_ROW = 3  # trials that fail one after the other before the search gives up
+
+
+class TrialsFailingError(Exception):
+    """Trials keep failing (each with a batch that failed twice): the search stops."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -248,21 +254,30 @@ class Tuner:
                     ac.add(fut)
 
         launch()
+        failed_in_a_row = 0
         for fut in ac:
             number = futures.pop(fut)
             t = inflight[number]
             if fut.status == "finished":
                 t.rows.extend(fut.result())
-            else:
-                t.failed = f"{fut.status}"
+            elif t.failed is None:
+                t.failed = _problem(fut)
             fut.release()
             t.pending -= 1
             if t.pending == 0:
                 del inflight[number]
                 if t.failed:
                     study.tell(t.trial, state=TrialState.FAIL)
-                    print(f"trial {number}: a batch failed twice ({t.failed})", file=sys.stderr)
+                    print(f"affosmc tune: trial {number}: a batch failed twice: {t.failed}", file=sys.stderr)
+                    failed_in_a_row += 1
+                    if failed_in_a_row >= MAX_FAILED_IN_A_ROW:
+                        for fut_left in futures:
+                            fut_left.cancel()
+                        for left in inflight.values():
+                            study.tell(left.trial, state=TrialState.FAIL)
+                        raise TrialsFailingError(f"{failed_in_a_row} trials in a row failed; the last: {t.failed}")
                 else:
+                    failed_in_a_row = 0
                     s = self.score(t.rows)
                     for k, v in s.attrs().items():
                         t.trial.set_user_attr(k, v)
@@ -273,6 +288,17 @@ class Tuner:
                     LOG.info("trial %d: J=%.4f", number, s.value)
                 launch()
         return told
+
+
+def _problem(fut: Any) -> str:
+    """What a failed future raised, in one line."""
+    try:
+        exc = fut.exception()
+    except BaseException as lost:  # cancelled: the scheduler lost the task
+        exc = lost
+    if not isinstance(exc, BaseException):
+        return f"task {fut.status}"
+    return f"{type(exc).__name__}: {exc}".splitlines()[0]
 
 
 def best_feasible(study: optuna.Study) -> optuna.trial.FrozenTrial | None:
@@ -337,6 +363,7 @@ def run(args: argparse.Namespace) -> int:
         if not grid.tuning_seeds:
             raise ConfigError("tuning_seeds", "must list the seeds to tune on (disjoint from seeds)")
         fixed = load_gains_file(args.fix, "--fix") if args.fix else {}
+        check_gains(args.law, fixed, load_vehicle(), "--fix")  # every trial would fail with them
     except ConfigError as exc:
         print(f"affosmc: config error: {exc.path}: {exc.problem}", file=sys.stderr)
         return EX_CONFIG
@@ -351,6 +378,9 @@ def run(args: argparse.Namespace) -> int:
     except SchedulerUnavailableError as exc:
         print(f"affosmc tune: scheduler unavailable: {exc}", file=sys.stderr)
         return EX_UNAVAILABLE
+    except TrialsFailingError as exc:
+        print(f"affosmc tune: stopped: {exc}", file=sys.stderr)
+        return EX_FAIL
     if study is None:
         return EX_FAIL
     return _write_best(args, grid, study, folder, storage_path)
