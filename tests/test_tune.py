@@ -192,29 +192,43 @@ def test_fixed_gains_the_law_refuses_exit_78_naming_the_key_before_any_trial(
     assert not (study / "study.journal").exists()
 
 
-def test_trials_that_keep_failing_stop_the_search_with_their_reason(tmp_path: pathlib.Path,
-                                                                    monkeypatch: pytest.MonkeyPatch,
-                                                                    capsys: pytest.CaptureFixture[str]) -> None:
-    """Every batch raises: each failed trial is printed with the exception, and the search stops after a few."""
-    from distributed import Client
+TRIALS_FAILING = """
+import json, sys
+import optuna
+from distributed import Client
+from affosmc.base.vehicle import load_vehicle
+from affosmc.tools.sweep.engine import ClusterInfo
+from affosmc.tools.sweep.grid import parse_grid
+from affosmc.tools.sweep.progress import Progress
+from affosmc.tools.sweep.store import RunStore
+from affosmc.tools.tune import command
 
-    from affosmc.tools.sweep.engine import ClusterInfo
-    from affosmc.tools.sweep.grid import parse_grid
-    from affosmc.tools.sweep.progress import Progress
-    from affosmc.tools.sweep.store import RunStore
-    from affosmc.tools.tune import command
+def broken(batch):
+    raise ValueError("gains.hold_n: no good")
 
-    def broken(batch: object) -> None:
-        raise ValueError("gains.hold_n: no good")
-
-    monkeypatch.setattr(command, "compute_batch", broken)
-    tuner = command.Tuner(parse_grid(GRID), "skyhook", {}, RunStore(tmp_path / "runs"), load_vehicle())
-    study = optuna.create_study(direction="minimize")
-    expected = "3 trials in a row failed; the last: ValueError: gains.hold_n: no good"
-    with Client(processes=False, n_workers=1, threads_per_worker=1, dashboard_address=None) as client, \
-            pytest.raises(command.TrialsFailingError, match=expected):
+command.compute_batch = broken
+grid, runs = json.loads(sys.argv[1]), sys.argv[2]
+tuner = command.Tuner(parse_grid(grid), "skyhook", {}, RunStore(runs), load_vehicle())
+study = optuna.create_study(direction="minimize")
+error = ""
+with Client(processes=False, n_workers=1, threads_per_worker=1, dashboard_address=None) as client:
+    try:
         tuner.run(client, ClusterInfo("inproc", 1, True), study, 100, 2, Progress(100, "trials"))
-    states = [t.state for t in study.get_trials(deepcopy=False)]
-    assert states and all(s == TrialState.FAIL for s in states) and len(states) <= 2 + command.MAX_FAILED_IN_A_ROW
-    err = capsys.readouterr().err
-    assert err.count("a batch failed twice: ValueError: gains.hold_n: no good") == command.MAX_FAILED_IN_A_ROW
+    except command.TrialsFailingError as exc:
+        error = str(exc)
+print(json.dumps({"error": error, "states": [t.state.name for t in study.get_trials(deepcopy=False)],
+                  "max_in_a_row": command.MAX_FAILED_IN_A_ROW}))
+"""
+
+
+def test_trials_that_keep_failing_stop_the_search_with_their_reason(tmp_path: pathlib.Path) -> None:
+    """Every batch raises: each failed trial is printed with the exception, and the search stops after a few.
+    In a process of its own: an in-process Dask cluster leaves state behind in the process that runs it."""
+    proc = subprocess.run([sys.executable, "-c", TRIALS_FAILING, json.dumps(GRID), str(tmp_path / "runs")],
+                          capture_output=True, text=True, timeout=300, check=False)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["error"].startswith("3 trials in a row failed; the last: ValueError: gains.hold_n: no good")
+    states = result["states"]
+    assert states and all(s == "FAIL" for s in states) and len(states) <= 2 + result["max_in_a_row"]
+    assert proc.stderr.count("a batch failed twice: ValueError: gains.hold_n: no good") == result["max_in_a_row"]
