@@ -33,7 +33,7 @@ from affosmc.base.laws import CONTROLLERS
 from affosmc.emulator.scenario import Scenario
 from affosmc.tools.metrics import METRIC_KEYS
 from affosmc.tools.sim import run_study
-from affosmc.tools.sweep import command
+from affosmc.tools.sweep import command, engine
 from affosmc.tools.sweep.grid import load_grid, parse_grid
 from affosmc.tools.sweep.results import read_table
 
@@ -109,9 +109,15 @@ def test_a_bad_grid_names_its_key_and_exits_78(tmp_path: pathlib.Path, capsys: p
     assert capsys.readouterr().err.strip() == err[-1]
 
 
-@pytest.mark.parametrize("scheduler", ["no-port-here", "tcp://"])
+@pytest.mark.parametrize("scheduler", ["no-port-here", "tcp://", "foo://host:8786"])
 def test_a_scheduler_that_is_no_address_exits_69_in_one_line(tmp_path: pathlib.Path, scheduler: str,
-                                                               capsys: pytest.CaptureFixture[str]) -> None:
+                                                               capsys: pytest.CaptureFixture[str],
+                                                               monkeypatch: pytest.MonkeyPatch) -> None:
+    """Refused before a Dask Client is made: a Client whose constructor fails is left half-built."""
+    def no_client(*args: object, **kwargs: object) -> None:
+        raise AssertionError(f"a Client was made for {args!r}")
+
+    monkeypatch.setattr(engine, "Client", no_client)
     path = write_grid(tmp_path / "g.yaml", SMALL)
     assert cli.main(["sweep", str(path), "--out", str(tmp_path / "out"), "--scheduler", scheduler]) == EX_UNAVAILABLE
     err = capsys.readouterr().err.strip().splitlines()

@@ -27,6 +27,7 @@ from typing import Any
 
 import dask
 from distributed import Client, LocalCluster, WorkerPlugin, as_completed
+from distributed.comm.addressing import get_address_host_port
 
 from .runs import RunSpec, compute_batch, warm_up
 
@@ -72,6 +73,9 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
     address = scheduler_address(scheduler)
     if address:
         try:
+            # Checked before any Client exists: a Client that fails in its constructor is left
+            # half-built, and its finaliser can block a later client's IO loop from starting.
+            get_address_host_port(address)
             client = Client(address, timeout="30s")
         except (OSError, ValueError, TimeoutError) as exc:  # no scheduler there, or not an address
             raise SchedulerUnavailableError(f"{address}: {exc}") from exc
