@@ -6,6 +6,7 @@ from __future__ import annotations
 import struct
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -261,3 +262,40 @@ def test_udsoncan_is_the_tester_only() -> None:
             "assert 'udsoncan' not in sys.modules, 'the daemon imports udsoncan'")
     subprocess.run([sys.executable, "-c", code], check=True)
     assert udsoncan  # the tester's side has it
+
+
+def test_the_tester_waits_its_timeout_for_a_consecutive_frame_not_isotps_1_s() -> None:
+    """An ECU that pauses 1.5 s between the first frame of an answer and the rest (a loaded bench
+    PC): a tester with a 5 s timeout still reads the answer."""
+    ids = registry.diag_ids()
+    vin_did = DESC.did("vin").id
+    vin = b"WAUZZZ8V0JA000001"
+    answer = bytes([0x62]) + vin_did.to_bytes(2, "big") + vin  # 20 bytes: a first frame and 3 more
+    channel = f"slow-ecu-{time.monotonic_ns()}"
+    done = threading.Event()
+
+    def ecu() -> None:
+        with can.Bus(interface="virtual", channel=channel) as bus:
+            while not done.is_set():
+                msg = bus.recv(0.1)
+                if msg is None or msg.arbitration_id != ids.physical_request:
+                    continue
+                if msg.data[0] == 0x03 and msg.data[1] == 0x22:  # ReadDataByIdentifier in a single frame
+                    first = bytes([0x10 | (len(answer) >> 8), len(answer) & 0xFF]) + answer[:6]
+                    bus.send(can.Message(arbitration_id=ids.physical_response, data=first, is_extended_id=False))
+                elif msg.data[0] >> 4 == 3:  # the tester's flow control: pause, then the rest at once
+                    time.sleep(1.5)
+                    rest = answer[6:]
+                    for n, i in enumerate(range(0, len(rest), 7), start=1):
+                        data = (bytes([0x20 | (n & 0xF)]) + rest[i:i + 7]).ljust(8, b"\xcc")
+                        bus.send(can.Message(arbitration_id=ids.physical_response, data=data,
+                                             is_extended_id=False))
+
+    thread = threading.Thread(target=ecu, daemon=True)
+    thread.start()
+    try:
+        with can.Bus(interface="virtual", channel=channel) as bus, tester.open_client(bus, timeout_s=5.0) as c:
+            assert c.read_data_by_identifier([vin_did]).service_data.values[vin_did]["vin"] == vin.decode()
+    finally:
+        done.set()
+        thread.join(5)

@@ -36,7 +36,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     bus.add_argument("--bus-arg", action="append", default=[], metavar="KEY=VALUE", help="more python-can kwargs")
     parser.add_argument("--secret-file", default=os.environ.get("AFFOSMC_DIAG_SECRET_FILE"),
                         help="SecurityAccess secret (default $AFFOSMC_DIAG_SECRET_FILE)")
-    parser.add_argument("--timeout", type=float, default=2.0, help="seconds to wait for an answer (P2)")
+    parser.add_argument("--timeout", type=float, default=2.0,
+                        help="seconds to wait for an answer (P2) and for each frame of a long one "
+                             "(ISO-TP N_Bs, N_Cr; at least 1)")
     parser.add_argument("--json", action="store_true", help="print JSON")
     sub = parser.add_subparsers(dest="action", required=True)
     sub.add_parser("info", help="identification, law, calibration version, loop statistics, live corners")

@@ -75,7 +75,12 @@ def open_client(bus: can.BusABC, secret: bytes | None = None, desc: Description 
                             rxid=ids.physical_response)
     while bus.recv(0) is not None:  # answers to an earlier tester are not ours
         pass
-    stack = isotp.CanStack(bus, address=address, params=ISOTP_PARAMS)
+    # Like P2, the transport's waits for the ECU's flow control (N_Bs) and for its next consecutive
+    # frame (N_Cr) are ``timeout_s``, never below ISO 15765-2's 1 s: an ECU on a loaded bench PC may
+    # pause a long answer between two frames for longer than the standard's bound.
+    wait_ms = max(1000, round(timeout_s * 1000))
+    params = {**ISOTP_PARAMS, "rx_flowcontrol_timeout": wait_ms, "rx_consecutive_frame_timeout": wait_ms}
+    stack = isotp.CanStack(bus, address=address, params=params)
     conn = PythonIsoTpConnection(stack)
     config: Any = client_config(desc, secret, timeout_s)
     with Client(conn, config=config) as client:
