@@ -26,6 +26,7 @@ import math
 import os
 import signal
 import time
+from array import array
 from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -373,30 +374,73 @@ def core_from_settings(settings: Mapping[str, Any]) -> DaemonCore:
 
 
 class Window:
-    """The last ``size`` values of a series in a preallocated ring, with the all-time max."""
+    """The last ``size`` values of a duration series (s) as counts in log-spaced bins, with the all-time max.
+
+    A percentile is read from about 2 100 bin counts, so a stats line or a diagnostic request costs
+    microseconds whatever the window's size, and never partitions the window on the loop thread. It is
+    the nearest-rank value's bin's upper edge, capped at the maximum: never below the true value and at
+    most ``RESOLUTION`` above it. Values up to ``LOW_S`` (0 and anything not positive) count as 0;
+    values from ``HIGH_S`` up are one bin, reported as the maximum.
+    """
+
+    LOW_S = 1e-7
+    HIGH_S = 100.0
+    RESOLUTION = 0.01  # relative width of a bin
+    _PER_LOG = 1.0 / math.log1p(RESOLUTION)
+    N_BINS = 2 + math.ceil(math.log(HIGH_S / LOW_S) * _PER_LOG)  # 0, the log-spaced bins, from HIGH_S up
+    # Upper edge of each bin: 0, LOW_S * (1 + RESOLUTION) ** k, and inf for the top one (the maximum).
+    EDGES_S = np.concatenate(([0.0], LOW_S * (1.0 + RESOLUTION) ** np.arange(1, N_BINS - 1), [np.inf]))
 
     def __init__(self, size: int = 65536) -> None:
-        self._buf = np.zeros(size)
+        # Plain arrays, not numpy's: ``add`` runs per command on the loop thread, and an item of an
+        # ``array`` is set without numpy's scalar conversions. The counts are read through numpy.
+        self._size = size
+        self._ring = array("H", bytes(2 * size))  # the bin of each of the last ``size`` values (u16)
+        self._counts = array("q", bytes(8 * self.N_BINS))
         self._n = 0
         self.maximum = 0.0
 
     def add(self, value: float) -> None:
-        self._buf[self._n % self._buf.size] = value
-        self._n += 1
-        self.maximum = max(self.maximum, value)
+        if value > _WINDOW_LOW_S:  # False for 0, negatives and NaN
+            k = _WINDOW_TOP if value >= _WINDOW_HIGH_S else 1 + int(math.log(value * _WINDOW_PER_LOW) * _WINDOW_PER_LOG)
+        else:
+            k = 0
+        n = self._n
+        i = n % self._size
+        ring, counts = self._ring, self._counts
+        if n >= self._size:
+            counts[ring[i]] -= 1
+        ring[i] = k
+        counts[k] += 1
+        self._n = n + 1
+        if value > self.maximum:
+            self.maximum = value
 
     def __len__(self) -> int:
-        return min(self._n, self._buf.size)
+        return min(self._n, self._size)
 
     def percentile(self, q: float) -> float:
-        return float(np.percentile(self._buf[: len(self)], q)) if len(self) else 0.0
+        """The ``q`` th percentile (0..100) of the window (nearest rank, to ``RESOLUTION``); 0 when empty."""
+        n = len(self)
+        if not n:
+            return 0.0
+        rank = min(n, max(1, math.ceil(q / 100.0 * n)))
+        k = int(np.searchsorted(np.cumsum(np.frombuffer(self._counts, dtype=np.int64)), rank))
+        return float(min(self.EDGES_S[k], self.maximum))
+
+
+# Window's constants as module globals: ``Window.add`` runs per command, and a global is looked up
+# faster than a class attribute through the instance.
+_WINDOW_LOW_S, _WINDOW_HIGH_S = Window.LOW_S, Window.HIGH_S
+_WINDOW_PER_LOW, _WINDOW_PER_LOG, _WINDOW_TOP = 1.0 / Window.LOW_S, Window._PER_LOG, Window.N_BINS - 1
 
 
 @dataclass
 class Stats:
     """Run statistics of :func:`run`; ``as_dict`` is what ``run.stats_file`` receives.
 
-    Percentiles are over the last 65 536 commands (about 4 min at 250 Hz); maxima over the run.
+    Percentiles are over the last 65 536 commands (about 4 min at 250 Hz), to 1 % (:class:`Window`);
+    maxima over the run.
     """
 
     started_s: float = field(default_factory=time.monotonic)
@@ -414,7 +458,7 @@ class Stats:
     # after its timeout): where the sensor frames were held, for a bench to line up with its log.
     late_timeout_events: deque[dict[str, Any]] = field(default_factory=lambda: deque(maxlen=LATE_TIMEOUT_EVENTS))
     # The p99 figures as of the latest ``as_dict`` (each stats line, ``log.stats_interval_s``), for the
-    # diagnostics (DID 0x0110): a percentile partitions a window of 65 536 values, too slow for a request.
+    # diagnostics (DID 0x0110): a read reports what the latest stats line logged, and does no work.
     processing_p99_s: float = 0.0
     jitter_p99_s: float = 0.0
 

@@ -364,8 +364,38 @@ def test_sensor_frames_whose_counters_never_meet_get_the_timers_fail_safe(warm: 
 def test_stats_windows_are_bounded() -> None:
     w = Window(size=100)
     for i in range(1000):
-        w.add(float(i))
-    assert len(w) == 100 and w.maximum == 999.0 and w.percentile(0) == 900.0
+        w.add(float(i) * 1e-3)
+    assert len(w) == 100 and w.maximum == 0.999
+    assert 0.900 <= w.percentile(0) <= 0.900 * (1 + Window.RESOLUTION)  # the oldest 900 values are gone
+    assert w.percentile(100) == 0.999
+
+
+def nearest_rank(values: np.ndarray, q: float) -> float:
+    ordered = np.sort(values)
+    return float(ordered[min(len(ordered), max(1, math.ceil(q / 100 * len(ordered)))) - 1])
+
+
+@pytest.mark.parametrize("q", [0, 1, 50, 90, 99, 99.9, 100])
+def test_a_window_percentile_is_the_nearest_rank_value_to_1_percent_above_never_below(q: float) -> None:
+    rng = np.random.default_rng(7)
+    # latencies of a loop: a log-normal bulk around 300 us, a tail of ms stalls, exact zeros (no jitter)
+    values = np.concatenate([rng.lognormal(np.log(300e-6), 0.5, 5000), rng.uniform(2e-3, 40e-3, 50), np.zeros(20)])
+    rng.shuffle(values)
+    w = Window(size=len(values))
+    for v in values:
+        w.add(float(v))
+    want = nearest_rank(values, q)
+    got = w.percentile(q)
+    assert want * (1 - 1e-12) <= got <= max(want * (1 + Window.RESOLUTION), Window.LOW_S)
+
+
+def test_a_window_takes_what_a_clock_can_give_without_raising() -> None:
+    w = Window(size=8)
+    for v in (0.0, -5e-6, float("nan"), 1e-9, 250.0, float("inf"), 1e-3):
+        w.add(v)
+    assert w.percentile(0) == 0.0 and w.percentile(100) == float("inf") == w.maximum
+    assert 1e-3 <= w.percentile(70) <= 1e-3 * (1 + Window.RESOLUTION)  # rank 5 of 7
+    assert Window(size=4).percentile(99) == 0.0
 
 
 def test_backlog_computes_once_on_the_newest_set_and_counts_the_skipped() -> None:

@@ -299,22 +299,23 @@ def test_a_functional_request_beside_a_physical_one_is_answered_too(tmp_path: Pa
 
 def test_a_loop_statistics_read_serves_the_p99_of_the_latest_stats_line_and_computes_none(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    """DID 0x0110 on the loop thread: no percentile of the 65 536-sample windows per request (each one is a
-    partition of the window, about a millisecond against the 400 us budget); the p99 figures are those the
-    latest stats line computed. A request repeating a DID reads it once."""
+    """DID 0x0110 on the loop thread: no percentile of the 65 536-sample windows per request; the p99
+    figures are those the latest stats line computed. A request repeating a DID reads it once."""
     settings = parse_settings({"bus": {"interface": "virtual", "channel": "unused"},
                                "diag": {"store": str(tmp_path / "diag.sqlite")}})
     ctl = core_from_settings(settings)
     stats = Stats()
-    for k in range(stats.processing_s._buf.size):
+    size = len(stats.processing_s._ring)
+    for k in range(size):
         stats.processing_s.add((k % 1000) * 1e-6)
         stats.jitter_s.add((k % 100) * 1e-6)
-    expected = [round(float(np.percentile(np.arange(stats.processing_s._buf.size) % n, 99))) for n in (1000, 100)]
     svc = service.from_settings(settings, ctl, 0.0, stats)
     spec = DESC.did("loop_statistics")
     did = spec.id.to_bytes(2, "big")
     try:
         stats.as_dict(ctl)  # a stats line
+        expected = [round(stats.processing_p99_s * 1e6), round(stats.jitter_p99_s * 1e6)]
+        assert expected == pytest.approx([np.percentile(np.arange(size) % n, 99) for n in (1000, 100)], rel=0.011)
         percentiles: list[float] = []
         real = Window.percentile
         monkeypatch.setattr(Window, "percentile", lambda self, q: percentiles.append(q) or real(self, q))
@@ -330,7 +331,7 @@ def test_a_loop_statistics_read_serves_the_p99_of_the_latest_stats_line_and_comp
         assert [values["processing_p99_us"], values["jitter_p99_us"]] == expected
         assert percentiles == [] and reads == [spec.id]  # one read, no percentile
         # the next stats line's figures are the next reads' figures
-        for _ in range(stats.jitter_s._buf.size):
+        for _ in range(size):
             stats.jitter_s.add(500e-6)
         assert spec.decode(svc.read_did(spec.id))["jitter_p99_us"] == expected[1]
         stats.as_dict(ctl)
