@@ -91,10 +91,10 @@ def _corrupt(tmp_path: Path) -> Path:
     t = float(lines[-1].split(")")[0][1:]) + 0.001
     lines += [
         "this is not a frame",
-        "(12.5) vcan0 10G#0011",  # bad hex id
-        f"({t:.6f}) vcan0 100#{bad_crc.hex().upper()}",  # SensorAccel with a bad CRC
-        f"({t:.6f}) vcan0 7FF#00",  # unknown ID
-        f"({t:.6f}) vcan0 101#0011",  # SensorStroke with a wrong DLC
+        "(12.5) remote0 10G#0011",  # bad hex id
+        f"({t:.6f}) remote0 100#{bad_crc.hex().upper()}",  # SensorAccel with a bad CRC
+        f"({t:.6f}) remote0 7FF#00",  # unknown ID
+        f"({t:.6f}) remote0 101#0011",  # SensorStroke with a wrong DLC
         "",
     ]
     path = tmp_path / "corrupt.log"
@@ -217,8 +217,8 @@ def test_a_stray_frame_with_a_good_crc_is_refused_by_its_counter(tmp_path: Path)
     assert ok
     stray = codec.encode(np.full(4, 0.09), (counter + 8) % COUNTER_MODULO)  # 90 mm on every corner
     path = tmp_path / "stray.log"
-    path.write_text("\n".join([*lines[:at + 1], f"({t_s + 1e-5:.6f}) vcan0 {codec.frame_id:03X}#{stray.hex().upper()}",
-                               *lines[at + 1:]]) + "\n")
+    stray_line = f"({t_s + 1e-5:.6f}) remote0 {codec.frame_id:03X}#{stray.hex().upper()}"  # on the log's bus
+    path.write_text("\n".join([*lines[:at + 1], stray_line, *lines[at + 1:]]) + "\n")
     clean = report.analyse_file(LOG_FILE)
     dirty = report.analyse_file(path)
     trace_clean, _ = report.log_trace(clean)
@@ -387,3 +387,54 @@ def test_the_comfort_row_names_the_road_as_the_bench_gives_it(tmp_path: Path,
     table = capsys.readouterr().out.splitlines()
     assert table[next(i for i, ln in enumerate(table) if ln.startswith("controller")) + 2].split()[:3] == [
         "affosmc", "20", "D"]
+
+
+def _two_buses(tmp_path: Path) -> Path:
+    """The committed log (channel remote0) as ``candump -L any`` logs it beside a second bus: every frame
+    also on can1, 0.1 ms later (another bus with the same IDs)."""
+    out = []
+    for ln in LOG_FILE.read_text().splitlines():
+        stamp, rest = ln.split(") ", 1)
+        out += [ln, f"({float(stamp[1:]) + 1e-4:.6f}) can1 {rest.split(' ', 1)[1]}"]
+    path = tmp_path / "two-buses.log"
+    path.write_text("\n".join(out) + "\n")
+    return path
+
+
+def test_a_log_of_two_buses_is_refused_without_a_channel(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Frames of two channels are never mixed into one bus's statistics: one line naming the channels, exit 2."""
+    path = _two_buses(tmp_path)
+    n = len(read_log(LOG_FILE).frames)
+    assert main(["inspect", str(path)]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.count("\n") == 1
+    assert err.startswith(f"affosmc inspect: {path}: frames of 2 channels (remote0 {n} frames, can1 {n} frames)")
+    assert "--channel NAME" in err
+    assert main(["inspect", str(path), "--channel", "can0"]) == 2
+    err = capsys.readouterr().err
+    assert "no frame on channel 'can0'" in err and f"remote0 {n} frames" in err and err.count("\n") == 1
+
+
+def test_channel_reads_one_bus_of_a_log_as_the_log_of_that_bus_alone(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = _two_buses(tmp_path)
+    n = len(read_log(LOG_FILE).frames)
+    assert main(["inspect", str(LOG_FILE), "--json"]) == 0
+    alone = json.loads(capsys.readouterr().out)
+    assert alone["channel"] == "remote0" and alone["other_channels"] == {}  # one channel: as before
+    for channel, other in (("remote0", "can1"), ("can1", "remote0")):
+        assert main(["inspect", str(path), "--channel", channel, "--json"]) == 0
+        out = json.loads(capsys.readouterr().out)
+        assert out["channel"] == channel and out["other_channels"] == {other: n} and out["frames"] == n
+        assert out["unknown_ids"] == {} and out["busload_percent"] == pytest.approx(alone["busload_percent"])
+        for name, st in alone["messages"].items():  # can1's stamps are 0.1 ms later, rounded to 1 us
+            got = out["messages"][name]
+            assert {k: v for k, v in got.items() if not isinstance(v, float)} == {
+                k: v for k, v in st.items() if not isinstance(v, float)}, name
+            assert got["rate_hz"] == pytest.approx(st["rate_hz"], rel=1e-3), name
+        assert {k: v for k, v in out["metrics"].items() if isinstance(v, str)} == {
+            k: v for k, v in alone["metrics"].items() if isinstance(v, str)}
+        for key in ("heave_rms_mps2", "steps_per_s", "speed_kmh"):
+            assert out["metrics"][key] == pytest.approx(alone["metrics"][key], rel=1e-6), key
+    assert main(["inspect", str(path), "--channel", "can1"]) == 0
+    assert f"{n} frames on channel can1 (left out: remote0 {n} frames)" in capsys.readouterr().out

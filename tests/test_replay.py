@@ -150,3 +150,46 @@ def test_a_closed_pipe_before_a_checks_verdict_is_a_failure(monkeypatch: pytest.
     monkeypatch.setattr(cli.os, "dup2", lambda fd, fd2: None)  # keep pytest's stdout
     assert cli.main(["replay", str(LOG_FILE)]) == 1
     assert cli.main(["inspect", str(LOG_FILE)]) == 0
+
+
+def _two_buses(tmp_path: Path) -> Path:
+    """The committed log (remote0) beside a second bus, as ``candump -L any`` logs it: on can1 the same
+    IDs, the logged DamperCommands with the soft and hard steps swapped (another controller's)."""
+    codec = FrameCodec(registry.DAMPER_COMMAND)
+    out = []
+    for ln in LOG_FILE.read_text().splitlines():
+        stamp, rest = ln.split(") ", 1)
+        frame, flag = rest.split(" ", 1)[1].split()
+        ident, data = frame.split("#")
+        if int(ident, 16) == codec.frame_id:
+            values, counter, _ = codec.decode(bytes.fromhex(data))
+            for corner in registry.corner_signals(registry.TARGET_STEP):
+                values[codec.index(corner)] = 8 - values[codec.index(corner)]
+            data = codec.encode(values, counter).hex().upper()
+        out += [ln, f"({float(stamp[1:]) + 1e-4:.6f}) can1 {ident}#{data} {flag}"]
+    (tmp_path / "daemon.yaml").write_text((DATA / "daemon.yaml").read_text())
+    path = tmp_path / "two-buses.log"
+    path.write_text("\n".join(out) + "\n")
+    return path
+
+
+def test_a_log_of_two_buses_is_refused_without_a_channel(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = _two_buses(tmp_path)
+    n = len(read_log(LOG_FILE).frames)
+    assert main(["replay", str(path)]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.count("\n") == 1
+    assert err.startswith(f"affosmc replay: {path}: frames of 2 channels (remote0 {n} frames, can1 {n} frames)")
+    assert main(["replay", str(path), "--channel", "vcan0"]) == 2
+    assert "no frame on channel 'vcan0'" in capsys.readouterr().err
+
+
+def test_channel_replays_one_bus_of_a_log(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    path = _two_buses(tmp_path)
+    n = len(read_log(LOG_FILE).frames)
+    assert main(["replay", str(path), "--channel", "remote0", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["ok"] and out["matched"] == out["logged_commands"] > 1700  # the other bus's commands not met
+    assert out["channel"] == "remote0" and out["other_channels"] == {"can1": n}
+    assert main(["replay", str(path), "--channel", "can1"]) == 1  # that bus's commands are not this daemon's
+    assert f"frames fed from channel can1 (left out: remote0 {n} frames)" in capsys.readouterr().out

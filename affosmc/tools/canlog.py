@@ -9,6 +9,11 @@ Lines look like ``(1.500000) vcan0 101#29C71E603000007D`` with an optional `` R`
 written by ``candump -L``, ``python -m can.logger -f x.log`` and :class:`Recorder`. The reader
 parses every line with python-can's :class:`can.CanutilsLogReader`, one line at a time, so a bad
 line is counted and reported (:class:`BadLine`) instead of ending the read.
+
+A log may hold the frames of several buses (``candump -L any``: ``can0`` beside ``can1``, a
+logger's second channel): :func:`read_channel` reads one of them, and refuses a log of several
+channels when none is named (:class:`ChannelError`), since frames of another bus with the same
+IDs would be mixed into one stream.
 """
 
 from __future__ import annotations
@@ -51,6 +56,8 @@ class LogContents:
     frames: list[can.Message] = field(default_factory=list)
     bad_lines: list[BadLine] = field(default_factory=list)
     lines: int = 0
+    channel: str | None = None  # the channel the frames were taken from (read_channel), None: every frame
+    left_out: dict[str, int] = field(default_factory=dict)  # frames of the other channels, by channel
 
 
 def parse_line(line: str) -> can.Message | None:
@@ -138,6 +145,58 @@ def read_log(path: str | Path) -> LogContents:
     if not frames:
         raise NotALogError(f"{path}: no CAN frame in this {fmt} file")
     return LogContents(frames=frames, bad_lines=[], lines=len(frames))
+
+
+class ChannelError(NotALogError):
+    """The log cannot be read as one bus: frames of several channels and no channel named, or
+    none on the channel named (a usage error, as a file that is not a CAN log)."""
+
+
+NO_CHANNEL = "(none)"  # the name of frames that carry no channel (python-can's CSV, an ASC without one)
+
+
+def channel_of(msg: can.Message) -> str:
+    """The channel of a frame as python-can's reader gives it: candump's interface name (``can0``), the
+    channel number of an ASC/BLF/TRC log (python-can counts ASC and BLF channels from 0); NO_CHANNEL."""
+    channel = msg.channel
+    return NO_CHANNEL if channel is None or channel == "" else str(channel)
+
+
+def channel_counts(frames: Iterable[can.Message]) -> dict[str, int]:
+    """Frames per channel (error frames included), in the order the channels first appear."""
+    counts: dict[str, int] = {}
+    for msg in frames:
+        name = channel_of(msg)
+        counts[name] = counts.get(name, 0) + 1
+    return counts
+
+
+def counts_text(counts: dict[str, int]) -> str:
+    """``can0 9256 frames, can1 120 frames``."""
+    return ", ".join(f"{name} {n} frame{'s' if n != 1 else ''}" for name, n in counts.items())
+
+
+def select_channel(contents: LogContents, channel: str | None, path: str | Path = "") -> LogContents:
+    """The frames of ``contents`` on ``channel``; with ``channel`` None, all of them when the log holds
+    one channel. ChannelError when it holds several and none is named, or none on the one named."""
+    counts = channel_counts(contents.frames)
+    if channel is None:
+        if len(counts) > 1:
+            raise ChannelError(f"{path}: frames of {len(counts)} channels ({counts_text(counts)}); "
+                               "--channel NAME reads one of them")
+        only = next(iter(counts), None)
+        return LogContents(frames=contents.frames, bad_lines=contents.bad_lines, lines=contents.lines,
+                           channel=None if only == NO_CHANNEL else only)
+    if channel not in counts:
+        raise ChannelError(f"{path}: no frame on channel {channel!r} (the log's channels: {counts_text(counts)})")
+    frames = [msg for msg in contents.frames if channel_of(msg) == channel]
+    return LogContents(frames=frames, bad_lines=contents.bad_lines, lines=contents.lines, channel=channel,
+                       left_out={name: n for name, n in counts.items() if name != channel})
+
+
+def read_channel(path: str | Path, channel: str | None = None) -> LogContents:
+    """:func:`read_log`, then :func:`select_channel`: the frames of one bus (``channel``, or the log's only one)."""
+    return select_channel(read_log(path), channel, path)
 
 
 # Files users give by mistake, by extension: said by name instead of "0 frames".

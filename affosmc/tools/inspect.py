@@ -1,5 +1,9 @@
 """``affosmc inspect LOG``: decode a candump -L log with the DBC and report on it.
 
+One bus is read: the log's only channel, or ``--channel NAME`` of a log that holds several (a log
+of several channels without it is a usage error: frames of two buses with the same IDs are never
+mixed into one stream).
+
 Per message: frame count, rate against the DBC cycle time, counter gaps (frames lost), repeats,
 frames out of sequence, CRC and DLC errors, timeouts (gaps longer than ``TIMEOUT_CYCLES`` cycle
 times); frames with unknown IDs and unreadable lines are counted. Only the frames a receiver
@@ -55,7 +59,8 @@ from affosmc.tools.canlog import (
     BadLine,
     LogContents,
     NotALogError,
-    read_log,
+    counts_text,
+    read_channel,
     time_scale_arg,
     time_scale_beside,
 )
@@ -125,6 +130,8 @@ class LogAnalysis:
     legacy_speed: tuple[np.ndarray, np.ndarray] = field(default_factory=lambda: (np.zeros(0), np.zeros(0)),
                                                          repr=False)
     speed_frames: list[Any] = field(default_factory=list, repr=False)  # every VehicleMotion frame, as logged
+    channel: str | None = None  # the bus read (--channel, or the log's only channel); None: frames carry none
+    left_out: dict[str, int] = field(default_factory=dict)  # frames of the log's other channels, by channel
 
     @property
     def busload_percent(self) -> float | None:
@@ -283,7 +290,8 @@ def analyse(contents: LogContents, path: str = "", time_scale: float = 1.0) -> L
                        diag_frames=dict(sorted(tally.diag.items())), error_frames=tally.error_frames,
                        bad_lines=contents.bad_lines, series=series, bits_on_wire=bits,
                        bitrate_bps=registry.bitrate_bps(), legacy_speed=(legacy[:, 0], legacy[:, 1]),
-                       speed_frames=tally.speed_frames, time_scale=time_scale)
+                       speed_frames=tally.speed_frames, time_scale=time_scale, channel=contents.channel,
+                       left_out=dict(contents.left_out))
 
 
 def _tally(frames: Sequence[Any], all_codecs: Mapping[str, FrameCodec], time_scale: float = 1.0) -> _Tally:
@@ -340,9 +348,10 @@ def _sensor_window(series: Mapping[str, Series]) -> tuple[float, float] | None:
     return (float(t[0]), float(t[-1])) if t.size >= 2 and t[-1] > t[0] else None
 
 
-def analyse_file(path: str | Path, time_scale: float = 1.0) -> LogAnalysis:
-    """:func:`analyse` of the log at ``path``."""
-    return analyse(read_log(path), str(path), time_scale)
+def analyse_file(path: str | Path, time_scale: float = 1.0, channel: str | None = None) -> LogAnalysis:
+    """:func:`analyse` of the log at ``path``: the frames of ``channel``, or of its only channel
+    (``canlog.ChannelError`` for a log of several channels and none named)."""
+    return analyse(read_channel(path, channel), str(path), time_scale)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -711,7 +720,8 @@ def format_stats(analysis: LogAnalysis) -> str:
             f"{'repeat':>7}{'seq':>5}{'reord':>6}{'crc':>5}{'dlc':>5}{'timeout':>8}{'max gap ms':>11}")
     slow = (f" (slow motion x{analysis.time_scale:g}: rates and gaps per scenario s, the duration and "
             "bus load in wall time)") if analysis.time_scale != 1.0 else ""
-    out = [f"{analysis.path}: {analysis.lines} lines, {analysis.frames} frames, {analysis.duration_s:.3f} s{slow}",
+    bus = f" on channel {analysis.channel} (left out: {counts_text(analysis.left_out)})" if analysis.left_out else ""
+    out = [f"{analysis.path}: {analysis.lines} lines, {analysis.frames} frames{bus}, {analysis.duration_s:.3f} s{slow}",
            head, "-" * len(head)]
     for st in analysis.stats.values():
         gap = None if st.max_gap_s is None else 1e3 * st.max_gap_s
@@ -741,7 +751,8 @@ def analysis_json(analysis: LogAnalysis) -> dict[str, Any]:
     return {
         "log": analysis.path, "lines": analysis.lines, "frames": analysis.frames,
         "duration_s": analysis.duration_s, "busload_percent": analysis.busload_percent,
-        "time_scale": analysis.time_scale,
+        "time_scale": analysis.time_scale, "channel": analysis.channel,
+        "other_channels": dict(analysis.left_out),
         "messages": {n: asdict(s) for n, s in analysis.stats.items()},
         "unknown_ids": {f"0x{i:X}": n for i, n in analysis.unknown_ids.items()},
         "diag_frames": dict(analysis.diag_frames), "error_frames": analysis.error_frames,
@@ -764,6 +775,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--time-scale", type=time_scale_arg, default=None, metavar="X",
                         help="wall seconds per scenario second of a slow-motion run (bench --time-scale; "
                         "default: from the emulator.yaml or daemon.yaml beside the log, else 1)")
+    parser.add_argument("--channel", metavar="NAME",
+                        help="read the frames of this channel only (candump's interface name, e.g. can0): "
+                        "needed for a log of several buses")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the tables")
     parser.add_argument("--wide", action="store_true", help="every metrics column (default: fits 100 columns)")
 
@@ -771,7 +785,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     time_scale = args.time_scale if args.time_scale is not None else (time_scale_beside(args.log) or 1.0)
     try:
-        analysis = analyse_file(args.log, time_scale)
+        analysis = analyse_file(args.log, time_scale, args.channel)
     except OSError as exc:
         print(f"affosmc inspect: cannot read {args.log}: {exc.strerror or exc}", file=sys.stderr)
         return EX_USAGE

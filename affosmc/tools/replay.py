@@ -22,6 +22,9 @@ A mismatch is reported once, with the logged command's index, its time and the c
 steps, counter, or no command to explain it), and the next logged command is expected with the
 counter after the logged one, so that one difference does not become a cascade.
 
+One bus is replayed: the log's only channel, or ``--channel NAME`` of a log that holds several
+(without it such a log is a usage error: another bus's frames with the same IDs are never fed).
+
 Exit status 0 when every command matches, 1 otherwise (2 for a bad invocation).
 """
 
@@ -47,7 +50,7 @@ from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
 from affosmc.dbc.registry import COUNTER_MODULO
 from affosmc.firmware_model.layout import N_CORNERS
-from affosmc.tools.canlog import READABLE, NotALogError, read_log, time_scale_arg, time_scale_beside
+from affosmc.tools.canlog import READABLE, NotALogError, counts_text, read_channel, time_scale_arg, time_scale_beside
 
 DAEMON_NODE = "AFFOSMC_ECU"
 SHOW_MISMATCHES = 10
@@ -403,12 +406,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--time-scale", type=time_scale_arg, default=None, metavar="X",
                         help="wall seconds per scenario second of a slow-motion run (default: the config's "
                         "run.time_scale; without a config, the emulator.yaml beside LOG, else 1)")
+    parser.add_argument("--channel", metavar="NAME",
+                        help="replay the frames of this channel only (candump's interface name, e.g. can0): "
+                        "needed for a log of several buses")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON")
 
 
 def run(args: argparse.Namespace) -> int:
     try:
-        contents = read_log(args.log)
+        contents = read_channel(args.log, args.channel)
     except OSError as exc:
         print(f"affosmc replay: cannot read {args.log}: {exc.strerror or exc}", file=sys.stderr)
         return EX_USAGE
@@ -432,10 +438,13 @@ def run(args: argparse.Namespace) -> int:
     status = EX_OK if result.ok else EX_FAIL
     with printing_verdict(status):
         if args.json:
-            print(json.dumps(result.as_dict() | {"bad_lines": len(contents.bad_lines)}, indent=2))
+            print(json.dumps(result.as_dict() | {"bad_lines": len(contents.bad_lines), "channel": contents.channel,
+                                                 "other_channels": dict(contents.left_out)}, indent=2))
         else:
+            bus = (f" from channel {contents.channel} (left out: {counts_text(contents.left_out)})"
+                   if contents.left_out else "")
             print(f"{args.log}: law {result.law}{f' (config {config})' if config else ''}, "
-                  f"{result.frames_fed} frames fed, {len(contents.bad_lines)} bad lines")
+                  f"{result.frames_fed} frames fed{bus}, {len(contents.bad_lines)} bad lines")
             for m in result.mismatches[:SHOW_MISMATCHES]:
                 print(f"  mismatch at command {m.index} (t {m.t_s:.6f} s): {m.cause}: "
                       f"log {m.logged} / replay {m.replayed}")
