@@ -99,6 +99,7 @@ def test_the_bench_log_replays_command_for_command(capsys: pytest.CaptureFixture
     out = json.loads(capsys.readouterr().out)
     assert out["ok"] and out["mismatches"] == 0 and out["matched"] == out["logged_commands"] > 1700
     assert out["withheld"] == 0
+    assert out["mid_run"] is None  # it starts with the daemon: INIT, counter 0
 
 
 def test_a_starved_two_process_log_replays_command_for_command(capsys: pytest.CaptureFixture[str]) -> None:
@@ -109,6 +110,7 @@ def test_a_starved_two_process_log_replays_command_for_command(capsys: pytest.Ca
     assert out["ok"] and out["mismatches"] == 0 and out["matched"] == out["logged_commands"] > 1500
     assert out["clock_driven"] > 200  # fail-safe episodes: the sensor stream's gaps on the bus
     assert out["withheld"] > 5  # sets the stalled daemon read too late to command from
+    assert out["mid_run"] is None
 
 
 def test_a_tampered_command_in_a_starved_log_is_reported_once_with_time_and_cause() -> None:
@@ -193,3 +195,67 @@ def test_channel_replays_one_bus_of_a_log(tmp_path: Path, capsys: pytest.Capture
     assert out["channel"] == "remote0" and out["other_channels"] == {"can1": n}
     assert main(["replay", str(path), "--channel", "can1"]) == 1  # that bus's commands are not this daemon's
     assert f"frames fed from channel can1 (left out: remote0 {n} frames)" in capsys.readouterr().out
+
+
+def _started_late(tmp_path: Path, command: int) -> Path:
+    """The committed log as a logger started after the daemon records it: from its DamperCommand number
+    ``command`` on (daemon.yaml beside it)."""
+    lines = LOG_FILE.read_text().splitlines()
+    at = [i for i, ln in enumerate(lines) if " 110#" in ln][command]
+    (tmp_path / "daemon.yaml").write_text((DATA / "daemon.yaml").read_text())
+    path = tmp_path / "late.log"
+    path.write_text("\n".join(lines[at:]) + "\n")
+    return path
+
+
+def test_a_log_that_starts_mid_run_says_so_and_leaves_the_replays_start_up_out(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Mid-drive (command 1000 of 1730, counter 8, AFFOSMC): one stderr line and --json say the log starts
+    mid-run; the fresh core's start-up (INIT) is not compared, the rest is, and the law's state (not the
+    logged daemon's) makes it mismatch: exit 1, never refused."""
+    path = _started_late(tmp_path, 1000)
+    assert main(["replay", str(path), "--json"]) == 1
+    out, err = capsys.readouterr()
+    assert err.count("\n") == 1 and err.startswith(
+        f"affosmc replay: {path} starts mid-run (its first DamperCommand is AFFOSMC with counter 8, where a "
+        "daemon starts with INIT and counter 0)")
+    assert "start-up commands (INIT, before its first valid sample set) are not compared" in err
+    assert "affosmc's state (filters, running means) starts from zero" in err
+    data = json.loads(out)
+    mid = data["mid_run"]
+    assert mid["evidence"].startswith("its first DamperCommand is AFFOSMC with counter 8")
+    assert 10 <= mid["startup_not_compared"] <= 15 and err.strip().endswith(mid["note"].removeprefix("the log"))
+    assert data["replayed_commands"] + mid["startup_not_compared"] == data["logged_commands"] == 730
+    result = replay.replay(read_log(path).frames, replay.settings_for(str(path.with_name("daemon.yaml")), None))
+    assert result.mismatches and all("INIT" not in m.replayed for m in result.mismatches)
+    assert main(["replay", str(path)]) == 1
+    assert "of the replay's start-up not compared (mid-run log)" in capsys.readouterr().out
+
+
+def test_a_passive_laws_log_that_starts_mid_run_replays_command_for_command_after_the_start_up() -> None:
+    from affosmc.tools.lockstep import daemon_settings, run_lockstep
+
+    frames: list = []
+    run_lockstep(duration_s=1.0, record=frames, law="passive-hard")
+    late = [m for m in frames if m.timestamp >= 0.5]  # a logger started 0.5 s after the daemon
+    result = replay.replay(late, daemon_settings("passive-hard"))
+    assert result.mid_run is not None and result.mid_run.mode == int(registry.ControllerMode.PASSIVE_HARD)
+    assert result.startup_not_compared == 12  # the fresh core's INIT commands before its first valid set
+    assert result.ok and result.mismatches == [] and result.matched == result.logged_commands - 12 > 100
+    assert "passive-hard has no state, so the commands after them are compared as from a start" in (
+        result.mid_run_note())
+    whole = replay.replay(frames, daemon_settings("passive-hard"))  # from the daemon's start: nothing left out
+    assert whole.mid_run is None and whole.startup_not_compared == 0 and whole.ok
+
+
+def test_a_log_started_while_the_daemon_waited_for_its_sensors_is_compared_from_its_first_command(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """Counter 2, INIT: the daemon ran before the log but had no valid sample set, so its state was fresh."""
+    path = _started_late(tmp_path, 2)
+    assert main(["replay", str(path), "--json"]) == 0
+    out, err = capsys.readouterr()
+    assert err.startswith(f"affosmc replay: {path} starts mid-run (its first DamperCommand is INIT with counter 2")
+    assert "every command is compared as from a start" in err and err.count("\n") == 1
+    data = json.loads(out)
+    assert data["ok"] and data["mid_run"]["startup_not_compared"] == 0
+    assert data["matched"] == data["logged_commands"] == 1728

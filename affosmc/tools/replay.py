@@ -22,6 +22,16 @@ A mismatch is reported once, with the logged command's index, its time and the c
 steps, counter, or no command to explain it), and the next logged command is expected with the
 counter after the logged one, so that one difference does not become a cascade.
 
+A log that starts mid-run (the logger started after the daemon) is told by the daemon's first
+logged DamperCommand (:func:`mid_run_start`): a daemon's first commands are INIT, counters from
+0, until its first valid sample set. The replay's core starts fresh at the log's first frame all
+the same (the daemon's state before the log is not in it): its own start-up commands (INIT, before
+its first valid sample set) are not compared with the logged daemon's (``startup_not_compared``),
+and everything after them is, as for any log. A law without state (a passive one) then matches
+command for command; a law with state (filters, running means) starts from zero where the logged
+daemon's had run, so its commands can differ for as long as the log lasts: no fixed opening is
+skipped, a stderr line says what the comparison means.
+
 One bus is replayed: the log's only channel, or ``--channel NAME`` of a log that holds several
 (without it such a log is a usage error: another bus's frames with the same IDs are never fed).
 
@@ -43,7 +53,7 @@ import can
 
 from affosmc.base.config import ConfigError, load_yaml
 from affosmc.base.exits import EX_CONFIG, EX_FAIL, EX_OK, EX_USAGE, printing_verdict
-from affosmc.base.laws import BY_MODE
+from affosmc.base.laws import BY_MODE, BY_NAME
 from affosmc.daemon.loop import core_from_settings
 from affosmc.daemon.settings import parse_settings
 from affosmc.dbc import registry
@@ -59,6 +69,7 @@ LATE_TIMEOUT_SHADOW_S = 0.2  # s after a timeout the log shows only by its fail-
 CLOCK_MODES = (int(registry.ControllerMode.FAILSAFE), int(registry.ControllerMode.INIT),
                int(registry.ControllerMode.SHUTDOWN))  # what a clock-driven command's CtrlMode can be
 REPLAY_BUS = {"interface": "virtual", "channel": "replay"}  # never opened: the core has no bus
+INIT = int(registry.ControllerMode.INIT)  # a daemon's mode until its first valid sample set
 
 
 @dataclass
@@ -86,6 +97,9 @@ class ReplayResult:
     withheld: int = 0  # command sets whose command is not in the log: read late (behind a backlog, too old)
     late_timeouts: int = 0  # fail-safe commands after no gap on the bus: the daemon's clock fired, frames late
     realigned: int = 0  # fail-safe sets passed over before a law command (the log's fail-safe was the clock's)
+    mid_run: MidRun | None = None  # how the log shows it starts mid-run; None: it starts with the daemon
+    startup_not_compared: int = 0  # of a mid-run log: commands the fresh core answered in its start-up (INIT)
+    passive: bool = False  # the law has no state (a passive one)
 
     @property
     def ok(self) -> bool:
@@ -96,7 +110,26 @@ class ReplayResult:
                 "replayed_commands": self.replayed_commands, "matched": self.matched,
                 "mismatches": len(self.mismatches), "clock_driven": self.clock_driven,
                 "withheld": self.withheld, "late_timeouts": self.late_timeouts, "realigned": self.realigned,
+                "mid_run": {"evidence": self.mid_run.evidence, "startup_not_compared": self.startup_not_compared,
+                            "note": self.mid_run_note()} if self.mid_run else None,
                 "first_mismatches": [m.__dict__ for m in self.mismatches[:SHOW_MISMATCHES]], "ok": self.ok}
+
+    def mid_run_note(self, log: str = "the log") -> str:
+        """What a mid-run start means for this replay's comparison ("" for a log that starts with the daemon)."""
+        if self.mid_run is None:
+            return ""
+        head = f"{log} starts mid-run ({self.mid_run.evidence}): the replay's core starts fresh at its first frame"
+        if self.mid_run.mode == INIT:
+            return (f"{head}, and the logged daemon had had no valid sample set before the log either (INIT), so "
+                    "its state was a fresh one's: every command is compared as from a start")
+        k = self.startup_not_compared
+        startup = (f"its {k} start-up command{'s' if k != 1 else ''} (INIT, before its first valid sample set) "
+                   "are not compared" if k else "none of its start-up commands (INIT) differs from the log's")
+        after = (f"{self.law} has no state, so the commands after them are compared as from a start"
+                 if self.passive else
+                 f"{self.law}'s state (filters, running means) starts from zero, not from the logged daemon's, "
+                 "so its commands can differ from the log's without a fault")
+        return f"{head}; {startup}, and {after}"
 
 
 def daemon_frame_ids() -> set[int]:
@@ -213,7 +246,9 @@ class _Replayer:
             self._cut_backlog(*burst)
         self.in_burst = burst[0] > 1
         produced, source = self._explain(t, content)
-        if produced is None:
+        if produced != logged and self._in_startup(produced):
+            res.startup_not_compared += 1  # the fresh core's start-up, not the logged daemon's (mid-run log)
+        elif produced is None:
             res.mismatches.append(Mismatch(index, t, describe_command(codec, logged), "nothing",
                                            self._why("no frame or timer explains it (sensors not lost in the "
                                                      "replay)", t)))
@@ -230,6 +265,16 @@ class _Replayer:
         # the next logged command follows this one's counter (one difference does not cascade)
         base = logged_counter if logged_counter is not None else self.counter
         self.counter = None if base is None else (base + 1) % COUNTER_MODULO
+
+    def _in_startup(self, produced: bytes | None) -> bool:
+        """Of a log that starts mid-run: the replay's answer is its fresh core's start-up (INIT, no valid
+        sample set yet), which the logged daemon, running before the log began, did not have."""
+        if self.result.mid_run is None:
+            return False
+        if produced is None:
+            return not self.ctl.ever_valid
+        content = _content(self.codec, produced)
+        return content is not None and content[0] == INIT
 
     def _cut_backlog(self, n: int, t_end: float) -> None:
         """A burst of ``n`` commands ending at ``t_end``: the daemon read a backlog and sent the newest sets'.
@@ -349,9 +394,61 @@ def _content(codec: FrameCodec, data: bytes) -> tuple[int, ...] | None:
     return tuple(int(values[codec.index(n)]) for n in names)
 
 
+@dataclass(frozen=True)
+class MidRun:
+    """A log that starts mid-run, as the daemon's first logged DamperCommand (with a good CRC) shows it."""
+
+    mode: int  # its CtrlMode
+    counter: int
+    expected: int  # the counter a daemon's command of its number has (0 for the first)
+
+    @property
+    def evidence(self) -> str:
+        try:
+            name = registry.ControllerMode(self.mode).name
+        except ValueError:
+            name = str(self.mode)
+        return (f"its first DamperCommand is {name} with counter {self.counter}, where a daemon starts with INIT "
+                f"and counter {self.expected}")
+
+
+def mid_run_start(frames: list[can.Message]) -> MidRun | None:
+    """How the log shows that it starts mid-run, by the daemon's first logged DamperCommand; None when it
+    starts with the daemon.
+
+    A daemon sends INIT (fail-safe steps) until its first valid sample set, on its clock while no
+    sensor frame has come (a bench log starts so), and counts its commands from 0: a first good
+    command in another mode (a law's, FAILSAFE: it had valid sets before), or with another counter
+    (it had sent commands before), was sent by a daemon that ran before the log began. SHUTDOWN is
+    no sign either way. The sensors' counters and the vehicle speed are not used: they tell when the
+    car or the emulator started (the emulator sends its scenario's speed from its first frame), not
+    the daemon.
+    """
+    codec = FrameCodec(registry.DAMPER_COMMAND)
+    col = codec.index(registry.mode_signal(codec.name))
+    seen = 0
+    for msg in frames:
+        if msg.is_error_frame or msg.is_remote_frame or msg.arbitration_id != codec.frame_id:
+            continue
+        seen += 1
+        if len(msg.data) != codec.dlc:
+            continue
+        values, counter, ok = codec.decode(bytes(msg.data))
+        if not ok:
+            continue
+        mode = int(values[col])
+        expected = (seen - 1) % COUNTER_MODULO  # the counter of a fresh daemon's command number ``seen``
+        if mode in (INIT, int(registry.ControllerMode.SHUTDOWN)) and counter == expected:
+            return None
+        return MidRun(mode, counter, expected)
+    return None
+
+
 def replay(frames: list[can.Message], settings: dict[str, Any]) -> ReplayResult:
     """Run ``frames`` through a fresh DaemonCore and compare its DamperCommands with the log's (module doc)."""
     rp = _Replayer(settings)
+    rp.result.mid_run = mid_run_start(frames)
+    rp.result.passive = rp.result.law in BY_NAME and BY_NAME[rp.result.law].passive
     own = daemon_frame_ids()
     t0 = float(frames[0].timestamp) if frames else 0.0
     time_scale = float(settings.get("run", {}).get("time_scale", 1.0) or 1.0)
@@ -435,6 +532,8 @@ def run(args: argparse.Namespace) -> int:
     if time_scale is not None:
         settings["run"] = {**(settings.get("run") or {}), "time_scale": time_scale}
     result = replay(contents.frames, settings)
+    if result.mid_run:
+        print(f"affosmc replay: {result.mid_run_note(args.log)}", file=sys.stderr)
     status = EX_OK if result.ok else EX_FAIL
     with printing_verdict(status):
         if args.json:
@@ -448,8 +547,10 @@ def run(args: argparse.Namespace) -> int:
             for m in result.mismatches[:SHOW_MISMATCHES]:
                 print(f"  mismatch at command {m.index} (t {m.t_s:.6f} s): {m.cause}: "
                       f"log {m.logged} / replay {m.replayed}")
+            startup = (f"{result.startup_not_compared} of the replay's start-up not compared (mid-run log), "
+                       if result.mid_run else "")
             print(f"DamperCommand: {result.logged_commands} in the log, {result.replayed_commands} replayed, "
-                  f"{result.matched} match, {len(result.mismatches)} mismatch, "
+                  f"{result.matched} match, {len(result.mismatches)} mismatch, {startup}"
                   f"{result.clock_driven} clock-driven in the log -> {'OK' if result.ok else 'MISMATCH'}")
             print(f"  sets whose command the daemon withheld (read late): {result.withheld}; timeouts the bus did "
                   f"not show (frames late to the daemon): {result.late_timeouts}")
