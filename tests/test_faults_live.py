@@ -228,8 +228,15 @@ def test_daemon_killed_actuators_fail_safe(hub: Transport, capture: H.Capture, t
     # in bus time
     assert t_flag - t_cmd <= timeout_s + 0.010 + MARGIN_S
     assert t_at - t_cmd <= timeout_s + travel_s + 0.010 + MARGIN_S
+    # Held the last command until the timeout: no flag, each corner on its way to the last command's step
+    # and never past it. That is the soft step, unless a stall of the rig just before the kill sent the
+    # daemon to its fail-safe step (6) with its last commands.
     before = (ds.t_s > t_cmd) & (ds.t_s < t_flag)
-    assert np.all(steps[before] == 0) and np.all(flags[before] == 0)  # held the last command until the timeout
+    last_target = cmd.corners(registry.TARGET_STEP)[int(np.argmax(cmd.t_s))]
+    at_cmd = steps[ds.t_s <= t_cmd][-1]
+    lo, hi = np.minimum(at_cmd, last_target), np.maximum(at_cmd, last_target)
+    assert np.all(flags[before] == 0) and np.all((steps[before] >= lo) & (steps[before] <= hi)), (
+        at_cmd, last_target, steps[before])
     summary = H.read_json(tmp_path / "emu-trace.json")
     enters = [e for e in summary["failsafe_events"] if e["event"] == "enter"]
     assert sorted(e["corner"] for e in enters) == sorted(registry.CORNERS)
