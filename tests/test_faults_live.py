@@ -196,9 +196,12 @@ def test_daemon_killed_actuators_fail_safe(hub: Transport, capture: H.Capture, t
                   tmp_path, "emu")
     try:
         def soft(m: list[Any]) -> bool:
-            ds = H.decode(m[-100:], DSTATUS)
-            return bool(ds.t_s.size) and bool(np.all(ds.corners(registry.ACTUAL_STEP)[-1] == 0))
-        capture.wait(soft, H.START_TIMEOUT_S, "actuators at the soft step", [daemon, emu])
+            # the daemon running its law (not INIT: it commands its fail-safe step until the first valid
+            # sample set) and the actuators there; the steppers start at the soft step anyway
+            cmd, ds = H.decode(m[-100:], CMD), H.decode(m[-100:], DSTATUS)
+            return (bool(cmd.t_s.size) and cmd.mode()[-1] == H.MODE.PASSIVE_SOFT and bool(ds.t_s.size)
+                    and ds.t_s[-1] > cmd.t_s[-1] and bool(np.all(ds.corners(registry.ACTUAL_STEP)[-1] == 0)))
+        capture.wait(soft, H.START_TIMEOUT_S, "the daemon's soft commands, the actuators at them", [daemon, emu])
         H.kill(daemon)
         def at_failsafe(m: list[Any]) -> bool:
             ds = H.decode(m[-100:], DSTATUS)
@@ -238,8 +241,9 @@ def test_daemon_killed_actuators_fail_safe(hub: Transport, capture: H.Capture, t
     assert np.all(flags[before] == 0) and np.all((steps[before] >= lo) & (steps[before] <= hi)), (
         at_cmd, last_target, steps[before])
     summary = H.read_json(tmp_path / "emu-trace.json")
-    enters = [e for e in summary["failsafe_events"] if e["event"] == "enter"]
-    assert sorted(e["corner"] for e in enters) == sorted(registry.CORNERS)
+    # every corner ends in fail-safe (a stall of the rig before the kill may add an enter and exit of its own)
+    last_event = {e["corner"]: e["event"] for e in summary["failsafe_events"]}
+    assert last_event == dict.fromkeys(registry.CORNERS, "enter"), summary["failsafe_events"]
 
 
 GARBAGE_RATE_HZ = 500.0
