@@ -14,7 +14,7 @@ import os
 import sys
 from collections.abc import Sequence
 
-from affosmc.base.exits import EX_FAIL, EX_OK, EX_USAGE, PipeClosedAfterVerdictError
+from affosmc.base.exits import EX_FAIL, EX_INTERRUPTED, EX_OK, EX_USAGE, PipeClosedAfterVerdictError
 
 # subcommand -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -81,6 +81,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         code = _run(argv[0], argv[1:])
         sys.stdout.flush()  # a closed pipe shows here, not in the interpreter's final flush
         return code
+    except KeyboardInterrupt:  # Ctrl-C where the command has no handler of its own (e.g. while it loads)
+        print(f"affosmc {argv[0]}: interrupted", file=sys.stderr)
+        return EX_INTERRUPTED
     except BrokenPipeError as exc:
         # The reader went away (`affosmc inspect run.log | head`): said nothing about. Point stdout at
         # /dev/null so that the interpreter's last flush does not fail again. The status is the

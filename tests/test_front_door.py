@@ -12,7 +12,7 @@ import can
 import pytest
 import yaml
 
-from affosmc.base.exits import EX_FAIL, EX_OK, EX_USAGE
+from affosmc.base.exits import EX_FAIL, EX_INTERRUPTED, EX_OK, EX_USAGE
 from affosmc.base.laws import CONTROLLERS, REFERENCE
 from affosmc.cli import main
 from affosmc.daemon.settings import parse_settings
@@ -169,6 +169,16 @@ def test_a_closed_pipe_is_not_a_traceback() -> None:
     err = proc.stderr.read().decode()
     assert proc.wait(60) == EX_OK, err
     assert "Traceback" not in err and "BrokenPipe" not in err
+
+
+def test_a_ctrl_c_where_the_command_has_no_handler_is_one_line_and_exit_130(monkeypatch: pytest.MonkeyPatch,
+                                                                          capsys: pytest.CaptureFixture[str]) -> None:
+    def interrupted(args: argparse.Namespace) -> int:
+        raise KeyboardInterrupt  # as a Ctrl-C while the command loads
+
+    monkeypatch.setattr(sim, "run", interrupted)
+    assert main(["sim", "--controller", "passive-soft"]) == EX_INTERRUPTED == 130
+    assert capsys.readouterr().err == "affosmc sim: interrupted\n"
 
 
 def test_failsafe_spans_of_the_committed_log() -> None:

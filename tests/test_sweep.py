@@ -416,3 +416,129 @@ def test_failed_runs_are_listed_and_the_outputs_written_without_their_rows(
         assert figures == ["gap-closed-active-skyhook.png", "heave-ratio-box.png"]  # no heat map of a law without rows
     else:
         assert figures == [] and summary["cells"] == []
+
+
+# ------------------------------------------------------------------------------------------- Ctrl-C
+
+
+def interrupt(cmd: list[str], ready: Callable[[int], bool], err_path: pathlib.Path) -> tuple[int, str]:
+    """Run ``cmd`` in its own process group, send SIGINT to the whole group (as a terminal's Ctrl-C does)
+    once ``ready(group id)``; the exit status and stderr. Nothing of the group may outlive the command."""
+    with err_path.open("w") as err:
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120.0
+        while not ready(proc.pid) and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.01)
+        assert proc.poll() is None, "the command ended before it could be interrupted"
+        os.killpg(proc.pid, signal.SIGINT)
+        rc = proc.wait(timeout=60)
+        deadline = time.monotonic() + 5.0  # the resource tracker ends when it sees the command gone
+        while (left := group_members(proc.pid)) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert not left, f"outlived the command: {left}"
+    finally:
+        with suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    return rc, err_path.read_text()
+
+
+def group_members(pgid: int) -> dict[int, str]:
+    """The living processes of process group ``pgid``: pid -> command line."""
+    out = {}
+    for entry in pathlib.Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            stat = (entry / "stat").read_text()
+            state, _ppid, pgrp = stat[stat.rindex(")") + 2:].split()[:3]
+            if int(pgrp) == pgid and state != "Z":
+                out[int(entry.name)] = (entry / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+        except (OSError, ValueError):
+            continue
+    return out
+
+
+@pytest.mark.slow  # Dask workers start
+def test_ctrl_c_stops_a_sweep_in_one_line_and_keeps_its_runs(tmp_path: pathlib.Path) -> None:
+    grid = write_grid(tmp_path / "grid.yaml", {**SMALL, "speeds_kmh": [10, 20, 30], "seeds": [1, 2, 3, 4]})
+    out = tmp_path / "out"
+    runs = out / "runs"
+    cmd = [sys.executable, "-m", "affosmc", "sweep", str(grid), "--out", str(out), "--workers", "2", "--batch", "1",
+           "--no-figures"]
+    rc, err = interrupt(cmd, lambda _: len(list(runs.glob("*/*.json"))) >= 3, tmp_path / "err")
+    assert rc == 130, err
+    assert "Traceback" not in err and " ERROR " not in err, err
+    last = err.strip().splitlines()[-1]
+    stored = len(list(runs.glob("*/*.json")))
+    assert last == f"affosmc sweep: interrupted, {stored} of 60 runs stored in {out}; run again to continue"
+    assert 3 <= stored < 60
+
+
+@pytest.mark.slow  # Dask workers start
+def test_ctrl_c_while_the_cluster_starts_stops_the_sweep_in_one_line(tmp_path: pathlib.Path) -> None:
+    """The SIGINT reaches the first worker process as it starts: it ignores it from its first instruction."""
+    grid = write_grid(tmp_path / "grid.yaml", SMALL)
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "affosmc", "sweep", str(grid), "--out", str(out), "--workers", "2", "--no-figures"]
+
+    def a_worker_forked(pgid: int) -> bool:  # the fork server and a process it forked (same command line)
+        return sum("multiprocessing.forkserver" in c for c in group_members(pgid).values()) >= 2
+
+    rc, err = interrupt(cmd, a_worker_forked, tmp_path / "err")
+    assert rc == 130, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err and " ERROR " not in err, err
+    assert err.strip().splitlines()[-1] == (f"affosmc sweep: interrupted, 0 of 10 runs stored in {out}; run again "
+                                            f"to continue")
+
+
+def fork_server() -> Any:
+    """This process's fork server (multiprocessing keeps one; ``_forkserver_pid`` is None while none runs)."""
+    from multiprocessing import forkserver
+
+    return forkserver._forkserver
+
+
+def forked_process_exit(signum: int) -> int | None:
+    """The exit status of a process forked by this process's fork server that raises ``signum`` at once."""
+    import multiprocessing
+
+    proc = multiprocessing.get_context("forkserver").Process(target=signal.raise_signal, args=(signum,))
+    proc.start()
+    proc.join(30)
+    return proc.exitcode
+
+
+@pytest.mark.slow  # Dask workers start
+def test_the_embedded_clusters_fork_server_is_gone_when_it_closes() -> None:
+    """A command run in-process (a notebook, the tests) leaves no fork server behind; its workers were forked
+    ignoring SIGINT."""
+    with engine.dask_client(workers=1) as (client, _):
+        server = fork_server()._forkserver_pid
+        assert server is not None and set(client.run(os.getppid).values()) == {server}
+        assert forked_process_exit(signal.SIGINT) == 0  # ignored: no KeyboardInterrupt
+    assert fork_server()._forkserver_pid is None
+    with pytest.raises(ChildProcessError):
+        os.waitpid(server, os.WNOHANG)  # reaped, not a zombie nor running
+
+
+@pytest.mark.slow  # Dask workers start
+def test_a_fork_server_running_before_the_embedded_cluster_is_kept_and_not_used() -> None:
+    """A fork server of the caller's (it hands its children a KeyboardInterrupt on SIGINT) is set aside while
+    the cluster runs on one deaf to SIGINT, and in use again afterwards."""
+    fork_server().ensure_running()
+    theirs = fork_server()._forkserver_pid
+    try:
+        assert forked_process_exit(signal.SIGINT) == 1  # KeyboardInterrupt, with its traceback
+        with engine.dask_client(workers=1) as (client, _):
+            ours = fork_server()._forkserver_pid
+            assert ours not in (None, theirs) and set(client.run(os.getppid).values()) == {ours}
+            assert forked_process_exit(signal.SIGINT) == 0
+        assert fork_server()._forkserver_pid == theirs
+        assert os.waitpid(theirs, os.WNOHANG) == (0, 0)  # still running
+        assert forked_process_exit(signal.SIGTERM) == -signal.SIGTERM  # and forking
+        with pytest.raises(ChildProcessError):
+            os.waitpid(ours, os.WNOHANG)
+    finally:
+        fork_server()._stop()

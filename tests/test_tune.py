@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import fcntl
 import json
 import os
@@ -232,3 +233,38 @@ def test_trials_that_keep_failing_stop_the_search_with_their_reason(tmp_path: pa
     states = result["states"]
     assert states and all(s == "FAIL" for s in states) and len(states) <= 2 + result["max_in_a_row"]
     assert proc.stderr.count("a batch failed twice: ValueError: gains.hold_n: no good") == result["max_in_a_row"]
+
+
+@pytest.mark.slow  # a study on Dask, interrupted
+def test_ctrl_c_stops_a_study_in_one_line_and_leaves_no_trial_running(tmp_path: pathlib.Path) -> None:
+    grid = tmp_path / "grid.yaml"
+    grid.write_text(yaml.safe_dump(GRID))
+    study = tmp_path / "study"
+    cmd = [sys.executable, "-m", "affosmc", "tune", str(grid), "--law", "skyhook", "--study", str(study),
+           "--workers", "2", "--trials", "1000", "--no-figures"]
+
+    def two_trials_done() -> bool:
+        if not (study / "study.journal").exists():
+            return False
+        return sum(t.state == TrialState.COMPLETE for t in trials_of(study)) >= 2
+
+    with (tmp_path / "err").open("w") as err:
+        proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 120.0
+        while not two_trials_done() and time.monotonic() < deadline and proc.poll() is None:
+            time.sleep(0.05)
+        assert proc.poll() is None
+        os.killpg(proc.pid, signal.SIGINT)  # the whole group, as a terminal's Ctrl-C
+        rc = proc.wait(timeout=60)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+    text = (tmp_path / "err").read_text()
+    assert rc == 130 and "Traceback" not in text, text
+    trials = trials_of(study)
+    complete = sum(t.state == TrialState.COMPLETE for t in trials)
+    assert text.strip().splitlines()[-1] == (f"affosmc tune: interrupted, {complete} complete trials in "
+                                             f"{study / 'study.journal'}; run again to continue")
+    assert not [t for t in trials if t.state == TrialState.RUNNING]

@@ -10,6 +10,7 @@ EX_FAIL = 1  # ran, and the result is a failure (a replay mismatch, a bench off 
 EX_USAGE = 2  # bad invocation (argparse's own status)
 EX_UNAVAILABLE = 69  # sysexits.h: the bus is not there or went away
 EX_CONFIG = 78  # sysexits.h: configuration error (systemd: RestartPreventExitStatus=78)
+EX_INTERRUPTED = 130  # the shell's 128 + SIGINT: stopped by Ctrl-C (sweep, tune: what finished is kept)
 
 
 class PipeClosedAfterVerdictError(BrokenPipeError):

@@ -7,7 +7,8 @@ every metric of ``affosmc sim --json``), ``OUT/summary.json`` (per cell and law,
 spread over seeds of every ratio to the best passive law) and ``OUT/figures/``. Started again
 on the same folder it computes only the runs that are missing.
 
-Exit status: 0 ok, 1 a run failed twice (listed on stderr), 2 usage, 78 a bad grid file.
+Exit status: 0 ok, 1 a run failed twice (listed on stderr), 2 usage, 78 a bad grid file, 130 interrupted
+(Ctrl-C: the finished runs are stored).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from collections.abc import Sequence
 from typing import Any
 
 from affosmc.base.config import ConfigError
-from affosmc.base.exits import EX_CONFIG, EX_FAIL, EX_OK, EX_UNAVAILABLE
+from affosmc.base.exits import EX_CONFIG, EX_FAIL, EX_INTERRUPTED, EX_OK, EX_UNAVAILABLE
 from affosmc.base.vehicle import load_vehicle
 
 from . import results
@@ -169,6 +170,11 @@ def run(args: argparse.Namespace) -> int:
         except SchedulerUnavailableError as exc:
             print(f"affosmc sweep: scheduler unavailable: {exc}", file=sys.stderr)
             return EX_UNAVAILABLE
+        except KeyboardInterrupt:  # the cluster is closed (engine.dask_client); every finished run is stored
+            stored = len(specs) - len(todo) + sweeper.computed
+            print(f"affosmc sweep: interrupted, {stored} of {len(specs)} runs stored in {out}; run again to "
+                  f"continue", file=sys.stderr)
+            return EX_INTERRUPTED
     wall = time.monotonic() - t0
     rows = collect(sweeper.store, keys)
     extra = {"runs": len(specs), "reused": len(specs) - len(todo), "computed": sweeper.computed,

@@ -13,15 +13,27 @@ allows one such death per task). A batch that fails twice is handed to the calle
 worker one task at a time (``worker-saturation: 1.0``): Dask counts a worker's death against
 every task the worker holds, so with a queued task behind the one that killed it, an innocent
 batch in the queue of two dying workers would be failed too (seen in tests/test_sweep.py).
+
+Ctrl-C is the command's: the terminal sends SIGINT to the whole process group, and the embedded
+cluster's worker processes ignore it (forked by a fork server of the cluster's own, started with SIGINT
+ignored and stopped when the cluster closes: nothing is left running in-process). While a
+client is open a Ctrl-C silences Dask's logging at once and raises KeyboardInterrupt (held back while
+the cluster starts or closes); the workers are terminated and the cluster closed, so the command
+prints one line of its own.
 """
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import logging
 import os
+import pathlib
+import signal
+import threading
+import time
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from typing import Any
 
@@ -45,6 +57,163 @@ class WarmNumba(WorkerPlugin):
 
     def setup(self, worker: Any) -> None:
         warm_up()
+
+
+class IgnoreInterrupt(WorkerPlugin):
+    """An embedded worker process ignores SIGINT: a Ctrl-C at the terminal reaches the whole process
+    group, and the command, not each worker, handles it (closing the cluster)."""
+
+    name = "affosmc-ignore-interrupt"
+
+    def setup(self, worker: Any) -> None:
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+@contextmanager
+def _sigint_ignored() -> Iterator[None]:
+    """SIGINT ignored in this process for the block (in the main thread; elsewhere Python cannot)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def _silence_dask() -> None:
+    """No more log lines in this process (Dask's configuration gives some of its and tornado's loggers
+    levels of their own): after a Ctrl-C the command ends, and the races of a shutdown mid-task (a
+    cancelled ``sync`` call, a worker folder removed twice, an unread error collected later) are none of
+    the user's business. The command's own last line is a print."""
+    logging.disable(logging.CRITICAL)
+
+
+class _Interrupts:
+    """The SIGINT handler while a client is open (main thread only): Dask is silenced at once, before any
+    of its threads can log the interrupted call; the KeyboardInterrupt is raised unless ``defer`` (the
+    cluster starting, or closing), when it is only noted in ``caught``."""
+
+    def __init__(self) -> None:
+        self.caught = False
+        self.defer = False
+        self._previous: Any = None
+        self._installed = False
+
+    def _handler(self, signum: int, frame: Any) -> None:
+        self.caught = True
+        _silence_dask()
+        if not self.defer:
+            raise KeyboardInterrupt
+
+    def __enter__(self) -> _Interrupts:
+        global _ACTIVE
+        if threading.current_thread() is threading.main_thread():
+            self._previous = signal.signal(signal.SIGINT, self._handler)
+            self._installed = True
+            _ACTIVE = self
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        global _ACTIVE
+        if self._installed:
+            signal.signal(signal.SIGINT, self._previous)
+            _ACTIVE = None
+
+
+_ACTIVE: _Interrupts | None = None  # the handler of the open client
+
+
+@contextmanager
+def interrupts_held() -> Iterator[None]:
+    """A Ctrl-C during the block is raised at its end (a few storage writes that belong together: a
+    trial asked and named, a trial told); outside a client's lifetime, nothing changes."""
+    active = _ACTIVE
+    if active is None or active.defer:
+        yield
+        return
+    active.defer = True
+    try:
+        yield
+    finally:
+        active.defer = False
+    if active.caught:
+        raise KeyboardInterrupt
+
+
+@contextmanager
+def _deaf_forkserver() -> Iterator[None]:
+    """A fork server of the command's own, started while SIGINT is ignored, for the block: it keeps the
+    ignored SIGINT it started with and hands it to every worker process it forks (restarted ones too) from
+    their first instruction, so the terminal's Ctrl-C (sent to the whole process group) reaches only the
+    command. SIGINT is ignored here for the few milliseconds of starting one process.
+
+    multiprocessing keeps one fork server per process. One that runs already (a notebook's, started with
+    whatever SIGINT handling that process had) is set aside for the block, untouched, and in use again
+    after it; the command's own is stopped at the end of the block (the block closes the cluster first),
+    so that a command run in-process (``cli.main``) leaves no process behind."""
+    from multiprocessing import forkserver
+
+    from distributed.utils import get_mp_context
+
+    get_mp_context()  # sets Dask's fork server preload (distributed) before the server starts
+    server: Any = forkserver._forkserver  # the process's fork server (multiprocessing keeps one)
+    with server._lock:
+        before = {k: v for k, v in vars(server).items() if k.startswith("_forkserver_")}  # pid, pipe, address
+        for k in before:
+            setattr(server, k, None)
+    try:
+        with _sigint_ignored():
+            forkserver.ensure_running()
+        yield
+    finally:
+        with server._lock:
+            _stop_forkserver(server)
+            vars(server).update(before)
+
+
+def _stop_forkserver(server: Any, timeout_s: float = 10.0) -> None:
+    """Stop the fork server ``server`` started (if any), as multiprocessing's own ``_stop`` does, without
+    waiting forever: it ends once this process and every process it forked have closed their end of its
+    "alive" pipe. A forked process still running after ``timeout_s`` (the cluster closes its workers
+    first) is killed, and so is the server."""
+    from multiprocessing import util
+
+    pid = server._forkserver_pid
+    if pid is None:
+        return
+    os.close(server._forkserver_alive_fd)
+    deadline = time.monotonic() + timeout_s
+    try:
+        while os.waitpid(pid, os.WNOHANG)[0] == 0:
+            if time.monotonic() > deadline:
+                for child in _children_of(pid):
+                    with suppress(ProcessLookupError):
+                        os.kill(child, signal.SIGKILL)
+                with suppress(ProcessLookupError):
+                    os.kill(pid, signal.SIGKILL)
+                os.waitpid(pid, 0)
+                break
+            time.sleep(0.005)
+    except ChildProcessError:  # reaped elsewhere: gone
+        pass
+    address = server._forkserver_address
+    if address and not util.is_abstract_socket_namespace(address):
+        with suppress(OSError):
+            os.unlink(address)
+    for k in [k for k in vars(server) if k.startswith("_forkserver_")]:
+        setattr(server, k, None)
+
+
+def _children_of(pid: int) -> list[int]:
+    """The child processes of ``pid`` (Linux's /proc; elsewhere none known)."""
+    try:
+        tasks = list(pathlib.Path(f"/proc/{pid}/task").iterdir())
+        return [int(c) for task in tasks for c in (task / "children").read_text().split()]
+    except (OSError, ValueError):
+        return []
 
 
 @dataclass
@@ -79,28 +248,54 @@ def dask_client(scheduler: str | None = None, workers: int | None = None) -> Ite
             client = Client(address, timeout="30s")
         except (OSError, ValueError, TimeoutError) as exc:  # no scheduler there, or not an address
             raise SchedulerUnavailableError(f"{address}: {exc}") from exc
-        try:
-            client.register_plugin(WarmNumba())
-            n = len(client.scheduler_info(n_workers=-1).get("workers", {}))
-            yield client, ClusterInfo(address, n, embedded=False)
-        finally:
-            client.close()
+        with _Interrupts() as interrupts:
+            try:
+                client.register_plugin(WarmNumba())
+                n = len(client.scheduler_info(n_workers=-1).get("workers", {}))
+                yield client, ClusterInfo(address, n, embedded=False)
+            finally:
+                interrupts.defer = True  # a second Ctrl-C does not cut the close short
+                client.close()
         return
     n = workers or os.cpu_count() or 1
     with dask.config.set({"distributed.scheduler.allowed-failures": 1,
-                          "distributed.scheduler.worker-saturation": 1.0}):
-        # No dashboards; the scheduler's plain HTTP routes (health, metrics) on a free loopback port.
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
-                               dashboard_address=None, worker_dashboard_address=None,
-                               scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"},
-                               silence_logs=logging.ERROR)
-        client = Client(cluster)
-    try:
-        client.register_plugin(WarmNumba())
-        yield client, ClusterInfo(cluster.scheduler_address, n, embedded=True)
-    finally:
-        client.close()
-        cluster.close()
+                          "distributed.scheduler.worker-saturation": 1.0,
+                          # the workers, restarted ones too, are forked by a fork server that ignores SIGINT
+                          "distributed.worker.multiprocessing-method": "forkserver"}), _Interrupts() as interrupts:
+        interrupts.defer = True  # a Ctrl-C while the cluster starts waits until it can be closed
+        with _deaf_forkserver():  # stopped once the cluster is closed
+            # A Client that failed to connect earlier in this process (a bad --scheduler) closes itself when
+            # it is collected; collected while LocalCluster starts its event loop, it waits on that loop's
+            # lock, which this thread holds: a deadlock. Collect it now.
+            gc.collect()
+            # No dashboards; the scheduler's plain HTTP routes (health, metrics) on a free loopback port.
+            cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, host="127.0.0.1",
+                                   dashboard_address=None, worker_dashboard_address=None,
+                                   scheduler_kwargs={"dashboard": False, "dashboard_address": "127.0.0.1:0"},
+                                   silence_logs=logging.ERROR)
+            client = Client(cluster)
+            try:
+                interrupts.defer = False
+                if interrupts.caught:
+                    raise KeyboardInterrupt
+                client.register_plugin(IgnoreInterrupt())
+                client.register_plugin(WarmNumba())
+                yield client, ClusterInfo(cluster.scheduler_address, n, embedded=True)
+            finally:
+                interrupts.defer = True
+                if interrupts.caught:  # no graceful close: a busy worker would log the races of its shutdown
+                    _terminate_workers(cluster)
+                client.close()
+                cluster.close()
+
+
+def _terminate_workers(cluster: LocalCluster) -> None:
+    """SIGTERM to the embedded cluster's worker processes (ours: their nannies run in this process)."""
+    for nanny in list(cluster.workers.values()):
+        pid = getattr(nanny, "pid", None)
+        if isinstance(pid, int) and pid > 0:
+            with suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGTERM)
 
 
 def batch_size(duration_s: float, n_runs: int, n_workers: int) -> int:

@@ -14,7 +14,7 @@ parameter importance figures. The passive references are computed once and store
 study (``runs/``).
 
 Exit status: 0 ok, 1 no feasible trial, a reference run failed or trials kept failing, 2 usage, 78 a bad
-grid or gains file.
+grid or gains file, 130 interrupted (Ctrl-C: the trials in flight are marked failed, the study is kept).
 """
 
 from __future__ import annotations
@@ -40,12 +40,19 @@ from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock
 from optuna.trial import TrialState
 
 from affosmc.base.config import ConfigError
-from affosmc.base.exits import EX_CONFIG, EX_FAIL, EX_OK, EX_UNAVAILABLE, EX_USAGE
+from affosmc.base.exits import EX_CONFIG, EX_FAIL, EX_INTERRUPTED, EX_OK, EX_UNAVAILABLE, EX_USAGE
 from affosmc.base.gains import load_gains_file, write_gains_file
 from affosmc.base.laws import PASSIVE
 from affosmc.base.vehicle import load_vehicle
 from affosmc.tools.sweep.command import Sweeper, add_cluster_arguments, collect
-from affosmc.tools.sweep.engine import ClusterInfo, SchedulerUnavailableError, batch_size, dask_client, make_batches
+from affosmc.tools.sweep.engine import (
+    ClusterInfo,
+    SchedulerUnavailableError,
+    batch_size,
+    dask_client,
+    interrupts_held,
+    make_batches,
+)
 from affosmc.tools.sweep.grid import Grid, check_gains, load_grid
 from affosmc.tools.sweep.progress import Progress
 from affosmc.tools.sweep.runs import RunSpec, cell_specs, compute_batch
@@ -205,6 +212,7 @@ class Tuner:
         self.worst_weight = float(grid.tune["worst_weight"])
         self.travel_penalty = float(grid.tune["travel_penalty"])
         self.refs: References | None = None
+        self._inflight: dict[int, Trial] = {}  # trial number -> the trial being evaluated
 
     def specs(self, laws: Sequence[str], gains: dict[str, dict[str, float]]) -> list[RunSpec]:
         return [s for cell in self.grid.cells()
@@ -233,21 +241,33 @@ class Tuner:
             progress: Progress) -> int:
         """Ask, evaluate and tell until the study has ``target`` complete trials; returns trials told."""
         host = f"{socket.gethostname()}:{os.getpid()}"
-        inflight: dict[int, Trial] = {}
+        self._inflight = {}
+        n_specs = len(self.specs([self.law], {}))
+        size = batch_size(self.grid.duration_s, n_specs * parallel, max(1, info.workers))
+        try:
+            return self._loop(client, study, target, parallel, progress, host, size)
+        except KeyboardInterrupt:
+            with interrupts_held():  # a second Ctrl-C waits for these writes
+                for trial in list(self._inflight.values()):  # not left running: a resumed study waits on them
+                    study.tell(trial.trial, state=TrialState.FAIL)
+            raise
+
+    def _loop(self, client: Any, study: optuna.Study, target: int, parallel: int, progress: Progress, host: str,
+              size: int) -> int:
+        inflight: dict[int, Trial] = self._inflight
         futures: dict[Any, int] = {}
         ac = as_completed()
         told = 0
-        n_specs = len(self.specs([self.law], {}))
-        size = batch_size(self.grid.duration_s, n_specs * parallel, max(1, info.workers))
 
         def launch() -> None:
             while len(inflight) < parallel and complete_count(study) + len(inflight) < target:
-                trial = study.ask()
-                trial.set_user_attr(OWNER, host)
-                gains = to_gains(suggest(trial, self.space), self.fixed)
-                specs = self.specs([self.law], {self.law: gains})
-                batches = make_batches(specs, size)
-                inflight[trial.number] = Trial(trial, gains, len(batches))
+                with interrupts_held():  # a trial asked is a trial in flight (told failed on Ctrl-C)
+                    trial = study.ask()
+                    trial.set_user_attr(OWNER, host)
+                    gains = to_gains(suggest(trial, self.space), self.fixed)
+                    specs = self.specs([self.law], {self.law: gains})
+                    batches = make_batches(specs, size)
+                    inflight[trial.number] = Trial(trial, gains, len(batches))
                 for batch in batches:
                     fut = client.submit(compute_batch, batch, retries=1, pure=False)
                     futures[fut] = trial.number
@@ -265,27 +285,29 @@ class Tuner:
             fut.release()
             t.pending -= 1
             if t.pending == 0:
-                del inflight[number]
-                if t.failed:
-                    study.tell(t.trial, state=TrialState.FAIL)
-                    print(f"affosmc tune: trial {number}: a batch failed twice: {t.failed}", file=sys.stderr)
-                    failed_in_a_row += 1
-                    if failed_in_a_row >= MAX_FAILED_IN_A_ROW:
-                        for fut_left in futures:
-                            fut_left.cancel()
-                        for left in inflight.values():
-                            study.tell(left.trial, state=TrialState.FAIL)
-                        raise TrialsFailingError(f"{failed_in_a_row} trials in a row failed; the last: {t.failed}")
-                else:
-                    failed_in_a_row = 0
-                    s = self.score(t.rows)
-                    for k, v in s.attrs().items():
-                        t.trial.set_user_attr(k, v)
-                    t.trial.set_user_attr("gains", t.gains)
-                    study.tell(t.trial, s.value)
-                    told += 1
-                    progress.update(1)
-                    LOG.info("trial %d: J=%.4f", number, s.value)
+                with interrupts_held():  # told, or still in flight
+                    del inflight[number]
+                    if t.failed:
+                        study.tell(t.trial, state=TrialState.FAIL)
+                        print(f"affosmc tune: trial {number}: a batch failed twice: {t.failed}", file=sys.stderr)
+                        failed_in_a_row += 1
+                        if failed_in_a_row >= MAX_FAILED_IN_A_ROW:
+                            for fut_left in futures:
+                                fut_left.cancel()
+                            for left in inflight.values():
+                                study.tell(left.trial, state=TrialState.FAIL)
+                            raise TrialsFailingError(f"{failed_in_a_row} trials in a row failed; the last: "
+                                                     f"{t.failed}")
+                    else:
+                        failed_in_a_row = 0
+                        s = self.score(t.rows)
+                        for k, v in s.attrs().items():
+                            t.trial.set_user_attr(k, v)
+                        t.trial.set_user_attr("gains", t.gains)
+                        study.tell(t.trial, s.value)
+                        told += 1
+                        progress.update(1)
+                        LOG.info("trial %d: J=%.4f", number, s.value)
                 launch()
         return told
 
@@ -381,9 +403,21 @@ def run(args: argparse.Namespace) -> int:
     except TrialsFailingError as exc:
         print(f"affosmc tune: stopped: {exc}", file=sys.stderr)
         return EX_FAIL
+    except KeyboardInterrupt:  # the cluster is closed (engine.dask_client), the trials in flight told failed
+        print(f"affosmc tune: interrupted, {_complete_in(storage_path, args.law)} complete trials in "
+              f"{storage_path}; run again to continue", file=sys.stderr)
+        return EX_INTERRUPTED
     if study is None:
         return EX_FAIL
     return _write_best(args, grid, study, folder, storage_path)
+
+
+def _complete_in(storage_path: pathlib.Path, law: str) -> int | str:
+    """The complete trials of the study (after an interrupt: read again, "?" if it cannot be)."""
+    try:
+        return complete_count(optuna.load_study(study_name=law, storage=open_storage(storage_path)))
+    except Exception:  # only a count for the message
+        return "?"
 
 
 def _search(args: argparse.Namespace, grid: Grid, fixed: dict[str, float], folder: pathlib.Path,
