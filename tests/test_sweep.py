@@ -339,6 +339,68 @@ def test_a_task_that_always_kills_its_worker_fails_and_the_sweep_exits_1(
     assert len(failed) == 2 and all("KilledWorker" in line for line in failed), failed
 
 
+@pytest.mark.slow  # a Dask worker starts
+def test_a_finished_batch_whose_result_never_arrives_is_a_failed_batch_not_a_hang() -> None:
+    """The worker holding a finished batch's result is frozen (SIGSTOP) before the result is fetched:
+    the fetch gives up after its bound and the batch goes to ``on_failure``, the other one to ``on_rows``."""
+    import threading
+
+    from affosmc.base.vehicle import load_vehicle
+    from affosmc.tools.sweep.runs import grid_specs
+
+    specs = grid_specs(parse_grid(SMALL), load_vehicle())[:2]
+    batches = [[specs[0]], [specs[1]]]
+    keys = [["a" * 32], ["b" * 32]]
+    rows: list[Any] = []
+    failures: list[BaseException] = []
+    frozen: list[bool] = []
+    with engine.dask_client(workers=1) as (client, _):
+        (pid,) = client.run(os.getpid).values()
+        task_keys = {engine._task_key(b, k) for b, k in zip(batches, keys, strict=True)}
+
+        def both_finished() -> bool:  # who_has: the workers holding each key's result, none until it is finished
+            held = client.who_has()
+            return all(held.get(key) for key in task_keys)
+
+        def on_rows(batch: Any, batch_keys: Any, got: list[dict[str, Any]]) -> None:
+            if not rows:  # the first result is in: freeze the worker once it holds the second, finished
+                deadline = time.monotonic() + 20.0
+                while not both_finished() and time.monotonic() < deadline:
+                    time.sleep(0.01)
+                if both_finished():
+                    os.kill(pid, signal.SIGSTOP)
+                    frozen.append(True)
+            rows.append((batch_keys, got))
+
+        def on_failure(batch: Any, exc: BaseException) -> None:
+            failures.append(exc)
+
+        sweep = threading.Thread(target=engine.run_batches, daemon=True,
+                                 args=(client, batches, keys, on_rows, on_failure, lambda batch: 2.0))
+        try:
+            sweep.start()
+            sweep.join(45.0)  # ~2 s with the bound; without one, until the worker runs again
+            finished = not sweep.is_alive()
+        finally:
+            with suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGCONT)
+            sweep.join(60.0)
+    assert frozen, "the second batch did not finish"
+    assert finished, "run_batches kept waiting for the result of a frozen worker"
+    assert len(rows) == 1 and len(rows[0][1]) == 1
+    assert len(failures) == 1 and isinstance(failures[0], engine.ResultLostError)
+    assert "did not arrive within 2 s" in str(failures[0])
+
+
+def test_the_result_bound_grows_with_the_simulated_time_of_the_batch() -> None:
+    from affosmc.base.vehicle import load_vehicle
+    from affosmc.tools.sweep.runs import grid_specs
+
+    specs = grid_specs(parse_grid({**SMALL, "duration_s": 600.0}), load_vehicle())
+    assert engine.result_timeout_s(specs[:1]) == engine.RESULT_WAIT_FLOOR_S + 600.0 / engine.RESULT_WAIT_SIM_SPEED
+    assert engine.result_timeout_s(specs[:4]) > engine.result_timeout_s(specs[:1]) >= 120.0
+
+
 # ------------------------------------------------------------------------------------- run keys
 
 

@@ -13,6 +13,13 @@ allows one such death per task). A batch that fails twice is handed to the calle
 worker one task at a time (``worker-saturation: 1.0``): Dask counts a worker's death against
 every task the worker holds, so with a queued task behind the one that killed it, an innocent
 batch in the queue of two dying workers would be failed too (seen in tests/test_sweep.py).
+
+Fetching a finished task's result is bounded (``result_timeout_s``): 120 s, plus the batch's
+simulated time at 20 simulated seconds a second (a batch computes at ~1000; a default batch of
+240 simulated seconds gets 132 s). The fetch is milliseconds, or the recompute of one batch when
+the worker that held the result died; a worker that died or hangs holding a finished result,
+with no recompute scheduled, once kept a sweep waiting for good. Past the bound the batch is a
+failed one (``ResultLostError``), handed to ``on_failure`` like any other.
 """
 
 from __future__ import annotations
@@ -36,6 +43,8 @@ LOG = logging.getLogger(__name__)
 SCHEDULER_ENV = "DASK_SCHEDULER_ADDRESS"
 TARGET_TASK_SIM_S = 240.0  # simulated seconds per task (~0.2 s of compute): Dask's ~ms overhead stays small
 MAX_BATCH = 64
+RESULT_WAIT_FLOOR_S = 120.0  # s: a replacement worker starting and loading its kernels on a loaded machine
+RESULT_WAIT_SIM_SPEED = 20.0  # simulated s per wall s a recompute is allowed at the slowest (~1000 nominal)
 
 
 class WarmNumba(WorkerPlugin):
@@ -122,10 +131,42 @@ def _task_key(batch: Sequence[RunSpec], keys: Sequence[str]) -> str:
     return "affosmc-runs-" + hashlib.sha256("".join(keys).encode()).hexdigest()[:20]
 
 
+class ResultLostError(Exception):
+    """A task reported finished whose result did not arrive within ``result_timeout_s``."""
+
+
+def result_timeout_s(batch: Sequence[RunSpec]) -> float:
+    """How long the result of a finished batch may take to arrive (see the module docstring)."""
+    return RESULT_WAIT_FLOOR_S + sum(s.duration_s for s in batch) / RESULT_WAIT_SIM_SPEED
+
+
+def batch_rows(fut: Any, timeout_s: float) -> list[dict[str, Any]]:
+    """The rows of a finished batch's future; ResultLostError when they do not arrive within ``timeout_s``."""
+    try:
+        rows: list[dict[str, Any]] = fut.result(timeout=timeout_s)
+    except TimeoutError as exc:
+        raise ResultLostError(f"the task finished but its result did not arrive within {timeout_s:.0f} s "
+                              "(the worker holding it died or hangs)") from exc
+    return rows
+
+
+def failure_of(fut: Any) -> BaseException:
+    """What a failed (or cancelled) future raised."""
+    try:
+        exc = fut.exception()
+    except BaseException as lost:  # cancelled: the scheduler lost the task
+        exc = lost
+    return exc if isinstance(exc, BaseException) else RuntimeError(f"task {fut.status}")
+
+
 def run_batches(client: Client, batches: Sequence[Sequence[RunSpec]], keys: Sequence[Sequence[str]],
                 on_rows: Callable[[Sequence[RunSpec], Sequence[str], list[dict[str, Any]]], None],
-                on_failure: Callable[[Sequence[RunSpec], BaseException], None]) -> None:
-    """Submit every batch; hand each result (or its final failure) over as soon as it arrives."""
+                on_failure: Callable[[Sequence[RunSpec], BaseException], None],
+                timeout_s: Callable[[Sequence[RunSpec]], float] = result_timeout_s) -> None:
+    """Submit every batch; hand each result (or its final failure) over as soon as it arrives.
+
+    A result that does not arrive within ``timeout_s(batch)`` of its task finishing, or whose
+    fetch fails, is that batch's failure."""
     pending = {}
     for batch, batch_keys in zip(batches, keys, strict=True):
         fut = client.submit(compute_batch, list(batch), key=_task_key(batch, batch_keys), retries=1, pure=False)
@@ -133,11 +174,12 @@ def run_batches(client: Client, batches: Sequence[Sequence[RunSpec]], keys: Sequ
     for fut in as_completed(list(pending)):
         batch, batch_keys = pending.pop(fut)
         if fut.status == "finished":
-            on_rows(batch, batch_keys, fut.result())
-        else:
             try:
-                exc = fut.exception()
-            except BaseException as lost:  # cancelled: the scheduler lost the task
-                exc = lost
-            on_failure(batch, exc if isinstance(exc, BaseException) else RuntimeError(f"task {fut.status}"))
+                rows = batch_rows(fut, timeout_s(batch))
+            except Exception as exc:  # lost, or failed while fetched: the batch failed
+                on_failure(batch, exc)
+            else:
+                on_rows(batch, batch_keys, rows)
+        else:
+            on_failure(batch, failure_of(fut))
         fut.release()

@@ -45,7 +45,16 @@ from affosmc.base.gains import load_gains_file, write_gains_file
 from affosmc.base.laws import PASSIVE
 from affosmc.base.vehicle import load_vehicle
 from affosmc.tools.sweep.command import Sweeper, add_cluster_arguments, collect
-from affosmc.tools.sweep.engine import ClusterInfo, SchedulerUnavailableError, batch_size, dask_client, make_batches
+from affosmc.tools.sweep.engine import (
+    ClusterInfo,
+    SchedulerUnavailableError,
+    batch_rows,
+    batch_size,
+    dask_client,
+    failure_of,
+    make_batches,
+    result_timeout_s,
+)
 from affosmc.tools.sweep.grid import Grid, check_gains, load_grid
 from affosmc.tools.sweep.progress import Progress
 from affosmc.tools.sweep.runs import RunSpec, cell_specs, compute_batch
@@ -234,7 +243,7 @@ class Tuner:
         """Ask, evaluate and tell until the study has ``target`` complete trials; returns trials told."""
         host = f"{socket.gethostname()}:{os.getpid()}"
         inflight: dict[int, Trial] = {}
-        futures: dict[Any, int] = {}
+        futures: dict[Any, tuple[int, list[RunSpec]]] = {}  # future -> its trial's number, its batch
         ac = as_completed()
         told = 0
         n_specs = len(self.specs([self.law], {}))
@@ -250,18 +259,21 @@ class Tuner:
                 inflight[trial.number] = Trial(trial, gains, len(batches))
                 for batch in batches:
                     fut = client.submit(compute_batch, batch, retries=1, pure=False)
-                    futures[fut] = trial.number
+                    futures[fut] = (trial.number, batch)
                     ac.add(fut)
 
         launch()
         failed_in_a_row = 0
         for fut in ac:
-            number = futures.pop(fut)
+            number, batch = futures.pop(fut)
             t = inflight[number]
             if fut.status == "finished":
-                t.rows.extend(fut.result())
+                try:
+                    t.rows.extend(batch_rows(fut, result_timeout_s(batch)))
+                except Exception as exc:  # lost, or failed while fetched: the trial failed
+                    t.failed = t.failed or _one_line(exc)
             elif t.failed is None:
-                t.failed = _problem(fut)
+                t.failed = _one_line(failure_of(fut))
             fut.release()
             t.pending -= 1
             if t.pending == 0:
@@ -290,14 +302,8 @@ class Tuner:
         return told
 
 
-def _problem(fut: Any) -> str:
-    """What a failed future raised, in one line."""
-    try:
-        exc = fut.exception()
-    except BaseException as lost:  # cancelled: the scheduler lost the task
-        exc = lost
-    if not isinstance(exc, BaseException):
-        return f"task {fut.status}"
+def _one_line(exc: BaseException) -> str:
+    """What a failed batch raised, in one line."""
     return f"{type(exc).__name__}: {exc}".splitlines()[0]
 
 
