@@ -28,7 +28,7 @@ from distributed import WorkerPlugin
 
 from affosmc import cli
 from affosmc.base.config import ConfigError
-from affosmc.base.exits import EX_CONFIG, EX_UNAVAILABLE
+from affosmc.base.exits import EX_CONFIG, EX_UNAVAILABLE, EX_USAGE
 from affosmc.base.laws import CONTROLLERS
 from affosmc.emulator.scenario import Scenario
 from affosmc.tools.metrics import METRIC_KEYS
@@ -122,6 +122,34 @@ def test_a_scheduler_that_is_no_address_exits_69_in_one_line(tmp_path: pathlib.P
     assert cli.main(["sweep", str(path), "--out", str(tmp_path / "out"), "--scheduler", scheduler]) == EX_UNAVAILABLE
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1].startswith(f"affosmc sweep: scheduler unavailable: {scheduler}: ") and "Traceback" not in err[-1]
+
+
+@pytest.mark.parametrize(("out", "says"), [
+    ("a-file", "cannot write into {tmp}/a-file: a file, not a folder"),
+    ("a-file/sub", "cannot write into {tmp}/a-file/sub: a file, not a folder ({tmp}/a-file is)"),
+    ("/proc/affosmc-sweep-out", "cannot write into /proc/affosmc-sweep-out: "),  # no place for a folder, root or not
+])
+def test_an_out_that_cannot_be_a_folder_is_a_usage_error_before_anything_is_made(
+        tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str], out: str, says: str) -> None:
+    (tmp_path / "a-file").write_text("not a folder")
+    grid = write_grid(tmp_path / "g.yaml", SMALL)
+    target = out if out.startswith("/") else str(tmp_path / out)
+    before = sorted(tmp_path.rglob("*"))
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["sweep", str(grid), "--out", target])
+    assert exc.value.code == EX_USAGE
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith(f"affosmc sweep: error: argument --out: {says.format(tmp=tmp_path)}"), err
+    assert sorted(tmp_path.rglob("*")) == before and (tmp_path / "a-file").read_text() == "not a folder"
+
+
+def test_a_default_out_where_nothing_can_be_written_is_a_usage_error(
+        tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    grid = write_grid(tmp_path / "g.yaml", SMALL)
+    monkeypatch.chdir("/proc")  # sweep-runs/g cannot be made here
+    assert cli.main(["sweep", str(grid)]) == EX_USAGE
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("affosmc sweep: cannot write into sweep-runs/g: "), err
 
 
 def test_the_grid_takes_the_limits_of_affosmc_sim() -> None:

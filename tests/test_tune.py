@@ -24,12 +24,12 @@ from optuna.trial import TrialState
 
 from affosmc import cli
 from affosmc.base.config import ConfigError
-from affosmc.base.exits import EX_CONFIG
+from affosmc.base.exits import EX_CONFIG, EX_USAGE
 from affosmc.base.gains import load_gains_file, write_gains_file
 from affosmc.base.laws import make_params
 from affosmc.base.vehicle import controller_nominal, load_vehicle
 from affosmc.daemon.settings import controller_params, parse_settings
-from affosmc.tools.tune.command import OWNER, JournalFlock, fail_stale_trials, open_storage
+from affosmc.tools.tune.command import OWNER, JournalFlock, fail_stale_trials, make_sampler, open_storage
 from affosmc.tools.tune.objective import References, score
 
 GRID = {
@@ -190,6 +190,46 @@ def test_fixed_gains_the_law_refuses_exit_78_naming_the_key_before_any_trial(
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["affosmc: config error: --fix.modal: must be 0 or 1, got 2.0"]
     assert not (study / "study.journal").exists()
+
+
+@pytest.mark.parametrize(("option", "says"), [
+    (["--seed", "-1"], "argument --seed: must be 0..4294967295, got -1"),
+    (["--seed", str(2**32)], f"argument --seed: must be 0..4294967295, got {2**32}"),
+    (["--seed", "1.5"], "argument --seed: expected a whole number, got '1.5'"),
+    (["--storage", "{tmp}/a-folder"], "argument --storage: cannot write {tmp}/a-folder: a folder, not a file"),
+    (["--storage", "{tmp}/a-file/study.journal"],
+     "argument --storage: cannot write into {tmp}/a-file: a file, not a folder"),
+    (["--storage", "/proc/affosmc-tune/study.journal"], "argument --storage: cannot write into /proc/affosmc-tune: "),
+    (["--storage", "{tmp}/a-file"], "argument --storage: {tmp}/a-file is not an Optuna journal"),
+    (["--storage", "{tmp}/a-file.db"], "argument --storage: {tmp}/a-file.db is not an SQLite database"),
+    (["--study", "{tmp}/a-file"], "argument --study: cannot write into {tmp}/a-file: a file, not a folder"),
+    (["--parallel", "0"], "argument --parallel: must be >= 1, got 0"),
+    (["--trials", "0"], "argument --trials: must be >= 1, got 0"),
+])
+def test_a_bad_option_is_a_one_line_usage_error_before_any_file_is_made(
+        tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str], option: list[str], says: str) -> None:
+    grid = tmp_path / "grid.yaml"
+    grid.write_text(yaml.safe_dump(GRID))
+    (tmp_path / "a-folder").mkdir()
+    (tmp_path / "a-file").write_text("trials: 3\n")
+    (tmp_path / "a-file.db").write_text("trials: 3\n")
+    before = sorted(tmp_path.rglob("*"))
+    args = [a.format(tmp=tmp_path) for a in option]
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["tune", str(grid), "--law", "skyhook", "--study", str(tmp_path / "study"), *args])
+    assert exc.value.code == EX_USAGE
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith(f"affosmc tune: error: {says.format(tmp=tmp_path)}"), err
+    assert "Traceback" not in "".join(err)
+    assert sorted(tmp_path.rglob("*")) == before  # no study folder, no journal
+
+
+def test_the_sampler_seed_stays_in_numpys_range_on_a_resumed_study() -> None:
+    """--seed takes numpy's whole range; a resumed study seeds with seed + trials done, wrapped into it."""
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
+    for kind in ("tpe", "cmaes"):
+        study = optuna.create_study(sampler=make_sampler(kind, 2**32 - 1, 5))
+        study.ask().suggest_float("x", 0.0, 1.0)  # the sampler seeds its RandomState here
 
 
 TRIALS_FAILING = """

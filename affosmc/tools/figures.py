@@ -7,6 +7,7 @@ the rest of the package never needs it.
 from __future__ import annotations
 
 import argparse
+import os
 import re
 import tempfile
 from collections.abc import Sequence
@@ -33,15 +34,46 @@ _AXES = (
 )
 
 
-def output_dir(text: str) -> Path:
-    """An output folder that exists (made here) and takes a file: checked before any run starts."""
-    path = Path(text)
+def _write_test(folder: Path, text: str) -> None:
+    """ArgumentTypeError unless a file can be made in the existing ``folder`` (``text``: what to name)."""
     try:
-        path.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile(dir=path, prefix=".affosmc-write-test-"):
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".affosmc-write-test-"):
             pass
     except OSError as exc:
         raise argparse.ArgumentTypeError(f"cannot write into {text}: {exc.strerror or exc}") from None
+
+
+def new_output_dir(text: str) -> Path:
+    """An output folder that is there or can be made, and takes a file; checked, not made (the command
+    makes it once the rest of its input is valid)."""
+    path = Path(text)
+    existing = next(p for p in (path, *path.parents) if p.exists() or p.is_symlink())  # "." exists
+    if not existing.is_dir():
+        where = "" if existing == path else f" ({existing} is)"
+        raise argparse.ArgumentTypeError(f"cannot write into {text}: a file, not a folder{where}")
+    _write_test(existing, text)
+    return path
+
+
+def output_dir(text: str) -> Path:
+    """An output folder that exists (made here) and takes a file: checked before any run starts."""
+    path = new_output_dir(text)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise argparse.ArgumentTypeError(f"cannot write into {text}: {exc.strerror or exc}") from None
+    _write_test(path, text)
+    return path
+
+
+def output_file(text: str) -> Path:
+    """A file that can be written: not a folder, in a folder that is there or can be made (checked, not made)."""
+    path = Path(text)
+    if path.is_dir():
+        raise argparse.ArgumentTypeError(f"cannot write {text}: a folder, not a file")
+    new_output_dir(str(path.parent))
+    if path.exists() and not os.access(path, os.W_OK):
+        raise argparse.ArgumentTypeError(f"cannot write {text}: permission denied")
     return path
 
 

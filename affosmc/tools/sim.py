@@ -207,7 +207,8 @@ def _duration(text: str) -> float:
     return value
 
 
-def _seed(text: str) -> int:
+def seed_arg(text: str) -> int:
+    """An argparse type: a seed of the road phases and the sensor noise, numpy's range 0..SEED_MAX."""
     try:
         value = int(text)
     except ValueError:
@@ -240,7 +241,7 @@ def add_scenario_arguments(parser: argparse.ArgumentParser, defaults: Scenario) 
     parser.add_argument("--duration", type=_duration, default=defaults.duration_s, metavar="S",
                         help=f"simulated seconds per run, more than {MIN_DURATION_S:g} "
                              f"(default: {defaults.duration_s:g})")
-    parser.add_argument("--seed", type=_seed, default=defaults.seed, metavar="N",
+    parser.add_argument("--seed", type=seed_arg, default=defaults.seed, metavar="N",
                         help=f"road and sensor noise seed, 0..2^32-1 (default: {defaults.seed})")
     parser.add_argument("--load-kg", type=_ranged("load_kg", " kg"), default=defaults.load_kg, metavar="KG",
                         help=f"plant's total mass (default: {defaults.load_kg:g}, curb 1410)")

@@ -22,8 +22,9 @@ from collections.abc import Sequence
 from typing import Any
 
 from affosmc.base.config import ConfigError
-from affosmc.base.exits import EX_CONFIG, EX_FAIL, EX_OK, EX_UNAVAILABLE
+from affosmc.base.exits import EX_CONFIG, EX_FAIL, EX_OK, EX_UNAVAILABLE, EX_USAGE
 from affosmc.base.vehicle import load_vehicle
+from affosmc.tools.figures import new_output_dir, output_dir
 
 from . import results
 from .engine import ClusterInfo, SchedulerUnavailableError, batch_size, dask_client, make_batches, run_batches
@@ -40,22 +41,24 @@ def add_cluster_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scheduler", metavar="tcp://HOST:8786",
                         help="use this Dask scheduler (default: $DASK_SCHEDULER_ADDRESS, else an embedded "
                              "LocalCluster on this machine)")
-    parser.add_argument("--workers", type=_positive, metavar="N",
+    parser.add_argument("--workers", type=positive_arg, metavar="N",
                         help="worker processes of the embedded LocalCluster (default: one per core)")
-    parser.add_argument("--batch", type=_positive, metavar="N",
+    parser.add_argument("--batch", type=positive_arg, metavar="N",
                         help="runs per Dask task (default: about 240 simulated seconds a task)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("grid", metavar="GRID.yaml", help="grid file (config/grid.example.yaml)")
-    parser.add_argument("--out", metavar="DIR", help="output folder (default: sweep-runs/<grid name>)")
+    parser.add_argument("--out", metavar="DIR", type=new_output_dir,
+                        help="output folder (default: sweep-runs/<grid name>)")
     add_cluster_arguments(parser)
     parser.add_argument("--format", choices=("auto", "parquet", "csv"), default="auto",
                         help="table format (default: parquet when pyarrow is installed, else csv)")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
 
-def _positive(text: str) -> int:
+def positive_arg(text: str) -> int:
+    """An argparse type: a whole number >= 1."""
     try:
         value = int(text)
     except ValueError as exc:
@@ -150,8 +153,11 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"affosmc: config error: {exc.path}: {exc.problem}", file=sys.stderr)
         return EX_CONFIG
-    out = pathlib.Path(args.out) if args.out else pathlib.Path("sweep-runs") / pathlib.Path(args.grid).stem
-    out.mkdir(parents=True, exist_ok=True)
+    try:  # made now that the grid is valid (an --out given was checked before)
+        out = output_dir(str(args.out or pathlib.Path("sweep-runs") / pathlib.Path(args.grid).stem))
+    except argparse.ArgumentTypeError as exc:
+        print(f"affosmc sweep: {exc}", file=sys.stderr)
+        return EX_USAGE
     vehicle = load_vehicle()
     sweeper = Sweeper(RunStore(out / "runs"), vehicle)
     specs = grid_specs(grid, vehicle)

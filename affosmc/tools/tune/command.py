@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import fcntl
+import json
 import logging
 import os
 import pathlib
@@ -44,7 +45,10 @@ from affosmc.base.exits import EX_CONFIG, EX_FAIL, EX_OK, EX_UNAVAILABLE, EX_USA
 from affosmc.base.gains import load_gains_file, write_gains_file
 from affosmc.base.laws import PASSIVE
 from affosmc.base.vehicle import load_vehicle
-from affosmc.tools.sweep.command import Sweeper, add_cluster_arguments, collect
+from affosmc.emulator.scenario import SEED_MAX
+from affosmc.tools.figures import new_output_dir, output_dir, output_file
+from affosmc.tools.sim import seed_arg
+from affosmc.tools.sweep.command import Sweeper, add_cluster_arguments, collect, positive_arg
 from affosmc.tools.sweep.engine import (
     ClusterInfo,
     SchedulerUnavailableError,
@@ -75,14 +79,16 @@ class TrialsFailingError(Exception):
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("grid", metavar="GRID.yaml", help="grid file; the runs use its tuning_seeds")
     parser.add_argument("--law", choices=sorted(SPACES), required=True, help="the law whose gains are searched")
-    parser.add_argument("--trials", type=int, default=50, metavar="N",
+    parser.add_argument("--trials", type=positive_arg, default=50, metavar="N",
                         help="complete trials the study should have (default 50; a resumed study counts its own)")
-    parser.add_argument("--study", metavar="DIR", help="study folder (default: tune-runs/<grid>-<law>)")
-    parser.add_argument("--storage", metavar="FILE",
+    parser.add_argument("--study", metavar="DIR", type=new_output_dir,
+                        help="study folder (default: tune-runs/<grid>-<law>)")
+    parser.add_argument("--storage", metavar="FILE", type=storage_arg,
                         help="study storage: a journal file, or SQLite for *.db (default: DIR/study.journal)")
     parser.add_argument("--sampler", choices=("tpe", "cmaes"), default="tpe", help="Optuna sampler (default tpe)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the sampler (default 0)")
-    parser.add_argument("--parallel", type=int, default=None, metavar="K",
+    parser.add_argument("--seed", type=seed_arg, default=0, metavar="N",
+                        help=f"seed of the sampler, 0..{SEED_MAX} (default 0)")
+    parser.add_argument("--parallel", type=positive_arg, default=None, metavar="K",
                         help="trials in flight at once (default: the number of workers)")
     parser.add_argument("--fix", metavar="GAINS.yaml",
                         help="gains file whose gains stay fixed (e.g. the best OSMC under AFFOSMC's fuzzy search)")
@@ -132,18 +138,47 @@ class JournalFlock(JournalFileOpenLock):
         self._in_process.release()
 
 
+SQLITE_SUFFIXES = (".db", ".sqlite", ".sqlite3")
+
+
+def storage_arg(text: str) -> pathlib.Path:
+    """``--storage``: a file that can be written and, if it has content, a study: an Optuna journal (a first
+    line of JSON with an ``op_code``), or an SQLite database for a ``.db``/``.sqlite`` path."""
+    path = output_file(text)
+    if not path.is_file() or not path.stat().st_size:
+        return path
+    try:
+        with path.open("rb") as f:
+            head = f.readline(65536)
+    except OSError as exc:
+        raise argparse.ArgumentTypeError(f"cannot read {text}: {exc.strerror or exc}") from None
+    if path.suffix in SQLITE_SUFFIXES:
+        if not head.startswith(b"SQLite format 3\x00"):
+            raise argparse.ArgumentTypeError(f"{text} is not an SQLite database")
+        return path
+    try:
+        first = json.loads(head)
+    except ValueError:
+        first = None
+    if not isinstance(first, dict) or "op_code" not in first:
+        raise argparse.ArgumentTypeError(f"{text} is not an Optuna journal (its first line is no journal entry)")
+    return path
+
+
 def open_storage(path: pathlib.Path) -> BaseStorage:
     """Journal file storage (written under :class:`JournalFlock`), or SQLite for a ``.db``/``.sqlite`` path."""
-    if path.suffix in (".db", ".sqlite", ".sqlite3"):
+    if path.suffix in SQLITE_SUFFIXES:
         return RDBStorage(f"sqlite:///{path.resolve()}")
     return JournalStorage(JournalFileBackend(str(path), lock_obj=JournalFlock(str(path))))
 
 
 def make_sampler(kind: str, seed: int, n_done: int) -> optuna.samplers.BaseSampler:
-    # Seeded by the trial count too, so that a resumed study does not replay its first draws.
+    # Seeded by the trial count too, so that a resumed study does not replay its first draws; within
+    # numpy's seed range, which both samplers seed a RandomState with.
+    draw_seed = (seed + n_done) % (SEED_MAX + 1)
     if kind == "cmaes":
-        return optuna.samplers.CmaEsSampler(seed=seed + n_done, n_startup_trials=1, warn_independent_sampling=False)
-    return optuna.samplers.TPESampler(seed=seed + n_done, constant_liar=True, multivariate=True)
+        return optuna.samplers.CmaEsSampler(seed=draw_seed, n_startup_trials=1, warn_independent_sampling=False)
+    return optuna.samplers.TPESampler(seed=draw_seed, constant_liar=True, multivariate=True)
 
 
 def _alive(pid: int) -> bool:
@@ -373,12 +408,13 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"affosmc: config error: {exc.path}: {exc.problem}", file=sys.stderr)
         return EX_CONFIG
-    if args.trials < 1:
-        print("affosmc tune: --trials must be >= 1", file=sys.stderr)
+    try:  # made now that the grid is valid (a --study or --storage given was checked before)
+        folder = output_dir(str(args.study or f"tune-runs/{pathlib.Path(args.grid).stem}-{args.law}"))
+        storage_path = pathlib.Path(args.storage) if args.storage else folder / "study.journal"
+        output_dir(str(storage_path.parent))
+    except argparse.ArgumentTypeError as exc:
+        print(f"affosmc tune: {exc}", file=sys.stderr)
         return EX_USAGE
-    folder = pathlib.Path(args.study or f"tune-runs/{pathlib.Path(args.grid).stem}-{args.law}")
-    folder.mkdir(parents=True, exist_ok=True)
-    storage_path = pathlib.Path(args.storage) if args.storage else folder / "study.journal"
     try:
         study = _search(args, grid, fixed, folder, storage_path)
     except SchedulerUnavailableError as exc:
