@@ -232,6 +232,73 @@ def test_the_sampler_seed_stays_in_numpys_range_on_a_resumed_study() -> None:
         study.ask().suggest_float("x", 0.0, 1.0)  # the sampler seeds its RandomState here
 
 
+def stored_study(folder: pathlib.Path, grid: dict[str, object] | None) -> None:
+    """A skyhook study with one complete feasible trial, made with ``grid`` (None: by an affosmc storing no grid)."""
+    from optuna.distributions import FloatDistribution
+    from optuna.trial import create_trial
+
+    from affosmc.tools.sweep.grid import parse_grid
+    from affosmc.tools.tune.command import check_study, study_identity
+
+    folder.mkdir()
+    study = optuna.create_study(study_name="skyhook", storage=open_storage(folder / "study.journal"),
+                                direction="minimize")
+    if grid is not None:
+        check_study(study, study_identity(parse_grid(grid), "skyhook", {}, load_vehicle()), "s")
+    gains = {"c_sky_nspm": 2000.0, "hold_n": 50.0}
+    study.add_trial(create_trial(params=gains, value=0.9, user_attrs={"feasible": True, "gains": gains},
+                                 distributions={k: FloatDistribution(1.0, 30000.0) for k in gains}))
+
+
+@pytest.mark.parametrize(("change", "key"), [
+    ({"tuning_seeds": [12]}, "tuning_seeds"),
+    ({"roads": ["C"]}, "roads"),
+    ({"speeds_kmh": [20, 40]}, "speeds_kmh"),
+    ({"plants": {"nominal": {"load_kg": 1800}}}, "plants"),
+    ({"duration_s": 6.0}, "duration_s"),
+    ({"tune": {"metric": "roll_rms_radps2"}}, "tune.metric"),
+    ({"fix": "c_sky_nspm: 3000\n"}, "--fix"),
+])
+def test_a_study_resumed_with_another_grid_is_refused_naming_what_differs(
+        tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str], change: dict[str, object], key: str) -> None:
+    study = tmp_path / "study"
+    stored_study(study, GRID)
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    left = optuna.load_study(study_name="skyhook", storage=open_storage(study / "study.journal")).ask()
+    left.set_user_attr(OWNER, f"{__import__('socket').gethostname()}:{dead.pid}")  # a resume would fail it
+    before = [(t.number, t.state, t.value) for t in trials_of(study)]
+    fix = change.pop("fix", None)
+    grid = tmp_path / "grid.yaml"
+    grid.write_text(yaml.safe_dump({**GRID, **change}))
+    args = ["tune", str(grid), "--law", "skyhook", "--study", str(study), "--trials", "1", "--no-figures"]
+    if fix is not None:
+        (tmp_path / "fix.yaml").write_text(str(fix))
+        args += ["--fix", str(tmp_path / "fix.yaml")]
+    assert cli.main(args) == EX_CONFIG
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(f"affosmc: config error: {key}: the study "), err
+    assert "Traceback" not in err[0]
+    assert [(t.number, t.state, t.value) for t in trials_of(study)] == before  # none added, none marked failed
+    assert not (study / "best-gains.yaml").exists()
+
+
+def test_a_study_resumed_with_its_own_grid_goes_on_and_an_older_study_takes_the_first_grid(
+        tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]) -> None:
+    grid = tmp_path / "grid.yaml"
+    grid.write_text(yaml.safe_dump(GRID))
+    args = ["tune", str(grid), "--law", "skyhook", "--trials", "1", "--no-figures"]
+    stored_study(tmp_path / "same", GRID)
+    assert cli.main([*args, "--study", str(tmp_path / "same")]) == 0  # one complete trial: nothing to run
+    assert load_gains_file(tmp_path / "same" / "best-gains.yaml") == {"c_sky_nspm": 2000.0, "hold_n": 50.0}
+    stored_study(tmp_path / "older", None)
+    capsys.readouterr()
+    assert cli.main([*args, "--study", str(tmp_path / "older")]) == 0
+    assert "does not say which grid its trials were scored on" in capsys.readouterr().err
+    grid.write_text(yaml.safe_dump({**GRID, "tuning_seeds": [12]}))
+    assert cli.main([*args, "--study", str(tmp_path / "older")]) == EX_CONFIG  # it now has this grid's identity
+
+
 TRIALS_FAILING = """
 import json, sys
 import optuna

@@ -13,8 +13,11 @@ Writes the best feasible trial's gains as a gains file (``controller.gains`` of 
 parameter importance figures. The passive references are computed once and stored with the
 study (``runs/``).
 
+The study stores what its trials were scored on (``study_identity``); resumed with another grid,
+objective, ``--fix`` or vehicle file it is refused, naming what differs.
+
 Exit status: 0 ok, 1 no feasible trial, a reference run failed or trials kept failing, 2 usage, 78 a bad
-grid or gains file.
+grid or gains file, or a study made with another grid.
 """
 
 from __future__ import annotations
@@ -61,7 +64,7 @@ from affosmc.tools.sweep.engine import (
 )
 from affosmc.tools.sweep.grid import Grid, check_gains, load_grid
 from affosmc.tools.sweep.progress import Progress
-from affosmc.tools.sweep.runs import RunSpec, cell_specs, compute_batch
+from affosmc.tools.sweep.runs import RunSpec, cell_specs, compute_batch, resolve_plant, vehicle_hash
 from affosmc.tools.sweep.store import RunStore
 
 from .objective import References, Score, score
@@ -69,6 +72,7 @@ from .space import SPACES, space_of, suggest, to_gains
 
 LOG = logging.getLogger(__name__)
 OWNER = "owner"  # trial user attribute: host:pid of the process running it
+GRID_ATTR = "affosmc_grid"  # study user attribute: what its trials are scored on (study_identity)
 MAX_FAILED_IN_A_ROW = 3  # trials that fail one after the other before the search gives up
 
 
@@ -219,6 +223,41 @@ def fail_stale_trials(study: optuna.Study, storage: BaseStorage, grace_s: float 
                 storage.set_trial_state_values(trial._trial_id, state=TrialState.FAIL)
                 n += 1
     return n
+
+
+def study_identity(grid: Grid, law: str, fixed: dict[str, float], vehicle: dict[str, Any]) -> dict[str, Any]:
+    """What a trial's score depends on besides its gains, keyed as the grid file (and the command line) name it:
+    the runs (cells, plants with the vehicle file's values filled in, tuning seeds, durations), the objective,
+    the law, the fixed gains and the vehicle file. Stored with the study; a resume must find the same."""
+    identity = {
+        "law": law, "--fix": dict(sorted(fixed.items())), "roads": list(grid.roads),
+        "speeds_kmh": list(grid.speeds_kmh),
+        "plants": {plant.name: list(resolve_plant(plant, vehicle)) for plant in grid.plants},
+        "tuning_seeds": list(grid.tuning_seeds), "duration_s": grid.duration_s, "settle_s": grid.settle_s,
+        **{f"tune.{k}": v for k, v in sorted(grid.tune.items())}, "vehicle file": vehicle_hash(vehicle),
+    }
+    normal: dict[str, Any] = json.loads(json.dumps(identity))  # as the storage gives it back (tuples as lists)
+    return normal
+
+
+def check_study(study: optuna.Study, identity: dict[str, Any], where: str) -> None:
+    """Store ``identity`` with a new study; ConfigError naming what differs when the study has another one.
+
+    A study made before identities were stored is taken as this grid's (said on stderr)."""
+    stored = study.user_attrs.get(GRID_ATTR)
+    if stored is None:
+        if study.get_trials(deepcopy=False):
+            print(f"affosmc tune: {where} does not say which grid its trials were scored on (made by an older "
+                  "affosmc); taken as this one", file=sys.stderr)
+        study.set_user_attr(GRID_ATTR, identity)
+        return
+    differ = [k for k in dict.fromkeys([*identity, *stored]) if stored.get(k) != identity.get(k)]
+    if differ:
+        first = differ[0]
+        also = f"; {', '.join(differ[1:])} differ too" if differ[1:] else ""
+        raise ConfigError(first, f"the study {where} was scored with {stored.get(first)!r}, this run has "
+                                 f"{identity.get(first)!r}{also} (its trials would mix with these: another "
+                                 "--study, or the study's grid)")
 
 
 def complete_count(study: optuna.Study) -> int:
@@ -417,6 +456,9 @@ def run(args: argparse.Namespace) -> int:
         return EX_USAGE
     try:
         study = _search(args, grid, fixed, folder, storage_path)
+    except ConfigError as exc:  # the study was made with another grid
+        print(f"affosmc: config error: {exc.path}: {exc.problem}", file=sys.stderr)
+        return EX_CONFIG
     except SchedulerUnavailableError as exc:
         print(f"affosmc tune: scheduler unavailable: {exc}", file=sys.stderr)
         return EX_UNAVAILABLE
@@ -435,6 +477,7 @@ def _search(args: argparse.Namespace, grid: Grid, fixed: dict[str, float], folde
     storage = open_storage(storage_path)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     probe = optuna.create_study(study_name=args.law, storage=storage, direction="minimize", load_if_exists=True)
+    check_study(probe, study_identity(grid, args.law, fixed, load_vehicle()), f"{storage_path} ({args.law})")
     stale = fail_stale_trials(probe, storage)
     done = complete_count(probe)
     study = optuna.create_study(study_name=args.law, storage=storage, direction="minimize", load_if_exists=True,
