@@ -174,6 +174,23 @@ def sim_rows(seed: int, gains: dict[str, float] | None = None) -> list[dict[str,
     return rows
 
 
+def test_the_summary_gives_each_gap_closed_over_the_seeds_as_sim_computes_it_per_seed() -> None:
+    """gap_closed_av (the a_v gap of the comfort tables) stands beside gap_closed and gap_closed_wk."""
+    from affosmc.tools.sweep import results
+
+    rows = [{**r, "road": "D", "plant": "paper", "seed": seed} for seed in (1, 2) for r in sim_rows(seed)]
+    summary = results.summarise(results.complete_rows(rows))
+    for entry in summary:
+        ours = [r for r in rows if r["controller"] == entry["controller"]]
+        for key in ("gap_closed", "gap_closed_wk", "gap_closed_av"):
+            values = [r[key] for r in ours if r[key] is not None]
+            assert entry[key]["n"] == len(values), (entry["controller"], key)
+            if values:
+                assert entry[key]["mean"] == pytest.approx(float(np.mean(values)), rel=1e-12, abs=0)
+    osmc = next(e for e in summary if e["controller"] == "osmc")
+    assert osmc["gap_closed_av"]["n"] == 2 and osmc["gap_closed_av"]["std"] is not None
+
+
 @pytest.fixture(scope="module")
 def local_sweep(tmp_path_factory: pytest.TempPathFactory) -> pathlib.Path:
     tmp = tmp_path_factory.mktemp("sweep")
@@ -188,7 +205,7 @@ def test_a_two_worker_sweep_equals_affosmc_sim_bit_for_bit(local_sweep: pathlib.
     table = table_of(local_sweep)
     laws = {"osmc", "passive-soft", "passive-medium", "passive-hard", "active-skyhook"}
     assert len(table) == 2 * len(laws) and set(table["controller"]) == laws
-    keys = [*METRIC_KEYS, "gap_closed", "gap_closed_wk"]
+    keys = [*METRIC_KEYS, "gap_closed", "gap_closed_wk", "gap_closed_av"]
     for seed in (1, 2):
         for ref in sim_rows(seed):
             if ref["controller"] not in laws:
@@ -203,6 +220,8 @@ def test_a_two_worker_sweep_equals_affosmc_sim_bit_for_bit(local_sweep: pathlib.
     assert summary["computed"] == 10 and summary["failed"] == 0
     osmc = next(c for c in summary["cells"] if c["controller"] == "osmc")
     assert osmc["ratio_heave_rms_mps2"]["n"] == 2
+    assert osmc["gap_closed_av"]["mean"] == pytest.approx(
+        float(table[table["controller"] == "osmc"]["gap_closed_av"].mean()), rel=1e-12, abs=0)
     assert sorted(p.name for p in (local_sweep / "figures").iterdir()) == [
         "gap-closed-active-skyhook.png", "gap-closed-osmc.png", "heave-ratio-box.png"]
 

@@ -1,10 +1,11 @@
 """A sweep's results: the table, the summary and the figures.
 
-Rows are grouped per cell and seed (road, speed, plant, seed); in each group ``gap_closed`` and
-``gap_closed_wk`` are filled exactly as ``affosmc sim`` fills them, and every comfort metric gets
-a ratio to the best passive law of the group (``ratio_<metric>``), travel max a ratio to passive
-soft's (``travel_ratio_soft``, the travel limit). The summary gives, per cell and law, the mean
-and the spread (sample standard deviation) of each ratio over the seeds.
+Rows are grouped per cell and seed (road, speed, plant, seed); in each group ``gap_closed``,
+``gap_closed_wk`` and ``gap_closed_av`` (on RMS heave, Wk heave and ISO 2631-1 a_v) are filled
+exactly as ``affosmc sim`` fills them, and every comfort metric gets a ratio to the best passive
+law of the group (``ratio_<metric>``), travel max a ratio to passive soft's (``travel_ratio_soft``,
+the travel limit). The summary gives, per cell and law, the mean and the spread (sample standard
+deviation) over the seeds of each ratio and of each gap.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ CELL = ("road", "speed_kmh", "plant")
 RATIO_KEYS = (*(k for k in METRIC_KEYS if k.endswith(("_mps2", "_radps2")) and not k.startswith("tracking")),
               "tyre_load_rms_ratio")
 SOFT = "passive-soft"
+GAP_KEYS = ("gap_closed", "gap_closed_wk", "gap_closed_av")  # what metrics.fill_gap_closed sets
 # The identity columns of a row (runs.spec_columns), the table's first columns.
 IDENTITY = ("road", "speed_kmh", "plant", "load_kg", "damper_deviation", "friction_n", "seed", "controller",
             "duration_s", "gains")
@@ -117,8 +119,8 @@ def _stats(values: Sequence[Any]) -> dict[str, float | int | None]:
 
 
 def summarise(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Per cell and law: mean and spread over seeds of every ratio and of gap_closed."""
-    keys = [f"ratio_{k}" for k in ratio_keys(rows)] + ["travel_ratio_soft", "gap_closed", "gap_closed_wk"]
+    """Per cell and law: mean and spread over seeds of every ratio and of the three gaps closed."""
+    keys = [f"ratio_{k}" for k in ratio_keys(rows)] + ["travel_ratio_soft", *GAP_KEYS]
     cells: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
     for r in rows:
         cells.setdefault((*(r[k] for k in CELL), r["controller"]), []).append(r)
