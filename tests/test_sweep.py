@@ -525,3 +525,25 @@ def test_failed_runs_are_listed_and_the_outputs_written_without_their_rows(
         assert figures == ["gap-closed-active-skyhook.png", "heave-ratio-box.png"]  # no heat map of a law without rows
     else:
         assert figures == [] and summary["cells"] == []
+
+
+def test_a_rerun_with_fewer_laws_removes_the_figures_it_no_longer_makes_and_nothing_else(
+        tmp_path: pathlib.Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "out"
+    figures = out / "figures"
+    monkeypatch.setattr(command, "_compute", failing_compute(lambda s: False))
+    two = write_grid(tmp_path / "two.yaml", {**SMALL, "seeds": [1], "laws": ["osmc", "skyhook"]})
+    assert cli.main(["sweep", str(two), "--out", str(out)]) == 0
+    ours = ["gap-closed-active-skyhook.png", "gap-closed-osmc.png", "gap-closed-skyhook.png", "heave-ratio-box.png"]
+    assert sorted(p.name for p in figures.iterdir()) == ours
+    for name in ("notes.png", "gap-closed-by-hand.png"):  # not names the sweep gives: left alone
+        (figures / name).write_text("mine")
+    capsys.readouterr()
+    one = write_grid(tmp_path / "one.yaml", {**SMALL, "seeds": [1], "laws": ["osmc"]})
+    assert cli.main(["sweep", str(one), "--out", str(out)]) == 0
+    assert sorted(p.name for p in figures.iterdir()) == [
+        "gap-closed-active-skyhook.png", "gap-closed-by-hand.png", "gap-closed-osmc.png", "heave-ratio-box.png",
+        "notes.png"]
+    assert f"removed {figures / 'gap-closed-skyhook.png'} (an earlier sweep's" in capsys.readouterr().err
+    assert cli.main(["sweep", str(one), "--out", str(out), "--no-figures"]) == 0  # none made: none of ours left
+    assert sorted(p.name for p in figures.iterdir()) == ["gap-closed-by-hand.png", "notes.png"]

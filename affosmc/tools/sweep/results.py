@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from affosmc.base.laws import PASSIVE
+from affosmc.base.laws import CONTROLLERS, PASSIVE
 from affosmc.tools.metrics import METRIC_KEYS, fill_gap_closed
 
 GROUP = ("road", "speed_kmh", "plant", "seed")
@@ -215,13 +215,32 @@ def box_plot(frame: pd.DataFrame, laws: Sequence[str], path: pathlib.Path,
     return path
 
 
+def heat_map_name(law: str) -> str:
+    return f"gap-closed-{_slug(law)}.png"
+
+
+BOX_PLOT_NAME = "heave-ratio-box.png"
+# Every figure name write_figures can give: those of an earlier sweep that this one does not make are removed.
+FIGURE_NAMES = frozenset({*(heat_map_name(law) for law in CONTROLLERS), BOX_PLOT_NAME})
+
+
 def write_figures(frame: pd.DataFrame, laws: Sequence[str], out_dir: pathlib.Path) -> list[pathlib.Path]:
     """A heat map per law (passive laws have none: their gap is 0 or below by definition) and the box plot."""
     out_dir.mkdir(parents=True, exist_ok=True)
     present = set(frame["controller"]) if len(frame) else set()
     with_rows = [law for law in laws if law in present]  # a law whose every run failed has no figure
-    paths = [heat_map(frame, law, out_dir / f"gap-closed-{_slug(law)}.png")
-             for law in with_rows if law not in PASSIVE]
+    paths = [heat_map(frame, law, out_dir / heat_map_name(law)) for law in with_rows if law not in PASSIVE]
     if with_rows:
-        paths.append(box_plot(frame, with_rows, out_dir / "heave-ratio-box.png"))
+        paths.append(box_plot(frame, with_rows, out_dir / BOX_PLOT_NAME))
     return paths
+
+
+def remove_stale_figures(out_dir: pathlib.Path, keep: Sequence[pathlib.Path]) -> list[pathlib.Path]:
+    """Remove the figures an earlier sweep wrote into ``out_dir`` (``FIGURE_NAMES``) that are not in ``keep``:
+    a law no longer in the grid, or one whose every run failed, or every figure when none is made now.
+    Nothing else in the folder is touched. Returns the removed paths."""
+    kept = {p.name for p in keep}
+    stale = [out_dir / name for name in sorted(FIGURE_NAMES - kept) if (out_dir / name).is_file()]
+    for path in stale:
+        path.unlink()
+    return stale
