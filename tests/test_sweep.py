@@ -28,7 +28,7 @@ from distributed import WorkerPlugin
 
 from affosmc import cli
 from affosmc.base.config import ConfigError
-from affosmc.base.exits import EX_CONFIG, EX_UNAVAILABLE
+from affosmc.base.exits import EX_CONFIG, EX_UNAVAILABLE, EX_USAGE
 from affosmc.base.laws import CONTROLLERS
 from affosmc.emulator.scenario import Scenario
 from affosmc.tools.metrics import METRIC_KEYS
@@ -124,6 +124,34 @@ def test_a_scheduler_that_is_no_address_exits_69_in_one_line(tmp_path: pathlib.P
     assert err[-1].startswith(f"affosmc sweep: scheduler unavailable: {scheduler}: ") and "Traceback" not in err[-1]
 
 
+@pytest.mark.parametrize(("out", "says"), [
+    ("a-file", "cannot write into {tmp}/a-file: a file, not a folder"),
+    ("a-file/sub", "cannot write into {tmp}/a-file/sub: a file, not a folder ({tmp}/a-file is)"),
+    ("/proc/affosmc-sweep-out", "cannot write into /proc/affosmc-sweep-out: "),  # no place for a folder, root or not
+])
+def test_an_out_that_cannot_be_a_folder_is_a_usage_error_before_anything_is_made(
+        tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str], out: str, says: str) -> None:
+    (tmp_path / "a-file").write_text("not a folder")
+    grid = write_grid(tmp_path / "g.yaml", SMALL)
+    target = out if out.startswith("/") else str(tmp_path / out)
+    before = sorted(tmp_path.rglob("*"))
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["sweep", str(grid), "--out", target])
+    assert exc.value.code == EX_USAGE
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith(f"affosmc sweep: error: argument --out: {says.format(tmp=tmp_path)}"), err
+    assert sorted(tmp_path.rglob("*")) == before and (tmp_path / "a-file").read_text() == "not a folder"
+
+
+def test_a_default_out_where_nothing_can_be_written_is_a_usage_error(
+        tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch) -> None:
+    grid = write_grid(tmp_path / "g.yaml", SMALL)
+    monkeypatch.chdir("/proc")  # sweep-runs/g cannot be made here
+    assert cli.main(["sweep", str(grid)]) == EX_USAGE
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("affosmc sweep: cannot write into sweep-runs/g: "), err
+
+
 def test_the_grid_takes_the_limits_of_affosmc_sim() -> None:
     """The extremes sim takes are grid values too (and one step beyond is refused above)."""
     grid = parse_grid({**SMALL, "speeds_kmh": [1, 200], "duration_s": 4.001, "seeds": [0, 2**32 - 1],
@@ -146,6 +174,23 @@ def sim_rows(seed: int, gains: dict[str, float] | None = None) -> list[dict[str,
     return rows
 
 
+def test_the_summary_gives_each_gap_closed_over_the_seeds_as_sim_computes_it_per_seed() -> None:
+    """gap_closed_av (the a_v gap of the comfort tables) stands beside gap_closed and gap_closed_wk."""
+    from affosmc.tools.sweep import results
+
+    rows = [{**r, "road": "D", "plant": "paper", "seed": seed} for seed in (1, 2) for r in sim_rows(seed)]
+    summary = results.summarise(results.complete_rows(rows))
+    for entry in summary:
+        ours = [r for r in rows if r["controller"] == entry["controller"]]
+        for key in ("gap_closed", "gap_closed_wk", "gap_closed_av"):
+            values = [r[key] for r in ours if r[key] is not None]
+            assert entry[key]["n"] == len(values), (entry["controller"], key)
+            if values:
+                assert entry[key]["mean"] == pytest.approx(float(np.mean(values)), rel=1e-12, abs=0)
+    osmc = next(e for e in summary if e["controller"] == "osmc")
+    assert osmc["gap_closed_av"]["n"] == 2 and osmc["gap_closed_av"]["std"] is not None
+
+
 @pytest.fixture(scope="module")
 def local_sweep(tmp_path_factory: pytest.TempPathFactory) -> pathlib.Path:
     tmp = tmp_path_factory.mktemp("sweep")
@@ -160,7 +205,7 @@ def test_a_two_worker_sweep_equals_affosmc_sim_bit_for_bit(local_sweep: pathlib.
     table = table_of(local_sweep)
     laws = {"osmc", "passive-soft", "passive-medium", "passive-hard", "active-skyhook"}
     assert len(table) == 2 * len(laws) and set(table["controller"]) == laws
-    keys = [*METRIC_KEYS, "gap_closed", "gap_closed_wk"]
+    keys = [*METRIC_KEYS, "gap_closed", "gap_closed_wk", "gap_closed_av"]
     for seed in (1, 2):
         for ref in sim_rows(seed):
             if ref["controller"] not in laws:
@@ -175,6 +220,8 @@ def test_a_two_worker_sweep_equals_affosmc_sim_bit_for_bit(local_sweep: pathlib.
     assert summary["computed"] == 10 and summary["failed"] == 0
     osmc = next(c for c in summary["cells"] if c["controller"] == "osmc")
     assert osmc["ratio_heave_rms_mps2"]["n"] == 2
+    assert osmc["gap_closed_av"]["mean"] == pytest.approx(
+        float(table[table["controller"] == "osmc"]["gap_closed_av"].mean()), rel=1e-12, abs=0)
     assert sorted(p.name for p in (local_sweep / "figures").iterdir()) == [
         "gap-closed-active-skyhook.png", "gap-closed-osmc.png", "heave-ratio-box.png"]
 
@@ -337,6 +384,68 @@ def test_a_task_that_always_kills_its_worker_fails_and_the_sweep_exits_1(
     assert len(table_of(out)) == 8
     failed = [line for line in capsys.readouterr().err.splitlines() if "FAILED twice" in line]
     assert len(failed) == 2 and all("KilledWorker" in line for line in failed), failed
+
+
+@pytest.mark.slow  # a Dask worker starts
+def test_a_finished_batch_whose_result_never_arrives_is_a_failed_batch_not_a_hang() -> None:
+    """The worker holding a finished batch's result is frozen (SIGSTOP) before the result is fetched:
+    the fetch gives up after its bound and the batch goes to ``on_failure``, the other one to ``on_rows``."""
+    import threading
+
+    from affosmc.base.vehicle import load_vehicle
+    from affosmc.tools.sweep.runs import grid_specs
+
+    specs = grid_specs(parse_grid(SMALL), load_vehicle())[:2]
+    batches = [[specs[0]], [specs[1]]]
+    keys = [["a" * 32], ["b" * 32]]
+    rows: list[Any] = []
+    failures: list[BaseException] = []
+    frozen: list[bool] = []
+    with engine.dask_client(workers=1) as (client, _):
+        (pid,) = client.run(os.getpid).values()
+        task_keys = {engine._task_key(b, k) for b, k in zip(batches, keys, strict=True)}
+
+        def both_finished() -> bool:  # who_has: the workers holding each key's result, none until it is finished
+            held = client.who_has()
+            return all(held.get(key) for key in task_keys)
+
+        def on_rows(batch: Any, batch_keys: Any, got: list[dict[str, Any]]) -> None:
+            if not rows:  # the first result is in: freeze the worker once it holds the second, finished
+                deadline = time.monotonic() + 20.0
+                while not both_finished() and time.monotonic() < deadline:
+                    time.sleep(0.01)
+                if both_finished():
+                    os.kill(pid, signal.SIGSTOP)
+                    frozen.append(True)
+            rows.append((batch_keys, got))
+
+        def on_failure(batch: Any, exc: BaseException) -> None:
+            failures.append(exc)
+
+        sweep = threading.Thread(target=engine.run_batches, daemon=True,
+                                 args=(client, batches, keys, on_rows, on_failure, lambda batch: 2.0))
+        try:
+            sweep.start()
+            sweep.join(45.0)  # ~2 s with the bound; without one, until the worker runs again
+            finished = not sweep.is_alive()
+        finally:
+            with suppress(ProcessLookupError):
+                os.kill(pid, signal.SIGCONT)
+            sweep.join(60.0)
+    assert frozen, "the second batch did not finish"
+    assert finished, "run_batches kept waiting for the result of a frozen worker"
+    assert len(rows) == 1 and len(rows[0][1]) == 1
+    assert len(failures) == 1 and isinstance(failures[0], engine.ResultLostError)
+    assert "did not arrive within 2 s" in str(failures[0])
+
+
+def test_the_result_bound_grows_with_the_simulated_time_of_the_batch() -> None:
+    from affosmc.base.vehicle import load_vehicle
+    from affosmc.tools.sweep.runs import grid_specs
+
+    specs = grid_specs(parse_grid({**SMALL, "duration_s": 600.0}), load_vehicle())
+    assert engine.result_timeout_s(specs[:1]) == engine.RESULT_WAIT_FLOOR_S + 600.0 / engine.RESULT_WAIT_SIM_SPEED
+    assert engine.result_timeout_s(specs[:4]) > engine.result_timeout_s(specs[:1]) >= 120.0
 
 
 # ------------------------------------------------------------------------------------- run keys
@@ -542,3 +651,25 @@ def test_a_fork_server_running_before_the_embedded_cluster_is_kept_and_not_used(
             os.waitpid(ours, os.WNOHANG)
     finally:
         fork_server()._stop()
+
+
+def test_a_rerun_with_fewer_laws_removes_the_figures_it_no_longer_makes_and_nothing_else(
+        tmp_path: pathlib.Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "out"
+    figures = out / "figures"
+    monkeypatch.setattr(command, "_compute", failing_compute(lambda s: False))
+    two = write_grid(tmp_path / "two.yaml", {**SMALL, "seeds": [1], "laws": ["osmc", "skyhook"]})
+    assert cli.main(["sweep", str(two), "--out", str(out)]) == 0
+    ours = ["gap-closed-active-skyhook.png", "gap-closed-osmc.png", "gap-closed-skyhook.png", "heave-ratio-box.png"]
+    assert sorted(p.name for p in figures.iterdir()) == ours
+    for name in ("notes.png", "gap-closed-by-hand.png"):  # not names the sweep gives: left alone
+        (figures / name).write_text("mine")
+    capsys.readouterr()
+    one = write_grid(tmp_path / "one.yaml", {**SMALL, "seeds": [1], "laws": ["osmc"]})
+    assert cli.main(["sweep", str(one), "--out", str(out)]) == 0
+    assert sorted(p.name for p in figures.iterdir()) == [
+        "gap-closed-active-skyhook.png", "gap-closed-by-hand.png", "gap-closed-osmc.png", "heave-ratio-box.png",
+        "notes.png"]
+    assert f"removed {figures / 'gap-closed-skyhook.png'} (an earlier sweep's" in capsys.readouterr().err
+    assert cli.main(["sweep", str(one), "--out", str(out), "--no-figures"]) == 0  # none made: none of ours left
+    assert sorted(p.name for p in figures.iterdir()) == ["gap-closed-by-hand.png", "notes.png"]

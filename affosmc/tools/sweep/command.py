@@ -4,8 +4,9 @@ Runs every run of the grid (cells x laws x seeds, with the passive laws and acti
 references) on a Dask cluster, stores each finished run under ``OUT/runs/`` at once, and
 writes ``OUT/table.parquet`` (``table.csv`` without pyarrow: one row per cell x law x seed with
 every metric of ``affosmc sim --json``), ``OUT/summary.json`` (per cell and law, mean and
-spread over seeds of every ratio to the best passive law) and ``OUT/figures/``. Started again
-on the same folder it computes only the runs that are missing.
+spread over seeds of every ratio to the best passive law) and ``OUT/figures/`` (a figure of an
+earlier sweep that this one does not make is removed). Started again on the same folder it
+computes only the runs that are missing.
 
 Exit status: 0 ok, 1 a run failed twice (listed on stderr), 2 usage, 78 a bad grid file, 130 interrupted
 (Ctrl-C: the finished runs are stored).
@@ -23,8 +24,9 @@ from collections.abc import Sequence
 from typing import Any
 
 from affosmc.base.config import ConfigError
-from affosmc.base.exits import EX_CONFIG, EX_FAIL, EX_INTERRUPTED, EX_OK, EX_UNAVAILABLE
+from affosmc.base.exits import EX_CONFIG, EX_FAIL, EX_INTERRUPTED, EX_OK, EX_UNAVAILABLE, EX_USAGE
 from affosmc.base.vehicle import load_vehicle
+from affosmc.tools.figures import new_output_dir, output_dir
 
 from . import results
 from .engine import ClusterInfo, SchedulerUnavailableError, batch_size, dask_client, make_batches, run_batches
@@ -41,22 +43,24 @@ def add_cluster_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--scheduler", metavar="tcp://HOST:8786",
                         help="use this Dask scheduler (default: $DASK_SCHEDULER_ADDRESS, else an embedded "
                              "LocalCluster on this machine)")
-    parser.add_argument("--workers", type=_positive, metavar="N",
+    parser.add_argument("--workers", type=positive_arg, metavar="N",
                         help="worker processes of the embedded LocalCluster (default: one per core)")
-    parser.add_argument("--batch", type=_positive, metavar="N",
+    parser.add_argument("--batch", type=positive_arg, metavar="N",
                         help="runs per Dask task (default: about 240 simulated seconds a task)")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("grid", metavar="GRID.yaml", help="grid file (config/grid.example.yaml)")
-    parser.add_argument("--out", metavar="DIR", help="output folder (default: sweep-runs/<grid name>)")
+    parser.add_argument("--out", metavar="DIR", type=new_output_dir,
+                        help="output folder (default: sweep-runs/<grid name>)")
     add_cluster_arguments(parser)
     parser.add_argument("--format", choices=("auto", "parquet", "csv"), default="auto",
                         help="table format (default: parquet when pyarrow is installed, else csv)")
     parser.add_argument("--no-figures", action="store_true", help="skip the PNG figures")
 
 
-def _positive(text: str) -> int:
+def positive_arg(text: str) -> int:
+    """An argparse type: a whole number >= 1."""
     try:
         value = int(text)
     except ValueError as exc:
@@ -120,16 +124,16 @@ def collect(store: RunStore, keys: Sequence[str]) -> list[dict[str, Any]]:
 
 
 def write_outputs(grid: Grid, rows: list[dict[str, Any]], out: pathlib.Path, fmt: str, figures: bool,
-                  extra: dict[str, Any]) -> list[pathlib.Path]:
+                  extra: dict[str, Any]) -> tuple[list[pathlib.Path], list[pathlib.Path]]:
+    """The table, the summary and the figures; the paths written, and the stale figures removed."""
     full = results.complete_rows(rows)
     frame = results.to_frame(full)
     paths = [results.write_table(frame, out, fmt)]
     summary = {"grid": grid.source, "duration_s": grid.duration_s, "seeds": list(grid.seeds),
                "laws": list(grid.all_laws()), **extra, "cells": results.summarise(full)}
     paths.append(results.write_summary(summary, out))
-    if figures and len(frame):
-        paths += results.write_figures(frame, grid.all_laws(), out / "figures")
-    return paths
+    made = results.write_figures(frame, grid.all_laws(), out / "figures") if figures and len(frame) else []
+    return paths + made, results.remove_stale_figures(out / "figures", made)
 
 
 def _compute(args: argparse.Namespace, sweeper: Sweeper, todo: list[tuple[RunSpec, str]]) -> str:
@@ -151,8 +155,11 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"affosmc: config error: {exc.path}: {exc.problem}", file=sys.stderr)
         return EX_CONFIG
-    out = pathlib.Path(args.out) if args.out else pathlib.Path("sweep-runs") / pathlib.Path(args.grid).stem
-    out.mkdir(parents=True, exist_ok=True)
+    try:  # made now that the grid is valid (an --out given was checked before)
+        out = output_dir(str(args.out or pathlib.Path("sweep-runs") / pathlib.Path(args.grid).stem))
+    except argparse.ArgumentTypeError as exc:
+        print(f"affosmc sweep: {exc}", file=sys.stderr)
+        return EX_USAGE
     vehicle = load_vehicle()
     sweeper = Sweeper(RunStore(out / "runs"), vehicle)
     specs = grid_specs(grid, vehicle)
@@ -182,9 +189,11 @@ def run(args: argparse.Namespace) -> int:
              "finished": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
     for spec, problem in sweeper.failures:  # first: whatever happens to the outputs, the failures are shown
         print(f"affosmc sweep: FAILED twice: {spec.describe()}: {problem}", file=sys.stderr)
-    paths = write_outputs(grid, rows, out, args.format, not args.no_figures, extra)
+    paths, removed = write_outputs(grid, rows, out, args.format, not args.no_figures, extra)
     for path in paths:
         print(f"wrote {path}", file=sys.stderr)
+    for path in removed:
+        print(f"removed {path} (an earlier sweep's; this one makes none of that name)", file=sys.stderr)
     print(f"{sweeper.computed} runs computed in {wall:.1f} s, {len(specs) - len(todo)} reused, "
           f"{len(sweeper.failures)} failed", file=sys.stderr)
     return EX_FAIL if sweeper.failures else EX_OK

@@ -1,10 +1,11 @@
 """A sweep's results: the table, the summary and the figures.
 
-Rows are grouped per cell and seed (road, speed, plant, seed); in each group ``gap_closed`` and
-``gap_closed_wk`` are filled exactly as ``affosmc sim`` fills them, and every comfort metric gets
-a ratio to the best passive law of the group (``ratio_<metric>``), travel max a ratio to passive
-soft's (``travel_ratio_soft``, the travel limit). The summary gives, per cell and law, the mean
-and the spread (sample standard deviation) of each ratio over the seeds.
+Rows are grouped per cell and seed (road, speed, plant, seed); in each group ``gap_closed``,
+``gap_closed_wk`` and ``gap_closed_av`` (on RMS heave, Wk heave and ISO 2631-1 a_v) are filled
+exactly as ``affosmc sim`` fills them, and every comfort metric gets a ratio to the best passive
+law of the group (``ratio_<metric>``), travel max a ratio to passive soft's (``travel_ratio_soft``,
+the travel limit). The summary gives, per cell and law, the mean and the spread (sample standard
+deviation) over the seeds of each ratio and of each gap.
 """
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from affosmc.base.laws import PASSIVE
+from affosmc.base.laws import CONTROLLERS, PASSIVE
 from affosmc.tools.metrics import METRIC_KEYS, fill_gap_closed
 
 GROUP = ("road", "speed_kmh", "plant", "seed")
@@ -29,6 +30,7 @@ CELL = ("road", "speed_kmh", "plant")
 RATIO_KEYS = (*(k for k in METRIC_KEYS if k.endswith(("_mps2", "_radps2")) and not k.startswith("tracking")),
               "tyre_load_rms_ratio")
 SOFT = "passive-soft"
+GAP_KEYS = ("gap_closed", "gap_closed_wk", "gap_closed_av")  # what metrics.fill_gap_closed sets
 # The identity columns of a row (runs.spec_columns), the table's first columns.
 IDENTITY = ("road", "speed_kmh", "plant", "load_kg", "damper_deviation", "friction_n", "seed", "controller",
             "duration_s", "gains")
@@ -117,8 +119,8 @@ def _stats(values: Sequence[Any]) -> dict[str, float | int | None]:
 
 
 def summarise(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Per cell and law: mean and spread over seeds of every ratio and of gap_closed."""
-    keys = [f"ratio_{k}" for k in ratio_keys(rows)] + ["travel_ratio_soft", "gap_closed", "gap_closed_wk"]
+    """Per cell and law: mean and spread over seeds of every ratio and of the three gaps closed."""
+    keys = [f"ratio_{k}" for k in ratio_keys(rows)] + ["travel_ratio_soft", *GAP_KEYS]
     cells: dict[tuple[Any, ...], list[dict[str, Any]]] = {}
     for r in rows:
         cells.setdefault((*(r[k] for k in CELL), r["controller"]), []).append(r)
@@ -213,13 +215,32 @@ def box_plot(frame: pd.DataFrame, laws: Sequence[str], path: pathlib.Path,
     return path
 
 
+def heat_map_name(law: str) -> str:
+    return f"gap-closed-{_slug(law)}.png"
+
+
+BOX_PLOT_NAME = "heave-ratio-box.png"
+# Every figure name write_figures can give: those of an earlier sweep that this one does not make are removed.
+FIGURE_NAMES = frozenset({*(heat_map_name(law) for law in CONTROLLERS), BOX_PLOT_NAME})
+
+
 def write_figures(frame: pd.DataFrame, laws: Sequence[str], out_dir: pathlib.Path) -> list[pathlib.Path]:
     """A heat map per law (passive laws have none: their gap is 0 or below by definition) and the box plot."""
     out_dir.mkdir(parents=True, exist_ok=True)
     present = set(frame["controller"]) if len(frame) else set()
     with_rows = [law for law in laws if law in present]  # a law whose every run failed has no figure
-    paths = [heat_map(frame, law, out_dir / f"gap-closed-{_slug(law)}.png")
-             for law in with_rows if law not in PASSIVE]
+    paths = [heat_map(frame, law, out_dir / heat_map_name(law)) for law in with_rows if law not in PASSIVE]
     if with_rows:
-        paths.append(box_plot(frame, with_rows, out_dir / "heave-ratio-box.png"))
+        paths.append(box_plot(frame, with_rows, out_dir / BOX_PLOT_NAME))
     return paths
+
+
+def remove_stale_figures(out_dir: pathlib.Path, keep: Sequence[pathlib.Path]) -> list[pathlib.Path]:
+    """Remove the figures an earlier sweep wrote into ``out_dir`` (``FIGURE_NAMES``) that are not in ``keep``:
+    a law no longer in the grid, or one whose every run failed, or every figure when none is made now.
+    Nothing else in the folder is touched. Returns the removed paths."""
+    kept = {p.name for p in keep}
+    stale = [out_dir / name for name in sorted(FIGURE_NAMES - kept) if (out_dir / name).is_file()]
+    for path in stale:
+        path.unlink()
+    return stale

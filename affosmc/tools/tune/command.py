@@ -13,14 +13,19 @@ Writes the best feasible trial's gains as a gains file (``controller.gains`` of 
 parameter importance figures. The passive references are computed once and stored with the
 study (``runs/``).
 
+The study stores what its trials were scored on (``study_identity``); resumed with another grid,
+objective, ``--fix`` or vehicle file it is refused, naming what differs.
+
 Exit status: 0 ok, 1 no feasible trial, a reference run failed or trials kept failing, 2 usage, 78 a bad
-grid or gains file, 130 interrupted (Ctrl-C: the trials in flight are marked failed, the study is kept).
+grid or gains file, or a study made with another grid, 130 interrupted (Ctrl-C: the trials in flight are
+marked failed, the study is kept).
 """
 
 from __future__ import annotations
 
 import argparse
 import fcntl
+import json
 import logging
 import os
 import pathlib
@@ -44,18 +49,24 @@ from affosmc.base.exits import EX_CONFIG, EX_FAIL, EX_INTERRUPTED, EX_OK, EX_UNA
 from affosmc.base.gains import load_gains_file, write_gains_file
 from affosmc.base.laws import PASSIVE
 from affosmc.base.vehicle import load_vehicle
-from affosmc.tools.sweep.command import Sweeper, add_cluster_arguments, collect
+from affosmc.emulator.scenario import SEED_MAX
+from affosmc.tools.figures import new_output_dir, output_dir, output_file
+from affosmc.tools.sim import seed_arg
+from affosmc.tools.sweep.command import Sweeper, add_cluster_arguments, collect, positive_arg
 from affosmc.tools.sweep.engine import (
     ClusterInfo,
     SchedulerUnavailableError,
+    batch_rows,
     batch_size,
     dask_client,
+    failure_of,
     interrupts_held,
     make_batches,
+    result_timeout_s,
 )
 from affosmc.tools.sweep.grid import Grid, check_gains, load_grid
 from affosmc.tools.sweep.progress import Progress
-from affosmc.tools.sweep.runs import RunSpec, cell_specs, compute_batch
+from affosmc.tools.sweep.runs import RunSpec, cell_specs, compute_batch, resolve_plant, vehicle_hash
 from affosmc.tools.sweep.store import RunStore
 
 from .objective import References, Score, score
@@ -63,6 +74,7 @@ from .space import SPACES, space_of, suggest, to_gains
 
 LOG = logging.getLogger(__name__)
 OWNER = "owner"  # trial user attribute: host:pid of the process running it
+GRID_ATTR = "affosmc_grid"  # study user attribute: what its trials are scored on (study_identity)
 MAX_FAILED_IN_A_ROW = 3  # trials that fail one after the other before the search gives up
 
 
@@ -73,14 +85,16 @@ class TrialsFailingError(Exception):
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("grid", metavar="GRID.yaml", help="grid file; the runs use its tuning_seeds")
     parser.add_argument("--law", choices=sorted(SPACES), required=True, help="the law whose gains are searched")
-    parser.add_argument("--trials", type=int, default=50, metavar="N",
+    parser.add_argument("--trials", type=positive_arg, default=50, metavar="N",
                         help="complete trials the study should have (default 50; a resumed study counts its own)")
-    parser.add_argument("--study", metavar="DIR", help="study folder (default: tune-runs/<grid>-<law>)")
-    parser.add_argument("--storage", metavar="FILE",
+    parser.add_argument("--study", metavar="DIR", type=new_output_dir,
+                        help="study folder (default: tune-runs/<grid>-<law>)")
+    parser.add_argument("--storage", metavar="FILE", type=storage_arg,
                         help="study storage: a journal file, or SQLite for *.db (default: DIR/study.journal)")
     parser.add_argument("--sampler", choices=("tpe", "cmaes"), default="tpe", help="Optuna sampler (default tpe)")
-    parser.add_argument("--seed", type=int, default=0, help="seed of the sampler (default 0)")
-    parser.add_argument("--parallel", type=int, default=None, metavar="K",
+    parser.add_argument("--seed", type=seed_arg, default=0, metavar="N",
+                        help=f"seed of the sampler, 0..{SEED_MAX} (default 0)")
+    parser.add_argument("--parallel", type=positive_arg, default=None, metavar="K",
                         help="trials in flight at once (default: the number of workers)")
     parser.add_argument("--fix", metavar="GAINS.yaml",
                         help="gains file whose gains stay fixed (e.g. the best OSMC under AFFOSMC's fuzzy search)")
@@ -130,18 +144,47 @@ class JournalFlock(JournalFileOpenLock):
         self._in_process.release()
 
 
+SQLITE_SUFFIXES = (".db", ".sqlite", ".sqlite3")
+
+
+def storage_arg(text: str) -> pathlib.Path:
+    """``--storage``: a file that can be written and, if it has content, a study: an Optuna journal (a first
+    line of JSON with an ``op_code``), or an SQLite database for a ``.db``/``.sqlite`` path."""
+    path = output_file(text)
+    if not path.is_file() or not path.stat().st_size:
+        return path
+    try:
+        with path.open("rb") as f:
+            head = f.readline(65536)
+    except OSError as exc:
+        raise argparse.ArgumentTypeError(f"cannot read {text}: {exc.strerror or exc}") from None
+    if path.suffix in SQLITE_SUFFIXES:
+        if not head.startswith(b"SQLite format 3\x00"):
+            raise argparse.ArgumentTypeError(f"{text} is not an SQLite database")
+        return path
+    try:
+        first = json.loads(head)
+    except ValueError:
+        first = None
+    if not isinstance(first, dict) or "op_code" not in first:
+        raise argparse.ArgumentTypeError(f"{text} is not an Optuna journal (its first line is no journal entry)")
+    return path
+
+
 def open_storage(path: pathlib.Path) -> BaseStorage:
     """Journal file storage (written under :class:`JournalFlock`), or SQLite for a ``.db``/``.sqlite`` path."""
-    if path.suffix in (".db", ".sqlite", ".sqlite3"):
+    if path.suffix in SQLITE_SUFFIXES:
         return RDBStorage(f"sqlite:///{path.resolve()}")
     return JournalStorage(JournalFileBackend(str(path), lock_obj=JournalFlock(str(path))))
 
 
 def make_sampler(kind: str, seed: int, n_done: int) -> optuna.samplers.BaseSampler:
-    # Seeded by the trial count too, so that a resumed study does not replay its first draws.
+    # Seeded by the trial count too, so that a resumed study does not replay its first draws; within
+    # numpy's seed range, which both samplers seed a RandomState with.
+    draw_seed = (seed + n_done) % (SEED_MAX + 1)
     if kind == "cmaes":
-        return optuna.samplers.CmaEsSampler(seed=seed + n_done, n_startup_trials=1, warn_independent_sampling=False)
-    return optuna.samplers.TPESampler(seed=seed + n_done, constant_liar=True, multivariate=True)
+        return optuna.samplers.CmaEsSampler(seed=draw_seed, n_startup_trials=1, warn_independent_sampling=False)
+    return optuna.samplers.TPESampler(seed=draw_seed, constant_liar=True, multivariate=True)
 
 
 def _alive(pid: int) -> bool:
@@ -182,6 +225,41 @@ def fail_stale_trials(study: optuna.Study, storage: BaseStorage, grace_s: float 
                 storage.set_trial_state_values(trial._trial_id, state=TrialState.FAIL)
                 n += 1
     return n
+
+
+def study_identity(grid: Grid, law: str, fixed: dict[str, float], vehicle: dict[str, Any]) -> dict[str, Any]:
+    """What a trial's score depends on besides its gains, keyed as the grid file (and the command line) name it:
+    the runs (cells, plants with the vehicle file's values filled in, tuning seeds, durations), the objective,
+    the law, the fixed gains and the vehicle file. Stored with the study; a resume must find the same."""
+    identity = {
+        "law": law, "--fix": dict(sorted(fixed.items())), "roads": list(grid.roads),
+        "speeds_kmh": list(grid.speeds_kmh),
+        "plants": {plant.name: list(resolve_plant(plant, vehicle)) for plant in grid.plants},
+        "tuning_seeds": list(grid.tuning_seeds), "duration_s": grid.duration_s, "settle_s": grid.settle_s,
+        **{f"tune.{k}": v for k, v in sorted(grid.tune.items())}, "vehicle file": vehicle_hash(vehicle),
+    }
+    normal: dict[str, Any] = json.loads(json.dumps(identity))  # as the storage gives it back (tuples as lists)
+    return normal
+
+
+def check_study(study: optuna.Study, identity: dict[str, Any], where: str) -> None:
+    """Store ``identity`` with a new study; ConfigError naming what differs when the study has another one.
+
+    A study made before identities were stored is taken as this grid's (said on stderr)."""
+    stored = study.user_attrs.get(GRID_ATTR)
+    if stored is None:
+        if study.get_trials(deepcopy=False):
+            print(f"affosmc tune: {where} does not say which grid its trials were scored on (made by an older "
+                  "affosmc); taken as this one", file=sys.stderr)
+        study.set_user_attr(GRID_ATTR, identity)
+        return
+    differ = [k for k in dict.fromkeys([*identity, *stored]) if stored.get(k) != identity.get(k)]
+    if differ:
+        first = differ[0]
+        also = f"; {', '.join(differ[1:])} differ too" if differ[1:] else ""
+        raise ConfigError(first, f"the study {where} was scored with {stored.get(first)!r}, this run has "
+                                 f"{identity.get(first)!r}{also} (its trials would mix with these: another "
+                                 "--study, or the study's grid)")
 
 
 def complete_count(study: optuna.Study) -> int:
@@ -255,7 +333,7 @@ class Tuner:
     def _loop(self, client: Any, study: optuna.Study, target: int, parallel: int, progress: Progress, host: str,
               size: int) -> int:
         inflight: dict[int, Trial] = self._inflight
-        futures: dict[Any, int] = {}
+        futures: dict[Any, tuple[int, list[RunSpec]]] = {}  # future -> its trial's number, its batch
         ac = as_completed()
         told = 0
 
@@ -270,18 +348,21 @@ class Tuner:
                     inflight[trial.number] = Trial(trial, gains, len(batches))
                 for batch in batches:
                     fut = client.submit(compute_batch, batch, retries=1, pure=False)
-                    futures[fut] = trial.number
+                    futures[fut] = (trial.number, batch)
                     ac.add(fut)
 
         launch()
         failed_in_a_row = 0
         for fut in ac:
-            number = futures.pop(fut)
+            number, batch = futures.pop(fut)
             t = inflight[number]
             if fut.status == "finished":
-                t.rows.extend(fut.result())
+                try:
+                    t.rows.extend(batch_rows(fut, result_timeout_s(batch)))
+                except Exception as exc:  # lost, or failed while fetched: the trial failed
+                    t.failed = t.failed or _one_line(exc)
             elif t.failed is None:
-                t.failed = _problem(fut)
+                t.failed = _one_line(failure_of(fut))
             fut.release()
             t.pending -= 1
             if t.pending == 0:
@@ -312,14 +393,8 @@ class Tuner:
         return told
 
 
-def _problem(fut: Any) -> str:
-    """What a failed future raised, in one line."""
-    try:
-        exc = fut.exception()
-    except BaseException as lost:  # cancelled: the scheduler lost the task
-        exc = lost
-    if not isinstance(exc, BaseException):
-        return f"task {fut.status}"
+def _one_line(exc: BaseException) -> str:
+    """What a failed batch raised, in one line."""
     return f"{type(exc).__name__}: {exc}".splitlines()[0]
 
 
@@ -389,14 +464,18 @@ def run(args: argparse.Namespace) -> int:
     except ConfigError as exc:
         print(f"affosmc: config error: {exc.path}: {exc.problem}", file=sys.stderr)
         return EX_CONFIG
-    if args.trials < 1:
-        print("affosmc tune: --trials must be >= 1", file=sys.stderr)
+    try:  # made now that the grid is valid (a --study or --storage given was checked before)
+        folder = output_dir(str(args.study or f"tune-runs/{pathlib.Path(args.grid).stem}-{args.law}"))
+        storage_path = pathlib.Path(args.storage) if args.storage else folder / "study.journal"
+        output_dir(str(storage_path.parent))
+    except argparse.ArgumentTypeError as exc:
+        print(f"affosmc tune: {exc}", file=sys.stderr)
         return EX_USAGE
-    folder = pathlib.Path(args.study or f"tune-runs/{pathlib.Path(args.grid).stem}-{args.law}")
-    folder.mkdir(parents=True, exist_ok=True)
-    storage_path = pathlib.Path(args.storage) if args.storage else folder / "study.journal"
     try:
         study = _search(args, grid, fixed, folder, storage_path)
+    except ConfigError as exc:  # the study was made with another grid
+        print(f"affosmc: config error: {exc.path}: {exc.problem}", file=sys.stderr)
+        return EX_CONFIG
     except SchedulerUnavailableError as exc:
         print(f"affosmc tune: scheduler unavailable: {exc}", file=sys.stderr)
         return EX_UNAVAILABLE
@@ -427,6 +506,7 @@ def _search(args: argparse.Namespace, grid: Grid, fixed: dict[str, float], folde
     storage = open_storage(storage_path)
     optuna.logging.set_verbosity(optuna.logging.WARNING)
     probe = optuna.create_study(study_name=args.law, storage=storage, direction="minimize", load_if_exists=True)
+    check_study(probe, study_identity(grid, args.law, fixed, load_vehicle()), f"{storage_path} ({args.law})")
     stale = fail_stale_trials(probe, storage)
     done = complete_count(probe)
     study = optuna.create_study(study_name=args.law, storage=storage, direction="minimize", load_if_exists=True,
