@@ -299,3 +299,8 @@ def test_the_tester_waits_its_timeout_for_a_consecutive_frame_not_isotps_1_s() -
     finally:
         done.set()
         thread.join(5)
+
+
+def test_the_testers_wait_after_a_response_pending_is_the_servers_p2_star_or_its_own_timeout() -> None:
+    assert tester.client_config(DESC, None, 2.0)["p2_star_timeout"] == DESC.p2_star_s + 1.0
+    assert tester.client_config(DESC, None, 30.0)["p2_star_timeout"] == 30.0  # a slow bench PC: the longer wait

@@ -4,9 +4,13 @@ udsoncan's Client as the tester — over python-can, and over the kernel's ISO-T
 
 from __future__ import annotations
 
+import json
 import os
 import socket
+import subprocess
+import sys
 from pathlib import Path
+from typing import Any
 
 import isotp
 import pytest
@@ -14,8 +18,9 @@ from diag_rig import SECRET, Rig
 from udsoncan.client import Client
 from udsoncan.connections import IsoTPSocketConnection
 
-from affosmc.daemon.diag.description import SESSION_EXTENDED, load
+from affosmc.daemon.diag.description import load
 from affosmc.dbc import registry
+from affosmc.firmware_model.params import GAIN_COLUMNS
 from affosmc.tools.diag import tester
 
 CHANNEL = "vcan0"
@@ -25,6 +30,13 @@ pytestmark = [
     pytest.mark.skipif(not HAVE_VCAN, reason=f"no {CHANNEL}: run via tools/vcan-vm.sh (make test-vcan)"),
 ]
 BUS = {"interface": "socketcan", "channel": CHANNEL}
+# Python in the guest runs 15-30x slower than on the host (software emulation). The rig (the daemon loop,
+# its diagnostic service and the feeder of sensor frames) runs in slow motion there (GUEST_TIME_SCALE wall
+# seconds per controller second: every bound of the daemon with it), with the service's largest time budget
+# per sample period (400 us is an ECU's), and the tester waits longer for an answer and its frames.
+GUEST_TIME_SCALE = 5.0
+GUEST_DIAG = {"budget_us": 2000.0}
+GUEST_TIMEOUT_S = 30.0
 DESC = load()
 
 
@@ -39,27 +51,36 @@ def kernel_isotp() -> bool:
 
 
 def test_services_over_vcan0(tmp_path: Path) -> None:
-    with Rig(tmp_path, bus_config=BUS) as rig:
+    """``affosmc diag`` as a process of its own, as a tester is: in one process with the rig, under the
+    guest's emulation, its ISO-TP thread sent a request's consecutive frame after the daemon's 1 s N_Cr."""
+    gains = tmp_path / "gains.yaml"
+    gains.write_text("mu: 150.0\n")
+    with Rig(tmp_path, bus_config=BUS, diag=GUEST_DIAG, time_scale=GUEST_TIME_SCALE) as rig:
         rig.wait_valid(60)
-        with tester.open_client(rig.tester_bus(), SECRET, timeout_s=5.0) as c:
-            info = tester.info(c)
-            assert info["vin"] == "WAUZZZ8V0JA000001"
-            c.change_session(SESSION_EXTENDED)
-            c.unlock_security_access(DESC.security_level)
-            assert tester.write_gains(c, {"mu": 150.0}) == 1
-            assert rig.thread.is_alive()  # the loop kept running
-            c.clear_dtc(0xFFFFFF)
+        cli = [sys.executable, "-m", "affosmc", "diag", "--interface", "socketcan", "--channel", CHANNEL,
+               "--timeout", str(GUEST_TIMEOUT_S), "--secret-file", str(tmp_path / "diag-secret"), "--json"]
+
+        def diag(*args: str) -> Any:
+            out = subprocess.run([*cli, *args], capture_output=True, text=True, timeout=600, check=False)
+            assert out.returncode == 0, out.stderr
+            return json.loads(out.stdout)
+
+        assert diag("info")["vin"] == "WAUZZZ8V0JA000001"
+        assert diag("write-gains", str(gains)) == {"active_version": 1}
+        assert rig.thread.is_alive()  # the loop kept running
+        assert rig.ctl.params[0, GAIN_COLUMNS["mu"]] == 150.0  # the new gain runs
+        diag("dtc", "--clear")
 
 
 @pytest.mark.skipif(not kernel_isotp(), reason="this kernel has no CAN_ISOTP sockets (module can-isotp)")
 def test_kernel_isotp_socket_as_the_tester_transport(tmp_path: Path) -> None:
     ids = registry.diag_ids()
-    with Rig(tmp_path, bus_config=BUS) as rig:
+    with Rig(tmp_path, bus_config=BUS, diag=GUEST_DIAG, time_scale=GUEST_TIME_SCALE) as rig:
         rig.wait_valid(60)
         address = isotp.Address(isotp.AddressingMode.Normal_11bits, txid=ids.physical_request,
                                 rxid=ids.physical_response)
         conn = IsoTPSocketConnection(CHANNEL, address)
-        config = tester.client_config(DESC, SECRET, 5.0)
+        config = tester.client_config(DESC, SECRET, GUEST_TIMEOUT_S)
         with Client(conn, config=config) as c:
             did = DESC.did("vin").id
             assert c.read_data_by_identifier([did]).service_data.values[did]["vin"] == "WAUZZZ8V0JA000001"
