@@ -30,12 +30,14 @@ pytestmark = [
     pytest.mark.skipif(not HAVE_VCAN, reason=f"no {CHANNEL}: run via tools/vcan-vm.sh (make test-vcan)"),
 ]
 BUS = {"interface": "socketcan", "channel": CHANNEL}
-# Python in the guest runs 15-30x slower than on the host (software emulation). The rig (the daemon loop,
-# its diagnostic service and the feeder of sensor frames) runs in slow motion there (GUEST_TIME_SCALE wall
-# seconds per controller second: every bound of the daemon with it), with the service's largest time budget
-# per sample period (400 us is an ECU's), and the tester waits longer for an answer and its frames.
-GUEST_TIME_SCALE = 5.0
-GUEST_DIAG = {"budget_us": 2000.0}
+# Python in the guest runs 15-30x slower than on the host (software emulation). The daemon loop reads one
+# frame a turn: at full speed, and still in 5x slow motion on a slow run, it fell behind the feeder's
+# sensor frames (out of sequence, fail-safe), so a tester's ISO-TP frame waited behind them in the
+# socket and reached the service after its 1 s ISO-TP timer (port errors 2, the request dropped, no
+# answer within 30 s). The rig runs in 20x slow motion there (every bound of the daemon with it), with the
+# service's largest time budget per sample period (400 us is an ECU's), and the tester waits longer.
+GUEST_TIME_SCALE = 20.0
+GUEST_DIAG = {"budget_us": 2000.0, "security_delay_s": 0.25}  # the delay 5 s on the wall clock, as at 5x
 GUEST_TIMEOUT_S = 30.0
 DESC = load()
 
