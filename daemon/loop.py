@@ -560,11 +560,16 @@ class RateLimitedLog:
 
 
 class Attachment(Protocol):
-    """A service the loop serves between sample sets (the diagnostics, ``affosmc.daemon.diag``)."""
+    """A service the loop serves between sample sets (the diagnostics, ``affosmc.daemon.diag``).
+
+    Times are on the controller's clock. ``on_frame`` gets the frame's time on the bus (``frame_time``);
+    ``poll`` gets ``bus_s``, the newest bus time the loop has read (any frame's), while it reads a
+    backlog (frames queued still), else None: then ``now_s`` is the bus's time too.
+    """
 
     def wants(self, msg: Any) -> bool: ...  # the frame is the attachment's, not the supervisor's
-    def on_frame(self, now_s: float, msg: Any) -> None: ...  # never raises
-    def poll(self, now_s: float) -> list[can.Message]: ...  # bounded in time; the frames to send
+    def on_frame(self, bus_s: float, msg: Any) -> None: ...  # never raises
+    def poll(self, now_s: float, bus_s: float | None = None) -> list[can.Message]: ...  # bounded in time; to send
 
 
 @dataclass
@@ -809,6 +814,7 @@ class _Loop:
         stats.link = self.link
         self.wall0 = time.monotonic()
         self.chores = _Chores(opt, warn, self.wall0)
+        self.bus_s: float | None = None  # the newest bus time read (frame_time of any frame), for the attachment
 
     def clock(self) -> float:
         """The controller's clock: monotonic, slowed down by ``time_scale``."""
@@ -843,9 +849,11 @@ class _Loop:
         """One received frame: to the attachment when it wants it, else supervised (and a step on a full set)."""
         ctl, attachment = self.ctl, self.opt.attachment
         t_frame = frame_time(msg, now, self.opt.time_scale)  # on the bus, on the controller's clock
+        if self.bus_s is None or t_frame > self.bus_s:
+            self.bus_s = t_frame
         if attachment is not None and attachment.wants(msg):
             ctl.sup.update(t_frame)  # the bus time moves on with every frame
-            attachment.on_frame(now, msg)
+            attachment.on_frame(t_frame, msg)
             return
         t0 = time.perf_counter()
         late = ctl.sup.late_timeouts
@@ -863,12 +871,13 @@ class _Loop:
     def send_due(self, now: float, backlog: bool = False) -> None:
         """Frames due by the clock: fail-safe commands on timeouts, status cycles, the attachment's.
 
-        ``backlog``: frames are queued still (timeouts are then judged on their bus times).
+        ``backlog``: frames are queued still (timeouts are then judged on their bus times, the
+        attachment's on the newest bus time read).
         """
         for out in self.ctl.tick(now, backlog=backlog):
             self.link.send(out)
         if self.opt.attachment is not None:
-            for out in self.opt.attachment.poll(now):
+            for out in self.opt.attachment.poll(now, self.bus_s if backlog else None):
                 self.link.send(out)
 
     def finish(self) -> None:

@@ -79,14 +79,18 @@ def frame_ids(ctl: DaemonCore, diag: Any) -> tuple[int, ...]:
 
 def start_diagnostics(settings: Mapping[str, Any], ctl: DaemonCore, stats: Stats,
                       config_path: str | None) -> Any:
-    """The diagnostic service (``diag`` section), or None when off or can-isotp is missing."""
+    """The diagnostic service (``diag`` section), or None when off or can-isotp is missing or not one it runs on."""
     if not settings["diag"]["enabled"]:
         return None
     if diag_service is None:
         LOG.warning("diag.enabled but can-isotp is not installed (pip install 'affosmc[diag]'): %s", _DIAG_MISSING)
         return None
     db = registry.load_file(settings["dbc"]) if settings.get("dbc") else None
-    return diag_service.from_settings(settings, ctl, time.monotonic(), stats, config_path, db)
+    try:
+        return diag_service.from_settings(settings, ctl, time.monotonic(), stats, config_path, db)
+    except diag_service.transport.IsoTpIncompatibleError as exc:  # an upgrade moved what the port relies on
+        LOG.error("diag.enabled but %s: running without diagnostics", exc)
+        return None
 
 
 def _prepare(settings: Mapping[str, Any]) -> DaemonCore:

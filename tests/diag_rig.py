@@ -111,8 +111,9 @@ class Rig:
 
     ``time_scale`` (wall seconds per controller second, > 1: slow motion) runs the daemon's clock
     (``RunOptions.time_scale``) and the feeder's periods slower: every bound of the daemon (the
-    sensor and actuator timeouts, the actuator test's phases, standstill, DTC monitors, S3) takes
-    that much longer on the wall clock; the tester's own timeouts (P2, ISO-TP) do not.
+    sensor and actuator timeouts, the actuator test's phases, standstill, DTC monitors, S3, its
+    ISO-TP N_Cr and N_Bs) takes that much longer on the wall clock; the tester's own timeouts (P2,
+    ISO-TP) do not.
     """
 
     def __init__(self, tmp_path: Path, bus_config: dict[str, Any] | None = None,

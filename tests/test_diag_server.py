@@ -1,26 +1,31 @@
-"""The UDS server without a bus: time passed in, bytes in, bytes out (S3, NRC order, fuzz)."""
+"""The UDS server without a bus: time passed in, bytes in, bytes out (S3, NRC order, fuzz); the ISO-TP port's
+receive timers on the bus times the daemon loop hands it (its turn run by hand, on a virtual bus)."""
 
 from __future__ import annotations
 
 import time
+import uuid
 from pathlib import Path
 
 import can
+import isotp
 import numpy as np
 import pytest
 from diag_rig import SECRET, write_secret
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from isotp.tools import Timer
 
 from affosmc.base.laws import law_mode
 from affosmc.daemon.diag import service, transport
 from affosmc.daemon.diag.description import load
 from affosmc.daemon.diag.server import MAX_DIDS_PER_READ, MAX_RESPONSE_BYTES
-from affosmc.daemon.loop import Stats, Window, core_from_settings
-from affosmc.daemon.main import _reload_hook
+from affosmc.daemon.loop import RunOptions, Stats, Stop, Window, _Loop, core_from_settings
+from affosmc.daemon.main import _reload_hook, start_diagnostics
 from affosmc.daemon.reload import Reloader
 from affosmc.daemon.settings import load_settings, parse_settings
 from affosmc.dbc import registry
+from affosmc.dbc.codec import FrameCodec
 from affosmc.firmware_model.params import GAIN_COLUMNS, P_LAW
 
 DESC = load()
@@ -465,3 +470,314 @@ def test_the_transport_sends_the_longest_answer_whole_and_refuses_a_longer_one()
     assert bytes(first.data[:2]) == bytes((0x10 | MAX_RESPONSE_BYTES >> 8, MAX_RESPONSE_BYTES & 0xFF))
     with pytest.raises(ValueError, match="4096-byte answer"):
         port.send(bytes(MAX_RESPONSE_BYTES + 1))
+
+
+# --- the ISO-TP receive timers on the bus's time ------------------------------------------------------------
+# N_Cr (a tester's next consecutive frame) and N_Bs (its flow control) are 1 s. The loop reads frames late
+# when it falls behind (a backlog of sensor frames in the socket); a frame's bus timestamp (time.time() base,
+# as SocketCAN stamps it) says when it was on the bus. These tests run the loop's turn by hand: ``now`` is
+# the loop's clock when it reads a frame, a frame's age on the wall clock is time.time() - its timestamp.
+
+N_CR_S = transport.PARAMS["rx_consecutive_frame_timeout"] / 1000
+N_BS_S = transport.PARAMS["rx_flowcontrol_timeout"] / 1000
+READ_8 = b"\x22" + bytes.fromhex("F187 F189 F18C F190 0100 0101 0102 0103")  # 17 bytes: a first frame, 2 CFs
+
+
+class _LoopDiag:
+    """The daemon loop's turn (``_Loop.frame``, then ``_Loop.send_due``, as ``serve`` runs them) with the
+    real diagnostic service attached, on a virtual bus with a tester's bus beside it."""
+
+    def __init__(self, tmp_path: Path, time_scale: float = 1.0) -> None:
+        channel = f"diag-clock-{uuid.uuid4().hex}"
+        settings = parse_settings({"bus": {"interface": "virtual", "channel": channel},
+                                   "diag": {"store": str(tmp_path / "diag.sqlite")}})
+        self.ctl = core_from_settings(settings)
+        self.svc = service.from_settings(settings, self.ctl, 0.0)
+        self.port = self.svc.port
+        self.ids = registry.diag_ids()
+        self.bus = can.Bus(interface="virtual", channel=channel)
+        self.tester = can.Bus(interface="virtual", channel=channel)
+        self.loop = _Loop(self.bus, self.ctl, RunOptions(attachment=self.svc, time_scale=time_scale,
+                                                         stats_interval_s=3600), Stop(), Stats())
+        self.answer: list[bytes] = []  # the frames on the physical response ID, but flow control frames
+        self._seen = 0  # of them, the ones finish() has looked at (a first frame: the tester's flow control)
+        self.flow_controls = 0
+
+    def __enter__(self) -> _LoopDiag:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.svc.close()
+        self.bus.shutdown()
+        self.tester.shutdown()
+
+    def request(self, data: bytes, age_s: float | None = 0.0) -> can.Message:
+        """A frame of the tester, ``age_s`` of wall time on the bus before now (None: no timestamp)."""
+        stamp = 0.0 if age_s is None else time.time() - age_s
+        return can.Message(arbitration_id=self.ids.physical_request, data=data.ljust(8, b"\xcc"),
+                           is_extended_id=False, timestamp=stamp)
+
+    def sensor(self, age_s: float, counter: int = 0) -> can.Message:
+        """A SensorAccel frame (alone: no sample set, no step), ``age_s`` of wall time old."""
+        codec = FrameCodec(registry.SENSOR_ACCEL)
+        return can.Message(arbitration_id=codec.frame_id, data=codec.encode(np.zeros(len(codec.signals)), counter),
+                           is_extended_id=False, timestamp=time.time() - age_s)
+
+    def read(self, now: float, msg: can.Message, queued: bool = False) -> None:
+        """A turn of the loop that read ``msg`` at ``now`` (``queued``: more frames wait behind it)."""
+        self.loop.frame(now, msg, newer_queued=queued)
+        self.loop.send_due(now, backlog=queued)
+        self._collect()
+
+    def idle(self, now: float) -> None:
+        """A turn whose receive found nothing (the loop is caught up)."""
+        self.loop.send_due(now)
+        self._collect()
+
+    def _collect(self) -> None:
+        while (m := self.tester.recv(0)) is not None:
+            if m.arbitration_id == self.ids.physical_response:
+                if m.data[0] >> 4 == 3:
+                    self.flow_controls += 1
+                else:
+                    self.answer.append(bytes(m.data))
+
+    def finish(self, now: float) -> float:
+        """Turns a sample period apart until the service is done, the tester's flow control (fresh) after each
+        first frame of an answer; the loop's clock then."""
+        deadline = time.monotonic() + 5.0
+        while self.port.busy or self.port.tl.rx_queue.qsize() or self.svc.server.pending is not None:
+            assert time.monotonic() < deadline, "the service never finished"
+            now += 0.002
+            for frame in self.answer[self._seen:]:
+                if frame[0] >> 4 == 1:
+                    self.read(now, self.request(b"\x30\x00\x00"))
+            self._seen = len(self.answer)
+            self.idle(now)
+            time.sleep(0.001)  # the transport paces its frames on its own clock
+        return now
+
+    def served(self) -> bool:
+        """The request was reassembled and answered positively (ReadDataByIdentifier), no ISO-TP error."""
+        if not self.answer:
+            return False
+        first = self.answer[0]
+        sid = first[2] if first[0] >> 4 == 1 else first[1]  # a first frame, or a single frame
+        return self.svc.requests == 1 and sid == 0x62 and self.port.errors == 0
+
+
+def _multi_frame(payload: bytes) -> list[bytes]:
+    """A request as ISO-TP sends it: a first frame, then the consecutive frames."""
+    n = len(payload)
+    return [bytes((0x10 | n >> 8, n & 0xFF)) + payload[:6]] + [
+        bytes((0x20 | k % 16,)) + payload[pos: pos + 7] for k, pos in enumerate(range(6, n, 7), start=1)]
+
+
+def test_consecutive_frames_on_the_bus_in_time_are_taken_though_the_loop_reads_them_late(tmp_path: Path) -> None:
+    """The tester sends its consecutive frames 0.1 s apart after our flow control; the loop, behind a
+    backlog, reads them 1.5 s after the first frame: on the bus they were in time, and the request is served."""
+    with _LoopDiag(tmp_path) as rig:
+        first, *cfs = _multi_frame(READ_8)
+        t0, w0 = rig.loop.clock(), time.time()
+        rig.read(t0, rig.request(first))
+        assert rig.flow_controls == 1 and rig.port.tl.is_rx_active()
+        time.sleep(1.5)  # the loop falls behind: the tester's frames wait in the socket
+        now = rig.loop.clock()
+        for k, cf in enumerate(cfs, start=1):
+            rig.read(now, rig.request(cf, age_s=time.time() - (w0 + 0.1 * k)), queued=k < len(cfs))
+        rig.finish(now)
+        assert rig.served()
+
+
+def test_a_flow_control_on_the_bus_in_time_is_taken_though_the_loop_reads_it_late(tmp_path: Path) -> None:
+    """N_Bs the same: our answer's first frame goes out, the tester's flow control is on the bus 50 ms later
+    and the loop reads it 1.3 s after: the answer goes on."""
+    with _LoopDiag(tmp_path) as rig:
+        t0 = rig.loop.clock()
+        rig.read(t0, rig.request(b"\x07\x22\xf1\x87\xf1\x89\xf1\x90"))  # three DIDs: a long answer
+        now = t0
+        while not rig.answer:  # the answer's first frame (as the budget allows)
+            now += 0.002
+            rig.idle(now)
+        assert rig.answer[0][0] >> 4 == 1 and rig.port.tl.tx_state == rig.port.tl.TxState.WAIT_FC
+        w_ff = time.time()
+        time.sleep(1.3)
+        now = rig.loop.clock()
+        rig.read(now, rig.request(b"\x30\x00\x00", age_s=time.time() - (w_ff + 0.05)))
+        rig.finish(now)
+        n = rig.answer[0][0] & 0x0F << 8 | rig.answer[0][1]
+        assert len(rig.answer) == 1 + -(-(n - 6) // 7) and rig.port.errors == 0  # the whole answer
+
+
+def test_a_first_frame_read_late_counts_the_consecutive_frames_from_our_flow_control(tmp_path: Path) -> None:
+    """The loop reads the first frame 1.5 s after it was on the bus: our flow control goes out then, and the
+    tester's consecutive frames count from it (not from the first frame's bus time)."""
+    with _LoopDiag(tmp_path) as rig:
+        first, *cfs = _multi_frame(READ_8)
+        t0 = rig.loop.clock()
+        rig.read(t0, rig.request(first, age_s=1.5), queued=True)
+        assert rig.flow_controls == 1
+        for k, cf in enumerate(cfs, start=1):
+            rig.read(t0 + 0.1 * k, rig.request(cf))
+        rig.finish(t0 + 0.1 * len(cfs))
+        assert rig.served()
+
+
+def test_a_consecutive_frame_more_than_n_cr_after_the_last_on_the_bus_times_out(tmp_path: Path) -> None:
+    """Two consecutive frames read in one burst, 1.2 s apart on the bus: the second is late (N_Cr 1 s),
+    although the loop read them together; the request is dropped and counted."""
+    with _LoopDiag(tmp_path) as rig:
+        first, cf1, cf2 = _multi_frame(READ_8)
+        t0 = rig.loop.clock()
+        rig.read(t0, rig.request(first))
+        now = t0 + 1.5
+        rig.read(now, rig.request(cf1, age_s=1.4), queued=True)  # on the bus at t0 + 0.1
+        rig.read(now, rig.request(cf2, age_s=0.2))  # at t0 + 1.3: 1.2 s after the first
+        rig.finish(now)
+        assert 1.3 - 0.1 > N_CR_S
+        assert rig.svc.requests == 0 and rig.port.errors >= 1 and not rig.port.tl.is_rx_active()
+
+
+def test_a_frame_without_a_trusted_timestamp_is_judged_at_its_receive_time(tmp_path: Path) -> None:
+    """No timestamp: the receive time is the frame's time, 1.5 s after our flow control is too late. A
+    timestamp in the future (a clock step, another host's clock) is not trusted either: read 0.5 s after
+    our flow control, the frame is in time (its stamp, 5 s ahead, would have made it late)."""
+    with _LoopDiag(tmp_path) as rig:
+        first, cf1, cf2 = _multi_frame(READ_8)
+        t0 = rig.loop.clock()
+        rig.read(t0, rig.request(first))
+        rig.read(t0 + 1.5, rig.request(cf1, age_s=None), queued=True)
+        rig.read(t0 + 1.5, rig.request(cf2, age_s=None))
+        rig.finish(t0 + 1.5)
+        assert rig.svc.requests == 0 and rig.port.errors >= 1
+    with _LoopDiag(tmp_path) as rig:
+        first, *cfs = _multi_frame(READ_8)
+        t0 = rig.loop.clock()
+        rig.read(t0, rig.request(first))
+        for k, cf in enumerate(cfs, start=1):
+            rig.read(t0 + 0.5 * k, rig.request(cf, age_s=-5.0))
+        rig.finish(t0 + 0.5 * len(cfs))
+        assert rig.served()
+
+
+def test_a_request_left_unfinished_times_out_after_n_cr_when_the_loop_is_caught_up(tmp_path: Path) -> None:
+    """Nothing more comes and the loop reads nothing: its clock is the bus's, and 1 s after our flow control
+    the request is dropped; a consecutive frame after that is no part of it."""
+    with _LoopDiag(tmp_path) as rig:
+        first, cf1, _cf2 = _multi_frame(READ_8)
+        t0 = rig.loop.clock()
+        rig.read(t0, rig.request(first))
+        for dt in (0.5, 0.9, N_CR_S - 0.01):
+            rig.idle(t0 + dt)
+            assert rig.port.tl.is_rx_active() and rig.port.errors == 0
+        rig.idle(t0 + N_CR_S + 0.01)
+        assert not rig.port.tl.is_rx_active() and rig.port.errors == 1
+        rig.read(t0 + 1.1, rig.request(cf1))
+        rig.finish(t0 + 1.1)
+        assert rig.svc.requests == 0
+
+
+def test_while_the_loop_reads_a_backlog_a_request_waits_on_the_bus_time_it_has_read(tmp_path: Path) -> None:
+    """The loop reads a backlog of sensor frames: its clock is 3 s past our flow control, but the newest
+    frame it read was on the bus 0.9 s after it, so the tester's consecutive frames are not late yet (and are
+    taken when they come). A backlog that reaches 1.2 s after our flow control without a consecutive frame
+    in it: the tester was silent on the bus for longer than N_Cr, the request is dropped."""
+    with _LoopDiag(tmp_path) as rig:
+        first, *cfs = _multi_frame(READ_8)
+        t0 = rig.loop.clock()
+        rig.read(t0, rig.request(first))
+        now = t0 + 3.0
+        for n, on_bus in enumerate(np.arange(0.1, 0.95, 0.1)):
+            rig.read(now, rig.sensor(age_s=now - (t0 + on_bus), counter=n % 16), queued=True)
+        assert rig.port.tl.is_rx_active() and rig.port.errors == 0
+        for k, cf in enumerate(cfs, start=1):
+            rig.read(now, rig.request(cf, age_s=now - (t0 + 0.9 + 0.01 * k)), queued=k < len(cfs))
+        rig.finish(now)
+        assert rig.served()
+    with _LoopDiag(tmp_path) as rig:
+        first, *_cfs = _multi_frame(READ_8)
+        t0 = rig.loop.clock()
+        rig.read(t0, rig.request(first))
+        now = t0 + 3.0
+        rig.read(now, rig.sensor(age_s=now - (t0 + 0.9)), queued=True)
+        assert rig.port.tl.is_rx_active()
+        rig.read(now, rig.sensor(age_s=now - (t0 + 1.2), counter=1), queued=True)
+        assert not rig.port.tl.is_rx_active() and rig.port.errors == 1
+
+
+def test_in_slow_motion_the_receive_timers_run_on_the_controllers_clock(tmp_path: Path) -> None:
+    """run.time_scale 4: a frame's age on the wall clock is a quarter of it on the controller's, as the
+    supervision's (``frame_time``): consecutive frames 3.6 s of wall time apart (0.9 s) are in time, 4.8 s
+    (1.2 s) are not, and a request left unfinished times out 1 s of controller time after our flow control."""
+    scale = 4.0
+    with _LoopDiag(tmp_path, time_scale=scale) as rig:
+        first, cf1, cf2 = _multi_frame(READ_8)
+        t0 = rig.loop.clock()
+        rig.read(t0, rig.request(first))
+        now = t0 + 2.0
+        rig.read(now, rig.request(cf1, age_s=(2.0 - 0.1) * scale), queued=True)  # at t0 + 0.1
+        rig.read(now, rig.request(cf2, age_s=(2.0 - 1.0) * scale))  # at t0 + 1.0: 0.9 s later
+        rig.finish(now)
+        assert rig.served()
+    with _LoopDiag(tmp_path, time_scale=scale) as rig:
+        first, cf1, cf2 = _multi_frame(READ_8)
+        t0 = rig.loop.clock()
+        rig.read(t0, rig.request(first))
+        now = t0 + 2.0
+        rig.read(now, rig.request(cf1, age_s=(2.0 - 0.1) * scale), queued=True)
+        rig.read(now, rig.request(cf2, age_s=(2.0 - 1.3) * scale))  # 1.2 s later
+        rig.finish(now)
+        assert rig.svc.requests == 0 and rig.port.errors >= 1
+    with _LoopDiag(tmp_path, time_scale=scale) as rig:
+        first, *_cfs = _multi_frame(READ_8)
+        t0 = rig.loop.clock()
+        rig.read(t0, rig.request(first))
+        rig.idle(t0 + N_CR_S - 0.01)
+        assert rig.port.tl.is_rx_active()
+        rig.idle(t0 + N_CR_S + 0.01)
+        assert not rig.port.tl.is_rx_active() and rig.port.errors == 1
+
+
+def test_the_port_runs_can_isotps_receive_timers_on_the_bus_clock_and_its_pacing_on_its_own() -> None:
+    """What the port relies on in can-isotp (checked at construction): N_Cr and N_Bs are the
+    TransportLayerLogic's ``timer_rx_cf`` and ``timer_rx_fc`` Timers, replaced at every start (each taken
+    over on the bus clock), and ``_process_rx`` handles a received frame. STmin (``timer_tx_stmin``) paces
+    our own frames and stays can-isotp's. An upgrade that moves them fails here, and in the daemon the
+    diagnostics are off with an error naming it, not running on the wrong clock."""
+    port = transport.IsoTpPort(registry.diag_ids())
+    tl = port.tl
+    for name in transport.RX_TIMERS:
+        assert isinstance(getattr(tl, name), transport.BusClockTimer), name
+    assert type(tl.timer_tx_stmin) is Timer
+    assert tl.timer_rx_cf.timeout == round(N_CR_S * 1e9) and tl.timer_rx_fc.timeout == round(N_BS_S * 1e9)
+    ids = port.ids
+    first, cf1, _cf2 = _multi_frame(READ_8)
+    port.put(_can(ids.physical_request, first), 10.0)
+    port.process(10.0)  # our flow control: N_Cr (re)started, on the pass's time
+    cf_timer = tl.timer_rx_cf
+    assert isinstance(cf_timer, transport.BusClockTimer) and cf_timer.start_time == round(10.0 * 1e9)
+    port.put(_can(ids.physical_request, cf1), 10.3)
+    port.process(12.0, bus_s=10.4)  # read behind: N_Cr restarted at the frame's bus time
+    assert tl.timer_rx_cf is not cf_timer and isinstance(tl.timer_rx_cf, transport.BusClockTimer)
+    assert tl.timer_rx_cf.start_time == round(10.3 * 1e9) and tl.timer_rx_cf.elapsed() == pytest.approx(0.1)
+    port.send(bytes(20))  # a first frame of ours: N_Bs started when it goes out
+    port.process(12.0, bus_s=10.4)
+    assert isinstance(tl.timer_rx_fc, transport.BusClockTimer) and tl.timer_rx_fc.start_time == round(12.0 * 1e9)
+
+
+def test_a_can_isotp_without_what_the_port_relies_on_is_refused(monkeypatch: pytest.MonkeyPatch,
+                                                                caplog: pytest.LogCaptureFixture,
+                                                                tmp_path: Path) -> None:
+    with monkeypatch.context() as m:
+        m.setattr(isotp.TransportLayerLogic, "load_params", lambda self: None)  # no receive timers set
+        with pytest.raises(transport.IsoTpIncompatibleError, match="TransportLayerLogic sets no timer_rx_cf"):
+            transport.IsoTpPort(registry.diag_ids())
+    with monkeypatch.context() as m:
+        m.delattr(isotp.TransportLayerLogic, "_process_rx")
+        with pytest.raises(transport.IsoTpIncompatibleError, match="no _process_rx"):
+            transport.IsoTpPort(registry.diag_ids())
+        settings = parse_settings({"bus": {"interface": "virtual", "channel": "unused"},
+                                   "diag": {"store": str(tmp_path / "diag.sqlite")}})
+        with caplog.at_level("ERROR"):
+            assert start_diagnostics(settings, core_from_settings(settings), Stats(), None) is None
+        assert "diag.enabled but can-isotp" in caplog.text and "running without diagnostics" in caplog.text

@@ -34,8 +34,10 @@ BUS = {"interface": "socketcan", "channel": CHANNEL}
 # frame a turn: at full speed, and still in 5x slow motion on a slow run, it fell behind the feeder's
 # sensor frames (out of sequence, fail-safe), so a tester's ISO-TP frame waited behind them in the
 # socket and reached the service after its 1 s ISO-TP timer (port errors 2, the request dropped, no
-# answer within 30 s). The rig runs in 20x slow motion there (every bound of the daemon with it), with the
-# service's largest time budget per sample period (400 us is an ECU's), and the tester waits longer.
+# answer within 30 s; the service's ISO-TP timers now judge a frame at its bus timestamp and stretch with
+# the slow motion, docs/diagnostics.md). The rig runs in 20x slow motion there (every bound of the daemon
+# with it), with the service's largest time budget per sample period (400 us is an ECU's), and the tester
+# waits longer.
 GUEST_TIME_SCALE = 20.0
 GUEST_DIAG = {"budget_us": 2000.0, "security_delay_s": 0.25}  # the delay 5 s on the wall clock, as at 5x
 GUEST_TIMEOUT_S = 30.0

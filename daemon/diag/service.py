@@ -1,8 +1,9 @@
 """The diagnostic service of the daemon: ISO-TP port + UDS server + DTC memory + calibration.
 
 :class:`DiagService` is what the loop sees (``frame_ids``, ``wants``, ``on_frame``, ``poll``):
-the loop hands it the diagnostic frames it receives and sends the frames ``poll`` returns,
-after the sample set's DamperCommand has gone out. ``poll`` works within a time budget per
+the loop hands it the diagnostic frames it receives, each with its time on the bus, and sends the
+frames ``poll`` returns, after the sample set's DamperCommand has gone out; the ISO-TP receive
+timers run on those bus times (``transport.BusClock``). ``poll`` works within a time budget per
 sample period (``diag.budget_us``): once it is used up, further work waits for the next sample set, so a flood
 of requests cannot hold back the next sample set.
 
@@ -184,15 +185,20 @@ class DiagService:
                 and not getattr(msg, "is_extended_id", False) and not getattr(msg, "is_error_frame", False)
                 and not getattr(msg, "is_remote_frame", False))
 
-    def on_frame(self, now_s: float, msg: can.Message) -> None:
-        """A received frame that :meth:`wants` said is ours. Never raises."""
+    def on_frame(self, bus_s: float, msg: can.Message) -> None:
+        """A received frame that :meth:`wants` said is ours, on the bus at ``bus_s`` (the loop's ``frame_time``:
+        its bus timestamp on the controller's clock, else the receive time). Never raises."""
         try:
-            self.port.put(msg)
+            self.port.put(msg, bus_s)
         except Exception:  # a frame must never stop the daemon
             LOG.debug("diagnostic frame ignored", exc_info=True)
 
-    def poll(self, now_s: float) -> list[can.Message]:
+    def poll(self, now_s: float, bus_s: float | None = None) -> list[can.Message]:
         """Serve diagnostics within the budget; the frames to send.
+
+        ``bus_s``: while the loop reads a backlog (frames queued still), the newest bus time it has read
+        (any frame's); the ISO-TP receive timers run on it between frames. None: the loop is caught up,
+        and they run on ``now_s``.
 
         The budget is per sample period: the time spent in ``poll`` since the latest sample set
         (or since one sample period of time when the sensors are silent). Once it is used, only
@@ -207,7 +213,7 @@ class DiagService:
             self._spent_s = 0.0
         try:
             if self._spent_s < self.config.budget_s:
-                self._serve(now_s, t0)
+                self._serve(now_s, t0, bus_s)
             else:
                 self.budget_exceeded += 1
             if now_s >= self._next_monitor_s:
@@ -221,10 +227,10 @@ class DiagService:
     def _left(self, t0: float) -> bool:
         return self._spent_s + time.perf_counter() - t0 < self.config.budget_s
 
-    def _serve(self, now_s: float, t0: float) -> None:
+    def _serve(self, now_s: float, t0: float, bus_s: float | None) -> None:
         port, server = self.port, self.server
         if port.busy:
-            port.process()
+            port.process(now_s, bus_s)
         for _ in range(MAX_REQUESTS_PER_POLL):
             if not self._left(t0):
                 self.budget_exceeded += 1
@@ -251,7 +257,7 @@ class DiagService:
         if self.actuator.state == 1:
             self._actuator_step(now_s)
         if port.busy and self._left(t0):
-            port.process()
+            port.process(now_s, bus_s)
 
     def close(self) -> None:
         """Commit what is queued and stop the writer (SIGTERM path)."""
