@@ -673,3 +673,26 @@ def test_a_rerun_with_fewer_laws_removes_the_figures_it_no_longer_makes_and_noth
     assert f"removed {figures / 'gap-closed-skyhook.png'} (an earlier sweep's" in capsys.readouterr().err
     assert cli.main(["sweep", str(one), "--out", str(out), "--no-figures"]) == 0  # none made: none of ours left
     assert sorted(p.name for p in figures.iterdir()) == ["gap-closed-by-hand.png", "notes.png"]
+
+
+def test_a_rerun_in_the_other_format_removes_the_earlier_table_and_nothing_else(
+        tmp_path: pathlib.Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    """Only the table of this run's format is left: a reader taking table.parquet first never reads a stale one."""
+    pytest.importorskip("pyarrow")
+    out = tmp_path / "out"
+    monkeypatch.setattr(command, "_compute", failing_compute(lambda s: False))
+    one = write_grid(tmp_path / "one.yaml", {**SMALL, "seeds": [1], "laws": ["osmc"]})
+    assert cli.main(["sweep", str(one), "--out", str(out), "--format", "parquet", "--no-figures"]) == 0
+    (out / "table.old.csv").write_text("mine")  # not a name the sweep gives: left alone
+    capsys.readouterr()
+    two = write_grid(tmp_path / "two.yaml", {**SMALL, "seeds": [1], "laws": ["osmc", "skyhook"]})
+    assert cli.main(["sweep", str(two), "--out", str(out), "--format", "csv", "--no-figures"]) == 0
+    assert sorted(p.name for p in out.glob("table*")) == ["table.csv", "table.old.csv"]
+    assert "skyhook" in set(table_of(out)["controller"])  # the reader gets this run's table
+    err = capsys.readouterr().err
+    assert f"removed {out / 'table.parquet'} (an earlier sweep's table; this one wrote table.csv)" in err
+    assert cli.main(["sweep", str(one), "--out", str(out), "--format", "parquet", "--no-figures"]) == 0
+    assert sorted(p.name for p in out.glob("table*")) == ["table.old.csv", "table.parquet"]
+    assert f"removed {out / 'table.csv'} (an earlier sweep's table" in capsys.readouterr().err
+    assert cli.main(["sweep", str(one), "--out", str(out), "--format", "parquet", "--no-figures"]) == 0
+    assert "removed" not in capsys.readouterr().err  # nothing stale: nothing said

@@ -3,10 +3,10 @@
 Runs every run of the grid (cells x laws x seeds, with the passive laws and active-skyhook as
 references) on a Dask cluster, stores each finished run under ``OUT/runs/`` at once, and
 writes ``OUT/table.parquet`` (``table.csv`` without pyarrow: one row per cell x law x seed with
-every metric of ``affosmc sim --json``), ``OUT/summary.json`` (per cell and law, mean and
-spread over seeds of every ratio to the best passive law) and ``OUT/figures/`` (a figure of an
-earlier sweep that this one does not make is removed). Started again on the same folder it
-computes only the runs that are missing.
+every metric of ``affosmc sim --json``; the table of the other format, an earlier sweep's, is removed),
+``OUT/summary.json`` (per cell and law, mean and spread over seeds of every ratio to the best passive
+law) and ``OUT/figures/`` (a figure of an earlier sweep that this one does not make is removed).
+Started again on the same folder it computes only the runs that are missing.
 
 Exit status: 0 ok, 1 a run failed twice (listed on stderr), 2 usage, 78 a bad grid file, 130 interrupted
 (Ctrl-C: the finished runs are stored).
@@ -124,16 +124,19 @@ def collect(store: RunStore, keys: Sequence[str]) -> list[dict[str, Any]]:
 
 
 def write_outputs(grid: Grid, rows: list[dict[str, Any]], out: pathlib.Path, fmt: str, figures: bool,
-                  extra: dict[str, Any]) -> tuple[list[pathlib.Path], list[pathlib.Path]]:
-    """The table, the summary and the figures; the paths written, and the stale figures removed."""
+                  extra: dict[str, Any]) -> tuple[list[pathlib.Path], list[pathlib.Path], list[pathlib.Path]]:
+    """The table, the summary and the figures; the paths written, the stale table of the other format
+    removed, and the stale figures removed."""
     full = results.complete_rows(rows)
     frame = results.to_frame(full)
-    paths = [results.write_table(frame, out, fmt)]
+    table = results.write_table(frame, out, fmt)
+    stale_tables = results.remove_stale_tables(out, table)
+    paths = [table]
     summary = {"grid": grid.source, "duration_s": grid.duration_s, "seeds": list(grid.seeds),
                "laws": list(grid.all_laws()), **extra, "cells": results.summarise(full)}
     paths.append(results.write_summary(summary, out))
     made = results.write_figures(frame, grid.all_laws(), out / "figures") if figures and len(frame) else []
-    return paths + made, results.remove_stale_figures(out / "figures", made)
+    return paths + made, stale_tables, results.remove_stale_figures(out / "figures", made)
 
 
 def _compute(args: argparse.Namespace, sweeper: Sweeper, todo: list[tuple[RunSpec, str]]) -> str:
@@ -189,9 +192,11 @@ def run(args: argparse.Namespace) -> int:
              "finished": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
     for spec, problem in sweeper.failures:  # first: whatever happens to the outputs, the failures are shown
         print(f"affosmc sweep: FAILED twice: {spec.describe()}: {problem}", file=sys.stderr)
-    paths, removed = write_outputs(grid, rows, out, args.format, not args.no_figures, extra)
+    paths, stale_tables, removed = write_outputs(grid, rows, out, args.format, not args.no_figures, extra)
     for path in paths:
         print(f"wrote {path}", file=sys.stderr)
+    for path in stale_tables:
+        print(f"removed {path} (an earlier sweep's table; this one wrote {paths[0].name})", file=sys.stderr)
     for path in removed:
         print(f"removed {path} (an earlier sweep's; this one makes none of that name)", file=sys.stderr)
     print(f"{sweeper.computed} runs computed in {wall:.1f} s, {len(specs) - len(todo)} reused, "

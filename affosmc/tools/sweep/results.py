@@ -92,10 +92,13 @@ def has_parquet() -> bool:
     return importlib.util.find_spec("pyarrow") is not None
 
 
+TABLE_NAMES = ("table.parquet", "table.csv")  # what write_table can write: the one it does not is removed
+
+
 def write_table(frame: pd.DataFrame, out_dir: pathlib.Path, fmt: str = "auto") -> pathlib.Path:
     """``table.parquet`` when pyarrow is there (or ``fmt='parquet'``), else ``table.csv``."""
     use_parquet = fmt == "parquet" or (fmt == "auto" and has_parquet())
-    path = out_dir / ("table.parquet" if use_parquet else "table.csv")
+    path = out_dir / TABLE_NAMES[0 if use_parquet else 1]
     tmp = path.with_name(f".{path.name}.tmp")
     if use_parquet:
         frame.to_parquet(tmp, index=False)
@@ -103,6 +106,16 @@ def write_table(frame: pd.DataFrame, out_dir: pathlib.Path, fmt: str = "auto") -
         frame.to_csv(tmp, index=False, float_format="%.17g")
     tmp.replace(path)
     return path
+
+
+def remove_stale_tables(out_dir: pathlib.Path, keep: pathlib.Path) -> list[pathlib.Path]:
+    """Remove the table of the other format (``TABLE_NAMES``) an earlier sweep wrote into ``out_dir``: a rerun
+    with another ``--format`` (or with pyarrow installed or removed since) would leave it beside ``keep``, and a
+    reader taking either name would read a stale table. Returns the removed paths."""
+    stale = [out_dir / name for name in TABLE_NAMES if name != keep.name and (out_dir / name).is_file()]
+    for path in stale:
+        path.unlink()
+    return stale
 
 
 def read_table(path: str | pathlib.Path) -> pd.DataFrame:
