@@ -342,6 +342,54 @@ def test_trials_that_keep_failing_stop_the_search_with_their_reason(tmp_path: pa
     assert proc.stderr.count("a batch failed twice: ValueError: gains.hold_n: no good") == result["max_in_a_row"]
 
 
+def test_a_rerun_removes_the_figures_it_no_longer_makes_and_nothing_else(
+        tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The figures are the study's as it is now: a study started over in the folder with one trial has no
+    importance figure, the earlier one is removed; --no-figures or no feasible trial leaves none of them."""
+    from argparse import Namespace
+
+    from optuna.distributions import FloatDistribution
+
+    from affosmc.tools.sweep.grid import parse_grid
+    from affosmc.tools.tune import command
+
+    grid = parse_grid(GRID)
+    dists = {"c_sky_nspm": FloatDistribution(300.0, 20000.0, log=True), "hold_n": FloatDistribution(1.0, 1000.0)}
+
+    def study_of(n: int, feasible: bool = True) -> optuna.Study:
+        study = optuna.create_study(direction="minimize")
+        rng = np.random.default_rng(0)
+        for _ in range(n):
+            gains = {"c_sky_nspm": float(rng.uniform(300.0, 20000.0)), "hold_n": float(rng.uniform(1.0, 1000.0))}
+            study.add_trial(optuna.trial.create_trial(
+                params=gains, distributions=dists, value=gains["c_sky_nspm"] / 1e4 + gains["hold_n"] / 1e5,
+                user_attrs={"feasible": feasible, "gains": gains}))
+        return study
+
+    def write_best(study: optuna.Study, no_figures: bool = False) -> int:
+        args = Namespace(out=None, law="skyhook", no_figures=no_figures)
+        return command._write_best(args, grid, study, tmp_path, tmp_path / "study.journal")
+
+    def figures() -> list[str]:
+        return sorted(p.name for p in tmp_path.glob("*.png"))
+
+    (tmp_path / "notes.png").write_text("mine")  # not a name tune gives: left alone
+    assert write_best(study_of(12)) == 0
+    assert figures() == ["history.png", "importance.png", "notes.png"]
+    capsys.readouterr()
+    assert write_best(study_of(1)) == 0  # one trial: no importance to compute
+    assert figures() == ["history.png", "notes.png"]
+    err = capsys.readouterr().err
+    assert f"removed {tmp_path / 'importance.png'} (an earlier run's; this one makes none of that name)" in err
+    assert write_best(study_of(1), no_figures=True) == 0
+    assert figures() == ["notes.png"]
+    assert f"removed {tmp_path / 'history.png'}" in capsys.readouterr().err
+    assert write_best(study_of(12)) == 0
+    assert figures() == ["history.png", "importance.png", "notes.png"]
+    assert write_best(study_of(12, feasible=False)) == 1  # no gains file to write, and no figures
+    assert figures() == ["notes.png"]
+
+
 @pytest.mark.slow  # a study on Dask, interrupted
 def test_ctrl_c_stops_a_study_in_one_line_and_leaves_no_trial_running(tmp_path: pathlib.Path) -> None:
     grid = tmp_path / "grid.yaml"

@@ -10,7 +10,8 @@ constant liar keeps them apart).
 
 Writes the best feasible trial's gains as a gains file (``controller.gains`` of the daemon,
 ``affosmc sim --gains``, a grid's ``gains.LAW`` take it as it is) and the study's history and
-parameter importance figures. The passive references are computed once and stored with the
+parameter importance figures (one of those names that this run does not make, an earlier run's, is
+removed). The passive references are computed once and stored with the
 study (``runs/``).
 
 The study stores what its trials were scored on (``study_identity``); resumed with another grid,
@@ -410,6 +411,31 @@ def _save(plt: Any, ax: Any, path: pathlib.Path) -> None:
     plt.close(fig)
 
 
+FIGURE_NAMES = ("history.png", "importance.png")  # every figure write_figures can make
+
+
+def remove_stale_figures(folder: pathlib.Path, keep: Sequence[pathlib.Path]) -> list[pathlib.Path]:
+    """Remove the figures of ``FIGURE_NAMES`` an earlier run left in ``folder`` that are not in ``keep``: the
+    importance figure when it is not made now (fewer than two complete trials, too few distinct ones for the
+    evaluator), both with ``--no-figures`` or without a feasible trial. Nothing else is touched. Returns the
+    removed paths."""
+    kept = {p.name for p in keep}
+    stale = [folder / name for name in FIGURE_NAMES if name not in kept and (folder / name).is_file()]
+    for path in stale:
+        path.unlink()
+    return stale
+
+
+def _figures(study: optuna.Study | None, folder: pathlib.Path) -> None:
+    """The study's figures written (none when ``study`` is None), and the stale ones of their names removed,
+    each said on stderr."""
+    made = write_figures(study, folder) if study is not None else []
+    for path in made:
+        print(f"wrote {path}", file=sys.stderr)
+    for path in remove_stale_figures(folder, made):
+        print(f"removed {path} (an earlier run's; this one makes none of that name)", file=sys.stderr)
+
+
 def write_figures(study: optuna.Study, folder: pathlib.Path) -> list[pathlib.Path]:
     """Optimisation history and parameter importances (fANOVA, or PED-ANOVA without scikit-learn)."""
     import matplotlib
@@ -538,6 +564,7 @@ def _write_best(args: argparse.Namespace, grid: Grid, study: optuna.Study, folde
     best = best_feasible(study)
     if best is None:
         print("affosmc tune: no feasible trial (every one exceeds passive soft's travel)", file=sys.stderr)
+        _figures(None, folder)
         return EX_FAIL
     gains = {k: float(v) for k, v in best.user_attrs["gains"].items()}
     out = pathlib.Path(args.out) if args.out else folder / "best-gains.yaml"
@@ -545,7 +572,5 @@ def _write_best(args: argparse.Namespace, grid: Grid, study: optuna.Study, folde
     print(f"best: trial {best.number}, J = {best.value:.4f}, "
           + " ".join(f"{k}={v:.4g}" for k, v in gains.items()), file=sys.stderr)
     print(f"wrote {out}", file=sys.stderr)
-    if not args.no_figures:
-        for path in write_figures(study, folder):
-            print(f"wrote {path}", file=sys.stderr)
+    _figures(None if args.no_figures else study, folder)
     return EX_OK
