@@ -50,7 +50,7 @@ def on_dask(workers: int, batch_lists: Sequence[Sequence[Sequence[RunSpec]]]) ->
         for batches in batch_lists:
             keys = [[f"{id(s)}-{i}-{j}" for j, s in enumerate(b)] for i, b in enumerate(batches)]
             t0 = time.perf_counter()
-            run_batches(client, batches, keys, lambda *_: None, lambda s, e: failures.append(e))
+            run_batches(client, batches, keys, lambda *_: None, lambda s, e, how: failures.append(e))
             walls.append(time.perf_counter() - t0)
     if failures:
         raise RuntimeError(f"{len(failures)} batches failed: {failures[0]}")

@@ -399,7 +399,7 @@ def test_a_finished_batch_whose_result_never_arrives_is_a_failed_batch_not_a_han
     batches = [[specs[0]], [specs[1]]]
     keys = [["a" * 32], ["b" * 32]]
     rows: list[Any] = []
-    failures: list[BaseException] = []
+    failures: list[tuple[BaseException, str]] = []
     frozen: list[bool] = []
     with engine.dask_client(workers=1) as (client, _):
         (pid,) = client.run(os.getpid).values()
@@ -419,8 +419,8 @@ def test_a_finished_batch_whose_result_never_arrives_is_a_failed_batch_not_a_han
                     frozen.append(True)
             rows.append((batch_keys, got))
 
-        def on_failure(batch: Any, exc: BaseException) -> None:
-            failures.append(exc)
+        def on_failure(batch: Any, exc: BaseException, how: str) -> None:
+            failures.append((exc, how))
 
         sweep = threading.Thread(target=engine.run_batches, daemon=True,
                                  args=(client, batches, keys, on_rows, on_failure, lambda batch: 2.0))
@@ -435,8 +435,71 @@ def test_a_finished_batch_whose_result_never_arrives_is_a_failed_batch_not_a_han
     assert frozen, "the second batch did not finish"
     assert finished, "run_batches kept waiting for the result of a frozen worker"
     assert len(rows) == 1 and len(rows[0][1]) == 1
-    assert len(failures) == 1 and isinstance(failures[0], engine.ResultLostError)
-    assert "did not arrive within 2 s" in str(failures[0])
+    assert len(failures) == 1 and isinstance(failures[0][0], engine.ResultLostError)
+    assert "did not arrive within 2 s" in str(failures[0][0])
+    assert failures[0][1] == "once (result lost after 2 s)"  # computed once: not "FAILED twice"
+
+
+class NeverArrives:
+    """A finished batch's future whose result does not come within the wait (or whose fetch fails)."""
+
+    status = "finished"
+
+    def __init__(self, error: Exception) -> None:
+        self.error = error
+
+    def result(self, timeout: float) -> Any:
+        raise self.error
+
+
+def test_a_failed_batch_says_what_happened_to_it_with_its_attempts_counted() -> None:
+    from distributed import KilledWorker
+
+    def lost(error: Exception) -> engine.ResultLostError:
+        with pytest.raises(engine.ResultLostError) as caught:
+            engine.batch_rows(NeverArrives(error), 2.0)
+        return caught.value
+
+    assert engine.how_failed(lost(TimeoutError())) == "once (result lost after 2 s)"
+    assert engine.how_failed(lost(OSError("connection closed"))) == "once (result could not be fetched)"
+    assert engine.how_failed(ValueError("boom")) == "twice"  # raised, and raised again when retried
+    assert engine.how_failed(KilledWorker("k", None, 1)) == "twice (its worker died each time)"
+    assert engine.how_failed(KilledWorker("k", None, 3)) == "4 times (its worker died each time)"  # Dask's default
+
+
+def test_a_batch_whose_result_was_lost_is_listed_as_computed_once(
+        tmp_path: pathlib.Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    """The sweep's failure list and counts for a batch that was computed once and whose result never came."""
+    from affosmc.tools.sweep.runs import compute_batch
+
+    def run_batches(client: Any, batches: Any, keys: Any, on_rows: Any, on_failure: Any) -> None:
+        for batch, batch_keys in zip(batches, keys, strict=True):
+            if batch[0].law == "osmc":  # its worker froze holding the result
+                try:
+                    engine.batch_rows(NeverArrives(TimeoutError()), 2.0)
+                except engine.ResultLostError as exc:
+                    on_failure(batch, exc, engine.how_failed(exc))
+            else:
+                on_rows(batch, batch_keys, compute_batch(list(batch)))
+
+    @contextmanager
+    def no_cluster(scheduler: str | None = None, workers: int | None = None) -> Iterator[Any]:
+        yield None, engine.ClusterInfo("in-process stand-in", 1, True)
+
+    monkeypatch.setattr(command, "run_batches", run_batches)
+    monkeypatch.setattr(command, "dask_client", no_cluster)
+    grid = write_grid(tmp_path / "grid.yaml", {**SMALL, "seeds": [1]})
+    out = tmp_path / "out"
+    assert cli.main(["sweep", str(grid), "--out", str(out), "--batch", "1", "--no-figures"]) == 1
+    lines = capsys.readouterr().err.splitlines()
+    failed = [line for line in lines if "FAILED" in line]
+    assert len(failed) == 1, failed
+    assert failed[0].startswith("affosmc sweep: FAILED once (result lost after 2 s): ") and "osmc" in failed[0]
+    assert failed[0].endswith("ResultLostError: the task finished but its result did not arrive within 2 s "
+                              "(the worker holding it died or hangs)")
+    assert lines[-1].startswith("4 runs computed in ") and lines[-1].endswith(" s, 0 reused, 1 failed")
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["failed"] == 1 and summary["computed"] == 4
 
 
 def test_the_result_bound_grows_with_the_simulated_time_of_the_batch() -> None:
@@ -492,7 +555,7 @@ def failing_compute(failing: Callable[[Any], bool]) -> Callable[..., str]:
 
     def compute(args: Any, sweeper: command.Sweeper, todo: list[Any]) -> str:
         ok = [(s, k) for s, k in todo if not failing(s)]
-        sweeper.failures += [(s, "RuntimeError: boom") for s, _ in todo if failing(s)]
+        sweeper.failures += [(s, "twice", "RuntimeError: boom") for s, _ in todo if failing(s)]
         for (_, key), row in zip(ok, compute_batch([s for s, _ in ok]) if ok else [], strict=True):
             sweeper.store.put(key, {**row, "key": key})
             sweeper.computed += 1

@@ -8,8 +8,8 @@ every metric of ``affosmc sim --json``; the table of the other format, an earlie
 law) and ``OUT/figures/`` (a figure of an earlier sweep that this one does not make is removed).
 Started again on the same folder it computes only the runs that are missing.
 
-Exit status: 0 ok, 1 a run failed twice (listed on stderr), 2 usage, 78 a bad grid file, 130 interrupted
-(Ctrl-C: the finished runs are stored).
+Exit status: 0 ok, 1 a run failed (listed on stderr with what happened to it), 2 usage, 78 a bad grid file,
+130 interrupted (Ctrl-C: the finished runs are stored).
 """
 
 from __future__ import annotations
@@ -77,7 +77,7 @@ class Sweeper:
         self.store = store
         self.vehicle = vehicle
         self.vehicle_digest = vehicle_hash(vehicle)
-        self.failures: list[tuple[RunSpec, str]] = []
+        self.failures: list[tuple[RunSpec, str, str]] = []  # a failed run, how it failed (how_failed), the error
         self.computed = 0
         self._params: dict[Any, str] = {}  # parameter-array hashes of laws and plants, built once
 
@@ -105,13 +105,18 @@ class Sweeper:
             if progress is not None:
                 progress.update(len(rows))
 
-        def on_failure(batch_specs: Sequence[RunSpec], exc: BaseException) -> None:
+        def on_failure(batch_specs: Sequence[RunSpec], exc: BaseException, how: str) -> None:
             for s in batch_specs:
-                self.failures.append((s, f"{type(exc).__name__}: {exc}"))
+                self.failures.append((s, how, f"{type(exc).__name__}: {exc}"))
             if progress is not None:
                 progress.update(len(batch_specs))
 
         run_batches(client, batches, [[key_of[s] for s in b] for b in batches], on_rows, on_failure)
+
+
+def failure_lines(failures: Sequence[tuple[RunSpec, str, str]]) -> list[str]:
+    """A line per failed run: ``FAILED twice: <run>: <error>``, ``FAILED once (result lost after 132 s): …``."""
+    return [f"FAILED {how}: {spec.describe()}: {problem}" for spec, how, problem in failures]
 
 
 def collect(store: RunStore, keys: Sequence[str]) -> list[dict[str, Any]]:
@@ -190,8 +195,8 @@ def run(args: argparse.Namespace) -> int:
     extra = {"runs": len(specs), "reused": len(specs) - len(todo), "computed": sweeper.computed,
              "failed": len(sweeper.failures), "wall_s": round(wall, 2), "cluster": where,
              "finished": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds")}
-    for spec, problem in sweeper.failures:  # first: whatever happens to the outputs, the failures are shown
-        print(f"affosmc sweep: FAILED twice: {spec.describe()}: {problem}", file=sys.stderr)
+    for line in failure_lines(sweeper.failures):  # first: whatever happens to the outputs, the failures are shown
+        print(f"affosmc sweep: {line}", file=sys.stderr)
     paths, stale_tables, removed = write_outputs(grid, rows, out, args.format, not args.no_figures, extra)
     for path in paths:
         print(f"wrote {path}", file=sys.stderr)

@@ -8,8 +8,9 @@ plugin), never per task.
 
 A task is a batch of runs (``runs.compute_batch``). A task that raises is retried once; a
 worker that dies mid-task has its task rescheduled by the scheduler (the embedded cluster
-allows one such death per task). A batch that fails twice is handed to the caller's
-``on_failure``, which reports it: nothing is dropped silently. The embedded cluster hands a
+allows one such death per task). A batch that fails for good is handed to the caller's
+``on_failure`` with what happened to it, its attempts counted (``how_failed``: "twice", "once
+(result lost after 132 s)"), which reports it: nothing is dropped silently. The embedded cluster hands a
 worker one task at a time (``worker-saturation: 1.0``): Dask counts a worker's death against
 every task the worker holds, so with a queued task behind the one that killed it, an innocent
 batch in the queue of two dying workers would be failed too (seen in tests/test_sweep.py).
@@ -31,6 +32,7 @@ failed one (``ResultLostError``), handed to ``on_failure`` like any other.
 
 from __future__ import annotations
 
+import asyncio
 import gc
 import hashlib
 import logging
@@ -40,12 +42,13 @@ import signal
 import threading
 import time
 from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import CancelledError
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from typing import Any
 
 import dask
-from distributed import Client, LocalCluster, WorkerPlugin, as_completed
+from distributed import Client, KilledWorker, LocalCluster, WorkerPlugin, as_completed
 from distributed.comm.addressing import get_address_host_port
 
 from .runs import RunSpec, compute_batch, warm_up
@@ -326,8 +329,16 @@ def _task_key(batch: Sequence[RunSpec], keys: Sequence[str]) -> str:
     return "affosmc-runs-" + hashlib.sha256("".join(keys).encode()).hexdigest()[:20]
 
 
+TASK_RETRIES = 1  # a task that raises is run again once
+
+
 class ResultLostError(Exception):
-    """A task reported finished whose result did not arrive within ``result_timeout_s``."""
+    """A task reported finished whose result did not arrive within ``result_timeout_s``, or whose fetch failed;
+    ``what`` says which, for the line that lists the failed batch."""
+
+    def __init__(self, message: str, what: str) -> None:
+        super().__init__(message)
+        self.what = what
 
 
 def result_timeout_s(batch: Sequence[RunSpec]) -> float:
@@ -341,8 +352,35 @@ def batch_rows(fut: Any, timeout_s: float) -> list[dict[str, Any]]:
         rows: list[dict[str, Any]] = fut.result(timeout=timeout_s)
     except TimeoutError as exc:
         raise ResultLostError(f"the task finished but its result did not arrive within {timeout_s:.0f} s "
-                              "(the worker holding it died or hangs)") from exc
+                              "(the worker holding it died or hangs)", f"result lost after {timeout_s:.0f} s") from exc
+    except Exception as exc:  # the fetch failed (a connection lost): the task itself ran once
+        raise ResultLostError(f"the task finished but fetching its result failed: {type(exc).__name__}: {exc}",
+                              "result could not be fetched") from exc
     return rows
+
+
+def _times(n: int) -> str:
+    return {1: "once", 2: "twice"}.get(n, f"{n} times")
+
+
+def how_failed(exc: BaseException) -> str:
+    """What became of a failed batch, with the true count of its attempts, for the line that lists it (after
+    "FAILED "): ``twice`` (it raised, and raised again when retried), ``twice (its worker died each time)``
+    (Dask's allowed failures + 1 deaths), ``once (result lost after 132 s)`` (computed once, its result never
+    came), ``(the scheduler cancelled it)``."""
+    if isinstance(exc, ResultLostError):
+        return f"once ({exc.what})"
+    if isinstance(exc, KilledWorker):
+        return f"{_times(exc.allowed_failures + 1)} (its worker died each time)"
+    if isinstance(exc, (CancelledError, asyncio.CancelledError)):
+        return "(the scheduler cancelled it)"
+    if isinstance(exc, TaskLostError):
+        return f"({exc})"
+    return _times(TASK_RETRIES + 1)
+
+
+class TaskLostError(Exception):
+    """A task that ended neither finished, failed nor cancelled (its status names how)."""
 
 
 def failure_of(fut: Any) -> BaseException:
@@ -351,30 +389,33 @@ def failure_of(fut: Any) -> BaseException:
         exc = fut.exception()
     except BaseException as lost:  # cancelled: the scheduler lost the task
         exc = lost
-    return exc if isinstance(exc, BaseException) else RuntimeError(f"task {fut.status}")
+    return exc if isinstance(exc, BaseException) else TaskLostError(f"task {fut.status}")
 
 
 def run_batches(client: Client, batches: Sequence[Sequence[RunSpec]], keys: Sequence[Sequence[str]],
                 on_rows: Callable[[Sequence[RunSpec], Sequence[str], list[dict[str, Any]]], None],
-                on_failure: Callable[[Sequence[RunSpec], BaseException], None],
+                on_failure: Callable[[Sequence[RunSpec], BaseException, str], None],
                 timeout_s: Callable[[Sequence[RunSpec]], float] = result_timeout_s) -> None:
-    """Submit every batch; hand each result (or its final failure) over as soon as it arrives.
+    """Submit every batch; hand each result (or its final failure, with ``how_failed``) over as soon as it
+    arrives.
 
     A result that does not arrive within ``timeout_s(batch)`` of its task finishing, or whose
-    fetch fails, is that batch's failure."""
+    fetch fails, is that batch's failure (``ResultLostError``)."""
     pending = {}
     for batch, batch_keys in zip(batches, keys, strict=True):
-        fut = client.submit(compute_batch, list(batch), key=_task_key(batch, batch_keys), retries=1, pure=False)
+        fut = client.submit(compute_batch, list(batch), key=_task_key(batch, batch_keys), retries=TASK_RETRIES,
+                            pure=False)
         pending[fut] = (batch, batch_keys)
     for fut in as_completed(list(pending)):
         batch, batch_keys = pending.pop(fut)
         if fut.status == "finished":
             try:
                 rows = batch_rows(fut, timeout_s(batch))
-            except Exception as exc:  # lost, or failed while fetched: the batch failed
-                on_failure(batch, exc)
+            except ResultLostError as exc:  # lost, or failed while fetched: the batch failed
+                on_failure(batch, exc, how_failed(exc))
             else:
                 on_rows(batch, batch_keys, rows)
         else:
-            on_failure(batch, failure_of(fut))
+            error = failure_of(fut)
+            on_failure(batch, error, how_failed(error))
         fut.release()

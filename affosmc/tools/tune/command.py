@@ -53,14 +53,16 @@ from affosmc.base.vehicle import load_vehicle
 from affosmc.emulator.scenario import SEED_MAX
 from affosmc.tools.figures import new_output_dir, output_dir, output_file
 from affosmc.tools.sim import seed_arg
-from affosmc.tools.sweep.command import Sweeper, add_cluster_arguments, collect, positive_arg
+from affosmc.tools.sweep.command import Sweeper, add_cluster_arguments, collect, failure_lines, positive_arg
 from affosmc.tools.sweep.engine import (
     ClusterInfo,
+    ResultLostError,
     SchedulerUnavailableError,
     batch_rows,
     batch_size,
     dask_client,
     failure_of,
+    how_failed,
     interrupts_held,
     make_batches,
     result_timeout_s,
@@ -80,7 +82,7 @@ MAX_FAILED_IN_A_ROW = 3  # trials that fail one after the other before the searc
 
 
 class TrialsFailingError(Exception):
-    """Trials keep failing (each with a batch that failed twice): the search stops."""
+    """Trials keep failing (each with a batch that failed for good): the search stops."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -273,7 +275,12 @@ class Trial:
     gains: dict[str, float]
     pending: int
     rows: list[dict[str, Any]] = field(default_factory=list)
-    failed: str | None = None
+    failed: str | None = None  # the first failed batch's error, in one line
+    how: str = ""  # how that batch failed (engine.how_failed)
+
+    def fail(self, exc: BaseException) -> None:
+        if self.failed is None:
+            self.failed, self.how = _one_line(exc), how_failed(exc)
 
 
 class Tuner:
@@ -306,8 +313,8 @@ class Tuner:
             print(f"references: {len(todo)} passive runs to compute", file=sys.stderr)
             self.sweeper.compute(client, info, todo, None, None)
         if self.sweeper.failures:
-            for spec, problem in self.sweeper.failures:
-                print(f"affosmc tune: FAILED twice: {spec.describe()}: {problem}", file=sys.stderr)
+            for line in failure_lines(self.sweeper.failures):
+                print(f"affosmc tune: {line}", file=sys.stderr)
             return False
         self.refs = References.from_rows(collect(self.sweeper.store, keys), self.metric)
         return True
@@ -360,10 +367,10 @@ class Tuner:
             if fut.status == "finished":
                 try:
                     t.rows.extend(batch_rows(fut, result_timeout_s(batch)))
-                except Exception as exc:  # lost, or failed while fetched: the trial failed
-                    t.failed = t.failed or _one_line(exc)
-            elif t.failed is None:
-                t.failed = _one_line(failure_of(fut))
+                except ResultLostError as exc:  # lost, or failed while fetched: the trial failed
+                    t.fail(exc)
+            else:
+                t.fail(failure_of(fut))
             fut.release()
             t.pending -= 1
             if t.pending == 0:
@@ -371,7 +378,7 @@ class Tuner:
                     del inflight[number]
                     if t.failed:
                         study.tell(t.trial, state=TrialState.FAIL)
-                        print(f"affosmc tune: trial {number}: a batch failed twice: {t.failed}", file=sys.stderr)
+                        print(f"affosmc tune: trial {number}: a batch failed {t.how}: {t.failed}", file=sys.stderr)
                         failed_in_a_row += 1
                         if failed_in_a_row >= MAX_FAILED_IN_A_ROW:
                             for fut_left in futures:
