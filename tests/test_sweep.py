@@ -440,6 +440,103 @@ def test_a_finished_batch_whose_result_never_arrives_is_a_failed_batch_not_a_han
     assert failures[0][1] == "once (result lost after 2 s)"  # computed once: not "FAILED twice"
 
 
+class FreezeWorker(WorkerPlugin):
+    """Worker plugin: SIGSTOPs its own worker process when the victim batch starts executing, its pid a line in
+    ``frozen`` first. The victim is the first sweep task any worker starts (claimed as in ``KillWorker``); its
+    retry (the key with ``-retry``) freezes its worker too when ``always``."""
+
+    name = "test-freeze-worker"
+
+    def __init__(self, folder: pathlib.Path, always: bool) -> None:
+        self.victim = str(folder / "victim")
+        self.frozen = str(folder / "frozen")
+        self.always = always
+
+    def transition(self, key: Any, start: str, finish: str, **kwargs: Any) -> None:
+        if finish != "executing" or not str(key).startswith("affosmc-runs-"):
+            return
+        batch = str(key).removesuffix("-retry")
+        claim = f"{self.victim}.{os.getpid()}"
+        pathlib.Path(claim).write_text(batch)
+        with suppress(FileExistsError):
+            os.link(claim, self.victim)  # atomic: exactly one batch becomes the victim
+        os.unlink(claim)
+        if pathlib.Path(self.victim).read_text() != batch or (not self.always and os.path.exists(self.frozen)):
+            return
+        fd = os.open(self.frozen, os.O_WRONLY | os.O_CREAT | os.O_APPEND)
+        os.write(fd, f"{os.getpid()} {key}\n".encode())
+        os.close(fd)
+        os.kill(os.getpid(), signal.SIGSTOP)  # the worker process freezes with the task executing
+
+
+@pytest.mark.slow  # Dask workers start
+@pytest.mark.parametrize("always", [False, True], ids=["frozen once", "frozen again"])
+def test_a_batch_whose_worker_freezes_mid_task_is_cancelled_and_run_once_more_elsewhere(
+        tmp_path: pathlib.Path, always: bool) -> None:
+    """A worker frozen (SIGSTOP) while it runs a batch: past the running bound (3 s here) the batch is cancelled
+    and run once more, on the other worker; frozen there too, it fails, counted as two attempts. Without the
+    bound the sweep waited for Dask to give up on the worker (its worker-ttl, 5 min)."""
+    import threading
+
+    import cloudpickle
+
+    from affosmc.base.vehicle import load_vehicle
+    from affosmc.tools.sweep.runs import grid_specs
+
+    specs = grid_specs(parse_grid(SMALL), load_vehicle())[:2]
+    batches = [[specs[0]], [specs[1]]]
+    keys = [["a" * 32], ["b" * 32]]
+    rows: list[Any] = []
+    failures: list[tuple[BaseException, str]] = []
+    errors: list[BaseException] = []
+    frozen = tmp_path / "frozen"
+
+    def frozen_pids() -> list[int]:
+        return [int(line.split()[0]) for line in frozen.read_text().splitlines()] if frozen.exists() else []
+
+    def sweep(client: Any) -> None:
+        try:
+            engine.run_batches(client, batches, keys, lambda batch, batch_keys, got: rows.append((batch_keys, got)),
+                               lambda batch, exc, how: failures.append((exc, how)), run_timeout_s=lambda batch: 3.0)
+        except BaseException as exc:  # asserted below
+            errors.append(exc)
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    try:
+        with engine.dask_client(workers=2) as (client, _):
+            workers = list(client.run(os.getpid).values())
+            client.register_plugin(FreezeWorker(tmp_path, always), name=FreezeWorker.name)
+            thread = threading.Thread(target=sweep, args=(client,), daemon=True)
+            t0 = time.monotonic()
+            try:
+                thread.start()
+                thread.join(60.0)  # ~4 s a hang with the bound and a look a second
+                finished, took = not thread.is_alive(), time.monotonic() - t0
+            finally:
+                for pid in frozen_pids():  # thawed before the cluster closes
+                    with suppress(ProcessLookupError):
+                        os.kill(pid, signal.SIGCONT)
+                thread.join(60.0)
+    finally:
+        cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+    deadline = time.monotonic() + 30.0  # the cluster is closed: none of its worker processes is left
+    while any(pathlib.Path(f"/proc/{pid}").exists() for pid in workers) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not [pid for pid in workers if pathlib.Path(f"/proc/{pid}").exists()]
+    assert not errors, errors
+    assert finished, "run_batches kept waiting for a batch on a frozen worker"
+    pids = frozen_pids()
+    assert len(pids) == (2 if always else 1) and len(set(pids)) == len(pids)  # run once more on the other worker
+    assert took >= 3.0
+    if always:
+        assert len(rows) == 1 and len(failures) == 1
+        error, how = failures[0]
+        assert isinstance(error, engine.BatchHungError) and "still running 3 s after" in str(error)
+        assert how == "twice (still running after 3 s each time, cancelled)"
+    else:
+        assert not failures and sorted(k for k, _ in rows) == keys and all(len(got) == 1 for _, got in rows)
+
+
 class NeverArrives:
     """A finished batch's future whose result does not come within the wait (or whose fetch fails)."""
 

@@ -28,6 +28,18 @@ simulated time at 20 simulated seconds a second (a batch computes at ~1000; a de
 the worker that held the result died; a worker that died or hangs holding a finished result,
 with no recompute scheduled, once kept a sweep waiting for good. Past the bound the batch is a
 failed one (``ResultLostError``), handed to ``on_failure`` like any other.
+
+A batch running is bounded the same way (``Batches``): once a second the client looks at the
+scheduler's processing lists (the tasks each worker has), and a batch is timed from the first look
+that finds it on a worker: on the embedded cluster a worker has one task at a time, so that is when
+it starts running (the worker itself cannot be asked: a frozen one does not answer); an external
+scheduler with ``worker-saturation`` above 1 may hand a worker the next task while one runs, which
+then waits that long besides, a fraction of a second against the bound. Still on the same worker past
+the bound (its worker frozen or hung mid-task; Dask gives up on such a worker only when its
+heartbeats have been missing for ``worker-ttl``, 5 min), the batch is cancelled and run once more,
+on another worker if there is one, as a task that raises is; hung again it fails
+(``BatchHungError``). Until Dask gives up on a frozen worker, each batch the scheduler hands it goes
+the same way.
 """
 
 from __future__ import annotations
@@ -60,6 +72,7 @@ TARGET_TASK_SIM_S = 240.0  # simulated seconds per task (~0.2 s of compute): Das
 MAX_BATCH = 64
 RESULT_WAIT_FLOOR_S = 120.0  # s: a replacement worker starting and loading its kernels on a loaded machine
 RESULT_WAIT_SIM_SPEED = 20.0  # simulated s per wall s a recompute is allowed at the slowest (~1000 nominal)
+RUN_LOOK_S = 1.0  # s between two looks at the batches each worker has (the running bound's resolution)
 
 
 class WarmNumba(WorkerPlugin):
@@ -359,24 +372,50 @@ def batch_rows(fut: Any, timeout_s: float) -> list[dict[str, Any]]:
     return rows
 
 
+class BatchHungError(Exception):
+    """A batch still on its worker ``bound_s`` after it got it (the worker frozen or hung mid-task): cancelled."""
+
+    def __init__(self, message: str, bound_s: float) -> None:
+        super().__init__(message)
+        self.bound_s = bound_s
+
+
 def _times(n: int) -> str:
     return {1: "once", 2: "twice"}.get(n, f"{n} times")
 
 
-def how_failed(exc: BaseException) -> str:
+def _attempts(exc: BaseException, retries: int) -> tuple[int | None, str]:
+    """How many times a batch that failed with ``exc`` ran (None: not known), and what became of it."""
+    if isinstance(exc, ResultLostError):
+        return 1, exc.what
+    if isinstance(exc, BatchHungError):
+        return 1, f"still running after {exc.bound_s:.0f} s, cancelled"
+    if isinstance(exc, KilledWorker):
+        n = exc.allowed_failures + 1
+        return n, "its worker died each time" if n > 1 else "its worker died"
+    if isinstance(exc, (CancelledError, asyncio.CancelledError)):
+        return None, "the scheduler cancelled it"
+    if isinstance(exc, TaskLostError):
+        return None, str(exc)
+    return retries + 1, ""  # it raised every time
+
+
+def how_failed(exc: BaseException, hung_before: BatchHungError | None = None) -> str:
     """What became of a failed batch, with the true count of its attempts, for the line that lists it (after
     "FAILED "): ``twice`` (it raised, and raised again when retried), ``twice (its worker died each time)``
     (Dask's allowed failures + 1 deaths), ``once (result lost after 132 s)`` (computed once, its result never
-    came), ``(the scheduler cancelled it)``."""
-    if isinstance(exc, ResultLostError):
-        return f"once ({exc.what})"
-    if isinstance(exc, KilledWorker):
-        return f"{_times(exc.allowed_failures + 1)} (its worker died each time)"
-    if isinstance(exc, (CancelledError, asyncio.CancelledError)):
-        return "(the scheduler cancelled it)"
-    if isinstance(exc, TaskLostError):
-        return f"({exc})"
-    return _times(TASK_RETRIES + 1)
+    came), ``twice (still running after 132 s each time, cancelled)``, ``(the scheduler cancelled it)``.
+    ``hung_before``: the first attempt hung, and ``exc`` is what its retry (no retries of its own) raised."""
+    n, what = _attempts(exc, TASK_RETRIES if hung_before is None else 0)
+    if hung_before is not None:
+        if isinstance(exc, BatchHungError):
+            what = f"still running after {exc.bound_s:.0f} s each time, cancelled"
+        else:
+            what = f"still running after {hung_before.bound_s:.0f} s, cancelled; then {what or 'raised'}"
+        n = None if n is None else n + 1
+    if n is None:
+        return f"({what})"
+    return f"{_times(n)} ({what})" if what else _times(n)
 
 
 class TaskLostError(Exception):
@@ -392,30 +431,141 @@ def failure_of(fut: Any) -> BaseException:
     return exc if isinstance(exc, BaseException) else TaskLostError(f"task {fut.status}")
 
 
+@dataclass
+class Ended:
+    """A batch handed back by ``Batches``: its rows, or its final failure and how it failed (``how_failed``)."""
+
+    tag: Any
+    batch: list[RunSpec]
+    rows: list[dict[str, Any]] | None = None
+    error: BaseException | None = None
+    how: str = ""
+
+
+@dataclass
+class _Attempt:
+    batch: list[RunSpec]
+    tag: Any
+    key: str | None
+    hung_before: BatchHungError | None = None  # this is the retry of an attempt that hung
+    worker: str | None = None  # the worker the scheduler had it on at the last look
+    since: float = 0.0  # time.monotonic() of the first look that found it on that worker
+    hung: BatchHungError | None = None  # found hung, and cancelled
+
+
+class Batches:
+    """Batches submitted to the cluster, each handed back as an ``Ended`` as soon as it ends, in any order;
+    ``submit`` may be called while iterating. See the module docstring for the bounds."""
+
+    def __init__(self, client: Client, fn: Callable[[list[RunSpec]], list[dict[str, Any]]] = compute_batch,
+                 timeout_s: Callable[[Sequence[RunSpec]], float] = result_timeout_s,
+                 run_timeout_s: Callable[[Sequence[RunSpec]], float] = result_timeout_s,
+                 look_s: float = RUN_LOOK_S) -> None:
+        self.client = client
+        self.fn = fn
+        self.timeout_s = timeout_s
+        self.run_timeout_s = run_timeout_s
+        self.look_s = look_s
+        self._ac = as_completed(loop=client.loop)
+        self._attempts: dict[Any, _Attempt] = {}  # future -> its attempt
+        self._workers: list[str] = []  # every worker, at the last look
+        self._next_look = 0.0
+
+    def submit(self, batch: Sequence[RunSpec], tag: Any, key: str | None = None) -> None:
+        self._submit(_Attempt(list(batch), tag, key))
+
+    def _submit(self, attempt: _Attempt, workers: Sequence[str] = ()) -> None:
+        retry = attempt.hung_before is not None
+        key = f"{attempt.key}-retry" if retry and attempt.key else attempt.key
+        where: dict[str, Any] = {"workers": list(workers), "allow_other_workers": True} if workers else {}
+        fut = self.client.submit(self.fn, attempt.batch, key=key, retries=0 if retry else TASK_RETRIES, pure=False,
+                                 **where)
+        self._attempts[fut] = attempt
+        self._ac.add(fut)
+
+    def cancel(self) -> None:
+        """Cancel every batch not handed back yet; none of them will be."""
+        futures = list(self._attempts)
+        self._attempts.clear()
+        if futures:
+            self.client.cancel(futures)
+
+    def __iter__(self) -> Iterator[Ended]:
+        while not self._ac.is_empty():
+            self._look()
+            ready = self._ac.next_batch(block=False)
+            if not ready:
+                with self._ac.thread_condition:
+                    self._ac.thread_condition.wait(timeout=0.1)
+            for fut in ready:
+                attempt = self._attempts.pop(fut, None)
+                try:
+                    ended = self._end(fut, attempt) if attempt is not None else None
+                    if ended is not None:
+                        yield ended
+                finally:  # released once handed over (and dealt with)
+                    fut.release()
+
+    def _end(self, fut: Any, attempt: _Attempt) -> Ended | None:
+        """What became of an attempt that ended; None when it is run once more (it hung the first time)."""
+        if attempt.hung is not None and attempt.hung_before is None:  # once more, on another worker if any
+            others = [w for w in self._workers if w != attempt.worker]
+            self._submit(_Attempt(attempt.batch, attempt.tag, attempt.key, hung_before=attempt.hung), others)
+            return None
+        error: BaseException
+        if attempt.hung is not None:
+            error = attempt.hung
+        elif fut.status == "finished":
+            try:
+                return Ended(attempt.tag, attempt.batch, rows=batch_rows(fut, self.timeout_s(attempt.batch)))
+            except ResultLostError as exc:  # lost, or failed while fetched: the batch failed
+                error = exc
+        else:
+            error = failure_of(fut)
+        return Ended(attempt.tag, attempt.batch, error=error, how=how_failed(error, attempt.hung_before))
+
+    def _look(self) -> None:
+        """Every ``look_s``: which worker has each batch (the scheduler's processing lists); one still on the
+        same worker ``run_timeout_s`` after a look first found it there is cancelled, as hung."""
+        now = time.monotonic()
+        if now < self._next_look or not self._attempts:
+            return
+        self._next_look = now + self.look_s
+        try:
+            processing = self.client.processing()
+        except Exception as exc:  # the scheduler not answering now (the futures say so if it is gone): next look
+            LOG.debug("no look at the workers' tasks: %s", exc)
+            return
+        self._workers = list(processing)
+        on = {key: worker for worker, keys in processing.items() for key in keys}
+        for fut, attempt in self._attempts.items():
+            worker = on.get(fut.key)
+            if attempt.hung is not None:
+                continue
+            if worker != attempt.worker:  # handed to a worker (again, after a death), or off it
+                attempt.worker, attempt.since = worker, now
+            elif worker is not None and now - attempt.since > (bound := self.run_timeout_s(attempt.batch)):
+                attempt.hung = BatchHungError(f"still running {bound:.0f} s after {worker} got it (the worker "
+                                              "frozen or hung); cancelled", bound)
+                fut.cancel()
+
+
 def run_batches(client: Client, batches: Sequence[Sequence[RunSpec]], keys: Sequence[Sequence[str]],
                 on_rows: Callable[[Sequence[RunSpec], Sequence[str], list[dict[str, Any]]], None],
                 on_failure: Callable[[Sequence[RunSpec], BaseException, str], None],
-                timeout_s: Callable[[Sequence[RunSpec]], float] = result_timeout_s) -> None:
+                timeout_s: Callable[[Sequence[RunSpec]], float] = result_timeout_s,
+                run_timeout_s: Callable[[Sequence[RunSpec]], float] = result_timeout_s) -> None:
     """Submit every batch; hand each result (or its final failure, with ``how_failed``) over as soon as it
     arrives.
 
-    A result that does not arrive within ``timeout_s(batch)`` of its task finishing, or whose
-    fetch fails, is that batch's failure (``ResultLostError``)."""
-    pending = {}
+    A batch still running ``run_timeout_s(batch)`` after its worker got it is cancelled and run once more
+    (``BatchHungError`` when that hangs too); a result that does not arrive within ``timeout_s(batch)`` of
+    its task finishing, or whose fetch fails, is that batch's failure (``ResultLostError``)."""
+    runner = Batches(client, timeout_s=timeout_s, run_timeout_s=run_timeout_s)
     for batch, batch_keys in zip(batches, keys, strict=True):
-        fut = client.submit(compute_batch, list(batch), key=_task_key(batch, batch_keys), retries=TASK_RETRIES,
-                            pure=False)
-        pending[fut] = (batch, batch_keys)
-    for fut in as_completed(list(pending)):
-        batch, batch_keys = pending.pop(fut)
-        if fut.status == "finished":
-            try:
-                rows = batch_rows(fut, timeout_s(batch))
-            except ResultLostError as exc:  # lost, or failed while fetched: the batch failed
-                on_failure(batch, exc, how_failed(exc))
-            else:
-                on_rows(batch, batch_keys, rows)
+        runner.submit(batch, list(batch_keys), key=_task_key(batch, batch_keys))
+    for ended in runner:
+        if ended.error is None:
+            on_rows(ended.batch, ended.tag, ended.rows or [])
         else:
-            error = failure_of(fut)
-            on_failure(batch, error, how_failed(error))
-        fut.release()
+            on_failure(ended.batch, ended.error, ended.how)

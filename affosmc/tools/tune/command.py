@@ -40,7 +40,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import optuna
-from distributed import as_completed
 from optuna.storages import BaseStorage, JournalStorage, RDBStorage
 from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock
 from optuna.trial import TrialState
@@ -55,17 +54,13 @@ from affosmc.tools.figures import new_output_dir, output_dir, output_file
 from affosmc.tools.sim import seed_arg
 from affosmc.tools.sweep.command import Sweeper, add_cluster_arguments, collect, failure_lines, positive_arg
 from affosmc.tools.sweep.engine import (
+    Batches,
     ClusterInfo,
-    ResultLostError,
     SchedulerUnavailableError,
-    batch_rows,
     batch_size,
     dask_client,
-    failure_of,
-    how_failed,
     interrupts_held,
     make_batches,
-    result_timeout_s,
 )
 from affosmc.tools.sweep.grid import Grid, check_gains, load_grid
 from affosmc.tools.sweep.progress import Progress
@@ -278,9 +273,9 @@ class Trial:
     failed: str | None = None  # the first failed batch's error, in one line
     how: str = ""  # how that batch failed (engine.how_failed)
 
-    def fail(self, exc: BaseException) -> None:
+    def fail(self, exc: BaseException, how: str) -> None:
         if self.failed is None:
-            self.failed, self.how = _one_line(exc), how_failed(exc)
+            self.failed, self.how = _one_line(exc), how
 
 
 class Tuner:
@@ -341,8 +336,7 @@ class Tuner:
     def _loop(self, client: Any, study: optuna.Study, target: int, parallel: int, progress: Progress, host: str,
               size: int) -> int:
         inflight: dict[int, Trial] = self._inflight
-        futures: dict[Any, tuple[int, list[RunSpec]]] = {}  # future -> its trial's number, its batch
-        ac = as_completed()
+        runner = Batches(client, compute_batch)  # each batch tagged with its trial's number
         told = 0
 
         def launch() -> None:
@@ -355,23 +349,17 @@ class Tuner:
                     batches = make_batches(specs, size)
                     inflight[trial.number] = Trial(trial, gains, len(batches))
                 for batch in batches:
-                    fut = client.submit(compute_batch, batch, retries=1, pure=False)
-                    futures[fut] = (trial.number, batch)
-                    ac.add(fut)
+                    runner.submit(batch, trial.number)
 
         launch()
         failed_in_a_row = 0
-        for fut in ac:
-            number, batch = futures.pop(fut)
+        for ended in runner:
+            number = ended.tag
             t = inflight[number]
-            if fut.status == "finished":
-                try:
-                    t.rows.extend(batch_rows(fut, result_timeout_s(batch)))
-                except ResultLostError as exc:  # lost, or failed while fetched: the trial failed
-                    t.fail(exc)
+            if ended.error is None:
+                t.rows.extend(ended.rows or [])
             else:
-                t.fail(failure_of(fut))
-            fut.release()
+                t.fail(ended.error, ended.how)
             t.pending -= 1
             if t.pending == 0:
                 with interrupts_held():  # told, or still in flight
@@ -381,8 +369,7 @@ class Tuner:
                         print(f"affosmc tune: trial {number}: a batch failed {t.how}: {t.failed}", file=sys.stderr)
                         failed_in_a_row += 1
                         if failed_in_a_row >= MAX_FAILED_IN_A_ROW:
-                            for fut_left in futures:
-                                fut_left.cancel()
+                            runner.cancel()
                             for left in inflight.values():
                                 study.tell(left.trial, state=TrialState.FAIL)
                             raise TrialsFailingError(f"{failed_in_a_row} trials in a row failed; the last: "
