@@ -399,7 +399,7 @@ def test_a_finished_batch_whose_result_never_arrives_is_a_failed_batch_not_a_han
     batches = [[specs[0]], [specs[1]]]
     keys = [["a" * 32], ["b" * 32]]
     rows: list[Any] = []
-    failures: list[BaseException] = []
+    failures: list[tuple[BaseException, str]] = []
     frozen: list[bool] = []
     with engine.dask_client(workers=1) as (client, _):
         (pid,) = client.run(os.getpid).values()
@@ -419,8 +419,8 @@ def test_a_finished_batch_whose_result_never_arrives_is_a_failed_batch_not_a_han
                     frozen.append(True)
             rows.append((batch_keys, got))
 
-        def on_failure(batch: Any, exc: BaseException) -> None:
-            failures.append(exc)
+        def on_failure(batch: Any, exc: BaseException, how: str) -> None:
+            failures.append((exc, how))
 
         sweep = threading.Thread(target=engine.run_batches, daemon=True,
                                  args=(client, batches, keys, on_rows, on_failure, lambda batch: 2.0))
@@ -435,8 +435,168 @@ def test_a_finished_batch_whose_result_never_arrives_is_a_failed_batch_not_a_han
     assert frozen, "the second batch did not finish"
     assert finished, "run_batches kept waiting for the result of a frozen worker"
     assert len(rows) == 1 and len(rows[0][1]) == 1
-    assert len(failures) == 1 and isinstance(failures[0], engine.ResultLostError)
-    assert "did not arrive within 2 s" in str(failures[0])
+    assert len(failures) == 1 and isinstance(failures[0][0], engine.ResultLostError)
+    assert "did not arrive within 2 s" in str(failures[0][0])
+    assert failures[0][1] == "once (result lost after 2 s)"  # computed once: not "FAILED twice"
+
+
+class FreezeWorker(WorkerPlugin):
+    """Worker plugin: SIGSTOPs its own worker process when the victim batch starts executing, its pid a line in
+    ``frozen`` first. The victim is the first sweep task any worker starts (claimed as in ``KillWorker``); its
+    retry (the key with ``-retry``) freezes its worker too when ``always``."""
+
+    name = "test-freeze-worker"
+
+    def __init__(self, folder: pathlib.Path, always: bool) -> None:
+        self.victim = str(folder / "victim")
+        self.frozen = str(folder / "frozen")
+        self.always = always
+
+    def transition(self, key: Any, start: str, finish: str, **kwargs: Any) -> None:
+        if finish != "executing" or not str(key).startswith("affosmc-runs-"):
+            return
+        batch = str(key).removesuffix("-retry")
+        claim = f"{self.victim}.{os.getpid()}"
+        pathlib.Path(claim).write_text(batch)
+        with suppress(FileExistsError):
+            os.link(claim, self.victim)  # atomic: exactly one batch becomes the victim
+        os.unlink(claim)
+        if pathlib.Path(self.victim).read_text() != batch or (not self.always and os.path.exists(self.frozen)):
+            return
+        fd = os.open(self.frozen, os.O_WRONLY | os.O_CREAT | os.O_APPEND)
+        os.write(fd, f"{os.getpid()} {key}\n".encode())
+        os.close(fd)
+        os.kill(os.getpid(), signal.SIGSTOP)  # the worker process freezes with the task executing
+
+
+@pytest.mark.slow  # Dask workers start
+@pytest.mark.parametrize("always", [False, True], ids=["frozen once", "frozen again"])
+def test_a_batch_whose_worker_freezes_mid_task_is_cancelled_and_run_once_more_elsewhere(
+        tmp_path: pathlib.Path, always: bool) -> None:
+    """A worker frozen (SIGSTOP) while it runs a batch: past the running bound (3 s here) the batch is cancelled
+    and run once more, on the other worker; frozen there too, it fails, counted as two attempts. Without the
+    bound the sweep waited for Dask to give up on the worker (its worker-ttl, 5 min)."""
+    import threading
+
+    import cloudpickle
+
+    from affosmc.base.vehicle import load_vehicle
+    from affosmc.tools.sweep.runs import grid_specs
+
+    specs = grid_specs(parse_grid(SMALL), load_vehicle())[:2]
+    batches = [[specs[0]], [specs[1]]]
+    keys = [["a" * 32], ["b" * 32]]
+    rows: list[Any] = []
+    failures: list[tuple[BaseException, str]] = []
+    errors: list[BaseException] = []
+    frozen = tmp_path / "frozen"
+
+    def frozen_pids() -> list[int]:
+        return [int(line.split()[0]) for line in frozen.read_text().splitlines()] if frozen.exists() else []
+
+    def sweep(client: Any) -> None:
+        try:
+            engine.run_batches(client, batches, keys, lambda batch, batch_keys, got: rows.append((batch_keys, got)),
+                               lambda batch, exc, how: failures.append((exc, how)), run_timeout_s=lambda batch: 3.0)
+        except BaseException as exc:  # asserted below
+            errors.append(exc)
+
+    cloudpickle.register_pickle_by_value(sys.modules[__name__])
+    try:
+        with engine.dask_client(workers=2) as (client, _):
+            workers = list(client.run(os.getpid).values())
+            client.register_plugin(FreezeWorker(tmp_path, always), name=FreezeWorker.name)
+            thread = threading.Thread(target=sweep, args=(client,), daemon=True)
+            t0 = time.monotonic()
+            try:
+                thread.start()
+                thread.join(60.0)  # ~4 s a hang with the bound and a look a second
+                finished, took = not thread.is_alive(), time.monotonic() - t0
+            finally:
+                for pid in frozen_pids():  # thawed before the cluster closes
+                    with suppress(ProcessLookupError):
+                        os.kill(pid, signal.SIGCONT)
+                thread.join(60.0)
+    finally:
+        cloudpickle.unregister_pickle_by_value(sys.modules[__name__])
+    deadline = time.monotonic() + 30.0  # the cluster is closed: none of its worker processes is left
+    while any(pathlib.Path(f"/proc/{pid}").exists() for pid in workers) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert not [pid for pid in workers if pathlib.Path(f"/proc/{pid}").exists()]
+    assert not errors, errors
+    assert finished, "run_batches kept waiting for a batch on a frozen worker"
+    pids = frozen_pids()
+    assert len(pids) == (2 if always else 1) and len(set(pids)) == len(pids)  # run once more on the other worker
+    assert took >= 3.0
+    if always:
+        assert len(rows) == 1 and len(failures) == 1
+        error, how = failures[0]
+        assert isinstance(error, engine.BatchHungError) and "still running 3 s after" in str(error)
+        assert how == "twice (still running after 3 s each time, cancelled)"
+    else:
+        assert not failures and sorted(k for k, _ in rows) == keys and all(len(got) == 1 for _, got in rows)
+
+
+class NeverArrives:
+    """A finished batch's future whose result does not come within the wait (or whose fetch fails)."""
+
+    status = "finished"
+
+    def __init__(self, error: Exception) -> None:
+        self.error = error
+
+    def result(self, timeout: float) -> Any:
+        raise self.error
+
+
+def test_a_failed_batch_says_what_happened_to_it_with_its_attempts_counted() -> None:
+    from distributed import KilledWorker
+
+    def lost(error: Exception) -> engine.ResultLostError:
+        with pytest.raises(engine.ResultLostError) as caught:
+            engine.batch_rows(NeverArrives(error), 2.0)
+        return caught.value
+
+    assert engine.how_failed(lost(TimeoutError())) == "once (result lost after 2 s)"
+    assert engine.how_failed(lost(OSError("connection closed"))) == "once (result could not be fetched)"
+    assert engine.how_failed(ValueError("boom")) == "twice"  # raised, and raised again when retried
+    assert engine.how_failed(KilledWorker("k", None, 1)) == "twice (its worker died each time)"
+    assert engine.how_failed(KilledWorker("k", None, 3)) == "4 times (its worker died each time)"  # Dask's default
+
+
+def test_a_batch_whose_result_was_lost_is_listed_as_computed_once(
+        tmp_path: pathlib.Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    """The sweep's failure list and counts for a batch that was computed once and whose result never came."""
+    from affosmc.tools.sweep.runs import compute_batch
+
+    def run_batches(client: Any, batches: Any, keys: Any, on_rows: Any, on_failure: Any) -> None:
+        for batch, batch_keys in zip(batches, keys, strict=True):
+            if batch[0].law == "osmc":  # its worker froze holding the result
+                try:
+                    engine.batch_rows(NeverArrives(TimeoutError()), 2.0)
+                except engine.ResultLostError as exc:
+                    on_failure(batch, exc, engine.how_failed(exc))
+            else:
+                on_rows(batch, batch_keys, compute_batch(list(batch)))
+
+    @contextmanager
+    def no_cluster(scheduler: str | None = None, workers: int | None = None) -> Iterator[Any]:
+        yield None, engine.ClusterInfo("in-process stand-in", 1, True)
+
+    monkeypatch.setattr(command, "run_batches", run_batches)
+    monkeypatch.setattr(command, "dask_client", no_cluster)
+    grid = write_grid(tmp_path / "grid.yaml", {**SMALL, "seeds": [1]})
+    out = tmp_path / "out"
+    assert cli.main(["sweep", str(grid), "--out", str(out), "--batch", "1", "--no-figures"]) == 1
+    lines = capsys.readouterr().err.splitlines()
+    failed = [line for line in lines if "FAILED" in line]
+    assert len(failed) == 1, failed
+    assert failed[0].startswith("affosmc sweep: FAILED once (result lost after 2 s): ") and "osmc" in failed[0]
+    assert failed[0].endswith("ResultLostError: the task finished but its result did not arrive within 2 s "
+                              "(the worker holding it died or hangs)")
+    assert lines[-1].startswith("4 runs computed in ") and lines[-1].endswith(" s, 0 reused, 1 failed")
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["failed"] == 1 and summary["computed"] == 4
 
 
 def test_the_result_bound_grows_with_the_simulated_time_of_the_batch() -> None:
@@ -492,7 +652,7 @@ def failing_compute(failing: Callable[[Any], bool]) -> Callable[..., str]:
 
     def compute(args: Any, sweeper: command.Sweeper, todo: list[Any]) -> str:
         ok = [(s, k) for s, k in todo if not failing(s)]
-        sweeper.failures += [(s, "RuntimeError: boom") for s, _ in todo if failing(s)]
+        sweeper.failures += [(s, "twice", "RuntimeError: boom") for s, _ in todo if failing(s)]
         for (_, key), row in zip(ok, compute_batch([s for s, _ in ok]) if ok else [], strict=True):
             sweeper.store.put(key, {**row, "key": key})
             sweeper.computed += 1
@@ -673,3 +833,26 @@ def test_a_rerun_with_fewer_laws_removes_the_figures_it_no_longer_makes_and_noth
     assert f"removed {figures / 'gap-closed-skyhook.png'} (an earlier sweep's" in capsys.readouterr().err
     assert cli.main(["sweep", str(one), "--out", str(out), "--no-figures"]) == 0  # none made: none of ours left
     assert sorted(p.name for p in figures.iterdir()) == ["gap-closed-by-hand.png", "notes.png"]
+
+
+def test_a_rerun_in_the_other_format_removes_the_earlier_table_and_nothing_else(
+        tmp_path: pathlib.Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    """Only the table of this run's format is left: a reader taking table.parquet first never reads a stale one."""
+    pytest.importorskip("pyarrow")
+    out = tmp_path / "out"
+    monkeypatch.setattr(command, "_compute", failing_compute(lambda s: False))
+    one = write_grid(tmp_path / "one.yaml", {**SMALL, "seeds": [1], "laws": ["osmc"]})
+    assert cli.main(["sweep", str(one), "--out", str(out), "--format", "parquet", "--no-figures"]) == 0
+    (out / "table.old.csv").write_text("mine")  # not a name the sweep gives: left alone
+    capsys.readouterr()
+    two = write_grid(tmp_path / "two.yaml", {**SMALL, "seeds": [1], "laws": ["osmc", "skyhook"]})
+    assert cli.main(["sweep", str(two), "--out", str(out), "--format", "csv", "--no-figures"]) == 0
+    assert sorted(p.name for p in out.glob("table*")) == ["table.csv", "table.old.csv"]
+    assert "skyhook" in set(table_of(out)["controller"])  # the reader gets this run's table
+    err = capsys.readouterr().err
+    assert f"removed {out / 'table.parquet'} (an earlier sweep's table; this one wrote table.csv)" in err
+    assert cli.main(["sweep", str(one), "--out", str(out), "--format", "parquet", "--no-figures"]) == 0
+    assert sorted(p.name for p in out.glob("table*")) == ["table.old.csv", "table.parquet"]
+    assert f"removed {out / 'table.csv'} (an earlier sweep's table" in capsys.readouterr().err
+    assert cli.main(["sweep", str(one), "--out", str(out), "--format", "parquet", "--no-figures"]) == 0
+    assert "removed" not in capsys.readouterr().err  # nothing stale: nothing said

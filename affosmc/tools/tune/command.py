@@ -10,7 +10,8 @@ constant liar keeps them apart).
 
 Writes the best feasible trial's gains as a gains file (``controller.gains`` of the daemon,
 ``affosmc sim --gains``, a grid's ``gains.LAW`` take it as it is) and the study's history and
-parameter importance figures. The passive references are computed once and stored with the
+parameter importance figures (one of those names that this run does not make, an earlier run's, is
+removed). The passive references are computed once and stored with the
 study (``runs/``).
 
 The study stores what its trials were scored on (``study_identity``); resumed with another grid,
@@ -39,7 +40,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import optuna
-from distributed import as_completed
 from optuna.storages import BaseStorage, JournalStorage, RDBStorage
 from optuna.storages.journal import JournalFileBackend, JournalFileOpenLock
 from optuna.trial import TrialState
@@ -52,17 +52,15 @@ from affosmc.base.vehicle import load_vehicle
 from affosmc.emulator.scenario import SEED_MAX
 from affosmc.tools.figures import new_output_dir, output_dir, output_file
 from affosmc.tools.sim import seed_arg
-from affosmc.tools.sweep.command import Sweeper, add_cluster_arguments, collect, positive_arg
+from affosmc.tools.sweep.command import Sweeper, add_cluster_arguments, collect, failure_lines, positive_arg
 from affosmc.tools.sweep.engine import (
+    Batches,
     ClusterInfo,
     SchedulerUnavailableError,
-    batch_rows,
     batch_size,
     dask_client,
-    failure_of,
     interrupts_held,
     make_batches,
-    result_timeout_s,
 )
 from affosmc.tools.sweep.grid import Grid, check_gains, load_grid
 from affosmc.tools.sweep.progress import Progress
@@ -79,7 +77,7 @@ MAX_FAILED_IN_A_ROW = 3  # trials that fail one after the other before the searc
 
 
 class TrialsFailingError(Exception):
-    """Trials keep failing (each with a batch that failed twice): the search stops."""
+    """Trials keep failing (each with a batch that failed for good): the search stops."""
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -272,7 +270,12 @@ class Trial:
     gains: dict[str, float]
     pending: int
     rows: list[dict[str, Any]] = field(default_factory=list)
-    failed: str | None = None
+    failed: str | None = None  # the first failed batch's error, in one line
+    how: str = ""  # how that batch failed (engine.how_failed)
+
+    def fail(self, exc: BaseException, how: str) -> None:
+        if self.failed is None:
+            self.failed, self.how = _one_line(exc), how
 
 
 class Tuner:
@@ -305,8 +308,8 @@ class Tuner:
             print(f"references: {len(todo)} passive runs to compute", file=sys.stderr)
             self.sweeper.compute(client, info, todo, None, None)
         if self.sweeper.failures:
-            for spec, problem in self.sweeper.failures:
-                print(f"affosmc tune: FAILED twice: {spec.describe()}: {problem}", file=sys.stderr)
+            for line in failure_lines(self.sweeper.failures):
+                print(f"affosmc tune: {line}", file=sys.stderr)
             return False
         self.refs = References.from_rows(collect(self.sweeper.store, keys), self.metric)
         return True
@@ -333,8 +336,7 @@ class Tuner:
     def _loop(self, client: Any, study: optuna.Study, target: int, parallel: int, progress: Progress, host: str,
               size: int) -> int:
         inflight: dict[int, Trial] = self._inflight
-        futures: dict[Any, tuple[int, list[RunSpec]]] = {}  # future -> its trial's number, its batch
-        ac = as_completed()
+        runner = Batches(client, compute_batch)  # each batch tagged with its trial's number
         told = 0
 
         def launch() -> None:
@@ -347,34 +349,27 @@ class Tuner:
                     batches = make_batches(specs, size)
                     inflight[trial.number] = Trial(trial, gains, len(batches))
                 for batch in batches:
-                    fut = client.submit(compute_batch, batch, retries=1, pure=False)
-                    futures[fut] = (trial.number, batch)
-                    ac.add(fut)
+                    runner.submit(batch, trial.number)
 
         launch()
         failed_in_a_row = 0
-        for fut in ac:
-            number, batch = futures.pop(fut)
+        for ended in runner:
+            number = ended.tag
             t = inflight[number]
-            if fut.status == "finished":
-                try:
-                    t.rows.extend(batch_rows(fut, result_timeout_s(batch)))
-                except Exception as exc:  # lost, or failed while fetched: the trial failed
-                    t.failed = t.failed or _one_line(exc)
-            elif t.failed is None:
-                t.failed = _one_line(failure_of(fut))
-            fut.release()
+            if ended.error is None:
+                t.rows.extend(ended.rows or [])
+            else:
+                t.fail(ended.error, ended.how)
             t.pending -= 1
             if t.pending == 0:
                 with interrupts_held():  # told, or still in flight
                     del inflight[number]
                     if t.failed:
                         study.tell(t.trial, state=TrialState.FAIL)
-                        print(f"affosmc tune: trial {number}: a batch failed twice: {t.failed}", file=sys.stderr)
+                        print(f"affosmc tune: trial {number}: a batch failed {t.how}: {t.failed}", file=sys.stderr)
                         failed_in_a_row += 1
                         if failed_in_a_row >= MAX_FAILED_IN_A_ROW:
-                            for fut_left in futures:
-                                fut_left.cancel()
+                            runner.cancel()
                             for left in inflight.values():
                                 study.tell(left.trial, state=TrialState.FAIL)
                             raise TrialsFailingError(f"{failed_in_a_row} trials in a row failed; the last: "
@@ -408,6 +403,31 @@ def _save(plt: Any, ax: Any, path: pathlib.Path) -> None:
     fig = ax.figure
     fig.savefig(path, dpi=110, bbox_inches="tight")
     plt.close(fig)
+
+
+FIGURE_NAMES = ("history.png", "importance.png")  # every figure write_figures can make
+
+
+def remove_stale_figures(folder: pathlib.Path, keep: Sequence[pathlib.Path]) -> list[pathlib.Path]:
+    """Remove the figures of ``FIGURE_NAMES`` an earlier run left in ``folder`` that are not in ``keep``: the
+    importance figure when it is not made now (fewer than two complete trials, too few distinct ones for the
+    evaluator), both with ``--no-figures`` or without a feasible trial. Nothing else is touched. Returns the
+    removed paths."""
+    kept = {p.name for p in keep}
+    stale = [folder / name for name in FIGURE_NAMES if name not in kept and (folder / name).is_file()]
+    for path in stale:
+        path.unlink()
+    return stale
+
+
+def _figures(study: optuna.Study | None, folder: pathlib.Path) -> None:
+    """The study's figures written (none when ``study`` is None), and the stale ones of their names removed,
+    each said on stderr."""
+    made = write_figures(study, folder) if study is not None else []
+    for path in made:
+        print(f"wrote {path}", file=sys.stderr)
+    for path in remove_stale_figures(folder, made):
+        print(f"removed {path} (an earlier run's; this one makes none of that name)", file=sys.stderr)
 
 
 def write_figures(study: optuna.Study, folder: pathlib.Path) -> list[pathlib.Path]:
@@ -538,6 +558,7 @@ def _write_best(args: argparse.Namespace, grid: Grid, study: optuna.Study, folde
     best = best_feasible(study)
     if best is None:
         print("affosmc tune: no feasible trial (every one exceeds passive soft's travel)", file=sys.stderr)
+        _figures(None, folder)
         return EX_FAIL
     gains = {k: float(v) for k, v in best.user_attrs["gains"].items()}
     out = pathlib.Path(args.out) if args.out else folder / "best-gains.yaml"
@@ -545,7 +566,5 @@ def _write_best(args: argparse.Namespace, grid: Grid, study: optuna.Study, folde
     print(f"best: trial {best.number}, J = {best.value:.4f}, "
           + " ".join(f"{k}={v:.4g}" for k, v in gains.items()), file=sys.stderr)
     print(f"wrote {out}", file=sys.stderr)
-    if not args.no_figures:
-        for path in write_figures(study, folder):
-            print(f"wrote {path}", file=sys.stderr)
+    _figures(None if args.no_figures else study, folder)
     return EX_OK
