@@ -71,4 +71,4 @@ diag:                      # UDS diagnostics on ISO-TP (docs/diagnostics.md); ne
 
 run:
   duration_s: null         # stop after this long (tests and bench); null: until SIGTERM
-  stats_file: null         # write the run statistics as JSON here at exit
+  stats_file: null         # write the run statistics as JSON here at exit (folder made and checked at start)

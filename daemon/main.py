@@ -6,8 +6,10 @@ real-time measures the system permits, open the bus (exit 69 when it is not ther
 notify READY=1, then run the loop until SIGTERM/SIGINT or ``run.duration_s``; SIGHUP re-reads the
 configuration (``affosmc.daemon.reload``: gains live, bus and DBC need a restart). At the end a
 final fail-safe command goes out, STOPPING=1 is notified, the bus is closed and the run
-statistics are written to ``run.stats_file``. Exit codes: 0 after a normal stop, 69 when
-the bus is unavailable or lost, 78 on a configuration error.
+statistics are written to ``run.stats_file``, whose folder was made and written in at the start
+(a folder that cannot be written is a configuration error there, before the bus is opened).
+Exit codes: 0 after a normal stop, 69 when the bus is unavailable or lost, 78 on a configuration
+error, 1 after a stop whose ``run.stats_file`` could not be written (docs/daemon.md).
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ import can
 
 from affosmc.base import realtime
 from affosmc.base.config import ConfigError
-from affosmc.base.exits import EX_CONFIG, EX_UNAVAILABLE
+from affosmc.base.exits import EX_CONFIG, EX_FAIL, EX_UNAVAILABLE
 from affosmc.base.logs import setup_logging
 from affosmc.daemon.diag.store import StoreBusyError
 from affosmc.daemon.loop import (
@@ -38,7 +40,7 @@ from affosmc.daemon.loop import (
 from affosmc.daemon.loop import run as run_loop
 from affosmc.daemon.notify import Notifier
 from affosmc.daemon.reload import Reloader
-from affosmc.daemon.settings import load_settings
+from affosmc.daemon.settings import check_stats_file, load_settings
 from affosmc.dbc import registry
 
 _DIAG_MISSING = ""
@@ -111,6 +113,7 @@ def _reload_hook(reloader: Reloader, notifier: Notifier, diag: Any = None) -> Ca
 def run(args: argparse.Namespace) -> int:
     try:
         settings = load_settings(args.config)
+        check_stats_file(settings, create=True)  # now, not found at the exit with the run's statistics lost
         setup_logging(settings["logging"]["level"])
         ctl = _prepare(settings)
     except ConfigError as exc:
@@ -145,8 +148,11 @@ def run(args: argparse.Namespace) -> int:
     if options.stats_file:
         try:
             write_stats(options.stats_file, stats, ctl)
-        except OSError as exc:
-            LOG.error("cannot write run.stats_file %s: %s", options.stats_file, exc)
+        except OSError as exc:  # written in at the start: a full disk, a folder gone since
+            LOG.error("cannot write run.stats_file %s: %s", options.stats_file, exc.strerror or exc)
+            # Not a silent 0 with the statistics asked for lost; not 78 either: the configuration
+            # was good at the start (systemd restarts on 1, and a folder still unwritable is 78 then).
+            code = code or EX_FAIL
     return code
 
 

@@ -14,7 +14,16 @@ from typing import Any
 import numpy as np
 
 from affosmc.base import vehicle
-from affosmc.base.config import ConfigError, Field, Section, bus_section, existing_file, load_yaml, validate
+from affosmc.base.config import (
+    ConfigError,
+    Field,
+    Section,
+    bus_section,
+    existing_file,
+    load_yaml,
+    output_file_problem,
+    validate,
+)
 from affosmc.base.gains import GAINS, resolve_gains
 from affosmc.base.laws import DEFAULT_LAW, ONLINE, make_params
 from affosmc.daemon.supervision import SupervisionConfig
@@ -160,6 +169,18 @@ def parse_settings(data: Any, base: pathlib.Path | None = None) -> dict[str, Any
     gains["failsafe_step"] = float(settings["failsafe_step"])
     settings["controller"]["gains"] = gains  # make_params fills the law's tuned defaults
     return settings
+
+
+def check_stats_file(settings: Mapping[str, Any], create: bool = False) -> None:
+    """ConfigError naming ``run.stats_file`` when the daemon could not write it at its exit.
+
+    ``create``: at the daemon's start, before the bus is opened, its folder is made and written in
+    (``affosmc.base.config.output_file_problem``); without it (``check-config``) nothing is made.
+    """
+    path = settings["run"]["stats_file"]
+    problem = output_file_problem(path, create) if path else None
+    if problem:
+        raise ConfigError("run.stats_file", f"{path}: {problem}")
 
 
 def load_settings(path: str | pathlib.Path) -> dict[str, Any]:

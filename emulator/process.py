@@ -18,7 +18,10 @@ does from the plant side:
 
 ``EmulatorCore`` holds steps 1-3 without any bus or clock (``tick(n, rx) -> frames``);
 ``run_emulator`` adds the bus, the pacing and the trace file. Exit status: 0 after a run
-(also on SIGTERM/SIGINT), 78 for a bad config, 69 when the bus cannot be opened.
+(also on SIGTERM/SIGINT), 2 for a bad option, 78 for a bad config, 69 when the bus cannot be
+opened, 1 when the trace file could not be written after the run. The trace file's folder is
+made and written in at the start, before the bus is opened: one that cannot be written is a bad
+``--trace-file`` (2) or ``trace_file`` (78) before the scenario runs, not an error after it.
 """
 
 from __future__ import annotations
@@ -45,7 +48,7 @@ import numpy as np
 
 from affosmc.base import realtime
 from affosmc.base.config import ConfigError
-from affosmc.base.exits import EX_CONFIG, EX_UNAVAILABLE
+from affosmc.base.exits import EX_CONFIG, EX_FAIL, EX_UNAVAILABLE, EX_USAGE
 from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
 from affosmc.dbc.e2e import IMPLAUSIBLE, REJECT_CAUSE, REJECT_CAUSES, CounterChecker
@@ -56,7 +59,13 @@ from affosmc.emulator.faults import EMULATOR_MESSAGES, Fault, FaultInjector, fau
 from affosmc.emulator.hil import PLANT_SUBSTEPS, SENSOR_PERIOD_S, START_STEP, hil_tick
 from affosmc.emulator.road import scenario_road
 from affosmc.emulator.sensors import build_sensor_params, make_sensor_errors, sample_sensors
-from affosmc.emulator.settings import load_settings, parse_fault, parse_fault_option, scenario_of
+from affosmc.emulator.settings import (
+    load_settings,
+    parse_fault,
+    parse_fault_option,
+    scenario_of,
+    trace_file_problem,
+)
 
 LOG = logging.getLogger(__name__)
 
@@ -553,6 +562,14 @@ def write_trace(path: str | pathlib.Path, core: EmulatorCore, summary: dict[str,
     return T.save_trace(path, core.trace[:n], core.p, meta)
 
 
+class TraceWriteError(Exception):
+    """The trace file could not be written after the run; ``summary`` is the run's."""
+
+    def __init__(self, message: str, summary: dict[str, Any]) -> None:
+        super().__init__(message)
+        self.summary = summary
+
+
 # -- command line ------------------------------------------------------------------------------
 
 
@@ -562,8 +579,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="add a fault, e.g. drop:message=SensorAccel,start_s=1,duration_s=0.05 "
                              "(repeatable; garbage kinds joined with +)")
     parser.add_argument("--duration", type=float, metavar="S", help="override scenario.duration_s")
-    parser.add_argument("--trace-file", metavar="PATH", help="override trace_file")
+    parser.add_argument("--trace-file", metavar="PATH", type=_trace_file_arg,
+                        help="override trace_file (its folder is made, and must be writable)")
     parser.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"))
+
+
+def _trace_file_arg(text: str) -> str:
+    """``--trace-file``: a path whose folder is (or can be made) a folder (see ``trace_file_problem``)."""
+    problem = trace_file_problem(text) if text else None
+    if problem:
+        raise argparse.ArgumentTypeError(problem)
+    return text
 
 
 def settings_from_args(args: argparse.Namespace) -> dict[str, Any]:
@@ -602,7 +628,11 @@ def run_emulator(settings: dict[str, Any], bus: Any) -> dict[str, Any]:
             signal.signal(s, handler)
     summary = emu.summary()
     if settings["trace_file"]:
-        path = write_trace(settings["trace_file"], emu.core, summary)
+        try:
+            path = write_trace(settings["trace_file"], emu.core, summary)
+        except OSError as exc:  # the folder was written in at the start: a full disk, a folder gone since
+            raise TraceWriteError(f"cannot write trace_file {settings['trace_file']}: {exc.strerror or exc}",
+                                  summary) from exc
         LOG.info("trace written to %s", path)
     return summary
 
@@ -613,6 +643,14 @@ def run(args: argparse.Namespace) -> int:
         settings = settings_from_args(args)
     except ConfigError as exc:
         print(f"affosmc emulator: config error: {exc}", file=sys.stderr)
+        return EX_CONFIG
+    # The trace's folder made and written in now, before the bus and the scenario: not found after the run.
+    problem = trace_file_problem(settings["trace_file"], create=True) if settings["trace_file"] else None
+    if problem and args.trace_file:
+        print(f"affosmc emulator: error: argument --trace-file: {problem}", file=sys.stderr)
+        return EX_USAGE
+    if problem:
+        print(f"affosmc emulator: config error: trace_file: {problem}", file=sys.stderr)
         return EX_CONFIG
     stop: list[int] = []
 
@@ -628,10 +666,15 @@ def run(args: argparse.Namespace) -> int:
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler)
+    code = 0
     try:
         if stop:
             return 0
-        summary = run_emulator(settings, bus)
+        try:
+            summary = run_emulator(settings, bus)
+        except TraceWriteError as exc:
+            print(f"affosmc emulator: {exc}", file=sys.stderr)
+            summary, code = exc.summary, EX_FAIL
     finally:
         bus.shutdown()
     c = summary["commands"]
@@ -642,7 +685,7 @@ def run(args: argparse.Namespace) -> int:
     # Frozen, the interpreter's last collections at exit skip its ~120 000 objects (numba's
     # and llvmlite's mostly): ~0.12 s of CPU of the ~0.9 s an emulator process costs (measured).
     gc.freeze()
-    return 0
+    return code
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -655,5 +698,5 @@ if __name__ == "__main__":
     sys.exit(main())
 
 
-__all__ = ["Counts", "Emulator", "EmulatorCore", "Fault", "Pacing", "SchedProbe", "Stall", "add_arguments",
-           "lateness_histogram", "run", "run_emulator", "write_trace"]
+__all__ = ["Counts", "Emulator", "EmulatorCore", "Fault", "Pacing", "SchedProbe", "Stall", "TraceWriteError",
+           "add_arguments", "lateness_histogram", "run", "run_emulator", "write_trace"]

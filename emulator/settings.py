@@ -11,11 +11,21 @@ from __future__ import annotations
 import pathlib
 from typing import Any
 
-from affosmc.base.config import ConfigError, Field, Section, bus_section, existing_file, load_yaml, validate
+from affosmc.base.config import (
+    ConfigError,
+    Field,
+    Section,
+    bus_section,
+    existing_file,
+    load_yaml,
+    output_file_problem,
+    validate,
+)
 from affosmc.dbc import registry
 from affosmc.emulator import plant, sensors, stepper
 from affosmc.emulator.faults import ALL, EMULATOR_MESSAGES, GARBAGE_KINDS, KIND_KEYS, KINDS
 from affosmc.emulator.scenario import Scenario
+from affosmc.emulator.trace import trace_paths
 
 ROADS = ("A", "B", "C", "D", "E", "bump", "pothole")
 SPEED_MAX_KMH = 200.0  # km/h, kept from EmuTruth's old speed field (204.75 km/h); VehicleMotion's reaches 655.34
@@ -143,6 +153,24 @@ def check_vehicle(path: str | None) -> None:
     except (ValueError, KeyError, TypeError, IndexError, AttributeError, OSError) as exc:
         what = f"missing key {exc}" if isinstance(exc, KeyError) else str(exc)
         raise ConfigError("vehicle", f"{path}: cannot use vehicle file: {what}") from exc
+
+
+def trace_file_problem(path: str, create: bool = False) -> str | None:
+    """Why the trace file ``path`` (its .npz and .json) could not be written at the end of a run, or None.
+
+    ``create``: at the emulator's start, the folder made and a file written in it
+    (``affosmc.base.config.output_file_problem``); without it (``check-config``) nothing is made.
+    """
+    npz, summary = trace_paths(path)
+    problem = output_file_problem(npz, create) or output_file_problem(summary)
+    return f"{path}: {problem}" if problem else None
+
+
+def check_trace_file(settings: dict[str, Any], create: bool = False) -> None:
+    """ConfigError naming ``trace_file`` when the run could not write it (see ``trace_file_problem``)."""
+    problem = trace_file_problem(settings["trace_file"], create) if settings["trace_file"] else None
+    if problem:
+        raise ConfigError("trace_file", problem)
 
 
 def load_settings(path: str | pathlib.Path) -> dict[str, Any]:

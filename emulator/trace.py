@@ -114,16 +114,22 @@ def save_trace(path: str | pathlib.Path, trace: np.ndarray, p: np.ndarray, meta:
     ``meta`` must hold ``scenario`` with ``speed_kmh`` and ``road`` (``load_trace`` reads them);
     returns the .npz path (``.npz`` appended when ``path`` has another suffix).
     """
-    out = pathlib.Path(path)
-    if out.suffix != ".npz":
-        out = out.with_name(out.name + ".npz")
+    out, summary = trace_paths(path)
     out.parent.mkdir(parents=True, exist_ok=True)
     text = json.dumps(meta, indent=2)
     np.savez(out, t_s=np.arange(trace.shape[0]) * SENSOR_PERIOD_S, trace=trace,
              static_load_n=p[P.P_FT_STATIC:P.P_FT_STATIC + 4].copy(), bump_room_m=P.bump_room(p),
              summary_json=np.array(text))
-    out.with_suffix(".json").write_text(text + "\n")
+    summary.write_text(text + "\n")
     return out
+
+
+def trace_paths(path: str | pathlib.Path) -> tuple[pathlib.Path, pathlib.Path]:
+    """The .npz and the .json summary ``save_trace`` writes for ``path``."""
+    out = pathlib.Path(path)
+    if out.suffix != ".npz":
+        out = out.with_name(out.name + ".npz")
+    return out, out.with_suffix(".json")
 
 
 def load_trace(path: str | pathlib.Path, controller: str = "bench") -> tuple[RunTrace, dict[str, Any]]:

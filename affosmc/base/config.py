@@ -18,8 +18,10 @@ from __future__ import annotations
 import importlib
 import inspect
 import math
+import os
 import pathlib
 import sys
+import tempfile
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -250,3 +252,49 @@ def load_yaml(path: str | pathlib.Path) -> Any:
 def existing_file(value: str) -> str | None:
     """Field check: the path names a readable file."""
     return None if pathlib.Path(value).is_file() else f"no such file {value!r}"
+
+
+def _nearest_existing(folder: pathlib.Path) -> pathlib.Path:
+    """``folder`` or the nearest of its parents that exists (a file, maybe)."""
+    while True:
+        try:
+            if folder.exists() or folder == folder.parent:
+                return folder
+        except OSError:  # a parent this user may not search: the parent is what exists
+            pass
+        folder = folder.parent
+
+
+def output_file_problem(path: str | pathlib.Path, create: bool = False) -> str | None:
+    """Why a run could not write its output file ``path`` (a trace, the statistics), or None.
+
+    Without ``create`` nothing is made and only what fails for any user is told (``check-config``
+    may run as another user than the process, e.g. a systemd ``DynamicUser=``): a file where a
+    folder of the path should be, ``path`` itself a folder, a read-only file system. With
+    ``create`` (a process at its start, before the bus is opened) the folder is made, with its
+    parents, as the write at the end would make it, and a probe file is written in it and removed.
+    """
+    target = pathlib.Path(path)
+    folder = target.parent
+    if target.is_dir():
+        return f"{target} is a folder, not a file"
+    existing = _nearest_existing(folder)
+    if not existing.is_dir():
+        return f"{existing} is a file, not a folder"
+    try:
+        read_only = bool(os.statvfs(existing).f_flag & os.ST_RDONLY)
+    except OSError:
+        read_only = False
+    if read_only:
+        return f"{existing} is on a read-only file system"
+    if not create:
+        return None
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".probe", dir=folder)
+    except OSError as exc:
+        what = f"create folder {folder}" if not folder.is_dir() else f"write in folder {folder}"
+        return f"cannot {what}: {exc.strerror or exc}"
+    os.close(fd)
+    os.unlink(probe)
+    return None

@@ -5,7 +5,10 @@ emulator has, such as ``stepper`` or ``faults``); a vehicle file (``affosmc exam
 vehicle``) a ``geometry`` or ``suspension`` section; a sweep/tune grid ``roads``, ``laws`` or
 ``plants``; anything else is checked as a daemon configuration (``affosmc.daemon.settings``).
 Prints ``ok`` and exits 0, or prints one line ``affosmc: config error: <key.path>: <problem>``
-and exits 78 (EX_CONFIG). No numba kernel is compiled and no bus is opened.
+and exits 78 (EX_CONFIG). No numba kernel is compiled, no bus is opened and no file or folder is
+made: of ``run.stats_file`` and ``trace_file`` what fails for any user is told (a file where the
+path needs a folder, a folder named as the file, a read-only file system); the process itself
+makes the folder and writes in it at its start.
 """
 
 from __future__ import annotations
@@ -19,7 +22,7 @@ from typing import Any
 from affosmc.base.config import ConfigError, load_yaml
 from affosmc.base.exits import EX_CONFIG
 from affosmc.daemon.loop import core_from_settings
-from affosmc.daemon.settings import parse_settings
+from affosmc.daemon.settings import check_stats_file, parse_settings
 from affosmc.emulator import settings as emulator_settings
 from affosmc.tools.sweep.grid import load_grid
 
@@ -58,13 +61,15 @@ def check(path: str) -> str:
     data = load_yaml(path)
     kind = kind_of(data)
     if kind == "emulator":
-        emulator_settings.load_settings(path)
+        emulator_settings.check_trace_file(emulator_settings.load_settings(path))
     elif kind == "vehicle":
         emulator_settings.check_vehicle(path)  # every key known, and the plant, sensors and steppers build
     elif kind == "grid":
         load_grid(path)
     else:
-        core_from_settings(parse_settings(data))  # builds every codec: no bus, no JIT
+        settings = parse_settings(data)
+        core_from_settings(settings)  # builds every codec: no bus, no JIT
+        check_stats_file(settings)
     return kind
 
 
