@@ -17,7 +17,7 @@ from affosmc.base.laws import CONTROLLERS, REFERENCE
 from affosmc.cli import main
 from affosmc.daemon.settings import parse_settings
 from affosmc.emulator.settings import parse_settings as parse_emulator_settings
-from affosmc.tools import sim, transport
+from affosmc.tools import bench, sim, transport
 from affosmc.tools.canlog import NotALogError, read_log
 from affosmc.tools.inspect import analyse_file, failsafe_spans
 
@@ -47,10 +47,44 @@ def test_version(capsys: pytest.CaptureFixture[str]) -> None:
 @pytest.mark.parametrize("argv", [["busload", "--bitrate", "0"], ["busload", "--bitrate", "-1"],
                                   ["sim", "--seed", "-1"], ["sim", "--duration", "nan"],
                                   ["sim", "--duration", "inf"], ["sim", "--duration", "3"],
-                                  ["sim", "--load-kg", "nan"], ["sim", "--plot", "/proc/affosmc-test/x"]])
+                                  ["sim", "--load-kg", "nan"], ["sim", "--plot", "/proc/affosmc-test/x"],
+                                  ["sim", "--duration", "1e9"], ["sim", "--duration", "1e6"],
+                                  ["sim", "--duration", "3600.5"], ["bench", "--duration", "86400"]])
 def test_bad_options_are_usage_errors(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
     err = _usage_error(argv, capsys)
     assert f"argument {argv[1]}" in err
+
+
+@pytest.mark.parametrize(("command", "gb"), [("sim", "2.2"), ("bench", "3.8")])
+def test_the_longest_run_is_bounded_by_memory_and_says_so(command: str, gb: str,
+                                                           capsys: pytest.CaptureFixture[str]) -> None:
+    """Above 3600 s refused before anything is allocated (a 1e9 s run was a numpy MemoryError, 1e6 s the OOM killer)."""
+    parser = argparse.ArgumentParser()
+    (sim.add_arguments if command == "sim" else bench.add_arguments)(parser)
+    assert parser.parse_args(["--duration", "3600"]).duration == 3600.0
+    err = _usage_error([command, "--duration", "3601"], capsys)
+    assert err.splitlines()[-1] == (f"affosmc {command}: error: argument --duration: must be at most 3600 s (memory "
+                                    f"grows with the run, about {gb} GB at 3600 s), got 3601")
+    with pytest.raises(SystemExit):
+        main([command, "--help"])
+    out = " ".join(capsys.readouterr().out.split())
+    assert f"at most 3600 (memory grows with the run, about {gb} GB at 3600 s" in out
+
+
+def test_plot_keeps_the_drawn_runs_only_and_refuses_too_many(tmp_path: Path,
+                                                             capsys: pytest.CaptureFixture[str]) -> None:
+    """The default --plot draws 4 laws of every run: 8 traces of 3600 s are 3.6 GB, refused before any run."""
+    assert main(["sim", "--duration", "3600", "--plot", str(tmp_path / "fig")]) == EX_USAGE
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and err.startswith("affosmc sim: error: argument --plot: 8 drawn runs (4 laws x 2 "
+                                                   "speeds) of 3600 s keep 3.6 GB of traces")
+    assert sim.plot_traces_problem(["osmc"], sim.Scenario(duration_s=3600.0)) is None  # 2 runs: 0.9 GB
+    drawn = sim.drawn_controllers(["passive-soft", "osmc", "skyhook"], ["osmc", "affosmc"])
+    assert drawn == ["osmc"] and sim.drawn_controllers(["skyhook"], ["osmc"]) == ["skyhook"]
+    rows, traces = sim.run_study(["passive-soft", "osmc", "skyhook"], sim.Scenario(duration_s=5.0, speeds_kmh=(20.0,)),
+                                 keep_traces=drawn)
+    assert [r["controller"] for r in rows] == ["passive-soft", "osmc", "skyhook"]
+    assert [t.controller for t in traces] == ["osmc"]
 
 
 @pytest.mark.parametrize("load", ["2500", "1000"])

@@ -52,6 +52,7 @@ from affosmc.tools.metrics import fill_gap_closed, format_table
 from affosmc.tools.transport import REMOTE, SOCKETCAN, Transport, TransportError, select_transport, stop_process
 
 DEFAULT_DURATION_S = 20.0  # s per run: modest, the machine has two cores
+BENCH_MEMORY_GB = (0.23, 1.0e-3)  # GB, and GB per second of a run: the bench's peak (tools.sim.MAX_DURATION_S)
 DAEMON_READY_TIMEOUT_S = 120.0  # s until the daemon's first frame (numba compiles on a cold cache)
 EMULATOR_GRACE_S = 120.0  # s beyond the scenario for the emulator to start and finish
 STOP_TIMEOUT_S = 10.0  # s after SIGTERM
@@ -639,7 +640,7 @@ def kernels_cached() -> bool:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    sim.add_scenario_arguments(parser, Scenario(duration_s=DEFAULT_DURATION_S))
+    sim.add_scenario_arguments(parser, Scenario(duration_s=DEFAULT_DURATION_S), BENCH_MEMORY_GB)
     parser.add_argument("--out", metavar="DIR", default="bench-runs",
                         help="directory for configs, logs, traces and stats (default: bench-runs)")
     parser.add_argument("--transport", choices=(SOCKETCAN, REMOTE), default=None,

@@ -13,7 +13,7 @@ import argparse
 import json
 import math
 import sys
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
 from dataclasses import asdict, dataclass, replace
 from typing import Any
 
@@ -114,11 +114,13 @@ def simulate(controller: str, speed_kmh: float, scenario: Scenario,
 
 
 def run_study(controllers: Sequence[str], scenario: Scenario, vehicle: Mapping[str, Any] | None = None,
-              keep_traces: bool = False) -> tuple[list[dict[str, Any]], list[RunTrace]]:
+              keep_traces: bool | Collection[str] = False) -> tuple[list[dict[str, Any]], list[RunTrace]]:
     """Rows for ``controllers`` at every speed, with gap_closed against passive and active-skyhook.
 
     The passive and active-skyhook references are simulated too when not asked for, so
-    that gap_closed is always defined; only the asked-for rows are returned.
+    that gap_closed is always defined; only the asked-for rows are returned. ``keep_traces``: the
+    traces of every asked-for law (True) or of these laws only (the figures' runs: a trace is
+    0.124 MB per simulated second).
     """
     vehicle = dict(vehicle) if vehicle is not None else P.load_vehicle()
     wanted = list(dict.fromkeys(controllers))
@@ -132,7 +134,7 @@ def run_study(controllers: Sequence[str], scenario: Scenario, vehicle: Mapping[s
             # The asked-for laws get the scenario's gains; a reference run only for gap_closed keeps its own.
             row, run = simulate(name, speed, scenario if name in wanted else plain, vehicle, memo)
             rows.append(row)
-            if keep_traces and name in wanted:
+            if name in wanted and (keep_traces is True or (keep_traces and name in keep_traces)):
                 traces.append(run)
     fill_gap_closed(rows)
     return [r for r in rows if r["controller"] in wanted], traces
@@ -140,6 +142,16 @@ def run_study(controllers: Sequence[str], scenario: Scenario, vehicle: Mapping[s
 
 ROADS = tuple(k for k in KINDS if k != "flat")
 MIN_DURATION_S = 2 * Scenario.settle_s  # s: the metrics leave out the settle time at the start
+# s: the longest run, bounded by memory (the emulator's own limit, 86400 s, would take ~50 GB here).
+# Measured peak resident memory of `affosmc sim` at two speeds (10 and 200 km/h, road E, every law):
+# 0.25 GB + 0.54 MB per simulated second (a run's trace, 31 columns at 500 Hz = 0.124 MB/s, the
+# sensor errors, the roads of the speeds, the metrics' temporaries): 2.2 GB at 3600 s, the sweep
+# grid's longest run too (tools.sweep.grid). `affosmc bench` (one law, 20 km/h, 10 and 60 s runs):
+# 0.23 GB + 1.0 MB per second of a run (the log's frames read back), 3.8 GB at 3600 s.
+MAX_DURATION_S = 3600.0
+SIM_MEMORY_GB = (0.25, 0.54e-3)  # GB, and GB per simulated second: the peak of a sim run, as measured above
+TRACE_BYTES_PER_S = N_T * 8 / SENSOR_PERIOD_S  # a recorded trace: 124 kB per simulated second
+PLOT_TRACES_MAX_BYTES = 2e9  # the traces --plot keeps for its figures, at most (beside the peak above)
 
 
 def _limits(key: str) -> tuple[float, float]:
@@ -199,12 +211,25 @@ def _finite(text: str) -> float:
     return value
 
 
-def _duration(text: str) -> float:
-    value = _finite(text)
-    if value <= MIN_DURATION_S:
-        raise argparse.ArgumentTypeError(f"must be > {MIN_DURATION_S:g} s (twice the {Scenario.settle_s:g} s "
-                                         f"settle time), got {text}")
-    return value
+def _memory_at_max(memory_gb: tuple[float, float]) -> str:
+    peak_gb = memory_gb[0] + memory_gb[1] * MAX_DURATION_S
+    return f"memory grows with the run, about {peak_gb:.1f} GB at {MAX_DURATION_S:g} s"
+
+
+def duration_arg(memory_gb: tuple[float, float] = SIM_MEMORY_GB) -> Any:
+    """An argparse type: a run's length (s), more than twice the settle time, at most ``MAX_DURATION_S``
+    (``memory_gb``: the command's peak memory, GB and GB per second of a run, for the message)."""
+
+    def parse(text: str) -> float:
+        value = _finite(text)
+        if value <= MIN_DURATION_S:
+            raise argparse.ArgumentTypeError(f"must be > {MIN_DURATION_S:g} s (twice the {Scenario.settle_s:g} s "
+                                             f"settle time), got {text}")
+        if value > MAX_DURATION_S:
+            raise argparse.ArgumentTypeError(f"must be at most {MAX_DURATION_S:g} s ({_memory_at_max(memory_gb)}), "
+                                             f"got {text}")
+        return value
+    return parse
 
 
 def seed_arg(text: str) -> int:
@@ -229,8 +254,9 @@ def _controllers(text: str) -> list[str]:
     return names
 
 
-def add_scenario_arguments(parser: argparse.ArgumentParser, defaults: Scenario) -> None:
-    """Options shared by ``sim`` and ``bench``."""
+def add_scenario_arguments(parser: argparse.ArgumentParser, defaults: Scenario,
+                           memory_gb: tuple[float, float] = SIM_MEMORY_GB) -> None:
+    """Options shared by ``sim`` and ``bench`` (``memory_gb``: the command's, as for ``duration_arg``)."""
     parser.add_argument("--controller", type=_controllers, default=list(CONTROLLERS), metavar="NAME[,NAME...]|all",
                         help=f"one of {', '.join(CONTROLLERS)} ({REFERENCE}: offline-only ideal actuator, "
                              "the bound), comma-separated names, or all (default: all)")
@@ -238,9 +264,9 @@ def add_scenario_arguments(parser: argparse.ArgumentParser, defaults: Scenario) 
                         help="vehicle speed(s), km/h (default: 10,20 as in the paper)")
     parser.add_argument("--road", type=road_arg, default=defaults.road, metavar="A..E|bump|pothole",
                         help=f"ISO 8608 class A..E, bump or pothole, any case (default: {defaults.road})")
-    parser.add_argument("--duration", type=_duration, default=defaults.duration_s, metavar="S",
-                        help=f"simulated seconds per run, more than {MIN_DURATION_S:g} "
-                             f"(default: {defaults.duration_s:g})")
+    parser.add_argument("--duration", type=duration_arg(memory_gb), default=defaults.duration_s, metavar="S",
+                        help=f"simulated seconds per run, more than {MIN_DURATION_S:g} and at most "
+                             f"{MAX_DURATION_S:g} ({_memory_at_max(memory_gb)}; default: {defaults.duration_s:g})")
     parser.add_argument("--seed", type=seed_arg, default=defaults.seed, metavar="N",
                         help=f"road and sensor noise seed, 0..2^32-1 (default: {defaults.seed})")
     parser.add_argument("--load-kg", type=_ranged("load_kg", " kg"), default=defaults.load_kg, metavar="KG",
@@ -254,7 +280,9 @@ def add_scenario_arguments(parser: argparse.ArgumentParser, defaults: Scenario) 
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
     parser.add_argument("--wide", action="store_true", help="every column in the table (default: fits 100 columns)")
     parser.add_argument("--plot", metavar="DIR", type=output_dir,
-                        help="write Fig. 9-12 style figures into DIR (checked before the runs)")
+                        help="write Fig. 9-12 style figures into DIR (checked before the runs); the drawn "
+                             f"runs' traces are kept, {TRACE_BYTES_PER_S / 1e6:.3f} MB per simulated second "
+                             f"each, at most {PLOT_TRACES_MAX_BYTES / 1e9:g} GB in all")
     parser.add_argument("--plot-controllers", type=_controllers, default=list(FIG_CONTROLLERS),
                         metavar="NAME[,NAME...]|all",
                         help=f"the runs drawn in Fig. 9/11 (default: the paper's {', '.join(FIG_CONTROLLERS)})")
@@ -274,13 +302,36 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
                     load_kg=args.load_kg, damper_deviation=args.damper_deviation, friction_n=args.friction_n)
 
 
+def drawn_controllers(controllers: Sequence[str], plot_controllers: Sequence[str]) -> list[str]:
+    """The runs ``--plot`` draws: ``--plot-controllers`` among the runs, every run when none of them is."""
+    return [c for c in controllers if c in plot_controllers] or list(controllers)
+
+
+def plot_traces_problem(drawn: Sequence[str], scenario: Scenario) -> str | None:
+    """Why the traces ``--plot`` keeps for the runs of ``drawn`` at every speed are too much memory, or None."""
+    runs = len(drawn) * len(scenario.speeds_kmh)
+    kept = runs * TRACE_BYTES_PER_S * scenario.duration_s
+    if kept <= PLOT_TRACES_MAX_BYTES:
+        return None
+    return (f"{runs} drawn runs ({len(drawn)} laws x {len(scenario.speeds_kmh)} speeds) of {scenario.duration_s:g} s "
+            f"keep {kept / 1e9:.1f} GB of traces ({TRACE_BYTES_PER_S / 1e6:.3f} MB per simulated second each), "
+            f"at most {PLOT_TRACES_MAX_BYTES / 1e9:g} GB: draw fewer (--plot-controllers, --speed) or shorten "
+            "--duration")
+
+
 def run(args: argparse.Namespace) -> int:
     scenario = scenario_from_args(args)
+    drawn: list[str] = []
     if args.plot:
         unrun = [c for c in args.plot_controllers if c not in args.controller]
         if unrun:
             print(f"affosmc sim: --plot-controllers {','.join(unrun)}: not among the --controller runs, not drawn",
                   file=sys.stderr)
+        drawn = drawn_controllers(args.controller, args.plot_controllers)
+        problem = plot_traces_problem(drawn, scenario)
+        if problem:
+            print(f"affosmc sim: error: argument --plot: {problem}", file=sys.stderr)
+            return EX_USAGE
     vehicle = P.load_vehicle()
     lo, hi = P.total_mass_range_kg(vehicle)
     if not lo <= scenario.load_kg <= hi:  # the option's type knows any car's range; this is the vehicle file's
@@ -293,7 +344,7 @@ def run(args: argparse.Namespace) -> int:
         except ConfigError as exc:
             print(f"affosmc sim: config error: {exc.path}: {exc.problem}", file=sys.stderr)
             return EX_CONFIG
-    rows, traces = run_study(args.controller, scenario, vehicle, keep_traces=bool(args.plot))
+    rows, traces = run_study(args.controller, scenario, vehicle, keep_traces=drawn)
     if args.json:
         print(json.dumps({"scenario": asdict(scenario), "results": rows}, indent=2))
     else:
