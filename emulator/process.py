@@ -59,13 +59,7 @@ from affosmc.emulator.faults import EMULATOR_MESSAGES, Fault, FaultInjector, fau
 from affosmc.emulator.hil import PLANT_SUBSTEPS, SENSOR_PERIOD_S, START_STEP, hil_tick
 from affosmc.emulator.road import scenario_road
 from affosmc.emulator.sensors import build_sensor_params, make_sensor_errors, sample_sensors
-from affosmc.emulator.settings import (
-    load_settings,
-    parse_fault,
-    parse_fault_option,
-    scenario_of,
-    trace_file_problem,
-)
+from affosmc.emulator.settings import duration_arg, fault_arg, load_settings, scenario_of, trace_file_problem
 
 LOG = logging.getLogger(__name__)
 
@@ -575,10 +569,11 @@ class TraceWriteError(Exception):
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", required=True, metavar="FILE", help="emulator YAML (config/emulator.example.yaml)")
-    parser.add_argument("--fault", action="append", default=[], metavar="KIND[:key=value,...]",
+    parser.add_argument("--fault", action="append", default=[], metavar="KIND[:key=value,...]", type=fault_arg,
                         help="add a fault, e.g. drop:message=SensorAccel,start_s=1,duration_s=0.05 "
                              "(repeatable; garbage kinds joined with +)")
-    parser.add_argument("--duration", type=float, metavar="S", help="override scenario.duration_s")
+    parser.add_argument("--duration", type=duration_arg, metavar="S",
+                        help="override scenario.duration_s (0.01..86400)")
     parser.add_argument("--trace-file", metavar="PATH", type=_trace_file_arg,
                         help="override trace_file (its folder is made, and must be writable)")
     parser.add_argument("--log-level", default="info", choices=("debug", "info", "warning", "error"))
@@ -593,14 +588,10 @@ def _trace_file_arg(text: str) -> str:
 
 
 def settings_from_args(args: argparse.Namespace) -> dict[str, Any]:
-    """Config file plus command-line overrides, validated (raises ConfigError)."""
+    """Config file (raises ConfigError) plus the command-line overrides (their types validated them)."""
     settings = load_settings(args.config)
-    n = len(settings["faults"])
-    for i, text in enumerate(args.fault):
-        settings["faults"].append(parse_fault(parse_fault_option(text), f"--fault[{n + i}]"))
+    settings["faults"].extend(args.fault)
     if args.duration is not None:
-        if not 0.01 <= args.duration <= 86400.0:
-            raise ConfigError("--duration", f"must be 0.01..86400 s, got {args.duration:g}")
         settings["scenario"]["duration_s"] = args.duration
     if args.trace_file:
         settings["trace_file"] = args.trace_file

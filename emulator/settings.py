@@ -8,6 +8,8 @@ explains every key. The scenario keys have the meaning and the defaults of
 
 from __future__ import annotations
 
+import argparse
+import math
 import pathlib
 from typing import Any
 
@@ -192,9 +194,32 @@ def parse_fault_option(text: str) -> dict[str, Any]:
     for item in filter(None, (s.strip() for s in rest.split(","))):
         key, sep, value = item.partition("=")
         if not sep:
-            raise ConfigError(f"--fault {text}", f"expected key=value, got {item!r}")
+            raise ConfigError("fault", f"expected key=value, got {item!r}")
         entry[key.strip()] = _scalar(value.strip(), key.strip())
     return entry
+
+
+def fault_arg(text: str) -> dict[str, Any]:
+    """An argparse type: ``--fault KIND[:key=value,...]`` as a validated fault entry (``parse_fault``),
+    so that a bad one is a usage error naming the option, not a configuration error."""
+    try:
+        return parse_fault(parse_fault_option(text), "fault")
+    except ConfigError as exc:
+        where = exc.path.removeprefix("fault").lstrip(".")
+        raise argparse.ArgumentTypeError(f"{text}: {f'{where}: ' if where else ''}{exc.problem}") from None
+
+
+def duration_arg(text: str) -> float:
+    """An argparse type: ``--duration`` in the range of ``scenario.duration_s``."""
+    spec = SCENARIO.fields["duration_s"]
+    assert isinstance(spec, Field) and spec.minimum is not None and spec.maximum is not None
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not (math.isfinite(value) and spec.minimum <= value <= spec.maximum):
+        raise argparse.ArgumentTypeError(f"must be {spec.minimum:g}..{spec.maximum:g} s, got {text}")
+    return value
 
 
 def _scalar(value: str, key: str) -> Any:

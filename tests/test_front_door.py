@@ -16,6 +16,7 @@ from affosmc.base.exits import EX_FAIL, EX_INTERRUPTED, EX_OK, EX_USAGE
 from affosmc.base.laws import CONTROLLERS, REFERENCE
 from affosmc.cli import main
 from affosmc.daemon.settings import parse_settings
+from affosmc.emulator import process
 from affosmc.emulator.settings import parse_settings as parse_emulator_settings
 from affosmc.tools import bench, sim, transport
 from affosmc.tools.canlog import NotALogError, read_log
@@ -53,6 +54,43 @@ def test_version(capsys: pytest.CaptureFixture[str]) -> None:
 def test_bad_options_are_usage_errors(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
     err = _usage_error(argv, capsys)
     assert f"argument {argv[1]}" in err
+
+
+EMULATOR_CFG = str(ROOT / "config" / "emulator.example.yaml")
+
+
+@pytest.mark.parametrize(("argv", "option", "says"), [
+    (["emulator", "--config", EMULATOR_CFG, "--duration", "-1"], "--duration", "must be 0.01..86400 s, got -1"),
+    (["emulator", "--config", EMULATOR_CFG, "--duration", "nan"], "--duration", "must be 0.01..86400 s, got nan"),
+    (["emulator", "--config", EMULATOR_CFG, "--fault", "nope"], "--fault", "nope: kind: must be one of drop,"),
+    (["emulator", "--config", EMULATOR_CFG, "--fault", "drop:message"], "--fault",
+     "drop:message: expected key=value, got 'message'"),
+    (["emulator", "--config", EMULATOR_CFG, "--fault", "drop:message=X"], "--fault", "drop:message=X: message: must"),
+    (["bench", "--fault", "drop"], "--fault", "drop: message: missing: one of SensorAccel"),
+    (["bench", "--time-scale", "nan"], "--time-scale", "must be 1..1000, got nan"),
+    (["bench", "--time-scale", "0.5"], "--time-scale", "must be 1..1000, got 0.5"),
+    (["replay", str(LOG), "--law", "nope"], "--law", "invalid choice: 'nope'"),
+    (["replay", str(LOG), "--law", "active-skyhook"], "--law", "invalid choice: 'active-skyhook'"),
+])
+def test_bad_values_of_options_are_usage_errors_naming_the_option(argv: list[str], option: str, says: str,
+                                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    """Exit 2 with argparse's usage and one line naming the option, not 78 naming a config key."""
+    err = _usage_error(argv, capsys)
+    assert err.startswith(f"usage: affosmc {argv[0]}") and "config error" not in err
+    assert err.splitlines()[-1].startswith(f"affosmc {argv[0]}: error: argument {option}: {says}")
+
+
+def test_fault_options_are_added_to_the_configs_faults(tmp_path: Path) -> None:
+    cfg = tmp_path / "emu.yaml"
+    cfg.write_text("bus: {interface: virtual, channel: x}\nfaults: [{kind: silence, start_s: 1}]\n")
+    parser = argparse.ArgumentParser()
+    process.add_arguments(parser)
+    args = parser.parse_args(["--config", str(cfg), "--fault", "drop:message=SensorAccel,duration_s=0.05",
+                              "--duration", "2"])
+    settings = process.settings_from_args(args)
+    assert [f["kind"] for f in settings["faults"]] == ["silence", "drop"]
+    assert settings["faults"][1]["message"] == "SensorAccel" and settings["faults"][1]["duration_s"] == 0.05
+    assert settings["scenario"]["duration_s"] == 2.0
 
 
 @pytest.mark.parametrize(("command", "gb"), [("sim", "2.2"), ("bench", "3.8")])

@@ -43,9 +43,9 @@ from affosmc.daemon.settings import parse_settings as parse_daemon_settings
 from affosmc.daemon.supervision import SupervisionConfig
 from affosmc.dbc import registry
 from affosmc.emulator.scenario import Scenario
-from affosmc.emulator.settings import parse_fault, parse_fault_option
+from affosmc.emulator.settings import fault_arg
 from affosmc.tools import sim
-from affosmc.tools.canlog import NotALogError, Recorder
+from affosmc.tools.canlog import NotALogError, Recorder, time_scale_arg
 from affosmc.tools.figures import write_plots
 from affosmc.tools.inspect import LogAnalysis, analyse_file, load_truth, log_metrics, log_trace
 from affosmc.tools.metrics import fill_gap_closed, format_table
@@ -649,18 +649,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="gains file (as affosmc tune writes it) for the asked-for controllers, in the daemon "
                              "and in the simulator it is compared with (e.g. bus_speed: 1, the guard on the "
                              "vehicle speed from the bus)")
-    parser.add_argument("--fault", action="append", default=[], metavar="KIND[:key=value,...]",
+    parser.add_argument("--fault", action="append", default=[], metavar="KIND[:key=value,...]", type=fault_arg,
                         help="inject a fault in every run's emulator, as affosmc emulator --fault "
                              "(repeatable; e.g. garbage:rate_hz=200,kinds=random_id+own_id)")
-    parser.add_argument("--time-scale", type=float, default=1.0, metavar="X",
-                        help="wall seconds per scenario second for both processes (default 1); > 1 runs "
+    parser.add_argument("--time-scale", type=time_scale_arg, default=1.0, metavar="X",
+                        help="wall seconds per scenario second for both processes, 1..1000 (default 1); > 1 runs "
                              "the loop in slow motion for a slow machine, e.g. 20 in the emulated vcan guest. "
                              "Timing figures are then not real-time figures")
-
-
-def faults_from_args(texts: Sequence[str]) -> list[dict[str, Any]]:
-    """``--fault`` options as validated emulator fault entries (raises ConfigError)."""
-    return [parse_fault(parse_fault_option(t), f"--fault[{i}]") for i, t in enumerate(texts)]
 
 
 class _RefusedError(Exception):
@@ -709,17 +704,15 @@ def run(args: argparse.Namespace) -> int:
 
 def _plan(args: argparse.Namespace) -> _Plan:
     """Scenario, time scale, faults and controllers of the command line (raises _RefusedError)."""
-    scenario = sim.scenario_from_args(args)
-    if not 1.0 <= args.time_scale <= 1000.0:
-        raise _RefusedError(EX_USAGE, f"--time-scale must be 1..1000, got {args.time_scale:g}")
+    scenario = sim.scenario_from_args(args)  # the options' types have checked every value (--fault too)
     if args.time_scale > 1.0:
         print(f"affosmc bench: slow motion, {args.time_scale:g} wall s per scenario s: bus rates, bus load, "
               "latency and steps/s below are in wall time, not real-time figures", file=sys.stderr)
+    faults = list(args.fault)
     try:
-        faults = faults_from_args(args.fault)
         if getattr(args, "gains", None):
             scenario.gains = load_gains_file(args.gains, "--gains")
-    except ConfigError as exc:
+    except ConfigError as exc:  # the gains file's content: a configuration
         raise _RefusedError(EX_CONFIG, f"config error: {exc.path}: {exc.problem}") from exc
     wanted = list(args.controller)
     if wanted == list(CONTROLLERS):  # the default, or "all": every law a car can run

@@ -53,7 +53,7 @@ import can
 
 from affosmc.base.config import ConfigError, load_yaml
 from affosmc.base.exits import EX_CONFIG, EX_FAIL, EX_OK, EX_USAGE, printing_verdict
-from affosmc.base.laws import BY_MODE, BY_NAME
+from affosmc.base.laws import BY_MODE, BY_NAME, ONLINE
 from affosmc.daemon.loop import core_from_settings
 from affosmc.daemon.settings import parse_settings
 from affosmc.dbc import registry
@@ -499,7 +499,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--config", metavar="FILE",
                         help="the daemon configuration of the recorded run (default: daemon.yaml next to LOG "
                              "when present, else the defaults with the law found in the log)")
-    parser.add_argument("--law", help="override the controller law")
+    parser.add_argument("--law", choices=ONLINE, metavar="LAW",
+                        help=f"override the controller law: {', '.join(ONLINE)}")
     parser.add_argument("--time-scale", type=time_scale_arg, default=None, metavar="X",
                         help="wall seconds per scenario second of a slow-motion run (default: the config's "
                         "run.time_scale; without a config, the emulator.yaml beside LOG, else 1)")
