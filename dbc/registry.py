@@ -175,6 +175,11 @@ def message_names() -> tuple[str, ...]:
     return tuple(m.name for m in sorted(database().messages, key=lambda m: m.frame_id) if diag_role(m) == "None")
 
 
+def message_ids() -> dict[int, str]:
+    """Every message of the DBC, diagnostics included: frame ID -> name."""
+    return {int(m.frame_id): str(m.name) for m in database().messages}
+
+
 def diag_role(msg: Message) -> str:
     """``DiagAddressing`` of ``msg``: one of DIAG_ROLES ("None" for application messages)."""
     attrs = msg.dbc.attributes if msg.dbc is not None else {}

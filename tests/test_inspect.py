@@ -115,7 +115,7 @@ def test_diagnostic_frames_and_error_frames_are_not_unknown_ids(tmp_path: Path) 
     path.write_text("(1.000000) vcan0 7E0#023E00CCCCCCCCCC\n(1.001000) vcan0 7E8#027E00CCCCCCCCCC\n"
                     "(1.002000) vcan0 7DF#023E80CCCCCCCCCC\n(1.003000) vcan0 20000004#0004000000000000\n"
                     "(1.004000) vcan0 123#00\n")
-    a = report.analyse_file(str(path))
+    a = report.analyse(read_log(path), str(path))  # analyse_file refuses it: no application frame in it
     assert a.unknown_ids == {0x123: 1} and a.error_frames == 1
     assert a.diag_frames == {"DiagFunctionalRequest": 1, "DiagRequest": 1, "DiagResponse": 1}
     msg = parse_line("(1.0) vcan0 20000004#0004000000000000")
@@ -438,3 +438,44 @@ def test_channel_reads_one_bus_of_a_log_as_the_log_of_that_bus_alone(
             assert out["metrics"][key] == pytest.approx(alone["metrics"][key], rel=1e-6), key
     assert main(["inspect", str(path), "--channel", "can1"]) == 0
     assert f"{n} frames on channel can1 (left out: remote0 {n} frames)" in capsys.readouterr().out
+
+
+def _log_of(tmp_path: Path, lines: list[str], name: str = "other.log") -> Path:
+    path = tmp_path / name
+    path.write_text("".join(f"({1.0 + 0.002 * i:.6f}) can0 {line}\n" for i, line in enumerate(lines)))
+    return path
+
+
+FOREIGN = ["1A0#D8F16ADF91B7584A", "0C4#1E2FEB89414C343C", "7DF#7311D8A3C2CE6F44"] * 40 + \
+    ["1A0#00", "18FEF100#0102", "20000004#0004000000000000"]
+
+
+@pytest.mark.parametrize("command", ["inspect", "replay"])
+@pytest.mark.parametrize("json_out", [False, True])
+def test_a_log_of_another_bus_is_one_line_and_exit_2(command: str, json_out: bool, tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    """Not a report of zeros (inspect, exit 0) or "0 frames fed ... MISMATCH" (replay, exit 1): the IDs it holds."""
+    path = _log_of(tmp_path, FOREIGN)
+    assert main([command, str(path), *(["--json"] if json_out else [])]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and err.count("\n") == 1 and "Traceback" not in err
+    assert err.startswith(f"affosmc {command}: {path}: nothing to {command}: none of its 123 frames has the ID of "
+                          "SensorAccel, SensorStroke, ")
+    assert err.rstrip("\n").endswith("(a log of another bus?); IDs seen: 0x1A0 (41 frames), 0xC4 (40 frames), "
+                                     "0x7DF DiagFunctionalRequest (40 frames), 0x18FEF100 (extended) (1 frame); "
+                                     "1 error frame")
+
+
+def test_one_frame_of_the_bus_is_enough_and_a_log_of_error_frames_is_still_inspected(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    first_sensor = next(line for line in LOG_FILE.read_text().splitlines() if " 100#" in line).split()[2]
+    a = report.analyse_file(_log_of(tmp_path, [*FOREIGN, first_sensor]))
+    assert a.stats[registry.SENSOR_ACCEL].count == 1 and a.unknown_ids[0x1A0] == 41
+    errors = report.analyse_file(_log_of(tmp_path, ["20000004#0004000000000000"] * 3, "errors.log"))
+    assert errors.error_frames == 3  # the bus's own trouble: its report, not "another bus"
+    assert main(["replay", str(tmp_path / "errors.log")]) == 2  # but nothing to replay
+    assert capsys.readouterr().err.rstrip("\n").endswith("nothing to replay: none of its 3 frames has the ID of "
+                                                         "SensorAccel, SensorStroke, DamperStatus, VehicleMotion, "
+                                                         "DamperCommand; 3 error frames")
+    with pytest.raises(report.ForeignLogError, match=r"nothing to inspect: .* DiagRequest \(1 frame\)"):
+        report.analyse_file(_log_of(tmp_path, ["7E0#023E00CCCCCCCCCC", "7E8#027E00CCCCCCCCCC"], "diag.log"))

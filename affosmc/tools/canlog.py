@@ -25,7 +25,8 @@ import logging
 import math
 import threading
 import zlib
-from collections.abc import Iterable, Iterator
+from collections import Counter
+from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -147,6 +148,11 @@ def read_log(path: str | Path) -> LogContents:
     return LogContents(frames=frames, bad_lines=[], lines=len(frames))
 
 
+class ForeignLogError(NotALogError):
+    """The log holds no frame of the messages the command reads: a log of another bus (a usage error,
+    as a file that is not a CAN log); see :func:`foreign_log_problem`."""
+
+
 class ChannelError(NotALogError):
     """The log cannot be read as one bus: frames of several channels and no channel named, or
     none on the channel named (a usage error, as a file that is not a CAN log)."""
@@ -197,6 +203,41 @@ def select_channel(contents: LogContents, channel: str | None, path: str | Path 
 def read_channel(path: str | Path, channel: str | None = None) -> LogContents:
     """:func:`read_log`, then :func:`select_channel`: the frames of one bus (``channel``, or the log's only one)."""
     return select_channel(read_log(path), channel, path)
+
+
+SEEN_IDS_SHOWN = 5  # the most frequent IDs a log of another bus is told by
+
+
+def foreign_log_problem(contents: LogContents, path: str | Path, wanted: Mapping[int, str], nothing_to: str,
+                        names: Mapping[int, str] | None = None) -> str | None:
+    """None when a data frame of ``contents`` has a standard ID of ``wanted`` (ID -> message name); else
+    one line: a log of another bus, with the IDs it holds instead, the most frequent first, and their
+    counts (``names``: message names to give beside them, e.g. the DBC's diagnostic messages).
+    ``nothing_to``: what cannot be done (``"nothing to replay"``)."""
+    seen: Counter[tuple[int, bool]] = Counter()
+    errors = remote = 0
+    for msg in contents.frames:
+        if msg.is_error_frame:
+            errors += 1
+        elif msg.is_remote_frame:
+            remote += 1
+        elif not msg.is_extended_id and msg.arbitration_id in wanted:
+            return None
+        else:
+            seen[(msg.arbitration_id, bool(msg.is_extended_id))] += 1
+    names = names or {}
+    shown = []
+    for (ident, extended), n in seen.most_common(SEEN_IDS_SHOWN):
+        text = f"0x{ident:08X} (extended)" if extended else f"0x{ident:X}"
+        name = names.get(ident) if not extended else None
+        shown.append(f"{text}{f' {name}' if name else ''} ({n} frame{'s' if n != 1 else ''})")
+    if len(seen) > SEEN_IDS_SHOWN:
+        shown.append(f"{len(seen) - SEEN_IDS_SHOWN} more IDs")
+    other = [f"{k} {what} frame{'s' if k != 1 else ''}" for k, what in ((errors, "error"), (remote, "remote")) if k]
+    holds = "; ".join(filter(None, [f"IDs seen: {', '.join(shown)}" if shown else "", ", ".join(other)]))
+    n = len(contents.frames)
+    return (f"{path}: {nothing_to}: none of its {n} frame{'s' if n != 1 else ''} has the ID of "
+            f"{', '.join(dict.fromkeys(wanted.values()))}{' (a log of another bus?)' if seen else ''}; {holds}")
 
 
 # Files users give by mistake, by extension: said by name instead of "0 frames".

@@ -2,7 +2,8 @@
 
 One bus is read: the log's only channel, or ``--channel NAME`` of a log that holds several (a log
 of several channels without it is a usage error: frames of two buses with the same IDs are never
-mixed into one stream).
+mixed into one stream). A log whose data frames have none of the DBC's application messages is
+one of another bus: a usage error naming the IDs it holds (``canlog.foreign_log_problem``).
 
 Per message: frame count, rate against the DBC cycle time, counter gaps (frames lost), repeats,
 frames out of sequence, CRC and DLC errors, timeouts (gaps longer than ``TIMEOUT_CYCLES`` cycle
@@ -57,9 +58,11 @@ from affosmc.emulator.trace import N_T, T_HEAVE, T_PITCH, T_TYRE, RunTrace
 from affosmc.tools.canlog import (
     READABLE,
     BadLine,
+    ForeignLogError,
     LogContents,
     NotALogError,
     counts_text,
+    foreign_log_problem,
     read_channel,
     time_scale_arg,
     time_scale_beside,
@@ -350,8 +353,16 @@ def _sensor_window(series: Mapping[str, Series]) -> tuple[float, float] | None:
 
 def analyse_file(path: str | Path, time_scale: float = 1.0, channel: str | None = None) -> LogAnalysis:
     """:func:`analyse` of the log at ``path``: the frames of ``channel``, or of its only channel
-    (``canlog.ChannelError`` for a log of several channels and none named)."""
-    return analyse(read_channel(path, channel), str(path), time_scale)
+    (``canlog.ChannelError`` for a log of several channels and none named; ``canlog.ForeignLogError``
+    for data frames none of which is of the DBC's application messages: a log of another bus. A log
+    of error frames only is analysed: its error frames are the report)."""
+    contents = read_channel(path, channel)
+    if any(not m.is_error_frame and not m.is_remote_frame for m in contents.frames):
+        application = {c.frame_id: c.name for c in sorted(codecs().values(), key=lambda c: c.frame_id)}
+        problem = foreign_log_problem(contents, path, application, "nothing to inspect", registry.message_ids())
+        if problem:
+            raise ForeignLogError(problem)
+    return analyse(contents, str(path), time_scale)
 
 
 # --------------------------------------------------------------------------------------------------

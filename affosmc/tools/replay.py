@@ -35,7 +35,8 @@ skipped, a stderr line says what the comparison means.
 One bus is replayed: the log's only channel, or ``--channel NAME`` of a log that holds several
 (without it such a log is a usage error: another bus's frames with the same IDs are never fed).
 
-Exit status 0 when every command matches, 1 otherwise (2 for a bad invocation).
+Exit status 0 when every command matches, 1 otherwise (2 for a bad invocation, a file that is not a
+CAN log, or a log of another bus: no frame the replay feeds or compares, told with the IDs it holds).
 """
 
 from __future__ import annotations
@@ -60,7 +61,15 @@ from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
 from affosmc.dbc.registry import COUNTER_MODULO
 from affosmc.firmware_model.layout import N_CORNERS
-from affosmc.tools.canlog import READABLE, NotALogError, counts_text, read_channel, time_scale_arg, time_scale_beside
+from affosmc.tools.canlog import (
+    READABLE,
+    NotALogError,
+    counts_text,
+    foreign_log_problem,
+    read_channel,
+    time_scale_arg,
+    time_scale_beside,
+)
 
 DAEMON_NODE = "AFFOSMC_ECU"
 SHOW_MISMATCHES = 10
@@ -481,6 +490,14 @@ def replay(frames: list[can.Message], settings: dict[str, Any]) -> ReplayResult:
     return rp.result
 
 
+def fed_or_compared(settings: dict[str, Any]) -> dict[int, str]:
+    """The messages a replay feeds (those the daemon supervises) or compares (DamperCommand): ID -> name."""
+    sup = core_from_settings(settings).sup
+    ids = {s.codec.frame_id: s.codec.name for s in (sup.accel, sup.stroke, sup.status, sup.speed) if s is not None}
+    command = FrameCodec(registry.DAMPER_COMMAND)
+    return ids | {command.frame_id: command.name}
+
+
 def law_of_log(frames: list[can.Message]) -> str | None:
     """The law of the first DamperCommand with a law's mode."""
     codec = FrameCodec(registry.DAMPER_COMMAND)
@@ -532,6 +549,13 @@ def run(args: argparse.Namespace) -> int:
     time_scale = args.time_scale if args.time_scale is not None else None if config else time_scale_beside(args.log)
     if time_scale is not None:
         settings["run"] = {**(settings.get("run") or {}), "time_scale": time_scale}
+    # A log of another bus: one line with what it holds (exit 2, as a file that is not a CAN log),
+    # not "0 frames fed ... MISMATCH" (exit 1) as if the daemon had failed.
+    foreign = foreign_log_problem(contents, args.log, fed_or_compared(settings), "nothing to replay",
+                                  registry.message_ids())
+    if foreign:
+        print(f"affosmc replay: {foreign}", file=sys.stderr)
+        return EX_USAGE
     result = replay(contents.frames, settings)
     if result.mid_run:
         print(f"affosmc replay: {result.mid_run_note(args.log)}", file=sys.stderr)
