@@ -8,14 +8,26 @@ explains every key. The scenario keys have the meaning and the defaults of
 
 from __future__ import annotations
 
+import argparse
+import math
 import pathlib
 from typing import Any
 
-from affosmc.base.config import ConfigError, Field, Section, bus_section, existing_file, load_yaml, validate
+from affosmc.base.config import (
+    ConfigError,
+    Field,
+    Section,
+    bus_section,
+    existing_file,
+    load_yaml,
+    output_file_problem,
+    validate,
+)
 from affosmc.dbc import registry
 from affosmc.emulator import plant, sensors, stepper
 from affosmc.emulator.faults import ALL, EMULATOR_MESSAGES, GARBAGE_KINDS, KIND_KEYS, KINDS
 from affosmc.emulator.scenario import Scenario
+from affosmc.emulator.trace import trace_paths
 
 ROADS = ("A", "B", "C", "D", "E", "bump", "pothole")
 SPEED_MAX_KMH = 200.0  # km/h, kept from EmuTruth's old speed field (204.75 km/h); VehicleMotion's reaches 655.34
@@ -145,6 +157,24 @@ def check_vehicle(path: str | None) -> None:
         raise ConfigError("vehicle", f"{path}: cannot use vehicle file: {what}") from exc
 
 
+def trace_file_problem(path: str, create: bool = False) -> str | None:
+    """Why the trace file ``path`` (its .npz and .json) could not be written at the end of a run, or None.
+
+    ``create``: at the emulator's start, the folder made and a file written in it
+    (``affosmc.base.config.output_file_problem``); without it (``check-config``) nothing is made.
+    """
+    npz, summary = trace_paths(path)
+    problem = output_file_problem(npz, create) or output_file_problem(summary)
+    return f"{path}: {problem}" if problem else None
+
+
+def check_trace_file(settings: dict[str, Any], create: bool = False) -> None:
+    """ConfigError naming ``trace_file`` when the run could not write it (see ``trace_file_problem``)."""
+    problem = trace_file_problem(settings["trace_file"], create) if settings["trace_file"] else None
+    if problem:
+        raise ConfigError("trace_file", problem)
+
+
 def load_settings(path: str | pathlib.Path) -> dict[str, Any]:
     """Load and validate an emulator YAML file (raises ConfigError)."""
     return parse_settings(load_yaml(path))
@@ -164,9 +194,32 @@ def parse_fault_option(text: str) -> dict[str, Any]:
     for item in filter(None, (s.strip() for s in rest.split(","))):
         key, sep, value = item.partition("=")
         if not sep:
-            raise ConfigError(f"--fault {text}", f"expected key=value, got {item!r}")
+            raise ConfigError("fault", f"expected key=value, got {item!r}")
         entry[key.strip()] = _scalar(value.strip(), key.strip())
     return entry
+
+
+def fault_arg(text: str) -> dict[str, Any]:
+    """An argparse type: ``--fault KIND[:key=value,...]`` as a validated fault entry (``parse_fault``),
+    so that a bad one is a usage error naming the option, not a configuration error."""
+    try:
+        return parse_fault(parse_fault_option(text), "fault")
+    except ConfigError as exc:
+        where = exc.path.removeprefix("fault").lstrip(".")
+        raise argparse.ArgumentTypeError(f"{text}: {f'{where}: ' if where else ''}{exc.problem}") from None
+
+
+def duration_arg(text: str) -> float:
+    """An argparse type: ``--duration`` in the range of ``scenario.duration_s``."""
+    spec = SCENARIO.fields["duration_s"]
+    assert isinstance(spec, Field) and spec.minimum is not None and spec.maximum is not None
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number of seconds, got {text!r}") from None
+    if not (math.isfinite(value) and spec.minimum <= value <= spec.maximum):
+        raise argparse.ArgumentTypeError(f"must be {spec.minimum:g}..{spec.maximum:g} s, got {text}")
+    return value
 
 
 def _scalar(value: str, key: str) -> Any:
