@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import pathlib
 import sys
 from collections.abc import Mapping
 from typing import Any
@@ -64,7 +65,8 @@ def check(path: str) -> str:
     elif kind == "grid":
         load_grid(path)
     else:
-        core_from_settings(parse_settings(data))  # builds every codec: no bus, no JIT
+        # relative paths (controller.gains) from the file's folder, as the daemon takes them
+        core_from_settings(parse_settings(data, pathlib.Path(path).parent))  # builds every codec: no bus, no JIT
     return kind
 
 
