@@ -168,18 +168,7 @@ def load_settings(path: str | pathlib.Path) -> dict[str, Any]:
 
 
 def _vehicle(settings: Mapping[str, Any]) -> dict[str, Any]:
-    path = settings["vehicle"]
-    try:
-        car = vehicle.load_vehicle() if path is None else load_yaml(path)
-    except ConfigError as exc:
-        raise ConfigError("vehicle", f"{exc.path}: {exc.problem}") from exc
-    if not isinstance(car, dict):
-        raise ConfigError("vehicle", f"{path}: top level must be a mapping")
-    try:
-        vehicle.check_keys(car)
-    except ValueError as exc:
-        raise ConfigError("vehicle", f"{path}: {exc}") from exc
-    return car
+    return vehicle.vehicle_setting(settings["vehicle"])
 
 
 def supervision_config(settings: Mapping[str, Any]) -> SupervisionConfig:

@@ -12,6 +12,7 @@ import pathlib
 from typing import Any
 
 from affosmc.base.config import ConfigError, Field, Section, bus_section, existing_file, load_yaml, validate
+from affosmc.base.vehicle import vehicle_setting
 from affosmc.dbc import registry
 from affosmc.emulator import plant, sensors, stepper
 from affosmc.emulator.faults import ALL, EMULATOR_MESSAGES, GARBAGE_KINDS, KIND_KEYS, KINDS
@@ -135,8 +136,8 @@ def check_vehicle(path: str | None) -> None:
     """The vehicle file builds the plant, the sensors and the steppers (raises ConfigError naming ``vehicle``)."""
     if path is None:
         return
+    car = vehicle_setting(path)
     try:
-        car = plant.load_vehicle(path)
         plant.build_plant_params(car)
         sensors.build_sensor_params(car)
         stepper.build_stepper_params(car)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -10,6 +11,7 @@ import pytest
 
 from affosmc.base.config import ConfigError, load_yaml
 from affosmc.base.exits import EX_CONFIG
+from affosmc.daemon.loop import core_from_settings
 from affosmc.daemon.settings import parse_settings
 from affosmc.emulator.settings import parse_settings as parse_emulator_settings
 
@@ -64,3 +66,44 @@ def test_interface_and_common_bus_keys_pass() -> None:
     assert s["bus"]["rx_queue_size"] == 100
     with pytest.raises(ConfigError, match=r"^bus\.local_loopback: not a parameter of python-can's virtual"):
         parse_settings({"bus": {"interface": "virtual", "channel": "x", "local_loopback": False}})
+
+
+def _vehicle_text() -> str:
+    return (ROOT / "affosmc" / "base" / "vehicle.yaml").read_text()
+
+
+@pytest.mark.parametrize(("text", "problem"), [
+    ("geometry: [\n", r"vehicle\.yaml:2: invalid YAML"),
+    (_vehicle_text().replace("  wheelbase_m: 2.730", "  wheelbase_m: 2.730\n  wheelbase_m: 0.5", 1),
+     r"vehicle\.yaml: duplicate key 'wheelbase_m' on lines \d+ and \d+"),
+], ids=["invalid-yaml", "duplicate-key"])
+def test_a_vehicle_file_is_read_as_every_config_file(text: str, problem: str, tmp_path: Path,
+                                                       capsys: pytest.CaptureFixture[str]) -> None:
+    """Invalid YAML or a key given twice in the vehicle file: the same config error naming ``vehicle`` from
+    the emulator, the daemon and check-config of either, never a traceback or the last value silently."""
+    from affosmc.emulator import process
+    from affosmc.tools import check_config
+
+    car = tmp_path / "vehicle.yaml"
+    car.write_text(text)
+    lines = []
+    for kind, parse in (("emulator", parse_emulator_settings),
+                        ("daemon", lambda d: core_from_settings(parse_settings(d)))):  # as the daemon starts
+        with pytest.raises(ConfigError) as err:
+            check_config.check(str(_config(tmp_path, kind, car)))
+        assert err.value.path == "vehicle" and re.search(problem, err.value.problem), err.value
+        lines.append(str(err.value))
+        data = {"bus": {"interface": "virtual", "channel": "x"}, "vehicle": str(car)}
+        with pytest.raises(ConfigError) as err:
+            parse(data)
+        lines.append(str(err.value))
+    assert len(set(lines)) == 1, lines
+    assert process.main(["--config", str(_config(tmp_path, "emulator", car))]) == EX_CONFIG
+    assert capsys.readouterr().err.strip() == f"affosmc emulator: config error: {lines[0]}"
+
+
+def _config(folder: Path, kind: str, car: Path) -> Path:
+    path = folder / f"{kind}.yaml"
+    marker = "scenario: {duration_s: 0.1}\n" if kind == "emulator" else "failsafe_step: 6\n"
+    path.write_text(f"bus: {{interface: virtual, channel: x}}\nvehicle: {car}\n{marker}")
+    return path

@@ -227,23 +227,33 @@ class _UniqueKeyLoader(yaml.SafeLoader):
 
 def load_yaml(path: str | pathlib.Path) -> Any:
     """The parsed YAML of ``path``; a missing file or a syntax error is a ConfigError."""
+    return parse_yaml(read_text(path), str(path))
+
+
+def read_text(path: str | pathlib.Path) -> str:
+    """The UTF-8 text of a configuration file; one that cannot be read, or is not UTF-8, is a ConfigError."""
     p = pathlib.Path(path)
     try:
-        text = p.read_text(encoding="utf-8")
+        return p.read_text(encoding="utf-8")
     except OSError as exc:
         raise ConfigError(str(p), f"cannot read: {exc.strerror or exc}") from exc
     except UnicodeDecodeError as exc:
         line = exc.object[:exc.start].count(b"\n") + 1
         raise ConfigError(f"{p}:{line}", f"not UTF-8 text (byte 0x{exc.object[exc.start]:02x})") from exc
+
+
+def parse_yaml(text: str, source: str) -> Any:
+    """The parsed YAML ``text`` of the file ``source``; a syntax error or a key given twice is a ConfigError
+    naming ``source`` (and the line)."""
     try:
         return yaml.load(text, Loader=_UniqueKeyLoader)
     except RecursionError as exc:
-        raise ConfigError(str(p), "invalid YAML: nested too deeply") from exc
+        raise ConfigError(source, "invalid YAML: nested too deeply") from exc
     except DuplicateKeyError as exc:
-        raise ConfigError(str(p), str(exc)) from exc
+        raise ConfigError(source, str(exc)) from exc
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
-        where = f"{p}:{mark.line + 1}" if mark is not None else str(p)
+        where = f"{source}:{mark.line + 1}" if mark is not None else source
         raise ConfigError(where, f"invalid YAML: {getattr(exc, 'problem', exc)}") from exc
 
 

@@ -17,14 +17,20 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
+
+from affosmc.base.config import ConfigError, parse_yaml, read_text
 
 GRAVITY_MPS2 = 9.80665
+PACKAGED = "affosmc/base/vehicle.yaml"  # how errors name the packaged file
 
 
 @functools.lru_cache(maxsize=8)
-def _parse(text: str) -> Any:
-    return yaml.safe_load(text)
+def _parse(text: str, source: str) -> Any:
+    return parse_yaml(text, source)
+
+
+def _packaged_text() -> str:
+    return resources.files("affosmc.base").joinpath("vehicle.yaml").read_text("utf-8")
 
 
 def load_vehicle(path: str | Path | None = None) -> dict[str, Any]:
@@ -32,13 +38,15 @@ def load_vehicle(path: str | Path | None = None) -> dict[str, Any]:
 
     The file is read every time; its parse is cached by content (a simulator run would
     otherwise spend more time in the YAML parser than in a second of simulation), and the
-    caller gets its own copy.
+    caller gets its own copy. It is read as every configuration file is
+    (``affosmc.base.config.load_yaml``): a file that cannot be read, is not YAML or gives a key
+    twice raises ConfigError naming the file (and the line); a top level that is not a mapping
+    or a key the packaged file does not have raises ValueError.
     """
     if path is None:
-        text = resources.files("affosmc.base").joinpath("vehicle.yaml").read_text("utf-8")
+        data = copy.deepcopy(_parse(_packaged_text(), PACKAGED))
     else:
-        text = Path(path).read_text("utf-8")
-    data = copy.deepcopy(_parse(text))
+        data = copy.deepcopy(_parse(read_text(path), str(path)))
     if not isinstance(data, dict):
         raise ValueError("vehicle: top level must be a mapping")
     if path is not None:
@@ -46,10 +54,21 @@ def load_vehicle(path: str | Path | None = None) -> dict[str, Any]:
     return data
 
 
+def vehicle_setting(path: str | Path | None) -> dict[str, Any]:
+    """The vehicle file a configuration's ``vehicle`` key names (None: the packaged one), as the daemon and
+    the emulator read it: anything wrong with the file is a ConfigError naming ``vehicle``."""
+    try:
+        return load_vehicle(path)
+    except ConfigError as exc:
+        raise ConfigError("vehicle", f"{exc.path}: {exc.problem}") from exc
+    except ValueError as exc:
+        raise ConfigError("vehicle", f"{path}: cannot use vehicle file: {exc}") from exc
+
+
 def check_keys(data: dict[str, Any]) -> None:
     """Every section and key of ``data`` is one the packaged ``vehicle.yaml`` has (ValueError naming the first
     that is not): a misspelled key would otherwise leave its value at a default, or unused, without a word."""
-    reference = _parse(resources.files("affosmc.base").joinpath("vehicle.yaml").read_text("utf-8"))
+    reference = _parse(_packaged_text(), PACKAGED)
     _check_keys(data, reference, "")
 
 
