@@ -1,7 +1,9 @@
 # affosmc controller daemon: documented example for the bench (vcan0).
 # Check it with `affosmc check-config config/daemon.example.yaml`; run it with
 # `affosmc daemon --config config/daemon.example.yaml`. Every key is optional except
-# bus.interface and bus.channel; the values shown are the defaults unless noted.
+# bus.interface and bus.channel; the values shown are the defaults unless noted. A relative path
+# (dbc, vehicle, controller.gains, diag.store, diag.secret_file, run.stats_file) is taken from the
+# folder of this file, not from the current directory.
 
 bus:                       # python-can bus: every key besides these two goes to can.Bus()
   interface: socketcan     # socketcan (car, vcan0), remote (python-can-remote hub), virtual (tests)

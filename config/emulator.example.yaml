@@ -3,6 +3,7 @@
 # Check: every key below is optional except bus.interface and bus.channel; an unknown key,
 # a wrong type or a value out of range stops the emulator with exit status 78 and one line
 # naming the key. docs/emulator.md explains the tick and every key.
+# A relative path (vehicle, trace_file) is taken from the folder of this file.
 
 bus:                         # python-can Bus(**bus): any python-can interface and its kwargs
   interface: socketcan       # bench: socketcan on vcan0; without kernel CAN: remote (python-can-remote)

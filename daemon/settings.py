@@ -14,7 +14,16 @@ from typing import Any
 import numpy as np
 
 from affosmc.base import vehicle
-from affosmc.base.config import ConfigError, Field, Section, bus_section, existing_file, load_yaml, validate
+from affosmc.base.config import (
+    ConfigError,
+    Field,
+    Section,
+    bus_section,
+    config_folder,
+    existing_file,
+    load_yaml,
+    validate,
+)
 from affosmc.base.gains import GAINS, resolve_gains
 from affosmc.base.laws import DEFAULT_LAW, ONLINE, make_params
 from affosmc.daemon.supervision import SupervisionConfig
@@ -31,8 +40,8 @@ DAEMON_SCHEMA = Section(
                 "reconnect_s": Field(float, default=2.0, minimum=0.0, maximum=3600.0),
             }
         ),
-        "dbc": Field(str, default=None, nullable=True, check=existing_file),
-        "vehicle": Field(str, default=None, nullable=True, check=existing_file),
+        "dbc": Field(str, default=None, nullable=True, check=existing_file, path=True),
+        "vehicle": Field(str, default=None, nullable=True, check=existing_file, path=True),
         "controller": Section(
             {
                 "law": Field(str, default=DEFAULT_LAW, choices=ONLINE),  # laws a car can run
@@ -85,10 +94,10 @@ DAEMON_SCHEMA = Section(
                 "enabled": Field(bool, default=True),
                 # SQLite DTC memory and calibration history; null: $STATE_DIRECTORY/diag.sqlite under
                 # systemd (StateDirectory=), else kept in memory only (lost at exit).
-                "store": Field(str, default=None, nullable=True),
+                "store": Field(str, default=None, nullable=True, path=True),
                 # SecurityAccess secret (mode 0600/0400); null: $CREDENTIALS_DIRECTORY/diag-secret
                 # (LoadCredential= in the unit), else security access is refused.
-                "secret_file": Field(str, default=None, nullable=True),
+                "secret_file": Field(str, default=None, nullable=True, path=True),
                 "vin": Field(str, default="", check=lambda v: _ascii_id(v, 17, exact=True)),  # DID F190
                 "serial_number": Field(str, default="", check=lambda v: _ascii_id(v, 16)),  # DID F18C
                 "security_attempts": Field(int, default=3, minimum=1, maximum=10),
@@ -100,7 +109,7 @@ DAEMON_SCHEMA = Section(
         "run": Section(
             {
                 "duration_s": Field(float, default=None, nullable=True, minimum=0.0),
-                "stats_file": Field(str, default=None, nullable=True),
+                "stats_file": Field(str, default=None, nullable=True, path=True),
                 # Wall seconds per controller second: > 1 runs the daemon's clock (timeouts,
                 # timer-driven commands) in slow motion, for a bench in a slow emulated machine.
                 "time_scale": Field(float, default=1.0, minimum=1.0, maximum=1000.0),
@@ -151,9 +160,10 @@ def _inline_gains_file(data: Any, base: pathlib.Path | None) -> Any:
 def parse_settings(data: Any, base: pathlib.Path | None = None) -> dict[str, Any]:
     """Validated daemon settings with defaults filled in (raises ConfigError).
 
-    ``base``: folder a relative ``controller.gains`` file path is taken from (the config file's).
+    ``base``: the config file's folder, which a relative path in it (``controller.gains``, ``vehicle``, ``dbc``,
+    ``diag.store``, ``diag.secret_file``, ``run.stats_file``) is taken from; None: as given.
     """
-    settings = validate(_inline_gains_file(data, base), DAEMON_SCHEMA)
+    settings = validate(_inline_gains_file(data, base), DAEMON_SCHEMA, base=base)
     _check_affinity(settings["realtime"]["cpu_affinity"])
     _check_window(settings["supervision"])
     gains = {k: v for k, v in settings["controller"]["gains"].items() if v is not None}
@@ -164,7 +174,7 @@ def parse_settings(data: Any, base: pathlib.Path | None = None) -> dict[str, Any
 
 def load_settings(path: str | pathlib.Path) -> dict[str, Any]:
     """Load and validate a daemon YAML file (raises ConfigError)."""
-    return parse_settings(load_yaml(path), pathlib.Path(path).parent)
+    return parse_settings(load_yaml(path), config_folder(path))
 
 
 def _vehicle(settings: Mapping[str, Any]) -> dict[str, Any]:

@@ -11,7 +11,16 @@ from __future__ import annotations
 import pathlib
 from typing import Any
 
-from affosmc.base.config import ConfigError, Field, Section, bus_section, existing_file, load_yaml, validate
+from affosmc.base.config import (
+    ConfigError,
+    Field,
+    Section,
+    bus_section,
+    config_folder,
+    existing_file,
+    load_yaml,
+    validate,
+)
 from affosmc.base.vehicle import vehicle_setting
 from affosmc.dbc import registry
 from affosmc.emulator import plant, sensors, stepper
@@ -37,7 +46,7 @@ SCENARIO = Section(
 EMULATOR_SCHEMA = Section(
     {
         "bus": bus_section(),
-        "vehicle": Field(str, default=None, nullable=True, check=existing_file),
+        "vehicle": Field(str, default=None, nullable=True, check=existing_file, path=True),
         "scenario": SCENARIO,
         "stepper": Section(
             {
@@ -47,7 +56,7 @@ EMULATOR_SCHEMA = Section(
             }
         ),
         "truth": Field(bool, default=True),
-        "trace_file": Field(str, default=None, nullable=True),
+        "trace_file": Field(str, default=None, nullable=True, path=True),
         "start_delay_s": Field(float, default=0.0, minimum=0.0, maximum=3600.0),
         "wait_for_daemon": Field(bool, default=False),
         "wait_timeout_s": Field(float, default=30.0, minimum=0.01, maximum=3600.0),
@@ -112,9 +121,13 @@ def _check_signal(fault: dict[str, Any], path: str) -> None:
         raise ConfigError(f"{path}.signal", f"no signal {fault['signal']!r} in {', '.join(names)}")
 
 
-def parse_settings(data: Any) -> dict[str, Any]:
-    """Validated emulator settings with defaults filled in (raises ConfigError)."""
-    settings = validate(_road_in_any_case(data), EMULATOR_SCHEMA)
+def parse_settings(data: Any, base: pathlib.Path | None = None) -> dict[str, Any]:
+    """Validated emulator settings with defaults filled in (raises ConfigError).
+
+    ``base``: the config file's folder, which a relative path in it (``vehicle``, ``trace_file``) is taken
+    from; None: as given.
+    """
+    settings = validate(_road_in_any_case(data), EMULATOR_SCHEMA, base=base)
     settings["faults"] = [parse_fault(entry, f"faults[{i}]") for i, entry in enumerate(settings["faults"])]
     check_vehicle(settings["vehicle"])
     return settings
@@ -148,7 +161,7 @@ def check_vehicle(path: str | None) -> None:
 
 def load_settings(path: str | pathlib.Path) -> dict[str, Any]:
     """Load and validate an emulator YAML file (raises ConfigError)."""
-    return parse_settings(load_yaml(path))
+    return parse_settings(load_yaml(path), config_folder(path))
 
 
 def scenario_of(settings: dict[str, Any]) -> Scenario:

@@ -61,7 +61,7 @@ def test_every_bad_config_file_is_listed() -> None:
 @pytest.mark.parametrize("name", sorted(BAD))
 def test_bad_config_names_key_path(name: str, monkeypatch: pytest.MonkeyPatch,
                                    capsys: pytest.CaptureFixture[str]) -> None:
-    monkeypatch.chdir(ROOT)  # vehicle paths in the files are relative to the repository
+    monkeypatch.chdir("/")  # the paths in the files are taken from their folder, wherever this runs
     with pytest.raises(ConfigError) as err:
         check_config.check(str(CONFIGS / name))
     assert err.value.path.endswith(BAD[name])
@@ -121,11 +121,10 @@ def test_emulator_configs_are_told_apart() -> None:
 
 def test_a_dbc_without_diagnostic_messages_runs_where_no_uds_server_can_start(monkeypatch: pytest.MonkeyPatch) -> None:
     """Without can-isotp (the ECU install without [diag]) the daemon runs no UDS server: its DBC needs no Diag IDs."""
-    monkeypatch.chdir(ROOT)
     data = load_yaml(CONFIGS / "daemon_bad_dbc_no_diag.yaml")
     real = loop.importlib.util.find_spec
     monkeypatch.setattr(loop.importlib.util, "find_spec", lambda name, *a: None if name == "isotp" else real(name, *a))
-    assert loop.core_from_settings(parse_settings(data)).sup is not None
+    assert loop.core_from_settings(parse_settings(data, CONFIGS)).sup is not None
 
 
 def test_a_large_seed_is_a_seed_and_a_number_beyond_any_float_is_refused() -> None:

@@ -53,7 +53,7 @@ def test_at_least_five_bad_configs() -> None:
 
 @pytest.mark.parametrize("path", BAD, ids=lambda p: p.stem)
 def test_bad_config_names_the_key(path: pathlib.Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    monkeypatch.chdir(ROOT)  # vehicle paths in the files are relative to the repository
+    monkeypatch.chdir("/")  # the paths in the files are taken from their folder, wherever this runs
     with pytest.raises(ConfigError) as err:
         load_settings(path)
     key = _expected_key(path)

@@ -49,6 +49,7 @@ class Field:
     choices: tuple[Any, ...] | None = None
     check: Callable[[Any], str | None] | None = None  # returns a problem or None
     nullable: bool = False
+    path: bool = False  # a file's path: a relative one is taken from the config file's folder (``resolve_path``)
 
 
 @dataclass(frozen=True)
@@ -74,7 +75,21 @@ def _type_name(kind: type | tuple[type, ...]) -> str:
 _LARGEST_NUMBER = sys.float_info.max
 
 
-def _check_value(path: str, spec: Field, value: Any) -> Any:
+def resolve_path(value: str, base: pathlib.Path | None) -> str:
+    """A path given in a configuration file: a relative one is taken from ``base``, the file's folder (not
+    from the current directory, which a service manager or a shell may set anywhere); an absolute one, an
+    empty one, SQLite's ``:memory:`` or any with ``base`` None (settings built in memory) is kept as given."""
+    if base is None or not value or value == ":memory:" or pathlib.Path(value).is_absolute():
+        return value
+    return str(base / value)
+
+
+def config_folder(path: str | pathlib.Path) -> pathlib.Path:
+    """The folder relative paths in the configuration file ``path`` are taken from (absolute)."""
+    return pathlib.Path(path).absolute().parent
+
+
+def _check_value(path: str, spec: Field, value: Any, base: pathlib.Path | None = None) -> Any:
     if value is None:
         if spec.nullable:
             return None
@@ -90,6 +105,8 @@ def _check_value(path: str, spec: Field, value: Any) -> Any:
         raise ConfigError(path, f"expected {_type_name(spec.kind)}, got {type(value).__name__} {value!r}")
     if isinstance(value, float) and not math.isfinite(value):
         raise ConfigError(path, f"must be finite, got {value}")
+    if spec.path and isinstance(value, str):
+        value = resolve_path(value, base)
     if spec.choices is not None and value not in spec.choices:
         raise ConfigError(path, f"must be one of {', '.join(map(str, spec.choices))}; got {value!r}")
     number = float(value) if isinstance(value, (int, float)) else None
@@ -104,8 +121,11 @@ def _check_value(path: str, spec: Field, value: Any) -> Any:
     return value
 
 
-def validate(data: Any, schema: Section, path: str = "") -> dict[str, Any]:
-    """A copy of ``data`` with defaults filled in; raises ConfigError on the first problem."""
+def validate(data: Any, schema: Section, path: str = "", base: pathlib.Path | None = None) -> dict[str, Any]:
+    """A copy of ``data`` with defaults filled in; raises ConfigError on the first problem.
+
+    ``base``: the folder of the file ``data`` was read from, for the relative paths of ``Field(path=True)``.
+    """
     where = path or "(top level)"
     if data is None:
         data = {}
@@ -123,9 +143,9 @@ def validate(data: Any, schema: Section, path: str = "") -> dict[str, Any]:
         if isinstance(spec, Section):
             if key not in data and spec.required:
                 raise ConfigError(sub, "missing")
-            out[key] = validate(data.get(key), spec, sub)
+            out[key] = validate(data.get(key), spec, sub, base)
         elif key in data:
-            out[key] = _check_value(sub, spec, data[key])
+            out[key] = _check_value(sub, spec, data[key], base)
         elif spec.required:
             raise ConfigError(sub, "missing")
         else:

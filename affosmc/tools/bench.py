@@ -243,11 +243,13 @@ def _write_configs(transport: Transport, controller: str, speed_kmh: float, scen
     for stale in (stats_file, trace_file):
         stale.unlink(missing_ok=True)
     timeout_periods = REMOTE_SENSOR_TIMEOUT_PERIODS if transport.kind == REMOTE else None
+    # absolute: a relative path in a config file is taken from the file's folder, not from here
     d_cfg = _write_yaml(directory / "daemon.yaml",
-                        daemon_config(transport.bus_config, controller, stats_file, time_scale, timeout_periods,
-                                      scenario.gains))
+                        daemon_config(transport.bus_config, controller, stats_file.absolute(), time_scale,
+                                      timeout_periods, scenario.gains))
     e_cfg = _write_yaml(directory / "emulator.yaml",
-                        emulator_config(transport.bus_config, scenario, speed_kmh, trace_file, faults, time_scale))
+                        emulator_config(transport.bus_config, scenario, speed_kmh, trace_file.absolute(), faults,
+                                        time_scale))
     return d_cfg, e_cfg
 
 

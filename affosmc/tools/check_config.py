@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import pathlib
 import sys
 from collections.abc import Mapping
 from typing import Any
@@ -20,7 +19,7 @@ from typing import Any
 from affosmc.base.config import ConfigError, load_yaml
 from affosmc.base.exits import EX_CONFIG
 from affosmc.daemon.loop import core_from_settings
-from affosmc.daemon.settings import parse_settings
+from affosmc.daemon.settings import load_settings
 from affosmc.emulator import settings as emulator_settings
 from affosmc.tools.sweep.grid import load_grid
 
@@ -65,8 +64,7 @@ def check(path: str) -> str:
     elif kind == "grid":
         load_grid(path)
     else:
-        # relative paths (controller.gains) from the file's folder, as the daemon takes them
-        core_from_settings(parse_settings(data, pathlib.Path(path).parent))  # builds every codec: no bus, no JIT
+        core_from_settings(load_settings(path))  # builds every codec: no bus, no JIT
     return kind
 
 

@@ -51,7 +51,7 @@ from typing import Any
 
 import can
 
-from affosmc.base.config import ConfigError, load_yaml
+from affosmc.base.config import ConfigError, config_folder, load_yaml
 from affosmc.base.exits import EX_CONFIG, EX_FAIL, EX_OK, EX_USAGE, printing_verdict
 from affosmc.base.laws import BY_MODE, BY_NAME
 from affosmc.daemon.loop import core_from_settings
@@ -159,7 +159,7 @@ def settings_for(config: str | None, law: str | None) -> dict[str, Any]:
         raise ConfigError(str(config), "expected a mapping")
     if law is not None:
         data = {**data, "controller": {**(data.get("controller") or {}), "law": law}}
-    return parse_settings(data)
+    return parse_settings(data, config_folder(config) if config else None)  # its paths as the daemon takes them
 
 
 def _cause(codec: FrameCodec, logged: bytes, replayed: bytes) -> str:

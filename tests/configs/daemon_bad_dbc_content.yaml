@@ -1,2 +1,2 @@
 bus: {interface: virtual, channel: x}
-dbc: tests/configs/daemon_bad_dbc_content.dbc
+dbc: daemon_bad_dbc_content.dbc

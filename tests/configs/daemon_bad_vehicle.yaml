@@ -1,2 +1,2 @@
 bus: {interface: virtual, channel: x}
-vehicle: tests/configs/daemon_bad_yaml.yaml
+vehicle: daemon_bad_yaml.yaml

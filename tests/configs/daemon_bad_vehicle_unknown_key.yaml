@@ -1,2 +1,2 @@
 bus: {interface: virtual, channel: x}
-vehicle: tests/configs/vehicle_bad_misspelled_section.yaml
+vehicle: vehicle_bad_misspelled_section.yaml

@@ -1,3 +1,3 @@
 # expect: vehicle
 bus: {interface: virtual, channel: test}
-vehicle: tests/configs/vehicle_bad_no_wheelbase.yaml
+vehicle: vehicle_bad_no_wheelbase.yaml
