@@ -10,6 +10,7 @@ bus:                       # python-can bus: every key besides these two goes to
   channel: vcan0           # can0 on the car; ws://127.0.0.1:PORT/ for the remote hub
   receive_own_messages: false  # keep false: the daemon reads sensors and actuator status only
   # bitrate: 500000        # only for interfaces that set it (socketcan: set it with `ip link`)
+  # can_filters: no: the daemon sets its own receive filters; state: only ACTIVE (the default)
 
 dbc: null                  # DBC the frames are read from (null: the packaged dbc/suspension.dbc)
 vehicle: null              # vehicle YAML of the nominal model (null: the packaged sedan)

@@ -22,7 +22,7 @@ from typing import Any
 import can
 
 from affosmc.base import realtime
-from affosmc.base.config import ConfigError
+from affosmc.base.config import ConfigError, bus_config_error
 from affosmc.base.exits import EX_CONFIG, EX_UNAVAILABLE
 from affosmc.base.logs import setup_logging
 from affosmc.daemon.diag.store import StoreBusyError
@@ -59,7 +59,8 @@ def open_bus(section: Mapping[str, Any], frame_ids: tuple[int, ...]) -> can.BusA
     """The configured python-can bus with receive filters for ``frame_ids``.
 
     Filters go to every interface: socketcan installs them in the kernel, others filter in
-    python-can. Raises BusUnavailableError when the bus cannot be opened.
+    python-can. Raises ConfigError naming ``bus`` when python-can refuses a value of the section (exit 78:
+    a restart cannot help), BusUnavailableError when the bus is not there (exit 69).
     """
     kwargs = dict(section)
     kwargs.pop("reconnect_s", None)  # ours, not python-can's
@@ -68,7 +69,10 @@ def open_bus(section: Mapping[str, Any], frame_ids: tuple[int, ...]) -> can.BusA
     filters = [{"can_id": i, "can_mask": 0x7FF, "extended": False} for i in frame_ids]
     try:
         return can.Bus(interface=interface, channel=channel, can_filters=filters, **kwargs)
-    except Exception as exc:  # every driver raises its own kind; none of them is a config error
+    except Exception as exc:  # every driver raises its own kind
+        refused = bus_config_error(exc, section)
+        if refused is not None:
+            raise refused from exc
         raise BusUnavailableError(f"cannot open {interface} bus {channel!r}: {exc}") from exc
 
 
@@ -131,11 +135,14 @@ def run(args: argparse.Namespace) -> int:
         return EX_UNAVAILABLE
     try:
         bus = open_bus(settings["bus"], frame_ids(ctl, diag))
-    except BusUnavailableError as exc:
-        print(f"affosmc: bus unavailable: {exc}", file=sys.stderr)
+    except (BusUnavailableError, ConfigError) as exc:
+        if isinstance(exc, ConfigError):
+            print(f"affosmc: config error: {exc.path}: {exc.problem}", file=sys.stderr)
+        else:
+            print(f"affosmc: bus unavailable: {exc}", file=sys.stderr)
         if diag is not None:
             diag.close()
-        return EX_UNAVAILABLE
+        return EX_CONFIG if isinstance(exc, ConfigError) else EX_UNAVAILABLE
     LOG.info("running law %s on %s (%s), real-time: %s", settings["controller"]["law"],
              settings["bus"]["channel"], settings["bus"]["interface"], ", ".join(applied) or "none")
     options = _run_options(settings, args.config, ctl, notifier, diag)

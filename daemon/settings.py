@@ -38,7 +38,9 @@ DAEMON_SCHEMA = Section(
                 # s a lost link (interface down, hub gone) may take to come back, reopened meanwhile;
                 # then exit 69 (EX_UNAVAILABLE) for systemd to restart the daemon.
                 "reconnect_s": Field(float, default=2.0, minimum=0.0, maximum=3600.0),
-            }
+            },
+            refused={"can_filters": "not taken: the daemon sets its own receive filters (the IDs of the messages "
+                                    "it supervises and of its diagnostic requests)"},
         ),
         "dbc": Field(str, default=None, nullable=True, check=existing_file, path=True),
         "vehicle": Field(str, default=None, nullable=True, check=existing_file, path=True),

@@ -44,7 +44,7 @@ import can
 import numpy as np
 
 from affosmc.base import realtime
-from affosmc.base.config import ConfigError
+from affosmc.base.config import ConfigError, bus_config_error
 from affosmc.base.exits import EX_CONFIG, EX_UNAVAILABLE
 from affosmc.dbc import registry
 from affosmc.dbc.codec import FrameCodec
@@ -623,6 +623,10 @@ def run(args: argparse.Namespace) -> int:
     try:
         bus = open_bus(settings["bus"])
     except Exception as exc:  # python-can raises many types for a missing bus
+        refused = bus_config_error(exc, settings["bus"])
+        if refused is not None:  # a value of the bus section, not a missing bus
+            print(f"affosmc emulator: config error: {refused}", file=sys.stderr)
+            return EX_CONFIG
         print(f"affosmc emulator: cannot open bus {settings['bus']}: {type(exc).__name__}: {exc}", file=sys.stderr)
         return EX_UNAVAILABLE
     finally:

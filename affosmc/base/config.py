@@ -15,11 +15,14 @@ checked against the chosen interface's constructor and python-can's common bus k
 
 from __future__ import annotations
 
+import http.client
 import importlib
 import inspect
+import json
 import math
 import pathlib
 import sys
+import urllib.parse
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
@@ -177,11 +180,21 @@ def interface_parameters(interface: str) -> frozenset[str] | None:
     return frozenset(p.name for p in params if p.kind in named and p.name != "self")
 
 
-def check_bus_keys(section: Mapping[str, Any], path: str, own_keys: frozenset[str] = frozenset()) -> None:
-    """ConfigError naming the first key the chosen interface does not take (a typo would be ignored).
+def check_bus_keys(section: Mapping[str, Any], path: str, own_keys: frozenset[str] = frozenset(),
+                   refused: Mapping[str, str] | None = None) -> None:
+    """ConfigError naming the first key the chosen interface does not take (a typo would be ignored), a key
+    of ``refused`` (key: why), or a value of ``state`` or ``can_filters`` python-can would refuse.
 
     ``own_keys`` are the section's keys that are this project's, not python-can's (``reconnect_s``).
     """
+    for key, why in (refused or {}).items():
+        if key in section:
+            raise ConfigError(f"{path}.{key}", why)
+    _check_state(section, path)
+    if section.get("interface") == "remote":
+        _check_hub_url(section.get("channel"), f"{path}.channel")
+    if "can_filters" in section:
+        _check_can_filters(section["can_filters"], f"{path}.can_filters")
     params = interface_parameters(str(section.get("interface")))
     if params is None:
         return
@@ -192,19 +205,94 @@ def check_bus_keys(section: Mapping[str, Any], path: str, own_keys: frozenset[st
                               f"(it takes: {', '.join(sorted(allowed))})")
 
 
+BUS_STATES = tuple(state.name for state in can.BusState)  # the names can.Bus() takes for ``state``
+
+
+def _check_state(section: Mapping[str, Any], path: str) -> None:
+    """``state``: python-can's BusState name; only ACTIVE, as both processes send on the bus."""
+    if "state" not in section:
+        return
+    state = section["state"]
+    if state not in BUS_STATES:
+        raise ConfigError(f"{path}.state", f"must be one of python-can's bus states {', '.join(BUS_STATES)}, "
+                                           f"got {state!r}")
+    if state != "ACTIVE":
+        raise ConfigError(f"{path}.state", f"must be ACTIVE (the default): the daemon and the emulator send on the "
+                                           f"bus, which a {state} bus does not (PASSIVE is listen-only)")
+
+
+def _check_hub_url(channel: Any, path: str) -> None:
+    """The remote interface's channel: the hub's URL (``ws://HOST:PORT/``, or ``HOST:PORT``), as
+    python-can-remote takes it."""
+    if not isinstance(channel, str):
+        raise ConfigError(path, f"the remote interface takes the hub's URL ws://HOST:PORT/, got "
+                                f"{type(channel).__name__} {channel!r}")
+    url = channel if "://" in channel else "ws://" + channel
+    try:
+        parts = urllib.parse.urlsplit(url)
+        problem = None if parts.hostname else "no host"
+        parts.port  # noqa: B018 - raises ValueError for a port that is not a number 0..65535
+    except ValueError as exc:
+        problem = str(exc)
+    if problem is None and any(ord(c) <= 0x20 or ord(c) == 0x7F for c in url):
+        problem = "a space or control character in it"
+    if problem is not None:
+        raise ConfigError(path, f"not a hub URL ws://HOST:PORT/ ({problem}): {channel!r}")
+
+
+CAN_FILTER = Section(  # one entry of python-can's can_filters
+    {
+        "can_id": Field(int, required=True, minimum=0, maximum=0x1FFFFFFF),
+        "can_mask": Field(int, required=True, minimum=0, maximum=0x1FFFFFFF),
+        "extended": Field(bool, default=None, nullable=True),
+    }
+)
+
+
+def _check_can_filters(filters: Any, path: str) -> None:
+    """``can_filters``: null, or a list of ``{can_id, can_mask[, extended]}`` (python-can's receive filters)."""
+    if filters is None:
+        return
+    if not isinstance(filters, list):
+        raise ConfigError(path, f"expected a list of {{can_id, can_mask}} mappings, got {type(filters).__name__} "
+                                f"{filters!r}")
+    for i, entry in enumerate(filters):
+        validate(entry, CAN_FILTER, f"{path}[{i}]")
+
+
+# What can.Bus() raises for a value of the bus section that python-can or the interface refuses: a wrong type,
+# a name or number outside its set, a malformed hub URL. An interface, driver, library, device or hub that is
+# not there raises something else (OSError, can.CanError, ImportError, NameError): the bus is unavailable.
+_BUS_VALUE_ERRORS = (TypeError, ValueError, http.client.InvalidURL)
+_RECEIVED = (UnicodeError, json.JSONDecodeError)  # ValueErrors about what a device or hub sent, not a value
+
+
+def bus_config_error(exc: BaseException, section: Mapping[str, Any], path: str = "bus") -> ConfigError | None:
+    """The ConfigError naming ``path`` when ``exc`` from ``can.Bus(**section)`` is about a value of the section;
+    None when the bus is not there (exit 69: it may come)."""
+    if not isinstance(exc, _BUS_VALUE_ERRORS) or isinstance(exc, _RECEIVED):
+        return None
+    interface = section.get("interface")
+    if interface == "pcan" and section.get("device_id") is not None and isinstance(exc, ValueError):
+        return None  # python-can's pcan: no device of that ID is plugged in
+    return ConfigError(path, f"python-can's {interface} interface refuses it: {type(exc).__name__}: {exc}")
+
+
 def known_interface(name: str) -> str | None:
     """Field check: a python-can interface name."""
     valid = sorted(can.interfaces.VALID_INTERFACES)
     return None if name in valid else f"unknown python-can interface {name!r}; one of {', '.join(valid)}"
 
 
-def bus_section(own: Mapping[str, Field] | None = None) -> Section:
+def bus_section(own: Mapping[str, Field] | None = None, refused: Mapping[str, str] | None = None) -> Section:
     """The ``bus`` section of a process's configuration: python-can's ``can.Bus()`` arguments.
 
-    ``own`` adds keys of this project's (taken out before ``can.Bus()`` is called).
+    ``own`` adds keys of this project's (taken out before ``can.Bus()`` is called); ``refused`` names
+    python-can keys the process sets itself, with why.
     """
     own = dict(own or {})
     own_keys = frozenset(own)
+    refused = dict(refused or {})
     return Section(
         {
             "interface": Field(str, required=True, check=known_interface),
@@ -214,7 +302,7 @@ def bus_section(own: Mapping[str, Field] | None = None) -> Section:
         },
         open_keys=True,  # further python-can kwargs (bitrate, fd, ...), checked by check_bus_keys
         required=True,
-        check=lambda section, path: check_bus_keys(section, path, own_keys),
+        check=lambda section, path: check_bus_keys(section, path, own_keys, refused),
     )
 
 
