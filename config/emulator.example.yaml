@@ -17,7 +17,7 @@ scenario:                    # same meaning and defaults as `affosmc sim`
   speed_kmh: 10.0            # 1..200 km/h
   duration_s: 60.0           # simulated (= wall-clock) seconds; the emulator exits 0 after it
   seed: 1                    # road and sensor noise; same seed = same samples as `affosmc sim`
-  load_kg: 1800.0            # plant's total mass, 1000..3000 kg (curb 1410)
+  load_kg: 1800.0            # plant's total mass: the vehicle's curb .. load.max_total_mass_kg (1410..2000 kg)
   damper_deviation: -0.10    # plant dampers' force factor minus one (-0.1 = 10 % weak)
   friction_n: 75.0           # dry friction per damper at the piston, N
 

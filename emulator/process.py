@@ -55,8 +55,8 @@ from affosmc.emulator import trace as T
 from affosmc.emulator.faults import EMULATOR_MESSAGES, Fault, FaultInjector, fault_from_mapping, frame
 from affosmc.emulator.hil import PLANT_SUBSTEPS, SENSOR_PERIOD_S, START_STEP, hil_tick
 from affosmc.emulator.road import scenario_road
-from affosmc.emulator.sensors import build_sensor_params, make_sensor_errors, sample_sensors
-from affosmc.emulator.settings import load_settings, parse_fault, parse_fault_option, scenario_of
+from affosmc.emulator.sensors import make_sensor_errors, sample_sensors
+from affosmc.emulator.settings import build_models, load_settings, parse_fault, parse_fault_option, scenario_of
 
 LOG = logging.getLogger(__name__)
 
@@ -102,17 +102,13 @@ class EmulatorCore:
     def _build_plant(self, settings: dict[str, Any], vehicle: dict[str, Any] | None) -> None:
         """Plant, road, sensors and steppers of the scenario, at rest at the start step."""
         sc = self.scenario
-        vehicle = dict(vehicle) if vehicle is not None else P.load_vehicle(settings.get("vehicle"))
-        step_cfg = settings["stepper"]
-        vehicle["stepper"] = {**vehicle["stepper"], **{k: v for k, v in step_cfg.items()
-                                                      if k in ("timeout_s", "failsafe_step") and v is not None}}
-        wheelbase = float(vehicle["geometry"]["wheelbase_m"])
-        self.p = P.build_plant_params(vehicle, load_kg=sc.load_kg, damper_deviation=sc.damper_deviation,
-                                      friction_n=sc.friction_n)
+        models = build_models(settings, vehicle)  # ConfigError as parse_settings says it
+        wheelbase = float(models.vehicle["geometry"]["wheelbase_m"])
+        self.p = models.plant
         self.road = scenario_road(sc.road, self.speed_mps, sc.duration_s, sc.seed, wheelbase, sc.settle_s)
-        self.sensor_params = build_sensor_params(vehicle)
+        self.sensor_params = models.sensors
         self.errors = make_sensor_errors(sc.seed, self.n_samples, self.sensor_params)
-        self.stepper_params = S.build_stepper_params(vehicle)
+        self.stepper_params = models.steppers
         self.stepper_state = S.make_stepper_state(0.0, START_STEP)
         self.x = P.make_state(START_STEP)
         self.u = np.zeros((4, 2))

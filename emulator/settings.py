@@ -9,7 +9,9 @@ explains every key. The scenario keys have the meaning and the defaults of
 from __future__ import annotations
 
 import pathlib
-from typing import Any
+from typing import Any, NamedTuple
+
+import numpy as np
 
 from affosmc.base.config import (
     ConfigError,
@@ -21,7 +23,7 @@ from affosmc.base.config import (
     load_yaml,
     validate,
 )
-from affosmc.base.vehicle import vehicle_setting
+from affosmc.base.vehicle import PACKAGED, vehicle_setting
 from affosmc.dbc import registry
 from affosmc.emulator import plant, sensors, stepper
 from affosmc.emulator.faults import ALL, EMULATOR_MESSAGES, GARBAGE_KINDS, KIND_KEYS, KINDS
@@ -129,7 +131,7 @@ def parse_settings(data: Any, base: pathlib.Path | None = None) -> dict[str, Any
     """
     settings = validate(_road_in_any_case(data), EMULATOR_SCHEMA, base=base)
     settings["faults"] = [parse_fault(entry, f"faults[{i}]") for i, entry in enumerate(settings["faults"])]
-    check_vehicle(settings["vehicle"])
+    build_models(settings)  # the plant of the scenario builds: before any bus is opened
     return settings
 
 
@@ -145,8 +147,56 @@ def _road_in_any_case(data: Any) -> Any:
     return data
 
 
+class Models(NamedTuple):
+    """What the emulator builds from its settings and the vehicle file."""
+
+    vehicle: dict[str, Any]  # the vehicle file, its stepper section with the config's ``stepper`` overrides
+    plant: np.ndarray  # with the scenario's load, damper deviation and friction
+    sensors: np.ndarray
+    steppers: np.ndarray
+
+
+_BUILD_ERRORS = (ValueError, KeyError, TypeError, IndexError, AttributeError)
+
+
+def build_models(settings: dict[str, Any], vehicle: dict[str, Any] | None = None) -> Models:
+    """The plant, sensors and steppers of validated ``settings`` (``vehicle``: instead of the settings' file).
+
+    Raises ConfigError naming ``scenario.load_kg`` when the load is outside the vehicle file's curb mass ..
+    ``load.max_total_mass_kg``, or ``vehicle`` when the file cannot build them with the scenario.
+    """
+    name = settings["vehicle"] or PACKAGED
+    car = dict(vehicle) if vehicle is not None else vehicle_setting(settings["vehicle"])
+    sc = settings["scenario"]
+    overrides = {k: v for k, v in settings["stepper"].items() if k in ("timeout_s", "failsafe_step") and v is not None}
+    try:
+        car["stepper"] = {**(car.get("stepper") or {}), **overrides}
+        lo, hi = plant.total_mass_range_kg(car)
+        if lo > hi:
+            raise ValueError(f"vehicle: key 'geometry.curb_mass_kg' {lo:g} is above load.max_total_mass_kg {hi:g}")
+        plant.build_plant_params(car)  # the file's own values too (its damper section): a sweep's plants use them
+        sensor_params, stepper_params = sensors.build_sensor_params(car), stepper.build_stepper_params(car)
+    except _BUILD_ERRORS as exc:
+        raise _unusable(name, exc) from exc
+    if not lo <= sc["load_kg"] <= hi:
+        raise ConfigError("scenario.load_kg", f"must be {lo:g}..{hi:g} kg with the vehicle file {name} (its curb "
+                                              f"mass .. load.max_total_mass_kg), got {sc['load_kg']:g}")
+    try:
+        p = plant.build_plant_params(car, load_kg=sc["load_kg"], damper_deviation=sc["damper_deviation"],
+                                     friction_n=sc["friction_n"])
+    except _BUILD_ERRORS as exc:
+        raise _unusable(name, exc, f" with scenario.load_kg {sc['load_kg']:g}") from exc
+    return Models(car, p, sensor_params, stepper_params)
+
+
+def _unusable(name: str, exc: Exception, at: str = "") -> ConfigError:
+    what = f"missing key {exc}" if isinstance(exc, KeyError) else str(exc)
+    return ConfigError("vehicle", f"{name}: cannot use vehicle file{at}: {what}")
+
+
 def check_vehicle(path: str | None) -> None:
-    """The vehicle file builds the plant, the sensors and the steppers (raises ConfigError naming ``vehicle``)."""
+    """The vehicle file builds the plant at every load it allows (its curb mass and load.max_total_mass_kg),
+    the sensors and the steppers (raises ConfigError naming ``vehicle``)."""
     if path is None:
         return
     car = vehicle_setting(path)
@@ -154,9 +204,13 @@ def check_vehicle(path: str | None) -> None:
         plant.build_plant_params(car)
         sensors.build_sensor_params(car)
         stepper.build_stepper_params(car)
-    except (ValueError, KeyError, TypeError, IndexError, AttributeError, OSError) as exc:
-        what = f"missing key {exc}" if isinstance(exc, KeyError) else str(exc)
-        raise ConfigError("vehicle", f"{path}: cannot use vehicle file: {what}") from exc
+        full = plant.total_mass_range_kg(car)[1]
+    except _BUILD_ERRORS as exc:
+        raise _unusable(path, exc) from exc
+    try:
+        plant.build_plant_params(car, load_kg=full)
+    except _BUILD_ERRORS as exc:
+        raise _unusable(path, exc, f" at its load.max_total_mass_kg {full:g}") from exc
 
 
 def load_settings(path: str | pathlib.Path) -> dict[str, Any]:

@@ -116,3 +116,79 @@ def test_fault_entry_must_be_a_mapping() -> None:
 def test_the_road_is_taken_in_any_case_as_sim_takes_it() -> None:
     assert parse_settings({"bus": BUS, "scenario": {"road": "d"}})["scenario"]["road"] == "D"
     assert parse_settings({"bus": BUS, "scenario": {"road": "Bump"}})["scenario"]["road"] == "bump"
+
+
+def test_a_vehicle_files_own_damper_values_are_checked_though_the_scenario_sets_its_own(tmp_path: pathlib.Path) -> None:
+    """The scenario's damper_deviation and friction_n replace the file's in the emulator's plant; the file's
+    are checked all the same (a sweep's plant without them takes the file's), as before the plant was built
+    with the scenario's load."""
+    text = (ROOT / "affosmc" / "base" / "vehicle.yaml").read_text()
+    car = tmp_path / "car.yaml"
+    car.write_text(text.replace("  friction_n: ", "  friction_n: -1.0 #", 1))
+    with pytest.raises(ConfigError) as err:
+        parse_settings({"bus": BUS, "vehicle": str(car)})
+    assert err.value.path == "vehicle" and "'damper.friction_n' must be >= 0.0" in err.value.problem, err.value
+
+
+def _no_bus(_cfg: object) -> None:
+    raise AssertionError("the bus was opened")
+
+
+@pytest.mark.parametrize("load_kg", [1000.0, 1200.0, 1409.0, 2000.5, 2500.0])
+def test_a_load_outside_the_vehicle_files_range_is_a_config_error_before_the_bus(
+        load_kg: float, tmp_path: pathlib.Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture[str]) -> None:
+    """Inside the schema's 1000..3000 kg but outside the packaged sedan's curb 1410 .. 2000 kg: refused by
+    parse_settings and check-config, and the emulator exits 78 in one line without opening the bus."""
+    from affosmc.tools import check_config
+
+    with pytest.raises(ConfigError) as err:
+        parse_settings({"bus": BUS, "scenario": {"load_kg": load_kg}})
+    assert err.value.path == "scenario.load_kg" and "must be 1410..2000 kg" in err.value.problem
+    cfg = tmp_path / "emu.yaml"
+    cfg.write_text(f"bus: {{interface: virtual, channel: test}}\nscenario: {{load_kg: {load_kg}}}\n")
+    with pytest.raises(ConfigError) as cc:
+        check_config.check(str(cfg))
+    assert str(cc.value) == str(err.value)
+    monkeypatch.setattr(process, "open_bus", _no_bus)
+    assert process.main(["--config", str(cfg)]) == EX_CONFIG
+    assert capsys.readouterr().err.strip() == f"affosmc emulator: config error: {err.value}"
+
+
+@pytest.mark.parametrize("load_kg", [1410.0, 2000.0])
+def test_the_ends_of_the_load_range_build(load_kg: float) -> None:
+    s = parse_settings({"bus": BUS, "scenario": {"load_kg": load_kg}})
+    assert process.EmulatorCore(s).p is not None
+
+
+def test_a_vehicle_file_that_cannot_carry_the_load_is_named_before_the_bus(
+        tmp_path: pathlib.Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    """A 0.5 m wheelbase puts the load behind the rear axle: the front wheels lift at rest."""
+    from affosmc.tools import check_config
+
+    text = (ROOT / "affosmc" / "base" / "vehicle.yaml").read_text()
+    car = tmp_path / "short.yaml"
+    car.write_text(text.replace("  wheelbase_m: 2.730 ", "  wheelbase_m: 0.5 ", 1))
+    for path in (str(car), str(tmp_path / "emu.yaml")):  # the vehicle file itself, and a config using it
+        (tmp_path / "emu.yaml").write_text("bus: {interface: virtual, channel: test}\nvehicle: short.yaml\n"
+                                           "scenario: {load_kg: 1800}\n")
+        with pytest.raises(ConfigError) as err:
+            check_config.check(path)
+        assert err.value.path == "vehicle" and "lifts a wheel at rest" in err.value.problem, err.value
+    with pytest.raises(ConfigError) as err:
+        parse_settings({"bus": BUS, "vehicle": str(car), "scenario": {"load_kg": 1800.0}})
+    assert err.value.path == "vehicle" and "with scenario.load_kg 1800" in err.value.problem
+    parse_settings({"bus": BUS, "vehicle": str(car), "scenario": {"load_kg": 1410.0}})  # at curb it stands
+    monkeypatch.setattr(process, "open_bus", _no_bus)
+    assert process.main(["--config", str(tmp_path / "emu.yaml")]) == EX_CONFIG
+    assert capsys.readouterr().err.strip() == f"affosmc emulator: config error: {err.value}"
+
+
+def test_a_vehicle_file_heavier_than_its_full_load_is_named_not_the_load(tmp_path: pathlib.Path) -> None:
+    text = (ROOT / "affosmc" / "base" / "vehicle.yaml").read_text()
+    car = tmp_path / "heavy.yaml"
+    car.write_text(text.replace("  curb_mass_kg: 1410.0", "  curb_mass_kg: 2100.0", 1))
+    with pytest.raises(ConfigError) as err:
+        parse_settings({"bus": BUS, "vehicle": str(car)})
+    assert err.value.path == "vehicle" and "'geometry.curb_mass_kg' 2100 is above load.max_total_mass_kg 2000" in str(
+        err.value)
