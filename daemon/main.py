@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import time
 from collections.abc import Callable, Mapping
@@ -25,6 +26,7 @@ from affosmc.base import realtime
 from affosmc.base.config import ConfigError, bus_config_error
 from affosmc.base.exits import EX_CONFIG, EX_UNAVAILABLE
 from affosmc.base.logs import setup_logging
+from affosmc.daemon.diag import store
 from affosmc.daemon.diag.store import StoreBusyError
 from affosmc.daemon.loop import (
     BusUnavailableError,
@@ -93,8 +95,17 @@ def start_diagnostics(settings: Mapping[str, Any], ctl: DaemonCore, stats: Stats
     return diag_service.from_settings(settings, ctl, time.monotonic(), stats, config_path, db)
 
 
+def check_settings(settings: Mapping[str, Any]) -> DaemonCore:
+    """The controller of validated ``settings``, after every check the daemon makes of them before it opens
+    the bus; raises ConfigError. Nothing is compiled, opened or written: ``affosmc check-config`` runs it."""
+    ctl = core_from_settings(settings)  # the car, the law and its gains, the DBC
+    if settings["diag"]["enabled"] and diag_service is not None:  # start_diagnostics opens the store
+        store.check_path(store.store_path(settings["diag"]["store"], os.environ))
+    return ctl
+
+
 def _prepare(settings: Mapping[str, Any]) -> DaemonCore:
-    ctl = core_from_settings(settings)
+    ctl = check_settings(settings)
     ctl.warm_up()
     return ctl
 

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import os
 import pathlib
+import re
 import subprocess
 import sys
 
@@ -141,3 +143,92 @@ def test_an_empty_vehicle_section_takes_the_defaults(tmp_path: pathlib.Path) -> 
     car.write_text(text.split("\nlimits:")[0] + "\nlimits:\n")  # the section left empty
     loaded = vehicle.load_vehicle(car)
     assert loaded["limits"] is None and vehicle.rate_limits(loaded)["body_jerk_max_mps3"] == 2500.0
+
+
+def _same_error_from_check_config_and_daemon(cfg: pathlib.Path, capsys: pytest.CaptureFixture[str]) -> ConfigError:
+    """check-config's error of ``cfg`` is the daemon's (which exits 78 with it, before its JIT warm-up)."""
+    from affosmc.daemon import main as daemon_main
+
+    with pytest.raises(ConfigError) as err:
+        check_config.check(str(cfg))
+    assert daemon_main.main(["--config", str(cfg)]) == EX_CONFIG
+    assert capsys.readouterr().err.strip() == f"affosmc: config error: {err.value}"
+    return err.value
+
+
+@pytest.mark.parametrize(("store", "problem"), [
+    ("folder", "a folder, not a file"),
+    ("afile/diag.sqlite", "afile is a file, not a folder"),
+    ("afile/sub/diag.sqlite", "afile is a file, not a folder"),
+])
+def test_a_diag_store_the_daemon_cannot_open_is_refused_by_check_config_too(
+        store: str, problem: str, tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]) -> None:
+    (tmp_path / "folder").mkdir()
+    (tmp_path / "afile").write_text("")
+    cfg = tmp_path / "daemon.yaml"
+    cfg.write_text(f"bus: {{interface: virtual, channel: x}}\ndiag: {{store: {store}}}\n")
+    err = _same_error_from_check_config_and_daemon(cfg, capsys)
+    assert err.path == "diag.store" and err.problem.startswith(f"{tmp_path / store}: ") and problem in err.problem
+    cfg.write_text(f"bus: {{interface: virtual, channel: x}}\ndiag: {{store: {store}, enabled: false}}\n")
+    assert check_config.check(str(cfg)) == "daemon"  # without diagnostics the daemon opens no store
+
+
+def test_check_config_checks_the_store_systemd_gives_and_creates_nothing(
+        tmp_path: pathlib.Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    cfg = tmp_path / "daemon.yaml"
+    cfg.write_text("bus: {interface: virtual, channel: x}\ndiag: {store: new/folder/diag.sqlite}\n")
+    assert check_config.check(str(cfg)) == "daemon"
+    assert not (tmp_path / "new").exists()
+    cfg.write_text("bus: {interface: virtual, channel: x}\ndiag: {store: ''}\n")  # SQLite's temporary database
+    assert check_config.check(str(cfg)) == "daemon"
+    (tmp_path / "state").write_text("")  # StateDirectory= gone wrong: a file
+    monkeypatch.setenv("STATE_DIRECTORY", str(tmp_path / "state"))
+    cfg.write_text("bus: {interface: virtual, channel: x}\n")  # diag.store null: $STATE_DIRECTORY/diag.sqlite
+    err = _same_error_from_check_config_and_daemon(cfg, capsys)
+    assert err.path == "diag.store" and "is a file, not a folder" in err.problem
+
+
+def test_a_store_without_permission_is_refused(tmp_path: pathlib.Path, monkeypatch: pytest.MonkeyPatch,
+                                              capsys: pytest.CaptureFixture[str]) -> None:
+    locked = tmp_path / "locked"
+    locked.mkdir(mode=0o500)
+    if os.geteuid() == 0:  # root may write anywhere: the kernel's answer for another user
+        real = os.access
+        monkeypatch.setattr(os, "access", lambda p, mode: False if str(p) == str(locked) else real(p, mode))
+    cfg = tmp_path / "daemon.yaml"
+    cfg.write_text("bus: {interface: virtual, channel: x}\ndiag: {store: locked/diag.sqlite}\n")
+    assert "no permission to create files in" in _same_error_from_check_config_and_daemon(cfg, capsys).problem
+
+
+def test_a_vehicle_file_is_checked_as_the_daemon_uses_it(tmp_path: pathlib.Path,
+                                                         capsys: pytest.CaptureFixture[str]) -> None:
+    """limits are the daemon's only (the plant has no use for them): check-config of the file checks them."""
+    text = (ROOT / "affosmc" / "base" / "vehicle.yaml").read_text()
+    car = tmp_path / "car.yaml"
+    car.write_text(re.sub(r"body_jerk_max_mps3: [0-9.]+", "body_jerk_max_mps3: 0", text, count=1))
+    with pytest.raises(ConfigError) as err:
+        check_config.check(str(car))
+    assert err.value.path == "vehicle" and "'limits.body_jerk_max_mps3' must be > 0.0" in err.value.problem
+    cfg = tmp_path / "daemon.yaml"
+    cfg.write_text("bus: {interface: virtual, channel: x}\nvehicle: car.yaml\n")
+    assert _same_error_from_check_config_and_daemon(cfg, capsys).problem == err.value.problem
+
+
+def test_a_daemon_config_with_an_emulator_key_is_checked_as_the_daemons(
+        tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[str]) -> None:
+    cfg = tmp_path / "daemon.yaml"
+    cfg.write_text("bus: {interface: virtual, channel: x}\ncontroller: {law: affosmc}\nscenario: {road: D}\n")
+    err = _same_error_from_check_config_and_daemon(cfg, capsys)
+    assert err.path == "scenario" and err.problem.startswith("unknown key")
+    # and an emulator config with a stray daemon key as the emulator's, which names the daemon key
+    emu = tmp_path / "emulator.yaml"
+    emu.write_text("bus: {interface: virtual, channel: x}\nscenario: {road: D}\ntrace_file: t.npz\n"
+                   "logging: {level: debug}\n")
+    with pytest.raises(ConfigError) as err:
+        check_config.check(str(emu))
+    assert err.value.path == "logging" and err.value.problem.startswith("unknown key")
+    # every key only the emulator has counts for an emulator config
+    assert check_config.kind_of({"bus": {}, "catch_up_factor": 2.0}) == "emulator"
+    assert check_config.kind_of({"bus": {}, "time_scale": 2.0}) == "emulator"
+    assert check_config.kind_of({"bus": {}, "trace_file": "x", "run": {}}) == "daemon"
+    assert check_config.kind_of({"bus": {}, "scenario": {}, "controller": {}}) == "daemon"  # a tie: the unit's

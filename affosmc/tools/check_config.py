@@ -1,11 +1,16 @@
 """``affosmc check-config FILE``: validate a daemon, emulator, vehicle or grid file.
 
-An emulator configuration has a top-level ``scenario`` key (or another key only the
-emulator has, such as ``stepper`` or ``faults``); a vehicle file (``affosmc example-config
-vehicle``) a ``geometry`` or ``suspension`` section; a sweep/tune grid ``roads``, ``laws`` or
-``plants``; anything else is checked as a daemon configuration (``affosmc.daemon.settings``).
-Prints ``ok`` and exits 0, or prints one line ``affosmc: config error: <key.path>: <problem>``
-and exits 78 (EX_CONFIG). No numba kernel is compiled and no bus is opened.
+A vehicle file (``affosmc example-config vehicle``) has a ``geometry`` or ``suspension`` section and no
+``bus``; a sweep/tune grid ``roads``, ``laws`` or ``plants`` and no ``bus``. Anything else is checked as
+the configuration of the process whose schema knows more of its top-level keys: an emulator's has keys
+only the emulator has (``scenario``, ``stepper``, ``faults``, ...), a daemon's keys only the daemon has
+(``controller``, ``run``, ``diag``, ...); so a stray key of the other process's is named as the process
+reading the file names it. On a tie the daemon's (the unit's ExecStartPre checks the daemon's file).
+Each is checked as the process that reads it checks it before it opens the bus
+(``affosmc.daemon.main.check_settings``, ``affosmc.emulator.settings``); a vehicle file as both
+processes check the vehicle file of their config. Prints ``ok`` and exits 0, or prints one line
+``affosmc: config error: <key.path>: <problem>`` and exits 78 (EX_CONFIG). No numba kernel is
+compiled, no bus is opened and no file is written.
 """
 
 from __future__ import annotations
@@ -18,8 +23,8 @@ from typing import Any
 
 from affosmc.base.config import ConfigError, load_yaml
 from affosmc.base.exits import EX_CONFIG
-from affosmc.daemon.loop import core_from_settings
-from affosmc.daemon.settings import load_settings
+from affosmc.daemon.main import check_settings
+from affosmc.daemon.settings import DAEMON_SCHEMA, load_settings, parse_settings
 from affosmc.emulator import settings as emulator_settings
 from affosmc.tools.sweep.grid import load_grid
 
@@ -30,27 +35,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("file", metavar="FILE", help="daemon, emulator, vehicle or grid YAML file")
 
 
-# Top-level keys only an emulator configuration has (``scenario`` is the documented marker).
-EMULATOR_KEYS = ("scenario", "stepper", "faults", "truth", "trace_file", "start_delay_s", "wait_for_daemon",
-                 "wait_timeout_s", "late_tolerance_s")
-
-
 # Top-level keys of a vehicle file and of a grid file that no daemon or emulator configuration has.
 VEHICLE_KEYS = ("geometry", "suspension", "tyre", "bump_stop")
 GRID_KEYS = ("roads", "laws", "plants", "speeds_kmh", "tuning_seeds")
 
 
 def kind_of(data: Any) -> str:
-    """``"emulator"``, ``"vehicle"`` or ``"grid"`` by the top-level keys only they have, else ``"daemon"``."""
+    """``"vehicle"``, ``"grid"``, ``"emulator"`` or ``"daemon"`` by the top-level keys (the module doc)."""
     if not isinstance(data, Mapping):
         return "daemon"
     if "bus" not in data and any(key in data for key in VEHICLE_KEYS):  # before the emulator: it has a stepper too
         return "vehicle"
-    if any(key in data for key in EMULATOR_KEYS):
-        return "emulator"
     if "bus" not in data and any(key in data for key in GRID_KEYS):
         return "grid"
+    # each schema's unknown keys among the file's: a key only the other process has counts against it
+    as_daemon = sum(key not in DAEMON_SCHEMA.fields for key in data)
+    as_emulator = sum(key not in emulator_settings.EMULATOR_SCHEMA.fields for key in data)
+    if as_emulator < as_daemon:
+        return "emulator"
     return "daemon"
+
+
+# The daemon's configuration a vehicle file is checked in (its bus is never opened).
+VEHICLE_CHECK_DAEMON = {"bus": {"interface": "virtual", "channel": "check-config"}, "diag": {"enabled": False}}
 
 
 def check(path: str) -> str:
@@ -58,13 +65,14 @@ def check(path: str) -> str:
     data = load_yaml(path)
     kind = kind_of(data)
     if kind == "emulator":
-        emulator_settings.load_settings(path)
+        emulator_settings.load_settings(path)  # the plant, sensors and steppers of its scenario build
     elif kind == "vehicle":
         emulator_settings.check_vehicle(path)  # every key known, and the plant, sensors and steppers build
+        check_settings(parse_settings({**VEHICLE_CHECK_DAEMON, "vehicle": path}))  # the daemon's nominal car
     elif kind == "grid":
         load_grid(path)
     else:
-        core_from_settings(load_settings(path))  # builds every codec: no bus, no JIT
+        check_settings(load_settings(path))  # builds every codec: no bus, no JIT
     return kind
 
 

@@ -573,10 +573,7 @@ def config_from_settings(settings: Mapping[str, Any], config_path: str | None = 
     """The resolved :class:`DiagConfig` of validated daemon settings (paths from systemd's env)."""
     env = os.environ if environ is None else environ
     d = settings["diag"]
-    store = d["store"]
-    if store is None:
-        state = env.get("STATE_DIRECTORY", "").split(":")[0]
-        store = os.path.join(state, "diag.sqlite") if state else ":memory:"
+    store = S.store_path(d["store"], env)
     secret_file = d["secret_file"]
     if secret_file is None and env.get("CREDENTIALS_DIRECTORY"):
         secret_file = os.path.join(env["CREDENTIALS_DIRECTORY"], "diag-secret")

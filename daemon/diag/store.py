@@ -21,7 +21,7 @@ import queue
 import sqlite3
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -166,12 +166,46 @@ def _unusable(path: str, exc: sqlite3.Error) -> Exception:
     return ConfigError("diag.store", f"{path}: cannot open it ({exc}): a folder, or no permission")
 
 
+MEMORY = ":memory:"  # the store kept in memory only (lost at exit)
+
+
+def store_path(configured: str | None, environ: Mapping[str, str]) -> str:
+    """The store's file: ``diag.store``; when null, ``$STATE_DIRECTORY/diag.sqlite`` under systemd
+    (StateDirectory=), else :data:`MEMORY`."""
+    if configured is not None:
+        return configured
+    state = environ.get("STATE_DIRECTORY", "").split(":")[0]
+    return os.path.join(state, "diag.sqlite") if state else MEMORY
+
+
+def check_path(path: str) -> None:
+    """ConfigError naming ``diag.store`` when ``path`` can never be the store: a folder, a file this process
+    may not read and write, or one it may not create (with SQLite's ``-wal`` and ``-shm`` files beside it).
+    Nothing is created or changed: ``affosmc check-config`` runs it as the daemon does before it opens the
+    store. A file that is not a database is no error (the daemon moves it aside and starts empty)."""
+    if path in (MEMORY, ""):  # SQLite's in-memory and temporary databases: no file of ours
+        return
+    full = os.path.abspath(path)
+    if os.path.isdir(full):
+        raise ConfigError("diag.store", f"{path}: a folder, not a file")
+    if os.path.exists(full) and not os.access(full, os.R_OK | os.W_OK):
+        raise ConfigError("diag.store", f"{path}: no permission to read and write it")
+    folder = os.path.dirname(full)
+    while not os.path.exists(folder):  # the daemon creates the missing folders
+        folder = os.path.dirname(folder)
+    if not os.path.isdir(folder):
+        raise ConfigError("diag.store", f"{path}: {folder} is a file, not a folder")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise ConfigError("diag.store", f"{path}: no permission to create files in {folder}")
+
+
 class Store:
     """The diagnostic database file (see the module doc)."""
 
     def __init__(self, path: str) -> None:
         self.path = path
         self.replaced: str | None = None  # where a corrupt store was moved, when one was
+        check_path(path)
         os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
         try:
             problem = _healthy(path)
