@@ -192,3 +192,36 @@ def test_a_vehicle_file_heavier_than_its_full_load_is_named_not_the_load(tmp_pat
         parse_settings({"bus": BUS, "vehicle": str(car)})
     assert err.value.path == "vehicle" and "'geometry.curb_mass_kg' 2100 is above load.max_total_mass_kg 2000" in str(
         err.value)
+
+
+@pytest.mark.parametrize("value", [9, -1, 2.5, 0, True])
+def test_a_start_step_in_the_vehicle_file_is_named_not_ignored(value: float, tmp_path: pathlib.Path) -> None:
+    """The steppers start at START_STEP in the simulator and the emulator alike: a vehicle file's
+    stepper.initial_step (read by nothing) other than that step is a config error naming it."""
+    from affosmc.emulator.hil import START_STEP
+    from affosmc.tools import check_config
+
+    text = (ROOT / "affosmc" / "base" / "vehicle.yaml").read_text()
+    assert "initial_step" not in text
+    car = tmp_path / "car.yaml"
+    car.write_text(text.replace("\nstepper:\n", f"\nstepper:\n  initial_step: {str(value).lower()}\n", 1))
+    for check in (lambda: check_config.check(str(car)), lambda: parse_settings({"bus": BUS, "vehicle": str(car)})):
+        with pytest.raises(ConfigError) as err:
+            check()
+        assert err.value.path == "vehicle" and "'stepper.initial_step' is not read" in err.value.problem
+    core = process.EmulatorCore(parse_settings({"bus": BUS}))
+    assert list(core.st_out) == [START_STEP] * 4 and list(core.cmd) == [START_STEP] * 4
+
+
+def test_an_older_vehicle_file_with_the_start_step_there_is_still_taken(tmp_path: pathlib.Path) -> None:
+    """``affosmc example-config vehicle`` wrote ``stepper.initial_step: 4``: such a file keeps working."""
+    from affosmc.base.vehicle import RETIRED_KEYS
+    from affosmc.emulator.hil import START_STEP
+    from affosmc.tools import check_config
+
+    assert RETIRED_KEYS["stepper.initial_step"][0] == START_STEP
+    text = (ROOT / "affosmc" / "base" / "vehicle.yaml").read_text()
+    car = tmp_path / "car.yaml"
+    car.write_text(text.replace("\nstepper:\n", "\nstepper:\n  initial_step: 4\n", 1))
+    assert check_config.check(str(car)) == "vehicle"
+    assert parse_settings({"bus": BUS, "vehicle": str(car)})["vehicle"] == str(car)

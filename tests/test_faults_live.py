@@ -197,7 +197,7 @@ def test_daemon_killed_actuators_fail_safe(hub: Transport, capture: H.Capture, t
     try:
         def soft(m: list[Any]) -> bool:
             # the daemon running its law (not INIT: it commands its fail-safe step until the first valid
-            # sample set) and the actuators there; the steppers start at the soft step anyway
+            # sample set) and the actuators there (they start at step 4, START_STEP: 30 ms from soft)
             cmd, ds = H.decode(m[-100:], CMD), H.decode(m[-100:], DSTATUS)
             return (bool(cmd.t_s.size) and cmd.mode()[-1] == H.MODE.PASSIVE_SOFT and bool(ds.t_s.size)
                     and ds.t_s[-1] > cmd.t_s[-1] and bool(np.all(ds.corners(registry.ACTUAL_STEP)[-1] == 0)))

@@ -72,6 +72,14 @@ def check_keys(data: dict[str, Any]) -> None:
     _check_keys(data, reference, "")
 
 
+# Keys older vehicle files have that nothing reads any more: the one value still taken (what happens
+# anyway, so an older file keeps working) and why any other is an error.
+RETIRED_KEYS = {
+    "stepper.initial_step": (4, "not read: a run starts with the steppers at step 4 in the simulator and the "
+                                "emulator alike (emulator.hil.START_STEP); remove it"),
+}
+
+
 def _check_keys(node: Any, reference: Any, where: str) -> None:
     if not isinstance(reference, dict) or node is None:  # an empty section: the plant's own checks decide
         return
@@ -79,6 +87,11 @@ def _check_keys(node: Any, reference: Any, where: str) -> None:
         raise ValueError(f"vehicle: '{where}' must be a mapping, got {type(node).__name__}")
     for key in node:
         path = f"{where}.{key}" if where else str(key)
+        if path in RETIRED_KEYS:
+            value, why = RETIRED_KEYS[path]
+            if node[key] == value and not isinstance(node[key], bool):
+                continue
+            raise ValueError(f"vehicle: key '{path}' is {why}, got {node[key]!r}")
         if key not in reference:
             known = ", ".join(map(str, reference))
             raise ValueError(f"vehicle: unknown key '{path}' (known here: {known})")

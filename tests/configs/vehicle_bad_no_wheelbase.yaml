@@ -113,7 +113,6 @@ stepper:
   step_time_s: 0.0075           # paper 2: 7.5 ms per step, nine steps 0..8
   timeout_s: 0.050              # assumed: fail-safe after 50 ms without a valid command
   failsafe_step: 4              # assumed: medium (level C) fail-safe damping
-  initial_step: 4
 
 sensors:
   accel:
