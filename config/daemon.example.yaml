@@ -1,13 +1,16 @@
 # affosmc controller daemon: documented example for the bench (vcan0).
 # Check it with `affosmc check-config config/daemon.example.yaml`; run it with
 # `affosmc daemon --config config/daemon.example.yaml`. Every key is optional except
-# bus.interface and bus.channel; the values shown are the defaults unless noted.
+# bus.interface and bus.channel; the values shown are the defaults unless noted. A relative path
+# (dbc, vehicle, controller.gains, diag.store, diag.secret_file, run.stats_file) is taken from the
+# folder of this file, not from the current directory.
 
 bus:                       # python-can bus: every key besides these two goes to can.Bus()
   interface: socketcan     # socketcan (car, vcan0), remote (python-can-remote hub), virtual (tests)
   channel: vcan0           # can0 on the car; ws://127.0.0.1:PORT/ for the remote hub
   receive_own_messages: false  # keep false: the daemon reads sensors and actuator status only
   # bitrate: 500000        # only for interfaces that set it (socketcan: set it with `ip link`)
+  # can_filters: no: the daemon sets its own receive filters; state: only ACTIVE (the default)
 
 dbc: null                  # DBC the frames are read from (null: the packaged dbc/suspension.dbc)
 vehicle: null              # vehicle YAML of the nominal model (null: the packaged sedan)

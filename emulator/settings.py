@@ -11,18 +11,22 @@ from __future__ import annotations
 import argparse
 import math
 import pathlib
-from typing import Any
+from typing import Any, NamedTuple
+
+import numpy as np
 
 from affosmc.base.config import (
     ConfigError,
     Field,
     Section,
     bus_section,
+    config_folder,
     existing_file,
     load_yaml,
     output_file_problem,
     validate,
 )
+from affosmc.base.vehicle import PACKAGED, vehicle_setting
 from affosmc.dbc import registry
 from affosmc.emulator import plant, sensors, stepper
 from affosmc.emulator.faults import ALL, EMULATOR_MESSAGES, GARBAGE_KINDS, KIND_KEYS, KINDS
@@ -48,7 +52,7 @@ SCENARIO = Section(
 EMULATOR_SCHEMA = Section(
     {
         "bus": bus_section(),
-        "vehicle": Field(str, default=None, nullable=True, check=existing_file),
+        "vehicle": Field(str, default=None, nullable=True, check=existing_file, path=True),
         "scenario": SCENARIO,
         "stepper": Section(
             {
@@ -58,7 +62,7 @@ EMULATOR_SCHEMA = Section(
             }
         ),
         "truth": Field(bool, default=True),
-        "trace_file": Field(str, default=None, nullable=True),
+        "trace_file": Field(str, default=None, nullable=True, path=True),
         "start_delay_s": Field(float, default=0.0, minimum=0.0, maximum=3600.0),
         "wait_for_daemon": Field(bool, default=False),
         "wait_timeout_s": Field(float, default=30.0, minimum=0.01, maximum=3600.0),
@@ -123,11 +127,15 @@ def _check_signal(fault: dict[str, Any], path: str) -> None:
         raise ConfigError(f"{path}.signal", f"no signal {fault['signal']!r} in {', '.join(names)}")
 
 
-def parse_settings(data: Any) -> dict[str, Any]:
-    """Validated emulator settings with defaults filled in (raises ConfigError)."""
-    settings = validate(_road_in_any_case(data), EMULATOR_SCHEMA)
+def parse_settings(data: Any, base: pathlib.Path | None = None) -> dict[str, Any]:
+    """Validated emulator settings with defaults filled in (raises ConfigError).
+
+    ``base``: the config file's folder, which a relative path in it (``vehicle``, ``trace_file``) is taken
+    from; None: as given.
+    """
+    settings = validate(_road_in_any_case(data), EMULATOR_SCHEMA, base=base)
     settings["faults"] = [parse_fault(entry, f"faults[{i}]") for i, entry in enumerate(settings["faults"])]
-    check_vehicle(settings["vehicle"])
+    build_models(settings)  # the plant of the scenario builds: before any bus is opened
     return settings
 
 
@@ -143,18 +151,70 @@ def _road_in_any_case(data: Any) -> Any:
     return data
 
 
+class Models(NamedTuple):
+    """What the emulator builds from its settings and the vehicle file."""
+
+    vehicle: dict[str, Any]  # the vehicle file, its stepper section with the config's ``stepper`` overrides
+    plant: np.ndarray  # with the scenario's load, damper deviation and friction
+    sensors: np.ndarray
+    steppers: np.ndarray
+
+
+_BUILD_ERRORS = (ValueError, KeyError, TypeError, IndexError, AttributeError)
+
+
+def build_models(settings: dict[str, Any], vehicle: dict[str, Any] | None = None) -> Models:
+    """The plant, sensors and steppers of validated ``settings`` (``vehicle``: instead of the settings' file).
+
+    Raises ConfigError naming ``scenario.load_kg`` when the load is outside the vehicle file's curb mass ..
+    ``load.max_total_mass_kg``, or ``vehicle`` when the file cannot build them with the scenario.
+    """
+    name = settings["vehicle"] or PACKAGED
+    car = dict(vehicle) if vehicle is not None else vehicle_setting(settings["vehicle"])
+    sc = settings["scenario"]
+    overrides = {k: v for k, v in settings["stepper"].items() if k in ("timeout_s", "failsafe_step") and v is not None}
+    try:
+        car["stepper"] = {**(car.get("stepper") or {}), **overrides}
+        lo, hi = plant.total_mass_range_kg(car)
+        if lo > hi:
+            raise ValueError(f"vehicle: key 'geometry.curb_mass_kg' {lo:g} is above load.max_total_mass_kg {hi:g}")
+        plant.build_plant_params(car)  # the file's own values too (its damper section): a sweep's plants use them
+        sensor_params, stepper_params = sensors.build_sensor_params(car), stepper.build_stepper_params(car)
+    except _BUILD_ERRORS as exc:
+        raise _unusable(name, exc) from exc
+    if not lo <= sc["load_kg"] <= hi:
+        raise ConfigError("scenario.load_kg", f"must be {lo:g}..{hi:g} kg with the vehicle file {name} (its curb "
+                                              f"mass .. load.max_total_mass_kg), got {sc['load_kg']:g}")
+    try:
+        p = plant.build_plant_params(car, load_kg=sc["load_kg"], damper_deviation=sc["damper_deviation"],
+                                     friction_n=sc["friction_n"])
+    except _BUILD_ERRORS as exc:
+        raise _unusable(name, exc, f" with scenario.load_kg {sc['load_kg']:g}") from exc
+    return Models(car, p, sensor_params, stepper_params)
+
+
+def _unusable(name: str, exc: Exception, at: str = "") -> ConfigError:
+    what = f"missing key {exc}" if isinstance(exc, KeyError) else str(exc)
+    return ConfigError("vehicle", f"{name}: cannot use vehicle file{at}: {what}")
+
+
 def check_vehicle(path: str | None) -> None:
-    """The vehicle file builds the plant, the sensors and the steppers (raises ConfigError naming ``vehicle``)."""
+    """The vehicle file builds the plant at every load it allows (its curb mass and load.max_total_mass_kg),
+    the sensors and the steppers (raises ConfigError naming ``vehicle``)."""
     if path is None:
         return
+    car = vehicle_setting(path)
     try:
-        car = plant.load_vehicle(path)
         plant.build_plant_params(car)
         sensors.build_sensor_params(car)
         stepper.build_stepper_params(car)
-    except (ValueError, KeyError, TypeError, IndexError, AttributeError, OSError) as exc:
-        what = f"missing key {exc}" if isinstance(exc, KeyError) else str(exc)
-        raise ConfigError("vehicle", f"{path}: cannot use vehicle file: {what}") from exc
+        full = plant.total_mass_range_kg(car)[1]
+    except _BUILD_ERRORS as exc:
+        raise _unusable(path, exc) from exc
+    try:
+        plant.build_plant_params(car, load_kg=full)
+    except _BUILD_ERRORS as exc:
+        raise _unusable(path, exc, f" at its load.max_total_mass_kg {full:g}") from exc
 
 
 def trace_file_problem(path: str, create: bool = False) -> str | None:
@@ -177,7 +237,7 @@ def check_trace_file(settings: dict[str, Any], create: bool = False) -> None:
 
 def load_settings(path: str | pathlib.Path) -> dict[str, Any]:
     """Load and validate an emulator YAML file (raises ConfigError)."""
-    return parse_settings(load_yaml(path))
+    return parse_settings(load_yaml(path), config_folder(path))
 
 
 def scenario_of(settings: dict[str, Any]) -> Scenario:
