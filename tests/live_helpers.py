@@ -19,6 +19,7 @@ import contextlib
 import json
 import math
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -371,6 +372,24 @@ def kill(proc: subprocess.Popen[bytes]) -> None:
     """SIGKILL: no handler runs, no final frame is sent."""
     proc.send_signal(signal.SIGKILL)
     proc.wait(STOP_TIMEOUT_S)
+
+
+def stderr_until(proc: subprocess.Popen[str], needle: str, timeout_s: float) -> list[str]:
+    """The lines ``proc`` (text mode, stderr a pipe) writes to stderr up to the first one with ``needle`` (the
+    last line); AssertionError with what it wrote when it exits or ``timeout_s`` passes first."""
+    assert proc.stderr is not None
+    seen: list[str] = []
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([proc.stderr], [], [], 0.5)
+        if ready:
+            line = proc.stderr.readline()
+            seen.append(line)
+            if needle in line:
+                return seen
+            if not line and proc.poll() is not None:
+                break
+    raise AssertionError(f"no {needle!r} on stderr; got {''.join(seen)!r}")
 
 
 def read_log(directory: Path, name: str) -> str:

@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import pathlib
-import select
 import signal
 import subprocess
 import sys
@@ -343,22 +342,6 @@ def test_no_bus_exits_69(tmp_path: pathlib.Path, capsys: pytest.CaptureFixture[s
 # -- real processes -------------------------------------------------------------------------------
 
 
-def _wait_for_line(proc: subprocess.Popen[str], needle: str, timeout_s: float = 90.0) -> str:
-    assert proc.stderr is not None
-    deadline = time.monotonic() + timeout_s
-    seen = []
-    while time.monotonic() < deadline:
-        ready, _, _ = select.select([proc.stderr], [], [], 0.5)
-        if ready:
-            line = proc.stderr.readline()
-            seen.append(line)
-            if needle in line:
-                return line
-            if not line and proc.poll() is not None:
-                break
-    raise AssertionError(f"no {needle!r} from the emulator; got {''.join(seen)!r}")
-
-
 def test_sigterm_stops_cleanly_and_writes_the_trace(tmp_path: pathlib.Path) -> None:
     cfg = tmp_path / "emu.yaml"
     trace = tmp_path / "run.npz"
@@ -367,7 +350,7 @@ def test_sigterm_stops_cleanly_and_writes_the_trace(tmp_path: pathlib.Path) -> N
     proc = subprocess.Popen([sys.executable, "-m", "affosmc", "emulator", "--config", str(cfg)],
                             stderr=subprocess.PIPE, text=True)
     try:
-        _wait_for_line(proc, "running")
+        H.stderr_until(proc, "running", 90.0)
         time.sleep(0.3)
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(60) == 0
@@ -402,7 +385,7 @@ def test_two_processes_over_the_loopback_hub(tmp_path: pathlib.Path, hub: T.Tran
     proc = subprocess.Popen([sys.executable, "-m", "affosmc", "emulator", "--config", str(cfg)],
                             stderr=subprocess.PIPE, text=True)
     try:
-        _wait_for_line(proc, "running")
+        H.stderr_until(proc, "running", 90.0)
         assert proc.wait(60) == 0
     finally:
         if proc.poll() is None:

@@ -6,12 +6,11 @@ from __future__ import annotations
 
 import os
 import pathlib
-import select
 import shutil
 import subprocess
 import sys
-import time
 
+import live_helpers as H
 import pytest
 
 from affosmc.base.config import output_file_problem
@@ -111,22 +110,6 @@ def test_an_unwritable_output_is_a_config_error_before_the_bus(command: str, a_f
     assert err.startswith(key) and err.count("\n") == 1 and f"{a_file} is a file, not a folder" in err
 
 
-def _wait_for(proc: subprocess.Popen[str], needle: str, timeout_s: float = 120.0) -> list[str]:
-    assert proc.stderr is not None
-    seen: list[str] = []
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        ready, _, _ = select.select([proc.stderr], [], [], 0.5)
-        if ready:
-            line = proc.stderr.readline()
-            seen.append(line)
-            if needle in line:
-                return seen
-            if not line and proc.poll() is not None:
-                break
-    raise AssertionError(f"no {needle!r}; got {''.join(seen)!r}")
-
-
 @pytest.mark.parametrize("command", ["emulator", "daemon"])
 def test_an_output_lost_at_the_end_is_one_line_and_a_failure(command: str, tmp_path: pathlib.Path) -> None:
     """The folder is written in at the start; made a file during the run, the write at the end fails."""
@@ -143,7 +126,7 @@ def test_an_output_lost_at_the_end_is_one_line_and_a_failure(command: str, tmp_p
     proc = subprocess.Popen([*AFFOSMC, command, "--config", str(cfg)], cwd=ROOT, stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True)
     try:
-        seen = _wait_for(proc, started)
+        seen = H.stderr_until(proc, started, 120.0)
         assert folder.is_dir()  # made at the start
         shutil.rmtree(folder)
         folder.write_text("now a file\n")

@@ -300,36 +300,47 @@ def test_a_killed_sweep_resumes_and_recomputes_none_of_its_runs(tmp_path: pathli
 # --------------------------------------------------------------------------- a worker dying mid-task
 
 
-class KillWorker(WorkerPlugin):
-    """Worker plugin: SIGKILLs its own worker process when the victim task starts executing.
+class VictimPlugin(WorkerPlugin):
+    """Worker plugin base: ``act`` on its own worker process when the victim batch starts executing, its pid
+    and key a line in the ``log`` file first. The victim is the first sweep task any worker starts (claimed
+    atomically in ``victim``; a retry under the key with ``-retry`` is the same batch); it is acted on the first
+    time it runs (``always=False``) or every time (``always=True``). Pickled by value: the workers cannot
+    import this test module."""
 
-    The victim is the first sweep task any worker starts (claimed atomically in ``victim``); it
-    kills its worker the first time it runs (``always=False``) or every time (``always=True``).
-    Every death is a line in ``deaths``. Pickled by value: the workers cannot import this test module.
-    """
-
-    name = "test-kill-worker"
-
-    def __init__(self, folder: pathlib.Path, always: bool) -> None:
+    def __init__(self, folder: pathlib.Path, always: bool, log: str) -> None:
         self.victim = str(folder / "victim")
-        self.deaths = str(folder / "deaths")
+        self.log = str(folder / log)
         self.always = always
+
+    def act(self) -> None:
+        raise NotImplementedError
 
     def transition(self, key: Any, start: str, finish: str, **kwargs: Any) -> None:
         if finish != "executing" or not str(key).startswith("affosmc-runs-"):
             return
+        batch = str(key).removesuffix("-retry")
         claim = f"{self.victim}.{os.getpid()}"
-        pathlib.Path(claim).write_text(str(key))
+        pathlib.Path(claim).write_text(batch)
         with suppress(FileExistsError):
-            os.link(claim, self.victim)  # atomic: exactly one task becomes the victim
+            os.link(claim, self.victim)  # atomic: exactly one batch becomes the victim
         os.unlink(claim)
-        if pathlib.Path(self.victim).read_text() != str(key):
+        if pathlib.Path(self.victim).read_text() != batch or (not self.always and os.path.exists(self.log)):
             return
-        if not self.always and os.path.exists(self.deaths):
-            return
-        fd = os.open(self.deaths, os.O_WRONLY | os.O_CREAT | os.O_APPEND)
+        fd = os.open(self.log, os.O_WRONLY | os.O_CREAT | os.O_APPEND)
         os.write(fd, f"{os.getpid()} {key}\n".encode())
         os.close(fd)
+        self.act()
+
+
+class KillWorker(VictimPlugin):
+    """``VictimPlugin`` that SIGKILLs its worker process; every death a line in ``deaths``."""
+
+    name = "test-kill-worker"
+
+    def __init__(self, folder: pathlib.Path, always: bool) -> None:
+        super().__init__(folder, always, "deaths")
+
+    def act(self) -> None:
         os.kill(os.getpid(), signal.SIGKILL)  # the worker process dies with the task executing
 
 
@@ -440,32 +451,16 @@ def test_a_finished_batch_whose_result_never_arrives_is_a_failed_batch_not_a_han
     assert failures[0][1] == "once (result lost after 2 s)"  # computed once: not "FAILED twice"
 
 
-class FreezeWorker(WorkerPlugin):
-    """Worker plugin: SIGSTOPs its own worker process when the victim batch starts executing, its pid a line in
-    ``frozen`` first. The victim is the first sweep task any worker starts (claimed as in ``KillWorker``); its
-    retry (the key with ``-retry``) freezes its worker too when ``always``."""
+class FreezeWorker(VictimPlugin):
+    """``VictimPlugin`` that SIGSTOPs its worker process; its pid a line in ``frozen`` first. Its retry (the key
+    with ``-retry``) freezes its worker too when ``always``."""
 
     name = "test-freeze-worker"
 
     def __init__(self, folder: pathlib.Path, always: bool) -> None:
-        self.victim = str(folder / "victim")
-        self.frozen = str(folder / "frozen")
-        self.always = always
+        super().__init__(folder, always, "frozen")
 
-    def transition(self, key: Any, start: str, finish: str, **kwargs: Any) -> None:
-        if finish != "executing" or not str(key).startswith("affosmc-runs-"):
-            return
-        batch = str(key).removesuffix("-retry")
-        claim = f"{self.victim}.{os.getpid()}"
-        pathlib.Path(claim).write_text(batch)
-        with suppress(FileExistsError):
-            os.link(claim, self.victim)  # atomic: exactly one batch becomes the victim
-        os.unlink(claim)
-        if pathlib.Path(self.victim).read_text() != batch or (not self.always and os.path.exists(self.frozen)):
-            return
-        fd = os.open(self.frozen, os.O_WRONLY | os.O_CREAT | os.O_APPEND)
-        os.write(fd, f"{os.getpid()} {key}\n".encode())
-        os.close(fd)
+    def act(self) -> None:
         os.kill(os.getpid(), signal.SIGSTOP)  # the worker process freezes with the task executing
 
 
